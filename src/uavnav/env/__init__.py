@@ -1,0 +1,9 @@
+"""The UAVNav environment: grid, layouts, signal model, reward terms, the Gymnasium env."""
+
+from uavnav.env.config import EnvConfig
+from uavnav.env.layouts import PAPER_LAYOUT, default_layout, generate_layout
+from uavnav.env.uavnav_env import UAVNavEnv
+
+ENV_ID = "uavnav/UAVNav-v0"
+
+__all__ = ["ENV_ID", "PAPER_LAYOUT", "EnvConfig", "UAVNavEnv", "default_layout", "generate_layout"]

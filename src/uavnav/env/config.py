@@ -1,0 +1,209 @@
+"""Typed, frozen, validated configuration of the UAVNav environment (SPEC section 2).
+
+Every default is the SPEC's; every field is a keyword argument of
+``gymnasium.make("uavnav/UAVNav-v0", ...)``. A bad value raises ``ValueError`` (or
+``TypeError`` for a wrong type) with a message that names the field.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import numbers
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+Cell = tuple[int, int]
+
+#: The paper's seven reward weights nu_1..nu_7 (SPEC 2.6): phi6 (safety) highest.
+DEFAULT_REWARD_WEIGHTS: tuple[float, ...] = (0.25, 0.10, 0.05, 0.10, 0.05, 0.30, 0.15)
+
+OBS_MODES = ("paper", "grid")
+
+#: Smallest grid for which the three-wall layout keeps the start and goal safe zones free.
+MIN_GRID_SIZE = 10
+
+
+def _fail(name: str, message: str) -> ValueError:
+    return ValueError(f"env.{name}: {message}")
+
+
+def _as_cell(name: str, value: Any, grid_size: int) -> Cell:
+    if (
+        not isinstance(value, Sequence)
+        or isinstance(value, str)
+        or len(value) != 2
+        or not all(_is_int(v) for v in value)
+    ):
+        raise TypeError(f"env.{name}: expected a cell [x, y] of two integers, got {value!r}")
+    x, y = int(value[0]), int(value[1])
+    if not (0 <= x < grid_size and 0 <= y < grid_size):
+        raise _fail(name, f"cell ({x}, {y}) lies outside the {grid_size}x{grid_size} grid")
+    return (x, y)
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, numbers.Integral) and not isinstance(value, bool)
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, numbers.Real) and not isinstance(value, bool)
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """Every parameter of UAVNav-v0; defaults are the SPEC's (section 2)."""
+
+    grid_size: int = 15
+    """A: the grid has A x A cells (SPEC 2.1)."""
+    max_steps: int = 40
+    """T_max: the episode is truncated after this many steps (SPEC 2.1, 2.7)."""
+    start: Cell | None = None
+    """Start cell; None means (0, 0)."""
+    goal: Cell | None = None
+    """Goal cell; None means (A-1, A-1)."""
+    base_station: Cell | None = None
+    """Base-station cell b of the signal model; None means (0, 0)."""
+    n_random: int = 6
+    """Random obstacles drawn each episode outside the safe zones (SPEC 2.2)."""
+    require_shortest_path: bool = True
+    """Redraw random obstacles until the shortest path equals the fixed layout's (2(A-1));
+    with False only reachability of the goal is required."""
+    max_draws: int = 10_000
+    """Give up drawing random obstacles after this many rejected draws."""
+    safe_radius: int = 2
+    """Random obstacles keep a Chebyshev distance of at least this to the start and the goal."""
+    layout_seed: int = 0
+    """Seed of the generated fixed layout for grid sizes other than 15."""
+    fixed_obstacles: tuple[Cell, ...] | None = None
+    """Replace the fixed layout with these cells; None means the paper layout (A=15) or the
+    generated one (other A)."""
+    beta: float = 2.5
+    """Path-loss exponent of the signal model, Eq. 3."""
+    kappa: float = 0.7
+    """Attenuation factor per obstacle within D_min of the UAV (SPEC 2.3)."""
+    d_min: float = 2.5
+    """D_min: squared-distance threshold of constraint C4 and of the attenuation count."""
+    sigma_min: float = 0.0
+    """sigma_min: the link is up when sigma > sigma_min (paper's Table I)."""
+    reward_weights: tuple[float, ...] = DEFAULT_REWARD_WEIGHTS
+    """nu_1..nu_7 of Eq. 1: seven weights in [0, 1] summing to 1."""
+    r_goal: float = 100.0
+    """Bonus added on reaching the goal."""
+    r_collision: float = -20.0
+    """Penalty added on a collision (Eq. 2: R_n = -|R| + r_collision)."""
+    r_progress: float = 0.0
+    """Potential-based progress shaping: r_progress * (d(p_{n-1}) - d(p_n)) / L (ours)."""
+    step_cost: float = 0.0
+    """Subtracted from every step's reward (ours)."""
+    obs_mode: str = "paper"
+    """'paper': the paper's state vector s_n; 'grid': occupancy grid plus position and signal."""
+    render_cell_pixels: int = 24
+    """Size of one grid cell in rgb_array renders."""
+
+    def __post_init__(self) -> None:
+        for name in ("grid_size", "max_steps", "n_random", "max_draws", "safe_radius",
+                     "layout_seed", "render_cell_pixels"):
+            value = getattr(self, name)
+            if not _is_int(value):
+                raise TypeError(f"env.{name}: expected an integer, got {value!r}")
+            object.__setattr__(self, name, int(value))
+        for name in ("beta", "kappa", "d_min", "sigma_min", "r_goal", "r_collision",
+                     "r_progress", "step_cost"):
+            value = getattr(self, name)
+            if not _is_number(value):
+                raise TypeError(f"env.{name}: expected a number, got {value!r}")
+            value = float(value)
+            if not math.isfinite(value):
+                raise _fail(name, f"must be finite, got {value}")
+            object.__setattr__(self, name, value)
+        if not isinstance(self.require_shortest_path, bool):
+            raise TypeError(
+                f"env.require_shortest_path: expected true or false, got {self.require_shortest_path!r}"
+            )
+
+        a = self.grid_size
+        if a < MIN_GRID_SIZE:
+            raise _fail("grid_size", f"must be at least {MIN_GRID_SIZE}, got {a}")
+        if self.max_steps < 1:
+            raise _fail("max_steps", f"must be at least 1, got {self.max_steps}")
+        if self.n_random < 0:
+            raise _fail("n_random", f"must be non-negative, got {self.n_random}")
+        if self.max_draws < 1:
+            raise _fail("max_draws", f"must be at least 1, got {self.max_draws}")
+        if self.safe_radius < 0:
+            raise _fail("safe_radius", f"must be non-negative, got {self.safe_radius}")
+        if self.beta < 0:
+            raise _fail("beta", f"must be non-negative, got {self.beta}")
+        if not 0.0 < self.kappa <= 1.0:
+            raise _fail("kappa", f"must lie in (0, 1], got {self.kappa}")
+        if self.d_min <= 0:
+            raise _fail("d_min", f"must be positive, got {self.d_min}")
+        if not 0.0 <= self.sigma_min < 1.0:
+            raise _fail("sigma_min", f"must lie in [0, 1), got {self.sigma_min}")
+        if self.render_cell_pixels < 1:
+            raise _fail("render_cell_pixels", f"must be at least 1, got {self.render_cell_pixels}")
+        if self.obs_mode not in OBS_MODES:
+            raise _fail("obs_mode", f"must be one of {', '.join(OBS_MODES)}; got {self.obs_mode!r}")
+
+        weights = self.reward_weights
+        if isinstance(weights, (str, bytes)) or not isinstance(weights, Sequence):
+            raise TypeError(f"env.reward_weights: expected seven numbers, got {weights!r}")
+        if len(weights) != 7 or not all(_is_number(w) for w in weights):
+            raise _fail("reward_weights", f"expected seven numbers nu_1..nu_7, got {list(weights)!r}")
+        weights = tuple(float(w) for w in weights)
+        if any(not 0.0 <= w <= 1.0 for w in weights):
+            raise _fail("reward_weights", f"each weight must lie in [0, 1], got {list(weights)}")
+        if abs(sum(weights) - 1.0) > 1e-6:
+            raise _fail("reward_weights", f"weights must sum to 1, got sum {sum(weights):.6g}")
+        object.__setattr__(self, "reward_weights", weights)
+
+        for name, default in (("start", (0, 0)), ("goal", (a - 1, a - 1)),
+                              ("base_station", (0, 0))):
+            value = getattr(self, name)
+            object.__setattr__(self, name, default if value is None else _as_cell(name, value, a))
+        if self.start == self.goal:
+            raise _fail("goal", f"must differ from the start {self.start}")
+
+        if self.fixed_obstacles is not None:
+            if isinstance(self.fixed_obstacles, (str, bytes)) or not isinstance(
+                self.fixed_obstacles, Sequence
+            ):
+                raise TypeError(
+                    f"env.fixed_obstacles: expected a list of [x, y] cells, got {self.fixed_obstacles!r}"
+                )
+            cells = tuple(sorted({_as_cell("fixed_obstacles", c, a) for c in self.fixed_obstacles}))
+            if len(cells) != len(self.fixed_obstacles):
+                raise _fail("fixed_obstacles", "contains a cell twice")
+            object.__setattr__(self, "fixed_obstacles", cells)
+            for name in ("start", "goal"):
+                if getattr(self, name) in cells:
+                    raise _fail(name, f"{getattr(self, name)} lies inside a fixed obstacle")
+
+    @property
+    def path_bound(self) -> int:
+        """L = 2(A-1): the normaliser of phi4, phi5 and the progress term (SPEC 2.6)."""
+        return 2 * (self.grid_size - 1)
+
+    def replace(self, **changes: Any) -> EnvConfig:
+        """A copy with some fields changed (validated again)."""
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain types only (lists for tuples), as written to a run's config.toml."""
+        out: dict[str, Any] = {}
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, tuple):
+                value = [list(v) if isinstance(v, tuple) else v for v in value]
+            out[f.name] = value
+        return out
+
+
+def field_names() -> list[str]:
+    return [f.name for f in dataclasses.fields(EnvConfig)]
+
+
+__all__ = ["Cell", "DEFAULT_REWARD_WEIGHTS", "EnvConfig", "MIN_GRID_SIZE", "OBS_MODES",
+           "field_names"]

@@ -1,0 +1,268 @@
+"""The Gymnasium environment ``uavnav/UAVNav-v0`` (SPEC section 2)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from uavnav.env.config import Cell, EnvConfig
+from uavnav.env.dynamics import MapTables, grid_moves, map_tables
+from uavnav.env.grid import N_ACTIONS, UNREACHABLE, chebyshev_mask, occupancy, shortest_path_length
+from uavnav.env.layouts import default_layout, random_candidates, sample_random_obstacles
+from uavnav.env.reward import N_TERMS
+
+
+class UAVNavEnv(gym.Env):
+    """Communication-constrained UAV navigation on an A x A grid.
+
+    ## Description
+    The UAV flies from the start ``(0, 0)`` to the goal ``(A-1, A-1)`` of a 15 x 15 grid
+    (default) within ``T_max = 40`` steps, avoiding obstacles and keeping its link to a base
+    station at ``(0, 0)``. The map has a fixed layout (three vertical walls with gaps and
+    four horizontal bars, ``env.unwrapped.fixed_obstacles``) plus ``n_random = 6`` random
+    obstacles drawn each episode outside the start and goal safe zones, redrawn until the
+    shortest path stays ``2(A-1) = 28`` steps. From *UAV Trajectory Optimization via Improved
+    Noisy Deep Q-Network*; the deviations from the paper are listed in the README.
+
+    ## Action Space
+    ``Discrete(5)``: ``0`` up ``(x, y+1)``, ``1`` right ``(x+1, y)``, ``2`` down ``(x, y-1)``,
+    ``3`` left ``(x-1, y)``, ``4`` hover. A move off the grid leaves the UAV in place.
+
+    ## Observation Space
+    ``obs_mode="paper"`` (default), the paper's state vector, float32 in ``[0, 1]``:
+    ``[x, y, ox_1, oy_1, ..., ox_I, oy_I, sigma]`` with coordinates divided by ``A-1`` and the
+    obstacles in canonical order (fixed ones sorted by ``(x, y)``, then random ones sorted by
+    ``(x, y)``); length ``2 + 2 I + 1 = 97`` by default. ``obs_mode="grid"``:
+    ``[occupancy (A*A, index x*A + y), x/(A-1), y/(A-1), sigma]``.
+
+    ## Starting State
+    The UAV at the start cell; a new draw of the random obstacles (or the ones pinned by
+    ``reset(options={"random_obstacles": [[x, y], ...]})``).
+
+    ## Rewards
+    ``R = sum_i nu_i phi_i`` over the seven normalised terms of Eq. 1 (distance to goal, move,
+    time, position, remaining distance, the C4 hinge to nearby obstacles, signal), weights
+    ``nu = (0.25, 0.10, 0.05, 0.10, 0.05, 0.30, 0.15)``. On reaching the goal ``R + r_goal``
+    (100); on a collision ``-|R| + r_collision`` (-20, Eq. 2). Optional
+    ``r_progress (d(p_{n-1}) - d(p_n)) / L`` shaping and ``- step_cost`` (both 0 by default).
+
+    ## Episode End
+    Terminated on reaching the goal or on entering an obstacle (the observation then shows
+    the UAV at the crash cell); truncated when ``max_steps`` steps pass without termination.
+
+    ## Information
+    ``position`` (x, y), ``step``, ``signal`` sigma, ``link_ok`` (sigma > sigma_min),
+    ``off_grid``, ``collision``, ``is_success``, ``reward_terms`` (phi1..phi7, an array of 7;
+    zeros at reset), ``shortest_path`` (BFS length on this episode's map).
+
+    ## Arguments
+    Every field of :class:`uavnav.env.config.EnvConfig`, as keyword arguments of
+    ``gymnasium.make("uavnav/UAVNav-v0", ...)``, or ``config=EnvConfig(...)``; plus
+    ``render_mode`` ``"rgb_array"`` or ``"ansi"``.
+
+    ## Version History
+    * v0: the initial version, SPEC section 2.
+    """
+
+    metadata = {"render_modes": ["rgb_array", "ansi"], "render_fps": 4}
+
+    def __init__(self, config: EnvConfig | None = None, render_mode: str | None = None,
+                 **kwargs: Any) -> None:
+        if config is not None and kwargs:
+            raise TypeError("pass either config=EnvConfig(...) or keyword arguments, not both")
+        self.config = cfg = config if config is not None else EnvConfig(**kwargs)
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"render_mode: must be one of {', '.join(self.metadata['render_modes'])}, "
+                f"got {render_mode!r}"
+            )
+        self.render_mode = render_mode
+
+        a = cfg.grid_size
+        self.grid_size = a
+        fixed = cfg.fixed_obstacles
+        if fixed is None:
+            fixed = default_layout(a, cfg.layout_seed)
+        self.fixed_obstacles: list[Cell] = sorted(fixed)
+        for name in ("start", "goal"):
+            if getattr(cfg, name) in self.fixed_obstacles:
+                raise ValueError(f"env.{name}: {getattr(cfg, name)} lies inside a fixed obstacle")
+        self._fixed_occ = occupancy(self.fixed_obstacles, a)
+        self.fixed_shortest_path = shortest_path_length(self._fixed_occ, cfg.start, cfg.goal)
+        if self.fixed_shortest_path == UNREACHABLE:
+            raise ValueError("env.fixed_obstacles: the goal is unreachable from the start")
+        self._candidates = random_candidates(self._fixed_occ, cfg.start, cfg.goal, cfg.safe_radius)
+        if cfg.n_random > len(self._candidates):
+            raise ValueError(
+                f"env.n_random: {cfg.n_random} random obstacles do not fit in the "
+                f"{len(self._candidates)} cells outside the fixed layout and the safe zones"
+            )
+        self._safe = (chebyshev_mask(a, cfg.start, max(cfg.safe_radius, 1))
+                      | chebyshev_mask(a, cfg.goal, max(cfg.safe_radius, 1)))
+        self._moves = grid_moves(a)
+        self._goal_cell = cfg.goal[0] * a + cfg.goal[1]
+        self._scale = 1.0 / (a - 1)
+
+        n_obstacles = len(self.fixed_obstacles) + cfg.n_random
+        if cfg.obs_mode == "paper":
+            obs_len = 2 + 2 * n_obstacles + 1
+        else:
+            obs_len = a * a + 3
+        self.observation_space = spaces.Box(0.0, 1.0, shape=(obs_len,), dtype=np.float32)
+        self.action_space = spaces.Discrete(N_ACTIONS)
+
+        # per-episode state, set by reset()
+        self.random_obstacles: list[Cell] = []
+        self.shortest_path = self.fixed_shortest_path
+        self.tables: MapTables | None = None
+        self._obs = np.zeros(obs_len, dtype=np.float32)
+        self._cell = cfg.start[0] * a + cfg.start[1]
+        self._step = 0
+        self._done = True
+        self._trajectory: list[Cell] = []
+        self._last_info: dict[str, Any] = {}
+
+    # ------------------------------------------------------------------ episode
+    @property
+    def position(self) -> Cell:
+        return divmod(self._cell, self.grid_size)
+
+    @property
+    def obstacles(self) -> list[Cell]:
+        """All obstacles of this episode in canonical order: fixed, then random, each sorted."""
+        return self.fixed_obstacles + self.random_obstacles
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        cfg = self.config
+        pinned = (options or {}).get("random_obstacles")
+        if pinned is not None:
+            cells = self._validate_pinned(pinned)
+            occ = self._fixed_occ.copy()
+            if cells:
+                occ[np.array(cells)[:, 0], np.array(cells)[:, 1]] = True
+            length = shortest_path_length(occ, cfg.start, cfg.goal)
+            if length == UNREACHABLE:
+                raise ValueError("options.random_obstacles: the goal is unreachable with these cells")
+        else:
+            required = self.fixed_shortest_path if cfg.require_shortest_path else None
+            drawn, length = sample_random_obstacles(
+                self.np_random, self._fixed_occ, self._candidates, cfg.n_random, cfg.start,
+                cfg.goal, required, cfg.max_draws)
+            cells = [(int(x), int(y)) for x, y in drawn]
+            occ = self._fixed_occ.copy()
+            occ[drawn[:, 0], drawn[:, 1]] = True
+        self.random_obstacles = cells
+        self.shortest_path = int(length)
+        self.tables = tables = map_tables(occ, cfg, self._moves)
+        # hot-path copies as Python lists: scalar indexing of lists beats numpy's
+        self._next = self._moves.next_cell.tolist()
+        self._off_grid = self._moves.off_grid.tolist()
+        self._reward = tables.reward.tolist()
+        self._collision = tables.collision.tolist()
+        self._goal = tables.goal.tolist()
+        self._signal = tables.signal.tolist()
+
+        if cfg.obs_mode == "paper":
+            obstacle_coords = np.asarray(self.obstacles, dtype=np.float64).reshape(-1) * self._scale
+            self._obs[2:-1] = obstacle_coords
+            self._pos_slot = 0
+        else:
+            self._obs[: self.grid_size ** 2] = occ.reshape(-1)
+            self._pos_slot = self.grid_size ** 2
+        self._cell = cfg.start[0] * self.grid_size + cfg.start[1]
+        self._step = 0
+        self._done = False
+        self._trajectory = [cfg.start]
+        info = self._info(off_grid=False, collision=False, success=False,
+                          terms=np.zeros(N_TERMS))
+        return self._observe(), info
+
+    def step(self, action):
+        if self._done:
+            raise RuntimeError("step() called on a finished episode; call reset() first")
+        a = int(action)
+        if not 0 <= a < N_ACTIONS:
+            raise ValueError(f"action: must be an integer in 0..{N_ACTIONS - 1}, got {action!r}")
+        c = self._cell
+        nxt = self._next[c][a]
+        reward = self._reward[c][a]
+        collision = self._collision[c][a]
+        success = self._goal[c][a]
+        self._cell = nxt
+        self._step += 1
+        self._trajectory.append(divmod(nxt, self.grid_size))
+        terminated = collision or success
+        truncated = not terminated and self._step >= self.config.max_steps
+        self._done = terminated or truncated
+        info = self._info(off_grid=self._off_grid[c][a], collision=collision, success=success,
+                          terms=self.tables.terms[c, a].copy())
+        return self._observe(), reward, terminated, truncated, info
+
+    def _observe(self) -> np.ndarray:
+        x, y = divmod(self._cell, self.grid_size)
+        i = self._pos_slot
+        self._obs[i] = x * self._scale
+        self._obs[i + 1] = y * self._scale
+        self._obs[-1] = self._signal[self._cell]
+        return self._obs.copy()
+
+    def _info(self, off_grid: bool, collision: bool, success: bool,
+              terms: np.ndarray) -> dict[str, Any]:
+        sigma = self._signal[self._cell]
+        self._last_info = info = {
+            "position": divmod(self._cell, self.grid_size),
+            "step": self._step,
+            "signal": sigma,
+            "link_ok": sigma > self.config.sigma_min,
+            "off_grid": off_grid,
+            "collision": collision,
+            "is_success": success,
+            "reward_terms": terms,
+            "shortest_path": self.shortest_path,
+        }
+        return info
+
+    def _validate_pinned(self, pinned: Any) -> list[Cell]:
+        cfg = self.config
+        name = "options.random_obstacles"
+        try:
+            cells = [tuple(int(v) for v in c) for c in pinned]
+        except (TypeError, ValueError):
+            raise ValueError(f"{name}: expected a list of [x, y] integer pairs") from None
+        if any(len(c) != 2 for c in cells):
+            raise ValueError(f"{name}: every cell must be a pair [x, y]")
+        if len(cells) != cfg.n_random:
+            raise ValueError(f"{name}: expected exactly n_random={cfg.n_random} cells, "
+                             f"got {len(cells)}")
+        if len(set(cells)) != len(cells):
+            raise ValueError(f"{name}: cells must be distinct")
+        a = self.grid_size
+        for c in cells:
+            if not (0 <= c[0] < a and 0 <= c[1] < a):
+                raise ValueError(f"{name}: cell {c} lies outside the {a}x{a} grid")
+            if self._fixed_occ[c]:
+                raise ValueError(f"{name}: cell {c} is a fixed obstacle")
+            if self._safe[c]:
+                raise ValueError(f"{name}: cell {c} lies in the start or goal safe zone "
+                                 f"(Chebyshev distance < {max(cfg.safe_radius, 1)})")
+        return sorted(cells)
+
+    # ------------------------------------------------------------------ render
+    @property
+    def trajectory(self) -> list[Cell]:
+        """Cells visited this episode, the start included."""
+        return list(self._trajectory)
+
+    def render(self):
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; pass render_mode= to make()")
+            return None
+        from uavnav.env import render
+
+        if self.render_mode == "ansi":
+            return render.ansi(self)
+        return render.rgb_array(self)

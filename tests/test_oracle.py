@@ -1,0 +1,113 @@
+"""The exact oracle (SPEC section 4) and the reward calibration it certifies (SPEC 2.6)."""
+
+import itertools
+
+import numpy as np
+import pytest
+
+from uavnav import oracle
+from uavnav.env.config import EnvConfig
+from uavnav.env.grid import occupancy, shortest_path, shortest_path_length
+
+
+def sample_maps(make_env, n, seed=12345, **kwargs):
+    env = make_env(**kwargs)
+    env.reset(seed=seed)
+    occs = []
+    for _ in range(n):
+        env.reset()
+        occs.append(env.tables.occupancy)
+    return env.config, np.stack(occs)
+
+
+def test_calibration_on_1000_maps(make_env):
+    """SPEC 2.6: the optimal policy reaches the goal in the shortest-path number of steps on
+    >= 99% of 1000 sampled maps, with a return within [95, 110]."""
+    config, occs = sample_maps(make_env, 1000)
+    sol = oracle.solve(occs, config, gamma=0.99)
+    assert (sol.shortest_path == 28).all()
+    assert np.mean(sol.success & (sol.steps == sol.shortest_path)) >= 0.99
+    assert sol.episode_return.min() >= 95.0
+    assert sol.episode_return.max() <= 110.0
+    assert not sol.collision.any()
+
+
+@pytest.mark.parametrize("r_progress", [1.0, 10.0])
+def test_calibration_holds_with_progress_shaping(make_env, r_progress):
+    """The progress term is potential-based: the optimal behaviour stays the 28-step path."""
+    config, occs = sample_maps(make_env, 200, r_progress=r_progress)
+    sol = oracle.solve(occs, config)
+    assert np.mean(sol.success & (sol.steps == sol.shortest_path)) >= 0.99
+
+
+def test_optimal_value_matches_brute_force(make_env):
+    """V_0(start) equals the best discounted return over every action sequence."""
+    gamma = 0.9
+    env = make_env(start=(12, 13), max_steps=5)
+    env.reset(seed=3)
+    sol = oracle.solve_env(env, gamma=gamma)
+    tables, nxt = env.tables, env._moves.next_cell
+    best = -np.inf
+    for actions in itertools.product(range(5), repeat=5):
+        cell, total = 12 * 15 + 13, 0.0
+        for t, a in enumerate(actions):
+            total += gamma**t * tables.reward[cell, a]
+            if tables.terminated[cell, a]:
+                break
+            cell = nxt[cell, a]
+        best = max(best, total)
+    assert sol.discounted_return == pytest.approx(best, abs=1e-9)
+    assert sol.values[0, 12 * 15 + 13] == pytest.approx(best, abs=1e-9)
+    assert sol.success and sol.steps == 3
+
+
+def test_oracle_path_replays_in_the_env(make_env):
+    """Following the oracle's policy in the env collects exactly its return and path."""
+    env = make_env()
+    env.reset(seed=7)
+    sol = oracle.solve_env(env)
+    total, t, done = 0.0, 0, False
+    while not done:
+        _, r, terminated, truncated, info = env.step(sol.policy[t, env._cell])
+        total += r
+        t += 1
+        done = terminated or truncated
+    assert info["is_success"] and t == sol.steps == info["shortest_path"]
+    assert total == pytest.approx(sol.episode_return, abs=1e-9)
+    assert env.trajectory == sol.path
+
+
+def test_batched_solution_equals_single(make_env):
+    config, occs = sample_maps(make_env, 5)
+    batch = oracle.solve(occs, config)
+    for i, occ in enumerate(occs):
+        single = oracle.solve(occ, config)
+        np.testing.assert_array_equal(batch.policy[i], single.policy)
+        assert batch.episode_return[i] == pytest.approx(single.episode_return)
+        assert batch.path[i] == single.path
+
+
+def test_unreachable_goal_never_succeeds():
+    config = EnvConfig(n_random=0)
+    walls = [(x, 5) for x in range(15)]
+    sol = oracle.solve(occupancy(walls, 15), config)
+    assert sol.shortest_path == -1 and not sol.success
+    assert not sol.collision  # the optimal policy does not crash into the wall
+    assert sol.steps == config.max_steps
+
+
+def test_bfs_shortest_path_on_bare_grid():
+    occ = occupancy([], 15)
+    path = shortest_path(occ, (0, 0), (14, 14))
+    assert len(path) == 29 and path[0] == (0, 0) and path[-1] == (14, 14)
+    assert all(abs(p[0] - q[0]) + abs(p[1] - q[1]) == 1 for p, q in zip(path, path[1:]))
+    assert shortest_path_length(occ, (0, 0), (14, 14)) == 28
+    # a wall with one gap forces a detour of 2 * (distance to the gap)
+    wall = occupancy([(7, y) for y in range(15) if y != 14], 15)
+    assert shortest_path_length(wall, (0, 0), (0, 13)) == 13
+    assert shortest_path_length(wall, (6, 0), (8, 0)) == 2 + 2 * 14
+
+
+def test_gamma_is_validated():
+    with pytest.raises(ValueError, match="gamma"):
+        oracle.solve(occupancy([], 15), EnvConfig(n_random=0), gamma=1.5)
