@@ -44,11 +44,13 @@ def test_bad_input_is_one_line_and_exit_2(argv, message, capsys):
 
 
 def test_console_script_usage_errors_exit_2():
-    proc = subprocess.run([sys.executable, "-m", "uavnav.cli", "map", "--seed", "x"],
-                          capture_output=True, text=True)
+    proc = subprocess.run(
+        [sys.executable, "-m", "uavnav.cli", "map", "--seed", "x"], capture_output=True, text=True
+    )
     assert proc.returncode == 2
     assert "invalid int value" in proc.stderr and "Traceback" not in proc.stderr
-    help_text = subprocess.run([sys.executable, "-m", "uavnav.cli", "map", "--help"],
-                               capture_output=True, text=True).stdout
+    help_text = subprocess.run(
+        [sys.executable, "-m", "uavnav.cli", "map", "--help"], capture_output=True, text=True
+    ).stdout
     for option in ("--seed", "--out", "--ascii", "--gamma", "--set"):
         assert option in help_text

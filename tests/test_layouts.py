@@ -16,8 +16,11 @@ from uavnav.env.layouts import (
 
 
 def test_paper_layout_is_the_spec_map():
-    walls = ([(3, y) for y in range(12) if y != 4] + [(7, y) for y in range(3, 15) if y != 8]
-             + [(11, y) for y in range(12) if y != 9])
+    walls = (
+        [(3, y) for y in range(12) if y != 4]
+        + [(7, y) for y in range(3, 15) if y != 8]
+        + [(11, y) for y in range(12) if y != 9]
+    )
     bars = [(4, 10), (5, 10), (8, 5), (9, 5), (12, 12), (13, 12), (5, 2), (6, 2)]
     assert list(PAPER_LAYOUT) == sorted(walls + bars)
     assert len(PAPER_LAYOUT) == 41

@@ -100,7 +100,9 @@ def test_bfs_shortest_path_on_bare_grid():
     occ = occupancy([], 15)
     path = shortest_path(occ, (0, 0), (14, 14))
     assert len(path) == 29 and path[0] == (0, 0) and path[-1] == (14, 14)
-    assert all(abs(p[0] - q[0]) + abs(p[1] - q[1]) == 1 for p, q in zip(path, path[1:]))
+    assert all(
+        abs(p[0] - q[0]) + abs(p[1] - q[1]) == 1 for p, q in zip(path, path[1:], strict=False)
+    )
     assert shortest_path_length(occ, (0, 0), (14, 14)) == 28
     # a wall with one gap forces a detour of 2 * (distance to the gap)
     wall = occupancy([(7, y) for y in range(15) if y != 14], 15)

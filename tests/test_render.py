@@ -20,7 +20,9 @@ def test_ansi_shows_the_map_and_the_uav(make_env):
 
 def test_ansi_marks_a_crash(make_env):
     env = make_env(render_mode="ansi")
-    env.reset(seed=0, options={"random_obstacles": [[5, 5], [5, 6], [5, 7], [6, 6], [9, 1], [9, 2]]})
+    env.reset(
+        seed=0, options={"random_obstacles": [[5, 5], [5, 6], [5, 7], [6, 6], [9, 1], [9, 2]]}
+    )
     for a in (1, 1, 1):  # right into the wall at x = 3
         env.step(a)
     assert env.render().splitlines()[-1].startswith("S**X")

@@ -45,7 +45,9 @@ class OracleSolution:
     """Cells of the optimal episode (start included); a list of lists for a batch."""
 
 
-def value_iteration(tables: MapTables, config: EnvConfig, gamma: float) -> tuple[np.ndarray, np.ndarray]:
+def value_iteration(
+    tables: MapTables, config: EnvConfig, gamma: float
+) -> tuple[np.ndarray, np.ndarray]:
     """Backward induction ``Q_t = r + gamma (1 - terminated) V_{t+1}[next]``, ``V_T = 0``.
 
     Returns ``(policy [..., T, C], values [..., T+1, C])``. Truncation at ``T_max`` ends the
@@ -67,8 +69,9 @@ def value_iteration(tables: MapTables, config: EnvConfig, gamma: float) -> tuple
     return policy, values
 
 
-def solve(occ: np.ndarray, config: EnvConfig, gamma: float = 0.99,
-          tables: MapTables | None = None) -> OracleSolution:
+def solve(
+    occ: np.ndarray, config: EnvConfig, gamma: float = 0.99, tables: MapTables | None = None
+) -> OracleSolution:
     """Solve the map(s) ``occ`` (``[..., A, A]`` bool, fixed and random obstacles)."""
     occ = np.asarray(occ, dtype=bool)
     a = config.grid_size
@@ -96,7 +99,7 @@ def solve(occ: np.ndarray, config: EnvConfig, gamma: float = 0.99,
         act = flat_policy[rows, t, cell]
         r = flat_reward[rows, cell, act]
         ret += np.where(alive, r, 0.0)
-        disc += np.where(alive, gamma ** t * r, 0.0)
+        disc += np.where(alive, gamma**t * r, 0.0)
         steps += alive
         done = flat_done[rows, cell, act] & alive
         success |= flat_goal[rows, cell, act] & alive

@@ -12,8 +12,8 @@ import matplotlib
 matplotlib.use("Agg")  # files only: no screen on the machines this runs on
 
 import matplotlib.pyplot as plt  # noqa: E402
-from matplotlib import patheffects  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib import patheffects  # noqa: E402
 from matplotlib.patches import Patch, Rectangle  # noqa: E402
 
 from uavnav.env.config import EnvConfig  # noqa: E402
@@ -58,29 +58,78 @@ def plot_map(
         fig, ax = plt.subplots(figsize=(6.4, 5.6))
     else:
         fig = ax.figure
-    image = ax.imshow(np.asarray(signal).T, origin="lower", cmap="viridis", vmin=0.0, vmax=1.0,
-                      extent=(-0.5, a - 0.5, -0.5, a - 0.5), interpolation="nearest")
+    image = ax.imshow(
+        np.asarray(signal).T,
+        origin="lower",
+        cmap="viridis",
+        vmin=0.0,
+        vmax=1.0,
+        extent=(-0.5, a - 0.5, -0.5, a - 0.5),
+        interpolation="nearest",
+    )
     cbar = fig.colorbar(image, ax=ax, fraction=0.046, pad=0.04)
     cbar.set_label(r"signal strength $\sigma(p)$")
     for cells, colour in ((fixed, "#2b2b2b"), (random, "#d62728")):
         for x, y in cells:
-            ax.add_patch(Rectangle((x - 0.5, y - 0.5), 1, 1, facecolor=colour, edgecolor="white",
-                                   linewidth=0.4))
-    handles = [Patch(facecolor="#2b2b2b", label=f"fixed obstacles ({len(fixed)})"),
-               Patch(facecolor="#d62728", label=f"random obstacles ({len(random)})")]
+            ax.add_patch(
+                Rectangle(
+                    (x - 0.5, y - 0.5), 1, 1, facecolor=colour, edgecolor="white", linewidth=0.4
+                )
+            )
+    handles = [
+        Patch(facecolor="#2b2b2b", label=f"fixed obstacles ({len(fixed)})"),
+        Patch(facecolor="#d62728", label=f"random obstacles ({len(random)})"),
+    ]
     if path:
         xs, ys = zip(*path, strict=True)
-        (line,) = ax.plot(xs, ys, color="white", linewidth=2.2, marker="o", markersize=3,
-                          label=f"oracle optimal path ({len(path) - 1} steps)",
-                          path_effects=[patheffects.withStroke(linewidth=3.6, foreground="black")])
+        (line,) = ax.plot(
+            xs,
+            ys,
+            color="white",
+            linewidth=2.2,
+            marker="o",
+            markersize=3,
+            label=f"oracle optimal path ({len(path) - 1} steps)",
+            path_effects=[patheffects.withStroke(linewidth=3.6, foreground="black")],
+        )
         handles.append(line)
     (sx, sy), (gx, gy), (bx, by) = config.start, config.goal, config.base_station
-    handles.append(ax.scatter([sx], [sy], s=160, marker="s", color="#2ca02c", edgecolor="black",
-                              zorder=5, label=f"start {config.start}"))
-    handles.append(ax.scatter([gx], [gy], s=260, marker="*", color="#ff7f0e", edgecolor="black",
-                              zorder=5, label=f"goal {config.goal}"))
-    handles.append(ax.scatter([bx], [by], s=70, marker="^", color="#17becf", edgecolor="black",
-                              zorder=6, label=f"base station {config.base_station}"))
+    handles.append(
+        ax.scatter(
+            [sx],
+            [sy],
+            s=160,
+            marker="s",
+            color="#2ca02c",
+            edgecolor="black",
+            zorder=5,
+            label=f"start {config.start}",
+        )
+    )
+    handles.append(
+        ax.scatter(
+            [gx],
+            [gy],
+            s=260,
+            marker="*",
+            color="#ff7f0e",
+            edgecolor="black",
+            zorder=5,
+            label=f"goal {config.goal}",
+        )
+    )
+    handles.append(
+        ax.scatter(
+            [bx],
+            [by],
+            s=70,
+            marker="^",
+            color="#17becf",
+            edgecolor="black",
+            zorder=6,
+            label=f"base station {config.base_station}",
+        )
+    )
     ax.set_xticks(range(a))
     ax.set_yticks(range(a))
     ax.tick_params(labelsize=7)
@@ -90,6 +139,12 @@ def plot_map(
     ax.set_ylabel("y")
     ax.set_aspect("equal")
     ax.set_title(title or f"UAVNav-v0 map ({a}x{a})", fontsize=10)
-    ax.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=2, fontsize=8,
-              frameon=False)
+    ax.legend(
+        handles=handles,
+        loc="upper center",
+        bbox_to_anchor=(0.5, -0.1),
+        ncol=2,
+        fontsize=8,
+        frameon=False,
+    )
     return fig

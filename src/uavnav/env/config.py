@@ -103,14 +103,29 @@ class EnvConfig:
     """Size of one grid cell in rgb_array renders."""
 
     def __post_init__(self) -> None:
-        for name in ("grid_size", "max_steps", "n_random", "max_draws", "safe_radius",
-                     "layout_seed", "render_cell_pixels"):
+        for name in (
+            "grid_size",
+            "max_steps",
+            "n_random",
+            "max_draws",
+            "safe_radius",
+            "layout_seed",
+            "render_cell_pixels",
+        ):
             value = getattr(self, name)
             if not _is_int(value):
                 raise TypeError(f"env.{name}: expected an integer, got {value!r}")
             object.__setattr__(self, name, int(value))
-        for name in ("beta", "kappa", "d_min", "sigma_min", "r_goal", "r_collision",
-                     "r_progress", "step_cost"):
+        for name in (
+            "beta",
+            "kappa",
+            "d_min",
+            "sigma_min",
+            "r_goal",
+            "r_collision",
+            "r_progress",
+            "step_cost",
+        ):
             value = getattr(self, name)
             if not _is_number(value):
                 raise TypeError(f"env.{name}: expected a number, got {value!r}")
@@ -120,7 +135,8 @@ class EnvConfig:
             object.__setattr__(self, name, value)
         if not isinstance(self.require_shortest_path, bool):
             raise TypeError(
-                f"env.require_shortest_path: expected true or false, got {self.require_shortest_path!r}"
+                "env.require_shortest_path: expected true or false, "
+                f"got {self.require_shortest_path!r}"
             )
 
         a = self.grid_size
@@ -151,7 +167,9 @@ class EnvConfig:
         if isinstance(weights, (str, bytes)) or not isinstance(weights, Sequence):
             raise TypeError(f"env.reward_weights: expected seven numbers, got {weights!r}")
         if len(weights) != 7 or not all(_is_number(w) for w in weights):
-            raise _fail("reward_weights", f"expected seven numbers nu_1..nu_7, got {list(weights)!r}")
+            raise _fail(
+                "reward_weights", f"expected seven numbers nu_1..nu_7, got {list(weights)!r}"
+            )
         weights = tuple(float(w) for w in weights)
         if any(not 0.0 <= w <= 1.0 for w in weights):
             raise _fail("reward_weights", f"each weight must lie in [0, 1], got {list(weights)}")
@@ -159,8 +177,11 @@ class EnvConfig:
             raise _fail("reward_weights", f"weights must sum to 1, got sum {sum(weights):.6g}")
         object.__setattr__(self, "reward_weights", weights)
 
-        for name, default in (("start", (0, 0)), ("goal", (a - 1, a - 1)),
-                              ("base_station", (0, 0))):
+        for name, default in (
+            ("start", (0, 0)),
+            ("goal", (a - 1, a - 1)),
+            ("base_station", (0, 0)),
+        ):
             value = getattr(self, name)
             object.__setattr__(self, name, default if value is None else _as_cell(name, value, a))
         if self.start == self.goal:
@@ -171,7 +192,8 @@ class EnvConfig:
                 self.fixed_obstacles, Sequence
             ):
                 raise TypeError(
-                    f"env.fixed_obstacles: expected a list of [x, y] cells, got {self.fixed_obstacles!r}"
+                    "env.fixed_obstacles: expected a list of [x, y] cells, "
+                    f"got {self.fixed_obstacles!r}"
                 )
             cells = tuple(sorted({_as_cell("fixed_obstacles", c, a) for c in self.fixed_obstacles}))
             if len(cells) != len(self.fixed_obstacles):
@@ -205,5 +227,11 @@ def field_names() -> list[str]:
     return [f.name for f in dataclasses.fields(EnvConfig)]
 
 
-__all__ = ["Cell", "DEFAULT_REWARD_WEIGHTS", "EnvConfig", "MIN_GRID_SIZE", "OBS_MODES",
-           "field_names"]
+__all__ = [
+    "Cell",
+    "DEFAULT_REWARD_WEIGHTS",
+    "EnvConfig",
+    "MIN_GRID_SIZE",
+    "OBS_MODES",
+    "field_names",
+]

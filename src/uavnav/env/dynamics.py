@@ -95,8 +95,15 @@ def map_tables(occ: np.ndarray, config: EnvConfig, moves: Moves | None = None) -
     d_prev = manhattan_to_goal(moves.x, moves.y, config)[:, None]
     d_new = manhattan_to_goal(nx, ny, config)
     reward = step_reward(terms, goal, collision, d_prev, d_new, config)
-    return MapTables(occupancy=occ, signal=signal, hinge=hinge, collision=collision, goal=goal,
-                     terms=terms, reward=reward)
+    return MapTables(
+        occupancy=occ,
+        signal=signal,
+        hinge=hinge,
+        collision=collision,
+        goal=goal,
+        terms=terms,
+        reward=reward,
+    )
 
 
 __all__ = ["MapTables", "Moves", "N_ACTIONS", "grid_moves", "map_tables"]

@@ -51,8 +51,9 @@ def parse_ascii(text: str) -> list[Cell]:
     a = len(rows)
     if any(len(r) != a for r in rows):
         raise ValueError("a text map must be square")
-    return sorted((x, a - 1 - i) for i, row in enumerate(rows) for x, ch in enumerate(row)
-                  if ch == "#")
+    return sorted(
+        (x, a - 1 - i) for i, row in enumerate(rows) for x, ch in enumerate(row) if ch == "#"
+    )
 
 
 PAPER_LAYOUT: tuple[Cell, ...] = tuple(parse_ascii(PAPER_LAYOUT_ASCII))
@@ -89,7 +90,7 @@ def has_two_routes(occ: np.ndarray, start: Cell, goal: Cell) -> bool:
         for keep in runs:
             only = occ.copy()
             only[x, :] = True
-            only[x, keep[0]:keep[1] + 1] = False
+            only[x, keep[0] : keep[1] + 1] = False
             if shortest_path_length(only, start, goal) != UNREACHABLE:
                 usable += 1
         if usable >= 2:
@@ -123,8 +124,9 @@ def layout_problems(cells: Sequence[Cell], grid_size: int, start: Cell, goal: Ce
         elif column.all():
             problems.append(f"the wall at x={x} has no gap")
     cell_set, walls = set(cells), wall_columns(grid_size)
-    bars = sum(1 for x, y in cells
-               if (x + 1, y) in cell_set and x not in walls and x + 1 not in walls)
+    bars = sum(
+        1 for x, y in cells if (x + 1, y) in cell_set and x not in walls and x + 1 not in walls
+    )
     if bars < 2:
         problems.append(f"{bars} horizontal bars, at least 2 required")
     if not has_two_routes(occ, start, goal):
@@ -148,12 +150,14 @@ def generate_layout(grid_size: int, seed: int = 0, max_tries: int = 10_000) -> t
     left, centre, right = wall_columns(a)
     top, bottom = a - 1 - a // 5, a // 5
     spans = {left: (0, top), centre: (bottom, a - 1), right: (0, top)}
-    safe = chebyshev_mask(a, start, LAYOUT_SAFE_RADIUS) | chebyshev_mask(a, goal, LAYOUT_SAFE_RADIUS)
+    safe = chebyshev_mask(a, start, LAYOUT_SAFE_RADIUS) | chebyshev_mask(
+        a, goal, LAYOUT_SAFE_RADIUS
+    )
     n_bars = max(2, 4 * a // 15)
     for _ in range(max_tries):
         occ = np.zeros((a, a), dtype=bool)
         for x, (lo, hi) in spans.items():
-            occ[x, lo:hi + 1] = True
+            occ[x, lo : hi + 1] = True
             occ[x, rng.integers(lo + 1, hi)] = False  # gap strictly inside the wall
         occ &= ~safe
         walls = occ.copy()
@@ -175,7 +179,9 @@ def default_layout(grid_size: int, seed: int = 0) -> tuple[Cell, ...]:
     return PAPER_LAYOUT if grid_size == 15 else generate_layout(grid_size, seed)
 
 
-def random_candidates(fixed_occ: np.ndarray, start: Cell, goal: Cell, safe_radius: int) -> np.ndarray:
+def random_candidates(
+    fixed_occ: np.ndarray, start: Cell, goal: Cell, safe_radius: int
+) -> np.ndarray:
     """``[K, 2]`` cells, sorted by ``(x, y)``, where a random obstacle may be drawn: free of the
     fixed layout, not the start or goal, Chebyshev distance >= ``safe_radius`` to both."""
     a = fixed_occ.shape[0]

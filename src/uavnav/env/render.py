@@ -54,7 +54,9 @@ def rgb_array(env: UAVNavEnv) -> np.ndarray:
 
     def fill(cell, colour, margin=0):
         rows, cols = _cell_box(cell, a, px)
-        frame[rows.start + margin:rows.stop - margin, cols.start + margin:cols.stop - margin] = colour
+        frame[
+            rows.start + margin : rows.stop - margin, cols.start + margin : cols.stop - margin
+        ] = colour
 
     for c in env.fixed_obstacles:
         fill(c, FIXED, inset)
@@ -67,11 +69,13 @@ def rgb_array(env: UAVNavEnv) -> np.ndarray:
     path = env.trajectory
     for p, q in zip(path[:-1], path[1:], strict=False):
         (r0, c0), (r1, c1) = _centre(p, a, px), _centre(q, a, px)
-        frame[min(r0, r1) - half:max(r0, r1) + half + 1, min(c0, c1) - half:max(c0, c1) + half + 1] = PATH
+        frame[
+            min(r0, r1) - half : max(r0, r1) + half + 1, min(c0, c1) - half : max(c0, c1) + half + 1
+        ] = PATH
     if path:
         r, c = _centre(path[-1], a, px)
         rad = max(px // 4, 1)
-        frame[r - rad:r + rad + 1, c - rad:c + rad + 1] = UAV
+        frame[r - rad : r + rad + 1, c - rad : c + rad + 1] = UAV
     return frame
 
 
@@ -96,5 +100,12 @@ def ascii_map(a: int, fixed, random, start, goal, uav=None, path=()) -> str:
 
 def ansi(env: UAVNavEnv) -> str:
     cfg = env.config
-    return ascii_map(env.grid_size, env.fixed_obstacles, env.random_obstacles, cfg.start, cfg.goal,
-                     uav=env.position, path=env.trajectory)
+    return ascii_map(
+        env.grid_size,
+        env.fixed_obstacles,
+        env.random_obstacles,
+        cfg.start,
+        cfg.goal,
+        uav=env.position,
+        path=env.trajectory,
+    )

@@ -59,8 +59,9 @@ def manhattan_to_goal(x, y, config: EnvConfig):
     return np.abs(np.asarray(x) - gx) + np.abs(np.asarray(y) - gy)
 
 
-def step_reward(terms: np.ndarray, reached_goal, collided, d_prev, d_new,
-                config: EnvConfig) -> np.ndarray:
+def step_reward(
+    terms: np.ndarray, reached_goal, collided, d_prev, d_new, config: EnvConfig
+) -> np.ndarray:
     """R_n of Eq. 2 plus the optional shaping, from the seven terms (last axis of ``terms``).
 
     ``R = sum_i nu_i phi_i``; ``R + r_goal`` on reaching the goal; ``-|R| + r_collision`` on a
@@ -68,7 +69,8 @@ def step_reward(terms: np.ndarray, reached_goal, collided, d_prev, d_new,
     """
     weights = np.asarray(config.reward_weights, dtype=np.float64)
     r = np.sum(terms * weights, axis=-1)
-    r = np.where(reached_goal, r + config.r_goal,
-                 np.where(collided, -np.abs(r) + config.r_collision, r))
+    r = np.where(
+        reached_goal, r + config.r_goal, np.where(collided, -np.abs(r) + config.r_collision, r)
+    )
     progress = (np.asarray(d_prev, dtype=np.float64) - d_new) / config.path_bound
     return r + config.r_progress * progress - config.step_cost

@@ -19,8 +19,12 @@ from uavnav.env.grid import Cell
 def near_offsets(d_min: float) -> list[tuple[int, int, float]]:
     """Offsets ``(dx, dy, dx^2 + dy^2)`` with squared length below ``d_min``."""
     r = math.ceil(math.sqrt(d_min))
-    return [(dx, dy, float(dx * dx + dy * dy)) for dx in range(-r, r + 1) for dy in range(-r, r + 1)
-            if dx * dx + dy * dy < d_min]
+    return [
+        (dx, dy, float(dx * dx + dy * dy))
+        for dx in range(-r, r + 1)
+        for dy in range(-r, r + 1)
+        if dx * dx + dy * dy < d_min
+    ]
 
 
 def near_obstacle_sums(occ: np.ndarray, d_min: float) -> tuple[np.ndarray, np.ndarray]:
@@ -40,7 +44,7 @@ def near_obstacle_sums(occ: np.ndarray, d_min: float) -> tuple[np.ndarray, np.nd
     hinge = np.zeros(occ.shape, dtype=np.float64)
     for dx, dy, d2 in near_offsets(d_min):
         # obstacle at p + (dx, dy), seen from every cell p at once
-        shifted = padded[..., r + dx:r + dx + a, r + dy:r + dy + a]
+        shifted = padded[..., r + dx : r + dx + a, r + dy : r + dy + a]
         count += shifted
         hinge += shifted * ((d2 - d_min) / d_min)
     return count, hinge
@@ -54,8 +58,9 @@ def path_loss(grid_size: int, base_station: Cell, beta: float) -> np.ndarray:
     return np.exp(-beta * (dx * dx + dy * dy))
 
 
-def signal_field(occ: np.ndarray, base_station: Cell, beta: float, kappa: float,
-                 d_min: float) -> np.ndarray:
+def signal_field(
+    occ: np.ndarray, base_station: Cell, beta: float, kappa: float, d_min: float
+) -> np.ndarray:
     """sigma(p) on every cell of ``occ`` (``[..., A, A]``), Eq. 3 with attenuation."""
     count, _ = near_obstacle_sums(occ, d_min)
     return path_loss(occ.shape[-1], base_station, beta) * np.power(kappa, count)

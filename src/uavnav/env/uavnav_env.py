@@ -69,8 +69,9 @@ class UAVNavEnv(gym.Env):
 
     metadata = {"render_modes": ["rgb_array", "ansi"], "render_fps": 4}
 
-    def __init__(self, config: EnvConfig | None = None, render_mode: str | None = None,
-                 **kwargs: Any) -> None:
+    def __init__(
+        self, config: EnvConfig | None = None, render_mode: str | None = None, **kwargs: Any
+    ) -> None:
         if config is not None and kwargs:
             raise TypeError("pass either config=EnvConfig(...) or keyword arguments, not both")
         self.config = cfg = config if config is not None else EnvConfig(**kwargs)
@@ -100,8 +101,9 @@ class UAVNavEnv(gym.Env):
                 f"env.n_random: {cfg.n_random} random obstacles do not fit in the "
                 f"{len(self._candidates)} cells outside the fixed layout and the safe zones"
             )
-        self._safe = (chebyshev_mask(a, cfg.start, max(cfg.safe_radius, 1))
-                      | chebyshev_mask(a, cfg.goal, max(cfg.safe_radius, 1)))
+        self._safe = chebyshev_mask(a, cfg.start, max(cfg.safe_radius, 1)) | chebyshev_mask(
+            a, cfg.goal, max(cfg.safe_radius, 1)
+        )
         self._moves = grid_moves(a)
         self._goal_cell = cfg.goal[0] * a + cfg.goal[1]
         self._scale = 1.0 / (a - 1)
@@ -140,18 +142,27 @@ class UAVNavEnv(gym.Env):
         cfg = self.config
         pinned = (options or {}).get("random_obstacles")
         if pinned is not None:
-            cells = self._validate_pinned(pinned)
+            cells = self.validate_pinned(pinned)
             occ = self._fixed_occ.copy()
             if cells:
                 occ[np.array(cells)[:, 0], np.array(cells)[:, 1]] = True
             length = shortest_path_length(occ, cfg.start, cfg.goal)
             if length == UNREACHABLE:
-                raise ValueError("options.random_obstacles: the goal is unreachable with these cells")
+                raise ValueError(
+                    "options.random_obstacles: the goal is unreachable with these cells"
+                )
         else:
             required = self.fixed_shortest_path if cfg.require_shortest_path else None
             drawn, length = sample_random_obstacles(
-                self.np_random, self._fixed_occ, self._candidates, cfg.n_random, cfg.start,
-                cfg.goal, required, cfg.max_draws)
+                self.np_random,
+                self._fixed_occ,
+                self._candidates,
+                cfg.n_random,
+                cfg.start,
+                cfg.goal,
+                required,
+                cfg.max_draws,
+            )
             cells = [(int(x), int(y)) for x, y in drawn]
             occ = self._fixed_occ.copy()
             occ[drawn[:, 0], drawn[:, 1]] = True
@@ -171,14 +182,13 @@ class UAVNavEnv(gym.Env):
             self._obs[2:-1] = obstacle_coords
             self._pos_slot = 0
         else:
-            self._obs[: self.grid_size ** 2] = occ.reshape(-1)
-            self._pos_slot = self.grid_size ** 2
+            self._obs[: self.grid_size**2] = occ.reshape(-1)
+            self._pos_slot = self.grid_size**2
         self._cell = cfg.start[0] * self.grid_size + cfg.start[1]
         self._step = 0
         self._done = False
         self._trajectory = [cfg.start]
-        info = self._info(off_grid=False, collision=False, success=False,
-                          terms=np.zeros(N_TERMS))
+        info = self._info(off_grid=False, collision=False, success=False, terms=np.zeros(N_TERMS))
         return self._observe(), info
 
     def step(self, action):
@@ -198,8 +208,12 @@ class UAVNavEnv(gym.Env):
         terminated = collision or success
         truncated = not terminated and self._step >= self.config.max_steps
         self._done = terminated or truncated
-        info = self._info(off_grid=self._off_grid[c][a], collision=collision, success=success,
-                          terms=self.tables.terms[c, a].copy())
+        info = self._info(
+            off_grid=self._off_grid[c][a],
+            collision=collision,
+            success=success,
+            terms=self.tables.terms[c, a].copy(),
+        )
         return self._observe(), reward, terminated, truncated, info
 
     def _observe(self) -> np.ndarray:
@@ -210,8 +224,9 @@ class UAVNavEnv(gym.Env):
         self._obs[-1] = self._signal[self._cell]
         return self._obs.copy()
 
-    def _info(self, off_grid: bool, collision: bool, success: bool,
-              terms: np.ndarray) -> dict[str, Any]:
+    def _info(
+        self, off_grid: bool, collision: bool, success: bool, terms: np.ndarray
+    ) -> dict[str, Any]:
         sigma = self._signal[self._cell]
         self._last_info = info = {
             "position": divmod(self._cell, self.grid_size),
@@ -226,7 +241,12 @@ class UAVNavEnv(gym.Env):
         }
         return info
 
-    def _validate_pinned(self, pinned: Any) -> list[Cell]:
+    def validate_pinned(self, pinned: Any) -> list[Cell]:
+        """The cells of ``options["random_obstacles"]``, checked and sorted by ``(x, y)``.
+
+        Raises ``ValueError`` naming the rule a cell breaks (SPEC 2.2); reachability of the goal
+        is checked by the caller, which builds the map anyway.
+        """
         cfg = self.config
         name = "options.random_obstacles"
         try:
@@ -236,8 +256,9 @@ class UAVNavEnv(gym.Env):
         if any(len(c) != 2 for c in cells):
             raise ValueError(f"{name}: every cell must be a pair [x, y]")
         if len(cells) != cfg.n_random:
-            raise ValueError(f"{name}: expected exactly n_random={cfg.n_random} cells, "
-                             f"got {len(cells)}")
+            raise ValueError(
+                f"{name}: expected exactly n_random={cfg.n_random} cells, got {len(cells)}"
+            )
         if len(set(cells)) != len(cells):
             raise ValueError(f"{name}: cells must be distinct")
         a = self.grid_size
@@ -247,8 +268,10 @@ class UAVNavEnv(gym.Env):
             if self._fixed_occ[c]:
                 raise ValueError(f"{name}: cell {c} is a fixed obstacle")
             if self._safe[c]:
-                raise ValueError(f"{name}: cell {c} lies in the start or goal safe zone "
-                                 f"(Chebyshev distance < {max(cfg.safe_radius, 1)})")
+                raise ValueError(
+                    f"{name}: cell {c} lies in the start or goal safe zone "
+                    f"(Chebyshev distance < {max(cfg.safe_radius, 1)})"
+                )
         return sorted(cells)
 
     # ------------------------------------------------------------------ render
