@@ -1,0 +1,136 @@
+"""The three Q-networks of SPEC 3: plain MLP, NoisyNet MLP and the Improved residual network.
+
+All map a batch of observations ``[B, obs_dim]`` to Q-values ``[B, n_actions]`` and share one
+small interface, so the training loop treats them alike:
+
+- ``reset_noise(generator=None)``: resample every NoisyLinear (a no-op for the plain MLP);
+- ``set_noise_scale(alpha)``: set ``alpha`` on every NoisyLinear (a no-op for the plain MLP).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from torch import nn
+
+from uavnav.agents.noisy import NoisyLinear, reset_noise, set_noise_scale
+
+
+class QNetwork(nn.Module):
+    """Base class: the noise interface, implemented over whatever NoisyLinear layers exist."""
+
+    def reset_noise(self, generator: torch.Generator | None = None) -> None:
+        """Resample the noise of every NoisyLinear layer, in module order."""
+        reset_noise(self, generator)
+
+    def set_noise_scale(self, alpha: float) -> None:
+        """Set the noise scale ``alpha`` of every NoisyLinear layer (SPEC 3, adaptive noise)."""
+        set_noise_scale(self, alpha)
+
+
+def _check_sizes(obs_dim: int, n_actions: int, hidden_sizes: Sequence[int]) -> None:
+    if obs_dim < 1 or n_actions < 1:
+        raise ValueError(f"obs_dim and n_actions must be >= 1, got {obs_dim} and {n_actions}")
+    if len(hidden_sizes) == 0 or any(h < 1 for h in hidden_sizes):
+        raise ValueError(f"hidden_sizes must be a non-empty list of sizes >= 1, got {hidden_sizes}")
+
+
+class MLPQNetwork(QNetwork):
+    """Standard / Double DQN: ``Linear-ReLU`` per hidden size, then a linear head (2x128)."""
+
+    def __init__(
+        self, obs_dim: int, n_actions: int, hidden_sizes: Sequence[int] = (128, 128)
+    ) -> None:
+        super().__init__()
+        _check_sizes(obs_dim, n_actions, hidden_sizes)
+        layers: list[nn.Module] = []
+        in_size = obs_dim
+        for size in hidden_sizes:
+            layers += [nn.Linear(in_size, size), nn.ReLU()]
+            in_size = size
+        layers.append(nn.Linear(in_size, n_actions))
+        self.net = nn.Sequential(*layers)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.net(obs)
+
+
+class NoisyQNetwork(QNetwork):
+    """NoisyNet DQN: the MLP above with every layer, the head included, a NoisyLinear."""
+
+    def __init__(
+        self,
+        obs_dim: int,
+        n_actions: int,
+        hidden_sizes: Sequence[int] = (128, 128),
+        sigma0: float = 0.5,
+    ) -> None:
+        super().__init__()
+        _check_sizes(obs_dim, n_actions, hidden_sizes)
+        layers: list[nn.Module] = []
+        in_size = obs_dim
+        for size in hidden_sizes:
+            layers += [NoisyLinear(in_size, size, sigma0), nn.ReLU()]
+            in_size = size
+        layers.append(NoisyLinear(in_size, n_actions, sigma0))
+        self.net = nn.Sequential(*layers)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.net(obs)
+
+
+class NoisyResidualBlock(nn.Module):
+    """``h + relu(noisy(h))``: the Improved network's residual NoisyLinear block (paper 3)."""
+
+    def __init__(self, size: int, sigma0: float = 0.5) -> None:
+        super().__init__()
+        self.noisy = NoisyLinear(size, size, sigma0)
+
+    def forward(self, h: torch.Tensor) -> torch.Tensor:
+        return h + torch.relu(self.noisy(h))
+
+
+class ImprovedNoisyQNetwork(QNetwork):
+    """Improved Noisy DQN (paper Fig. 2, SPEC 3).
+
+    A plain feature extractor (``n_feature_layers`` x ``Linear-ReLU`` of width ``hidden_size``),
+    then ``n_residual_blocks`` blocks ``h = h + relu(noisy(h))``, then a value head that is
+    linear by default (SPEC) or a NoisyLinear with ``noisy_head=True`` (SPEC 2.6.1 found the
+    noise-free head explored least; this is the switch to test that).
+    """
+
+    def __init__(
+        self,
+        obs_dim: int,
+        n_actions: int,
+        hidden_size: int = 128,
+        n_feature_layers: int = 2,
+        n_residual_blocks: int = 2,
+        sigma0: float = 0.5,
+        noisy_head: bool = False,
+    ) -> None:
+        super().__init__()
+        _check_sizes(obs_dim, n_actions, [hidden_size] * max(n_feature_layers, 1))
+        if n_feature_layers < 1 or n_residual_blocks < 0:
+            raise ValueError(
+                f"n_feature_layers must be >= 1 and n_residual_blocks >= 0, "
+                f"got {n_feature_layers} and {n_residual_blocks}"
+            )
+        layers: list[nn.Module] = []
+        in_size = obs_dim
+        for _ in range(n_feature_layers):
+            layers += [nn.Linear(in_size, hidden_size), nn.ReLU()]
+            in_size = hidden_size
+        self.features = nn.Sequential(*layers)
+        self.blocks = nn.Sequential(
+            *(NoisyResidualBlock(hidden_size, sigma0) for _ in range(n_residual_blocks))
+        )
+        self.head: nn.Module = (
+            NoisyLinear(hidden_size, n_actions, sigma0)
+            if noisy_head
+            else nn.Linear(hidden_size, n_actions)
+        )
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.head(self.blocks(self.features(obs)))

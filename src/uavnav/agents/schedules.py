@@ -1,0 +1,128 @@
+"""Schedules of SPEC 3: epsilon, the adaptive noise scale alpha(n), noise resampling, lr.
+
+All are pure functions of the step count; the learning-rate ones also come wrapped as a
+``torch.optim.lr_scheduler.LambdaLR`` whose state (the step count and the schedule's own
+fields) round-trips through ``state_dict``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+from torch.optim.lr_scheduler import LambdaLR
+
+
+def linear_epsilon(
+    step: int, start: float = 1.0, end: float = 0.05, duration: int = 50_000
+) -> float:
+    """Epsilon-greedy's epsilon: ``start`` to ``end`` linearly over ``duration`` steps, then
+    ``end`` (SPEC 3: 1.0 -> 0.05 over 50k steps; CleanRL's ``linear_schedule``)."""
+    if duration < 1:
+        raise ValueError(f"linear_epsilon: duration must be >= 1, got {duration}")
+    if step < 0:
+        raise ValueError(f"linear_epsilon: step must be >= 0, got {step}")
+    fraction = min(step / duration, 1.0)
+    return start + fraction * (end - start)
+
+
+def performance_gain(p_success: float) -> float:
+    """The paper's feedback ``g(P) = 1.2 if P < 0.3, 0.9 if P > 0.8, else 1.0``.
+
+    Both thresholds are strict, so ``g(0.3) = g(0.8) = 1.0``.
+    """
+    if not 0.0 <= p_success <= 1.0:
+        raise ValueError(f"performance_gain: p_success must lie in [0, 1], got {p_success}")
+    if p_success < 0.3:
+        return 1.2
+    if p_success > 0.8:
+        return 0.9
+    return 1.0
+
+
+def adaptive_alpha(
+    n: int,
+    p_success: float,
+    alpha_max: float = 1.0,
+    alpha_min: float = 0.1,
+    t_decay: int = 50_000,
+) -> float:
+    """Noise scale ``alpha(n) = [a_min + (a_max - a_min)(1 - min(n / T_decay, 1))] * g(P_n)``.
+
+    SPEC 3 (the paper's formula with ``n / T_decay`` clamped at 1, so ``alpha`` does not go
+    negative after ``T_decay``). ``g`` is :func:`performance_gain`; it may lift ``alpha``
+    above ``alpha_max`` (1.2 at ``n = 0`` with ``P < 0.3``), as the formula says.
+    """
+    if t_decay < 1:
+        raise ValueError(f"adaptive_alpha: t_decay must be >= 1, got {t_decay}")
+    if n < 0:
+        raise ValueError(f"adaptive_alpha: n must be >= 0, got {n}")
+    if not 0.0 <= alpha_min <= alpha_max:
+        raise ValueError(
+            f"adaptive_alpha: need 0 <= alpha_min <= alpha_max, got {alpha_min}, {alpha_max}"
+        )
+    decayed = alpha_min + (alpha_max - alpha_min) * (1.0 - min(n / t_decay, 1.0))
+    return decayed * performance_gain(p_success)
+
+
+def noise_reset_due(step: int, k: int) -> bool:
+    """``n mod k == 0``: resample the noise every ``k`` steps (paper; ``k = 1`` every step)."""
+    if k < 1:
+        raise ValueError(f"noise_reset_due: k must be >= 1, got {k}")
+    return step % k == 0
+
+
+def warmup_cosine(step: int, warmup: int, total: int) -> float:
+    """Learning-rate multiplier ``eta_n / eta_0`` of the paper's warm-up + cosine schedule.
+
+    ``n / T_warmup`` for ``n <= T_warmup``, then
+    ``(1 + cos(pi (n - T_warmup) / (T_total - T_warmup))) / 2``, reaching 0 at ``T_total``
+    and held at 0 after it. ``warmup = 0`` is pure cosine annealing (1 at ``n = 0``).
+    """
+    if not 0 <= warmup < total:
+        raise ValueError(f"warmup_cosine: need 0 <= warmup < total, got {warmup}, {total}")
+    if step < 0:
+        raise ValueError(f"warmup_cosine: step must be >= 0, got {step}")
+    if step <= warmup and warmup > 0:
+        return step / warmup
+    progress = min((step - warmup) / (total - warmup), 1.0)
+    return 0.5 * (1.0 + math.cos(math.pi * progress))
+
+
+def constant(step: int) -> float:
+    """The baselines' learning-rate multiplier: 1 at every step (SPEC 3, Adam 3e-4 constant)."""
+    return 1.0
+
+
+@dataclass
+class WarmupCosine:
+    """:func:`warmup_cosine` as a ``LambdaLR`` callable for update number ``n = i + 1``.
+
+    ``LambdaLR`` calls its function with ``i = 0`` for the first update; the paper counts steps
+    from ``n = 1``, so the first update gets ``1 / warmup`` (not a wasted zero), update
+    ``warmup`` the full rate and update ``total`` rate 0. A dataclass rather than a closure so
+    that ``LambdaLR.state_dict`` stores ``warmup`` and ``total``.
+    """
+
+    warmup: int
+    total: int
+
+    def __call__(self, i: int) -> float:
+        return warmup_cosine(i + 1, self.warmup, self.total)
+
+
+def warmup_cosine_scheduler(
+    optimizer: torch.optim.Optimizer, warmup: int = 1000, total: int = 200_000
+) -> LambdaLR:
+    """The Improved agent's lr schedule (SPEC 3): call ``.step()`` after each ``optimizer.step()``.
+
+    ``total`` is ``T_total`` (SPEC: ``episodes * T_max``); the default is 5000 x 40.
+    """
+    warmup_cosine(0, warmup, total)  # validates the arguments now, not at the first step
+    return LambdaLR(optimizer, lr_lambda=WarmupCosine(warmup, total))
+
+
+def constant_scheduler(optimizer: torch.optim.Optimizer) -> LambdaLR:
+    """The baselines' constant lr as a ``LambdaLR``, so every agent steps a scheduler alike."""
+    return LambdaLR(optimizer, lr_lambda=constant)

@@ -1,0 +1,126 @@
+"""Pure TD-target and loss functions (rlax style), plus the paper's smoothed loss.
+
+Names are time-indexed as in rlax: ``q_tm1``, ``a_tm1`` belong to the state the action was
+taken in (``s_n``), ``r_t``, ``discount_t``, ``q_t_*`` to the next state (``s_{n+1}``). Every
+function works on a batch: ``q_*`` are ``[B, n_actions]``, the others ``[B]``.
+
+``discount_t = gamma * (1 - terminated)`` (:func:`bootstrap_discount`): the target bootstraps
+through truncation (the step limit) but never through termination (goal or collision), SPEC 2.7.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+import torch
+import torch.nn.functional as F
+
+LossKind = Literal["mse", "huber"]
+
+
+def bootstrap_discount(terminated: torch.Tensor, gamma: float) -> torch.Tensor:
+    """``discount_t = gamma * (1 - terminated)``; truncation does not enter (SPEC 2.7)."""
+    if not 0.0 <= gamma <= 1.0:
+        raise ValueError(f"gamma must lie in [0, 1], got {gamma}")
+    return gamma * (1.0 - terminated.float())
+
+
+def q_learning_target(
+    r_t: torch.Tensor, discount_t: torch.Tensor, q_t_target: torch.Tensor
+) -> torch.Tensor:
+    """DQN target ``y = r_t + discount_t * max_a Q_target(s_t, a)`` (paper Eq. for ``y``)."""
+    return r_t + discount_t * q_t_target.max(dim=-1).values
+
+
+def double_q_target(
+    r_t: torch.Tensor,
+    discount_t: torch.Tensor,
+    q_t_target: torch.Tensor,
+    q_t_selector: torch.Tensor,
+) -> torch.Tensor:
+    """Double DQN target ``y = r_t + discount_t * Q_target(s_t, argmax_a Q_selector(s_t, a))``.
+
+    The online network (``q_t_selector``) picks the action, the target network values it
+    (van Hasselt et al. 2016; the paper's ``y_n``). Ties go to the lowest action index.
+    """
+    a_t = q_t_selector.argmax(dim=-1, keepdim=True)
+    return r_t + discount_t * q_t_target.gather(-1, a_t).squeeze(-1)
+
+
+def q_value_at(q_tm1: torch.Tensor, a_tm1: torch.Tensor) -> torch.Tensor:
+    """``Q(s_tm1, a_tm1)`` for each batch row: ``q_tm1[i, a_tm1[i]]``."""
+    return q_tm1.gather(-1, a_tm1.long().unsqueeze(-1)).squeeze(-1)
+
+
+def td_loss(
+    q_tm1: torch.Tensor,
+    a_tm1: torch.Tensor,
+    target: torch.Tensor,
+    kind: LossKind = "mse",
+    huber_delta: float = 1.0,
+) -> torch.Tensor:
+    """Batch-mean TD loss between ``Q(s_tm1, a_tm1)`` and ``target`` (paper's ``L_n``).
+
+    ``"mse"``: ``mean((y - Q)^2)``, the paper's loss. ``"huber"``: ``F.huber_loss`` with
+    ``huber_delta`` (``0.5 x^2`` inside ``|x| <= delta``: half the MSE there, so its gradient
+    is half the MSE's). The target is detached: a semi-gradient TD loss, as in DQN.
+    """
+    q_sa = q_value_at(q_tm1, a_tm1)
+    target = target.detach()
+    if kind == "mse":
+        return F.mse_loss(q_sa, target)
+    if kind == "huber":
+        return F.huber_loss(q_sa, target, delta=huber_delta)
+    raise ValueError(f"td_loss: kind must be 'mse' or 'huber', got {kind!r}")
+
+
+class SmoothedLoss:
+    """The paper's smoothed loss ``L_hat_n = lam * L_n + (1 - lam) * L_hat_{n-1}`` (SPEC 3).
+
+    The history ``L_hat_{n-1}`` is detached, so the gradient of ``L_hat_n`` is exactly
+    ``lam * grad L_n``: a rescaling that Adam's update is invariant to (up to its ``eps``),
+    though not gradient-norm clipping (the clip sees the rescaled gradient).
+
+    First step: by default ``L_hat_{-1} = 0`` (``init="zero"``), so ``L_hat_0 = lam * L_0`` and
+    every step, the first included, carries the same ``lam`` gradient scale; a first step with
+    a ``1/lam`` times larger gradient would inflate Adam's second-moment estimate for hundreds
+    of steps. The price is a logged value biased low early on (by ``(1 - lam)^(n+1)``, under 5%
+    after 30 steps at ``lam = 0.1``). ``init="first"`` gives the other reading,
+    ``L_hat_0 = L_0`` (gradient ``1 x`` on that step).
+    """
+
+    def __init__(self, lam: float = 0.1, init: Literal["zero", "first"] = "zero") -> None:
+        if not 0.0 < lam <= 1.0:
+            raise ValueError(f"SmoothedLoss: lam must lie in (0, 1], got {lam}")
+        if init not in ("zero", "first"):
+            raise ValueError(f"SmoothedLoss: init must be 'zero' or 'first', got {init!r}")
+        self.lam = lam
+        self.init = init
+        self._previous: torch.Tensor | None = None
+
+    def __call__(self, loss: torch.Tensor) -> torch.Tensor:
+        """Return ``L_hat_n`` (differentiable through ``loss``) and remember it, detached."""
+        if self._previous is None:
+            smoothed = loss if self.init == "first" else self.lam * loss
+        else:
+            smoothed = self.lam * loss + (1.0 - self.lam) * self._previous
+        self._previous = smoothed.detach()
+        return smoothed
+
+    @property
+    def value(self) -> float | None:
+        """The last ``L_hat_n`` as a float (``None`` before the first step)."""
+        return None if self._previous is None else float(self._previous)
+
+    def reset(self) -> None:
+        """Forget the history: the next call is a first step again."""
+        self._previous = None
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"lam": self.lam, "init": self.init, "value": self.value}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.lam = float(state["lam"])
+        self.init = state["init"]
+        value = state["value"]
+        self._previous = None if value is None else torch.tensor(float(value))

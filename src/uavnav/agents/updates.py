@@ -1,0 +1,41 @@
+"""Target-network synchronisation (SPEC 3): hard copy every C steps, or Polyak averaging.
+
+Both act on ``parameters()`` only. Buffers stay each network's own: for the noisy networks
+they are the noise samples and the noise scale, which the training loop resamples and sets on
+the online and the target network alike (SPEC 3: the target's noise is resampled whenever the
+online network's is), rather than copying the online network's draw.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+
+def _paired_parameters(
+    target: nn.Module, online: nn.Module
+) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+    target_params = [p.data for p in target.parameters()]
+    online_params = [p.data for p in online.parameters()]
+    if len(target_params) != len(online_params) or any(
+        t.shape != o.shape for t, o in zip(target_params, online_params, strict=False)
+    ):
+        raise ValueError("target and online networks must have the same parameter shapes")
+    return target_params, online_params
+
+
+@torch.no_grad()
+def soft_update(target: nn.Module, online: nn.Module, tau: float) -> None:
+    """Polyak update ``theta_target <- tau * theta + (1 - tau) * theta_target``, in place
+    (paper's soft update, ``tau = 0.005``), as one fused ``torch._foreach_lerp_``."""
+    if not 0.0 <= tau <= 1.0:
+        raise ValueError(f"soft_update: tau must lie in [0, 1], got {tau}")
+    target_params, online_params = _paired_parameters(target, online)
+    torch._foreach_lerp_(target_params, online_params, tau)
+
+
+@torch.no_grad()
+def hard_update(target: nn.Module, online: nn.Module) -> None:
+    """``theta_target <- theta``, in place (DQN's periodic target replacement)."""
+    target_params, online_params = _paired_parameters(target, online)
+    torch._foreach_copy_(target_params, online_params)

@@ -1,0 +1,360 @@
+"""Typed, frozen, validated configuration: ``[env]``, ``[agent]`` and ``[train]`` sections.
+
+A run's configuration is a :class:`RunConfig`; it is built from defaults, then a TOML file
+(``--config``), then ``--set section.field=value`` overrides, and every run folder holds the
+resolved result as ``config.toml``. Unknown sections or fields are rejected with the closest
+valid name suggested; bad values raise ``ValueError``/``TypeError`` naming the field.
+
+The agent section's defaults depend on the agent (SPEC section 3's table): they are filled in
+from :data:`AGENT_DEFAULTS` for the chosen ``agent.name`` before the overrides apply.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import math
+import numbers
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from uavnav.env.config import EnvConfig
+
+AGENT_NAMES = ("dqn", "double_dqn", "noisy_dqn", "improved_noisy_dqn")
+
+
+def _is_int(v: Any) -> bool:
+    return isinstance(v, numbers.Integral) and not isinstance(v, bool)
+
+
+def _is_real(v: Any) -> bool:
+    return isinstance(v, numbers.Real) and not isinstance(v, bool)
+
+
+def _check_fields(obj: Any, section: str, rules: Mapping[str, tuple]) -> None:
+    """Type-coerce and range-check the fields named in ``rules``.
+
+    A rule is ``(kind, low, high)``: kind ``int``/``float``/``bool``/``str`` (the allowed
+    strings as ``low``, a tuple); ``low``/``high`` inclusive bounds or None.
+    """
+    for name, (kind, low, high) in rules.items():
+        value = getattr(obj, name)
+        where = f"{section}.{name}"
+        if kind is bool:
+            if not isinstance(value, bool):
+                raise TypeError(f"{where}: expected true or false, got {value!r}")
+            continue
+        if kind is str:
+            if value not in low:
+                raise ValueError(f"{where}: must be one of {', '.join(low)}; got {value!r}")
+            continue
+        if kind is int:
+            if not _is_int(value):
+                raise TypeError(f"{where}: expected an integer, got {value!r}")
+            value = int(value)
+        else:
+            if not _is_real(value):
+                raise TypeError(f"{where}: expected a number, got {value!r}")
+            value = float(value)
+            if not math.isfinite(value):
+                raise ValueError(f"{where}: must be finite, got {value}")
+        if low is not None and value < low:
+            raise ValueError(f"{where}: must be at least {low}, got {value}")
+        if high is not None and value > high:
+            raise ValueError(f"{where}: must be at most {high}, got {value}")
+        object.__setattr__(obj, name, value)
+
+
+@dataclass(frozen=True)
+class AgentConfig:
+    """The agent: network, exploration, target, target sync, loss, optimiser (SPEC 3)."""
+
+    name: str = "improved_noisy_dqn"
+    """One of dqn, double_dqn, noisy_dqn, improved_noisy_dqn."""
+    network: str = "improved"
+    """mlp (2 hidden ReLU layers), noisy (every layer NoisyLinear) or improved (feature
+    extractor, residual NoisyLinear blocks, value head)."""
+    hidden: int = 128
+    """Width of every hidden layer."""
+    n_residual_blocks: int = 2
+    """Residual NoisyLinear blocks of the improved network."""
+    residual: bool = True
+    """h = h + relu(noisy(h)) in the improved network's blocks (False: h = relu(noisy(h)))."""
+    noisy_head: bool = False
+    """Make the improved network's value head NoisyLinear too."""
+    exploration: str = "noise"
+    """epsilon (eps-greedy) or noise (parameter noise of the NoisyLinear layers)."""
+    eps_start: float = 1.0
+    """Epsilon at step 0 of the eps-greedy schedule."""
+    eps_end: float = 0.05
+    """Final epsilon."""
+    eps_decay_steps: int = 50_000
+    """Steps over which epsilon decays linearly."""
+    sigma0: float = 0.5
+    """NoisyLinear initial noise sigma0 (sigma = sigma0 / sqrt(fan_in))."""
+    adaptive_alpha: bool = True
+    """Scale the noise by alpha(n) (else alpha = 1)."""
+    alpha_max: float = 1.0
+    """alpha at step 0."""
+    alpha_min: float = 0.1
+    """alpha after alpha_decay_steps."""
+    alpha_decay_steps: int = 50_000
+    """T_decay of alpha(n)."""
+    performance_gain: bool = True
+    """Multiply alpha by g(P): 1.2 if P < 0.3, 0.9 if P > 0.8, else 1.0."""
+    noise_reset_every: int = 10
+    """k: resample the noise every k environment steps."""
+    double: bool = True
+    """Double-DQN target (select with the online network, evaluate with the target)."""
+    target_update: str = "soft"
+    """hard (copy every target_update_every steps) or soft (Polyak tau every update)."""
+    target_update_every: int = 1000
+    """C: steps between hard target copies."""
+    tau: float = 0.005
+    """Soft-update rate."""
+    loss: str = "mse"
+    """mse or huber."""
+    loss_smoothing: float = 0.1
+    """lambda of the smoothed loss L_hat = lambda L + (1 - lambda) L_hat_prev (1: off)."""
+    lr: float = 3e-4
+    """Adam learning rate."""
+    lr_schedule: str = "warmup_cosine"
+    """constant, or warmup_cosine (linear warm-up, cosine to 0 at T_total)."""
+    warmup_steps: int = 1000
+    """Linear warm-up steps of the warmup_cosine schedule."""
+    gamma: float = 0.99
+    """Discount factor."""
+    batch_size: int = 64
+    """Minibatch size."""
+    buffer_size: int = 50_000
+    """Replay capacity."""
+    learning_starts: int = 64
+    """Gradient steps begin once the buffer holds more than this many transitions."""
+    train_every: int = 1
+    """Env steps between gradient updates."""
+    gradient_steps: int = 1
+    """Gradient steps per update."""
+    grad_clip: float = 10.0
+    """Gradient-norm clip (0: off)."""
+
+    def __post_init__(self) -> None:
+        _check_fields(self, "agent", {
+            "name": (str, AGENT_NAMES, None),
+            "network": (str, ("mlp", "noisy", "improved"), None),
+            "hidden": (int, 1, None),
+            "n_residual_blocks": (int, 0, None),
+            "residual": (bool, None, None),
+            "noisy_head": (bool, None, None),
+            "exploration": (str, ("epsilon", "noise"), None),
+            "eps_start": (float, 0.0, 1.0),
+            "eps_end": (float, 0.0, 1.0),
+            "eps_decay_steps": (int, 1, None),
+            "sigma0": (float, 0.0, None),
+            "adaptive_alpha": (bool, None, None),
+            "alpha_max": (float, 0.0, None),
+            "alpha_min": (float, 0.0, None),
+            "alpha_decay_steps": (int, 1, None),
+            "performance_gain": (bool, None, None),
+            "noise_reset_every": (int, 1, None),
+            "double": (bool, None, None),
+            "target_update": (str, ("hard", "soft"), None),
+            "target_update_every": (int, 1, None),
+            "tau": (float, 0.0, 1.0),
+            "loss": (str, ("mse", "huber"), None),
+            "loss_smoothing": (float, 0.0, 1.0),
+            "lr": (float, 0.0, None),
+            "lr_schedule": (str, ("constant", "warmup_cosine"), None),
+            "warmup_steps": (int, 0, None),
+            "gamma": (float, 0.0, 1.0),
+            "batch_size": (int, 1, None),
+            "buffer_size": (int, 1, None),
+            "learning_starts": (int, 0, None),
+            "train_every": (int, 1, None),
+            "gradient_steps": (int, 1, None),
+            "grad_clip": (float, 0.0, None),
+        })
+        if self.alpha_min > self.alpha_max:
+            raise ValueError(f"agent.alpha_min: must not exceed alpha_max={self.alpha_max}, "
+                             f"got {self.alpha_min}")
+        if self.eps_end > self.eps_start:
+            raise ValueError(f"agent.eps_end: must not exceed eps_start={self.eps_start}, "
+                             f"got {self.eps_end}")
+        if self.loss_smoothing == 0.0:
+            raise ValueError("agent.loss_smoothing: must be in (0, 1]; 0 would never learn")
+        if self.lr == 0.0:
+            raise ValueError("agent.lr: must be positive")
+        if self.exploration == "noise" and self.network == "mlp":
+            raise ValueError("agent.exploration: noise needs a noisy network "
+                             "(agent.network = noisy or improved)")
+        if self.buffer_size < self.batch_size:
+            raise ValueError(f"agent.buffer_size: must hold at least one batch "
+                             f"(batch_size={self.batch_size}), got {self.buffer_size}")
+
+
+#: SPEC section 3's table: what each agent is, as overrides of AgentConfig's fields.
+AGENT_DEFAULTS: dict[str, dict[str, Any]] = {
+    "dqn": dict(network="mlp", exploration="epsilon", double=False, target_update="hard",
+                loss_smoothing=1.0, lr_schedule="constant"),
+    "double_dqn": dict(network="mlp", exploration="epsilon", double=True, target_update="hard",
+                       loss_smoothing=1.0, lr_schedule="constant"),
+    "noisy_dqn": dict(network="noisy", exploration="noise", adaptive_alpha=False,
+                      performance_gain=False, noise_reset_every=1, double=False,
+                      target_update="hard", loss_smoothing=1.0, lr_schedule="constant"),
+    "improved_noisy_dqn": dict(network="improved", exploration="noise", adaptive_alpha=True,
+                               performance_gain=True, noise_reset_every=10, double=True,
+                               target_update="soft", loss_smoothing=0.1,
+                               lr_schedule="warmup_cosine"),
+}
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """The run: length, seed, evaluation and checkpoint cadence (SPEC 5)."""
+
+    episodes: int = 5000
+    """Training episodes (T_total = episodes * max_steps for the learning-rate schedule)."""
+    seed: int = 0
+    """One seed drives numpy, torch, the env and the buffer."""
+    eval_every: int = 250
+    """Episodes between greedy evaluations on the held-out maps (0: only at the end)."""
+    eval_maps: int = 50
+    """Held-out maps per evaluation."""
+    eval_seed: int = 10_000
+    """Seed of the held-out maps, disjoint from training seeds."""
+    checkpoint_every: int = 500
+    """Episodes between checkpoints (0: only the final one)."""
+    success_window: int = 100
+    """Episodes in the success rate P_n of g(P) and in the progress display."""
+    torch_threads: int = 1
+    """torch.set_num_threads for the run."""
+
+    def __post_init__(self) -> None:
+        _check_fields(self, "train", {
+            "episodes": (int, 1, None),
+            "seed": (int, 0, None),
+            "eval_every": (int, 0, None),
+            "eval_maps": (int, 1, None),
+            "eval_seed": (int, 0, None),
+            "checkpoint_every": (int, 0, None),
+            "success_window": (int, 1, None),
+            "torch_threads": (int, 1, None),
+        })
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    env: EnvConfig = field(default_factory=EnvConfig)
+    agent: AgentConfig = field(default_factory=AgentConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+
+    @property
+    def total_steps(self) -> int:
+        """T_total of the learning-rate schedule: episodes * T_max."""
+        return self.train.episodes * self.env.max_steps
+
+    def to_dict(self) -> dict[str, dict[str, Any]]:
+        return {"env": self.env.to_dict(), "agent": dataclasses.asdict(self.agent),
+                "train": dataclasses.asdict(self.train)}
+
+
+SECTIONS: dict[str, type] = {"env": EnvConfig, "agent": AgentConfig, "train": TrainConfig}
+
+
+def _suggest(name: str, valid: list[str]) -> str:
+    close = difflib.get_close_matches(name, valid, n=1, cutoff=0.6)
+    return f" (did you mean {close[0]!r}?)" if close else f" (valid: {', '.join(valid)})"
+
+
+def _check_keys(data: Mapping[str, Any]) -> None:
+    for section, values in data.items():
+        if section not in SECTIONS:
+            raise ValueError(f"unknown config section {section!r}{_suggest(section, list(SECTIONS))}")
+        if not isinstance(values, Mapping):
+            raise TypeError(f"{section}: expected a table of fields, got {values!r}")
+        valid = [f.name for f in dataclasses.fields(SECTIONS[section])]
+        for key in values:
+            if key not in valid:
+                raise ValueError(f"unknown field {section}.{key}{_suggest(key, valid)}")
+
+
+def parse_override(item: str) -> tuple[str, str, Any]:
+    """``section.field=value`` -> (section, field, value); value read as TOML, else a string."""
+    key, sep, raw = item.partition("=")
+    section, dot, name = key.strip().partition(".")
+    if not sep or not dot or not name:
+        raise ValueError(f"--set {item!r}: expected section.field=value, e.g. agent.lr=1e-3")
+    try:
+        value = tomllib.loads(f"v = {raw.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw.strip()
+    return section, name, value
+
+
+def merge(data: dict[str, dict[str, Any]], overrides: list[str]) -> dict[str, dict[str, Any]]:
+    out = {k: dict(v) for k, v in data.items()}
+    for item in overrides:
+        section, name, value = parse_override(item)
+        out.setdefault(section, {})[name] = value
+    return out
+
+
+def build(data: Mapping[str, Mapping[str, Any]] | None = None, overrides: list[str] = (),
+          agent: str | None = None) -> RunConfig:
+    """A validated RunConfig from a dict of sections (as read from TOML) and overrides.
+
+    The agent's name comes from ``agent`` (e.g. ``--agent``), else ``agent.name`` in the data,
+    else the default; that agent's SPEC defaults fill the fields the data does not set.
+    """
+    data = merge({k: dict(v) for k, v in (data or {}).items()}, list(overrides))
+    _check_keys(data)
+    agent_data = data.get("agent", {})
+    name = agent or agent_data.get("name", AgentConfig.name)
+    if name not in AGENT_DEFAULTS:
+        raise ValueError(f"agent.name: unknown agent {name!r}{_suggest(str(name), list(AGENT_NAMES))}")
+    agent_fields = {**AGENT_DEFAULTS[name], **agent_data, "name": name}
+    env_data = {k: tuple(map(tuple, v)) if k == "fixed_obstacles" and v is not None else v
+                for k, v in data.get("env", {}).items()}
+    return RunConfig(env=EnvConfig(**env_data), agent=AgentConfig(**agent_fields),
+                     train=TrainConfig(**data.get("train", {})))
+
+
+def load_toml(path: str | Path) -> dict[str, Any]:
+    """Read a TOML config file; errors name the file."""
+    path = Path(path)
+    try:
+        with path.open("rb") as fh:
+            return tomllib.load(fh)
+    except FileNotFoundError:
+        raise ValueError(f"config file {path}: not found") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"config file {path}: malformed TOML ({exc})") from None
+    except OSError as exc:
+        raise ValueError(f"config file {path}: cannot be read ({exc.strerror})") from None
+
+
+def to_toml(config: RunConfig) -> str:
+    """The resolved config as TOML text (written as a run's config.toml)."""
+    lines: list[str] = []
+    for section, values in config.to_dict().items():
+        lines.append(f"[{section}]")
+        for key, value in values.items():
+            if value is None:
+                continue  # TOML has no null: a missing key means the default (None)
+            lines.append(f"{key} = {_toml_value(value)}")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (int, float)):
+        return repr(value)
+    if isinstance(value, str):
+        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    raise TypeError(f"cannot write {value!r} as TOML")

@@ -1,0 +1,161 @@
+"""TD targets and losses (SPEC 3, 2.7), rlax style: hand-computed batches."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from uavnav.agents.targets import (
+    SmoothedLoss,
+    bootstrap_discount,
+    double_q_target,
+    q_learning_target,
+    q_value_at,
+    td_loss,
+)
+
+# A batch where DQN and Double DQN disagree: the online network (selector) prefers
+# action 2 in row 0 and action 0 in row 1, the target network's max is elsewhere.
+R_T = torch.tensor([1.0, -1.0])
+DISCOUNT_T = torch.tensor([0.9, 0.9])
+Q_T_TARGET = torch.tensor([[1.0, 5.0, 3.0], [2.0, 0.0, 4.0]])
+Q_T_SELECTOR = torch.tensor([[0.0, 1.0, 9.0], [7.0, 1.0, 0.0]])
+
+
+def test_q_learning_target_hand_values() -> None:
+    # [1 + 0.9 * 5, -1 + 0.9 * 4]
+    target = q_learning_target(R_T, DISCOUNT_T, Q_T_TARGET)
+    torch.testing.assert_close(target, torch.tensor([5.5, 2.6]))
+
+
+def test_double_q_target_hand_values() -> None:
+    # selector argmax = [2, 0]; target values there = [3, 2]; [1 + 2.7, -1 + 1.8]
+    target = double_q_target(R_T, DISCOUNT_T, Q_T_TARGET, Q_T_SELECTOR)
+    torch.testing.assert_close(target, torch.tensor([3.7, 0.8]))
+
+
+def test_double_with_target_as_selector_is_q_learning() -> None:
+    torch.testing.assert_close(
+        double_q_target(R_T, DISCOUNT_T, Q_T_TARGET, Q_T_TARGET),
+        q_learning_target(R_T, DISCOUNT_T, Q_T_TARGET),
+    )
+
+
+def test_double_q_ties_go_to_lowest_action() -> None:
+    target = double_q_target(
+        torch.tensor([0.0]),
+        torch.tensor([1.0]),
+        torch.tensor([[10.0, 20.0]]),
+        torch.tensor([[3.0, 3.0]]),
+    )
+    torch.testing.assert_close(target, torch.tensor([10.0]))
+
+
+def test_bootstrap_discount_hand_values() -> None:
+    terminated = torch.tensor([True, False, True, False])
+    torch.testing.assert_close(
+        bootstrap_discount(terminated, 0.99), torch.tensor([0.0, 0.99, 0.0, 0.99])
+    )
+    torch.testing.assert_close(
+        bootstrap_discount(torch.tensor([1.0, 0.0]), 0.5), torch.tensor([0.0, 0.5])
+    )
+
+
+@pytest.mark.parametrize("target_fn", ["dqn", "double"])
+def test_terminal_does_not_bootstrap_truncated_does(target_fn: str) -> None:
+    # rows: goal reached (terminated), collision (terminated), step limit (truncated only)
+    r_t = torch.tensor([100.0, -20.0, 0.5])
+    terminated = torch.tensor([1.0, 1.0, 0.0])  # truncation is not stored: it bootstraps
+    q_t = torch.tensor([[7.0, 3.0], [7.0, 3.0], [7.0, 3.0]])
+    discount_t = bootstrap_discount(terminated, 0.99)
+    if target_fn == "dqn":
+        target = q_learning_target(r_t, discount_t, q_t)
+    else:
+        target = double_q_target(r_t, discount_t, q_t, q_t)
+    torch.testing.assert_close(target, torch.tensor([100.0, -20.0, 0.5 + 0.99 * 7.0]))
+
+
+def test_q_value_at_hand_values() -> None:
+    q_tm1 = torch.tensor([[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]])
+    torch.testing.assert_close(q_value_at(q_tm1, torch.tensor([2, 0])), torch.tensor([3.0, 4.0]))
+
+
+Q_TM1 = torch.tensor([[1.0, 2.0], [3.0, 4.0]])
+A_TM1 = torch.tensor([1, 0])  # Q(s, a) = [2, 3]
+
+
+@pytest.mark.parametrize(
+    ("kind", "target", "expected"),
+    [
+        ("mse", [4.0, 1.0], 4.0),  # errors [2, -2]: mean(4, 4)
+        ("huber", [4.0, 1.0], 1.5),  # |2| > 1: 2 - 0.5 = 1.5 each
+        ("mse", [2.5, 3.0], 0.125),  # errors [0.5, 0]: mean(0.25, 0)
+        ("huber", [2.5, 3.0], 0.0625),  # 0.5 * 0.25 = 0.125, 0: mean
+    ],
+)
+def test_td_loss_hand_values(kind: str, target: list[float], expected: float) -> None:
+    loss = td_loss(Q_TM1, A_TM1, torch.tensor(target), kind=kind)  # type: ignore[arg-type]
+    torch.testing.assert_close(loss, torch.tensor(expected))
+
+
+def test_td_loss_gradient_only_through_q_tm1() -> None:
+    q_tm1 = Q_TM1.clone().requires_grad_()
+    target = torch.tensor([4.0, 1.0], requires_grad=True)
+    td_loss(q_tm1, A_TM1, target).backward()
+    # d/dQ mean((Q - y)^2) = 2 (Q - y) / B at the taken actions: [2 (2 - 4) / 2, 2 (3 - 1) / 2]
+    torch.testing.assert_close(q_tm1.grad, torch.tensor([[0.0, -2.0], [2.0, 0.0]]))
+    assert target.grad is None
+
+
+def test_td_loss_rejects_unknown_kind() -> None:
+    with pytest.raises(ValueError, match="kind"):
+        td_loss(Q_TM1, A_TM1, torch.zeros(2), kind="l1")  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize(
+    ("init", "expected"),
+    [
+        # zero: L_hat_{-1} = 0 -> 0.1 * 4 = 0.4; 0.1 * 2 + 0.9 * 0.4 = 0.56;
+        #       0.1 * 1 + 0.9 * 0.56 = 0.604
+        ("zero", [0.4, 0.56, 0.604]),
+        # first: L_hat_0 = 4; 0.2 + 3.6 = 3.8; 0.1 + 3.42 = 3.52
+        ("first", [4.0, 3.8, 3.52]),
+    ],
+)
+def test_smoothed_loss_recursion_three_steps(init: str, expected: list[float]) -> None:
+    smoothed = SmoothedLoss(lam=0.1, init=init)  # type: ignore[arg-type]
+    assert smoothed.value is None
+    for raw, want in zip([4.0, 2.0, 1.0], expected, strict=True):
+        out = smoothed(torch.tensor(raw))
+        torch.testing.assert_close(out, torch.tensor(want))
+        assert smoothed.value == pytest.approx(want)
+
+
+@pytest.mark.parametrize("init", ["zero", "first"])
+def test_smoothed_loss_gradient_is_lam_times_raw(init: str) -> None:
+    lam = 0.1
+    w = torch.tensor(1.0, requires_grad=True)
+    smoothed = SmoothedLoss(lam=lam, init=init)  # type: ignore[arg-type]
+    for step, (x, y) in enumerate([(1.0, 3.0), (2.0, 1.0), (-1.0, 0.5)]):
+        raw_grad = 2 * (w.item() * x - y) * x  # d/dw (w x - y)^2
+        w.grad = None
+        smoothed((w * x - y) ** 2).backward()
+        scale = 1.0 if (init == "first" and step == 0) else lam
+        assert w.grad is not None
+        assert w.grad.item() == pytest.approx(scale * raw_grad)
+
+
+def test_smoothed_loss_state_round_trip() -> None:
+    a = SmoothedLoss(lam=0.1)
+    a(torch.tensor(4.0))
+    b = SmoothedLoss(lam=0.5)
+    b.load_state_dict(a.state_dict())
+    assert b.lam == 0.1
+    torch.testing.assert_close(b(torch.tensor(2.0)), torch.tensor(0.56))
+    b.reset()
+    assert b.value is None
+
+
+def test_smoothed_loss_rejects_bad_lam() -> None:
+    with pytest.raises(ValueError, match="lam"):
+        SmoothedLoss(lam=0.0)
