@@ -1,9 +1,19 @@
-"""The UAVNav environment: grid, layouts, signal model, reward terms, the Gymnasium env."""
+"""The UAVNav environment: grid, layouts, signal model, reward terms, the Gymnasium env and
+its numpy-batched vector env."""
 
 from uavnav.env.config import EnvConfig
 from uavnav.env.layouts import PAPER_LAYOUT, default_layout, generate_layout
 from uavnav.env.uavnav_env import UAVNavEnv
+from uavnav.env.vector import UAVNavVectorEnv
 
 ENV_ID = "uavnav/UAVNav-v0"
 
-__all__ = ["ENV_ID", "PAPER_LAYOUT", "EnvConfig", "UAVNavEnv", "default_layout", "generate_layout"]
+__all__ = [
+    "ENV_ID",
+    "PAPER_LAYOUT",
+    "EnvConfig",
+    "UAVNavEnv",
+    "UAVNavVectorEnv",
+    "default_layout",
+    "generate_layout",
+]

@@ -199,9 +199,41 @@ class EnvConfig:
             if len(cells) != len(self.fixed_obstacles):
                 raise _fail("fixed_obstacles", "contains a cell twice")
             object.__setattr__(self, "fixed_obstacles", cells)
-            for name in ("start", "goal"):
-                if getattr(self, name) in cells:
-                    raise _fail(name, f"{getattr(self, name)} lies inside a fixed obstacle")
+        self._check_layout()
+
+    def _check_layout(self) -> None:
+        """Cross-field rules that need the layout in use (resolved once, kept as ``layout``)."""
+        from uavnav.env.grid import UNREACHABLE, occupancy, shortest_path_length
+        from uavnav.env.layouts import default_layout, random_candidates
+
+        a = self.grid_size
+        cells = self.fixed_obstacles
+        if cells is None:
+            cells = default_layout(a, self.layout_seed)
+        object.__setattr__(self, "_layout", tuple(sorted(cells)))
+        for name in ("start", "goal", "base_station"):
+            if name != "base_station" and getattr(self, name) in self._layout:
+                raise _fail(name, f"{getattr(self, name)} lies inside a fixed obstacle")
+        occ = occupancy(self._layout, a)
+        length = shortest_path_length(occ, self.start, self.goal)
+        if length == UNREACHABLE:
+            raise _fail("fixed_obstacles", "the goal is unreachable from the start")
+        object.__setattr__(self, "_layout_shortest_path", int(length))
+        room = len(random_candidates(occ, self.start, self.goal, self.safe_radius))
+        if self.n_random > room:
+            raise _fail("n_random", f"{self.n_random} random obstacles do not fit in the {room} "
+                        "cells outside the fixed layout and the safe zones")
+
+    @property
+    def layout_shortest_path(self) -> int:
+        """BFS length start -> goal on the fixed layout alone (2(A-1) for the defaults)."""
+        return self._layout_shortest_path
+
+    @property
+    def layout(self) -> tuple[Cell, ...]:
+        """The fixed obstacles in use, sorted: ``fixed_obstacles``, or the paper layout (A = 15),
+        or the generated one (other A, from ``layout_seed``)."""
+        return self._layout
 
     @property
     def path_bound(self) -> int:

@@ -66,8 +66,37 @@ def bfs_distances(occ: np.ndarray, source: Cell) -> np.ndarray:
 
 def shortest_path_length(occ: np.ndarray, start: Cell, goal: Cell) -> np.ndarray | int:
     """BFS length from ``start`` to ``goal`` (-1 if unreachable); batched like ``occ``."""
-    dist = bfs_distances(occ, start)[..., goal[0], goal[1]]
-    return int(dist) if np.ndim(dist) == 0 else dist
+    occ = np.asarray(occ, dtype=bool)
+    if occ.ndim == 2:
+        return _bfs_length_bits(occ, start, goal)
+    return bfs_distances(occ, start)[..., goal[0], goal[1]]
+
+
+def _bfs_length_bits(occ: np.ndarray, start: Cell, goal: Cell) -> int:
+    """One map's BFS length with the grid as a Python integer bitboard, stopping at the goal.
+
+    Cell ``(x, y)`` is bit ``x * (A + 1) + y``; the spare bit closing each row is never free, so
+    a shift by 1 (a y move) cannot wrap into the next row. A BFS layer is a handful of integer
+    operations, some 30x faster than a numpy layer on a 15 x 15 grid.
+    """
+    a = occ.shape[0]
+    w = a + 1
+    padded = np.zeros((a, w), dtype=bool)
+    padded[:, :a] = ~occ
+    free = int.from_bytes(np.packbits(padded.ravel(), bitorder="little").tobytes(), "little")
+    source, target = 1 << (start[0] * w + start[1]), 1 << (goal[0] * w + goal[1])
+    if not free & source or not free & target:
+        return UNREACHABLE
+    frontier = reached = source
+    d = 0
+    while frontier:
+        if frontier & target:
+            return d
+        grown = (frontier << 1) | (frontier >> 1) | (frontier << w) | (frontier >> w)
+        frontier = grown & free & ~reached
+        reached |= frontier
+        d += 1
+    return UNREACHABLE
 
 
 def shortest_path(occ: np.ndarray, start: Cell, goal: Cell) -> list[Cell] | None:

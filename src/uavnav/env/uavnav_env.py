@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numbers
 from typing import Any
 
 import gymnasium as gym
@@ -11,7 +12,7 @@ from gymnasium import spaces
 from uavnav.env.config import Cell, EnvConfig
 from uavnav.env.dynamics import MapTables, grid_moves, map_tables
 from uavnav.env.grid import N_ACTIONS, UNREACHABLE, chebyshev_mask, occupancy, shortest_path_length
-from uavnav.env.layouts import default_layout, random_candidates, sample_random_obstacles
+from uavnav.env.layouts import random_candidates, sample_random_obstacles
 from uavnav.env.reward import N_TERMS
 
 
@@ -84,23 +85,11 @@ class UAVNavEnv(gym.Env):
 
         a = cfg.grid_size
         self.grid_size = a
-        fixed = cfg.fixed_obstacles
-        if fixed is None:
-            fixed = default_layout(a, cfg.layout_seed)
-        self.fixed_obstacles: list[Cell] = sorted(fixed)
-        for name in ("start", "goal"):
-            if getattr(cfg, name) in self.fixed_obstacles:
-                raise ValueError(f"env.{name}: {getattr(cfg, name)} lies inside a fixed obstacle")
+        self.fixed_obstacles: list[Cell] = list(cfg.layout)
         self._fixed_occ = occupancy(self.fixed_obstacles, a)
+        # the config has checked that the goal is reachable and the random obstacles fit
         self.fixed_shortest_path = shortest_path_length(self._fixed_occ, cfg.start, cfg.goal)
-        if self.fixed_shortest_path == UNREACHABLE:
-            raise ValueError("env.fixed_obstacles: the goal is unreachable from the start")
         self._candidates = random_candidates(self._fixed_occ, cfg.start, cfg.goal, cfg.safe_radius)
-        if cfg.n_random > len(self._candidates):
-            raise ValueError(
-                f"env.n_random: {cfg.n_random} random obstacles do not fit in the "
-                f"{len(self._candidates)} cells outside the fixed layout and the safe zones"
-            )
         self._safe = chebyshev_mask(a, cfg.start, max(cfg.safe_radius, 1)) | chebyshev_mask(
             a, cfg.goal, max(cfg.safe_radius, 1)
         )
@@ -194,8 +183,13 @@ class UAVNavEnv(gym.Env):
     def step(self, action):
         if self._done:
             raise RuntimeError("step() called on a finished episode; call reset() first")
-        a = int(action)
-        if not 0 <= a < N_ACTIONS:
+        try:
+            a = int(action)
+        except (TypeError, ValueError):
+            raise ValueError(
+                f"action: must be an integer in 0..{N_ACTIONS - 1}, got {action!r}"
+            ) from None
+        if a != action or not 0 <= a < N_ACTIONS:
             raise ValueError(f"action: must be an integer in 0..{N_ACTIONS - 1}, got {action!r}")
         c = self._cell
         nxt = self._next[c][a]
@@ -250,11 +244,15 @@ class UAVNavEnv(gym.Env):
         cfg = self.config
         name = "options.random_obstacles"
         try:
-            cells = [tuple(int(v) for v in c) for c in pinned]
-        except (TypeError, ValueError):
+            raw = [list(c) for c in pinned]
+        except TypeError:
             raise ValueError(f"{name}: expected a list of [x, y] integer pairs") from None
-        if any(len(c) != 2 for c in cells):
+        if any(len(c) != 2 for c in raw):
             raise ValueError(f"{name}: every cell must be a pair [x, y]")
+        for c in raw:
+            if not all(_is_whole(v) for v in c):
+                raise ValueError(f"{name}: cell {c} is not a pair of integers")
+        cells = [(int(x), int(y)) for x, y in raw]
         if len(cells) != cfg.n_random:
             raise ValueError(
                 f"{name}: expected exactly n_random={cfg.n_random} cells, got {len(cells)}"
@@ -289,3 +287,12 @@ class UAVNavEnv(gym.Env):
         if self.render_mode == "ansi":
             return render.ansi(self)
         return render.rgb_array(self)
+
+
+def _is_whole(value: Any) -> bool:
+    """An integer coordinate: an int (not a bool), a numpy integer, or a whole float."""
+    if isinstance(value, (bool, np.bool_)):
+        return False
+    if isinstance(value, numbers.Integral):
+        return True
+    return isinstance(value, numbers.Real) and float(value).is_integer()

@@ -1,0 +1,529 @@
+"""The numpy-batched vector env of ``uavnav/UAVNav-v0`` (SPEC 2.8).
+
+``N`` independent copies of :class:`~uavnav.env.uavnav_env.UAVNavEnv` held as arrays: the
+UAV cell and step count of every sub-env, and per sub-env its map as per-cell arrays (occupancy,
+signal sigma, C4 hinge phi6). A step gathers the ``N`` current ``(cell, action)`` outcomes and
+evaluates them with the same pure functions that :func:`uavnav.env.dynamics.map_tables` uses to
+tabulate the single env's MDP (:func:`~uavnav.env.reward.reward_terms`,
+:func:`~uavnav.env.reward.step_reward`), so the rewards are the single env's to the last bit
+without ``[N, C, 5]`` tables to build at every reset. Resets are batched: one rejection-sampling
+round for all sub-envs that need a map, where exact certificates (:func:`shortest_routes`) decide
+most draws and one batched BFS the rest, then one signal computation. Every sub-env keeps its own
+``np.random.Generator`` and draws from it exactly what the single env draws: sub-env ``i`` reset
+with seed ``s`` is the single env reset with seed ``s``, step for step.
+"""
+
+from __future__ import annotations
+
+import numbers
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+from gymnasium.utils import seeding
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from uavnav.env.config import Cell, EnvConfig
+from uavnav.env.dynamics import grid_moves
+from uavnav.env.grid import (
+    MOVES,
+    N_ACTIONS,
+    UNREACHABLE,
+    bfs_distances,
+    occupancy,
+    shortest_path_length,
+)
+from uavnav.env.layouts import random_candidates
+from uavnav.env.reward import N_TERMS, manhattan_to_goal, reward_terms, step_reward
+from uavnav.env.signal import near_obstacle_sums, path_loss
+from uavnav.env.uavnav_env import UAVNavEnv
+
+
+class UAVNavVectorEnv(VectorEnv):
+    """``num_envs`` copies of UAVNav-v0 stepped together as numpy arrays.
+
+    ## Description
+    Exactly the per-env semantics of :class:`~uavnav.env.uavnav_env.UAVNavEnv` (its docstring
+    describes the task), batched. Create it with
+    ``gymnasium.make_vec("uavnav/UAVNav-v0", num_envs=N, vectorization_mode="vector_entry_point",
+    **env_kwargs)`` or directly.
+
+    ## Action Space
+    ``MultiDiscrete([5] * N)``, one action per sub-env (``single_action_space`` is ``Discrete(5)``).
+
+    ## Observation Space
+    ``Box(0, 1, (N, obs_len), float32)``; row ``i`` is sub-env ``i``'s observation, as the single
+    env builds it (``obs_mode="paper"`` or ``"grid"``).
+
+    ## Starting State
+    As the single env. ``reset(seed=s)`` seeds sub-env ``i`` with ``s + i`` (a list gives one seed
+    per sub-env, ``None`` entries keep a sub-env's generator), like ``SyncVectorEnv``.
+    ``options={"random_obstacles": cells}`` pins the random obstacles of every sub-env to
+    ``cells``; a list of ``num_envs`` such lists (``None`` for a random draw) pins them per
+    sub-env. ``options={"reset_mask": mask}`` resets only the sub-envs where ``mask`` is True.
+
+    ## Rewards
+    As the single env.
+
+    ## Episode End
+    As the single env, with next-step autoreset (``metadata["autoreset_mode"]`` is
+    ``AutoresetMode.NEXT_STEP``, as ``SyncVectorEnv``): the step after a sub-env's episode ended
+    ignores its action, resets it (a new random draw from its own generator, never the pinned
+    obstacles) and returns the reset observation, reward 0, ``terminated = truncated = False``
+    and the reset info.
+
+    ## Information
+    A dict of arrays with the single env's keys, each paired with a ``"_key"`` mask of the
+    sub-envs that report it (the ``VectorEnv`` convention): ``position`` ``[N, 2]`` int,
+    ``step``, ``signal``, ``link_ok``, ``off_grid``, ``collision``, ``is_success``,
+    ``reward_terms`` ``[N, 7]``, ``shortest_path``.
+
+    ## Arguments
+    ``num_envs`` and every field of :class:`uavnav.env.config.EnvConfig` as keyword arguments, or
+    ``config=EnvConfig(...)``. Rendering is not batched: use ``vectorization_mode="sync"`` for
+    frames.
+
+    ## Version History
+    * v0: the initial version, SPEC section 2.8.
+    """
+
+    metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
+
+    def __init__(
+        self,
+        num_envs: int = 1,
+        config: EnvConfig | None = None,
+        render_mode: str | None = None,
+        **kwargs: Any,
+    ) -> None:
+        if not isinstance(num_envs, numbers.Integral) or isinstance(num_envs, bool) or num_envs < 1:
+            raise ValueError(f"num_envs: must be a positive integer, got {num_envs!r}")
+        if render_mode is not None:
+            raise ValueError(
+                f"render_mode: the vector env does not render, got {render_mode!r}; "
+                "use gymnasium.make_vec(..., vectorization_mode='sync') for frames"
+            )
+        # The single env validates the config and the layout; it also checks pinned obstacles.
+        self._single = single = UAVNavEnv(config, **kwargs)
+        self.config = cfg = single.config
+        self.num_envs = n = int(num_envs)
+        self.render_mode = None
+        self.single_observation_space = single.observation_space
+        self.single_action_space = single.action_space
+        self.observation_space = batch_space(self.single_observation_space, n)
+        self.action_space = batch_space(self.single_action_space, n)
+
+        a = cfg.grid_size
+        n_cells = a * a
+        self.grid_size = a
+        self.fixed_obstacles: list[Cell] = single.fixed_obstacles
+        self.fixed_shortest_path = single.fixed_shortest_path
+        self._fixed_occ = occupancy(self.fixed_obstacles, a)
+        self._candidates = random_candidates(self._fixed_occ, cfg.start, cfg.goal, cfg.safe_radius)
+        self._required = self.fixed_shortest_path if cfg.require_shortest_path else None
+        self._start_cell = cfg.start[0] * a + cfg.start[1]
+        self._goal_cell = cfg.goal[0] * a + cfg.goal[1]
+        self._scale = 1.0 / (a - 1)
+
+        # map-independent parts of the transition, flat over (cell, action): index c * 5 + a
+        moves = grid_moves(a)
+        self._x, self._y = moves.x, moves.y
+        self._next = moves.next_cell.reshape(-1)
+        self._off_grid = moves.off_grid.reshape(-1)
+        self._moved = moves.moved.reshape(-1)
+        self._to_goal = manhattan_to_goal(self._x, self._y, cfg)
+        self._path_loss = path_loss(a, cfg.base_station, cfg.beta)
+        self._route_bits, self._on_every_route = shortest_routes(
+            self._fixed_occ, cfg.start, cfg.goal
+        )
+        self._all_routes = np.bitwise_or.reduce(self._route_bits)
+
+        # per-sub-env state
+        self._rngs: list[np.random.Generator | None] = [None] * n
+        self._rng_seeds: list[int | None] = [None] * n
+        self._cell = np.full(n, self._start_cell, dtype=np.int64)
+        self._step = np.zeros(n, dtype=np.int64)
+        self._ready = np.zeros(n, dtype=bool)
+        self._autoreset = np.zeros(n, dtype=bool)
+        self._random = np.zeros((n, cfg.n_random, 2), dtype=np.int64)
+        self._shortest = np.full(n, self.fixed_shortest_path, dtype=np.int64)
+        self._occ = np.zeros((n, n_cells), dtype=bool)
+        self._signal = np.zeros((n, n_cells), dtype=np.float64)
+        self._hinge = np.zeros((n, n_cells), dtype=np.float64)
+        self._row_cell = np.arange(n, dtype=np.int64) * n_cells  # flat index of row i, cell 0
+
+        obs_len = self.single_observation_space.shape[0]
+        self._obs = np.zeros((n, obs_len), dtype=np.float32)
+        if cfg.obs_mode == "paper":
+            self._pos_slot = 0
+            n_fixed = 2 * len(self.fixed_obstacles)
+            self._random_slot = 2 + n_fixed
+            fixed = np.asarray(self.fixed_obstacles, dtype=np.float64).reshape(-1) * self._scale
+            self._obs[:, 2 : 2 + n_fixed] = fixed
+        else:
+            self._pos_slot = n_cells
+
+    # ------------------------------------------------------------------ state
+    @property
+    def np_random(self) -> tuple[np.random.Generator, ...]:
+        """Each sub-env's generator (created with a random seed where none is set yet)."""
+        return tuple(self._rng(i) for i in range(self.num_envs))
+
+    @property
+    def np_random_seed(self) -> tuple[int | None, ...]:
+        """Each sub-env's seed, as ``gymnasium.Env.np_random_seed``."""
+        for i in range(self.num_envs):
+            self._rng(i)
+        return tuple(self._rng_seeds)
+
+    @property
+    def random_obstacles(self) -> np.ndarray:
+        """``[N, n_random, 2]`` this episode's random obstacles per sub-env, sorted by (x, y)."""
+        return self._random.copy()
+
+    @property
+    def shortest_path(self) -> np.ndarray:
+        """``[N]`` BFS length of this episode's map per sub-env."""
+        return self._shortest.copy()
+
+    @property
+    def position(self) -> np.ndarray:
+        """``[N, 2]`` the UAV's (x, y) per sub-env."""
+        return np.stack((self._x[self._cell], self._y[self._cell]), axis=1)
+
+    @property
+    def occupancy(self) -> np.ndarray:
+        """``[N, A, A]`` bool: each sub-env's map, fixed and random obstacles."""
+        return self._occ.reshape(self.num_envs, self.grid_size, self.grid_size).copy()
+
+    @property
+    def signal_field(self) -> np.ndarray:
+        """``[N, A, A]`` sigma at every cell of each sub-env's map."""
+        return self._signal.reshape(self.num_envs, self.grid_size, self.grid_size).copy()
+
+    def _rng(self, i: int) -> np.random.Generator:
+        if self._rngs[i] is None:
+            self._rngs[i], self._rng_seeds[i] = seeding.np_random()
+        return self._rngs[i]
+
+    # ------------------------------------------------------------------ episode
+    def reset(
+        self,
+        *,
+        seed: int | Sequence[int | None] | None = None,
+        options: dict[str, Any] | None = None,
+    ):
+        n = self.num_envs
+        if seed is None:
+            seeds: list[int | None] = [None] * n
+        elif isinstance(seed, numbers.Integral):
+            seeds = [int(seed) + i for i in range(n)]
+        else:
+            seeds = list(seed)
+            if len(seeds) != n:
+                raise ValueError(
+                    f"seed: a list of seeds must have num_envs={n} entries, got {len(seeds)}"
+                )
+        options = options or {}
+        mask = options.get("reset_mask")
+        if mask is None:
+            mask = np.ones(n, dtype=bool)
+        elif not isinstance(mask, np.ndarray) or mask.dtype != np.bool_ or mask.shape != (n,):
+            raise ValueError(
+                f"options.reset_mask: expected a bool numpy array of shape ({n},), got {mask!r}"
+            )
+        elif not mask.any():
+            raise ValueError("options.reset_mask: must select at least one sub-env")
+        ids = np.flatnonzero(mask)
+
+        for i in ids:
+            if seeds[i] is not None:  # as gymnasium.Env.reset(seed=...)
+                self._rngs[i], self._rng_seeds[i] = seeding.np_random(seeds[i])
+        pinned = self._pinned_cells(options.get("random_obstacles"), ids)
+        self._reset_envs(ids, pinned)
+        self._autoreset[ids] = False
+        obs, sigma = self._observe()
+        false = np.zeros(n, dtype=bool)
+        info = self._info(sigma, false, false, false, np.zeros((n, N_TERMS)), mask)
+        return obs, info
+
+    def step(self, actions):
+        if not self._ready.all():
+            raise RuntimeError("step() called before every sub-env was reset; call reset() first")
+        act = self._check_actions(actions)
+        cfg = self.config
+        cell = self._cell
+        pair = cell * N_ACTIONS + act
+        nxt = self._next[pair]
+        at_next = self._row_cell + nxt
+        # map_tables' expressions, for the N current pairs instead of every (cell, action)
+        collision = np.take(self._occ, at_next)
+        success = (nxt == self._goal_cell) & ~collision
+        off_grid = self._off_grid[pair]
+        hinge_next = np.take(self._hinge, at_next)
+        sigma_next = np.take(self._signal, at_next)
+        terms = reward_terms(
+            self._x[nxt], self._y[nxt], self._moved[pair], hinge_next, sigma_next, cfg
+        )
+        reward = step_reward(
+            terms, success, collision, self._to_goal[cell], self._to_goal[nxt], cfg
+        )
+        self._step += 1
+        self._cell = nxt
+        terminated = collision | success
+        truncated = ~terminated & (self._step >= cfg.max_steps)
+
+        if self._autoreset.any():  # next-step autoreset, as SyncVectorEnv
+            ids = np.flatnonzero(self._autoreset)
+            self._reset_envs(ids, [None] * len(ids))
+            reward[ids] = 0.0
+            for flag in (terminated, truncated, collision, success, off_grid):
+                flag[ids] = False
+            terms[ids] = 0.0
+        self._autoreset = terminated | truncated
+        obs, sigma = self._observe()
+        info = self._info(sigma, off_grid, collision, success, terms, None)
+        return obs, reward, terminated, truncated, info
+
+    def _check_actions(self, actions: Any) -> np.ndarray:
+        act = np.asarray(actions)
+        if act.shape != (self.num_envs,):
+            raise ValueError(f"actions: expected shape ({self.num_envs},), got {act.shape}")
+        if act.dtype.kind not in "iu":
+            if act.dtype.kind != "f" or not np.all(np.floor(act) == act):
+                raise ValueError(f"actions: must be integers in 0..{N_ACTIONS - 1}, got {act!r}")
+        act = act.astype(np.int64)
+        bad = (act < 0) | (act >= N_ACTIONS)
+        if bad.any():
+            wrong = bad & ~self._autoreset  # a sub-env about to autoreset ignores its action
+            if wrong.any():
+                i = int(np.flatnonzero(wrong)[0])
+                raise ValueError(
+                    f"actions: must be integers in 0..{N_ACTIONS - 1}, got "
+                    f"{actions[i]!r} for sub-env {i}"
+                )
+            act[bad] = 0
+        return act
+
+    def _observe(self) -> tuple[np.ndarray, np.ndarray]:
+        cell = self._cell
+        sigma = np.take(self._signal, self._row_cell + cell)
+        i = self._pos_slot
+        self._obs[:, i] = self._x[cell] * self._scale
+        self._obs[:, i + 1] = self._y[cell] * self._scale
+        self._obs[:, -1] = sigma
+        return self._obs.copy(), sigma
+
+    def _info(
+        self,
+        sigma: np.ndarray,
+        off_grid: np.ndarray,
+        collision: np.ndarray,
+        success: np.ndarray,
+        terms: np.ndarray,
+        mask: np.ndarray | None,
+    ) -> dict[str, Any]:
+        values = {
+            "position": np.stack((self._x[self._cell], self._y[self._cell]), axis=1),
+            "step": self._step.copy(),
+            "signal": sigma,
+            "link_ok": sigma > self.config.sigma_min,
+            "off_grid": off_grid,
+            "collision": collision,
+            "is_success": success,
+            "reward_terms": terms,
+            "shortest_path": self._shortest.copy(),
+        }
+        everyone = mask is None or mask.all()
+        info: dict[str, Any] = {}
+        for key, value in values.items():
+            if not everyone:  # as VectorEnv._add_info: zeros where a sub-env did not report
+                value[~mask] = 0
+            info[key] = value
+            info[f"_{key}"] = np.ones(self.num_envs, dtype=bool) if everyone else mask.copy()
+        return info
+
+    # ------------------------------------------------------------------ maps
+    def _pinned_cells(self, pinned: Any, ids: np.ndarray) -> list[list[Cell] | None]:
+        """Per reset sub-env: its validated pinned cells, or None for a random draw."""
+        if pinned is None:
+            return [None] * len(ids)
+        if _is_per_env(pinned):
+            if len(pinned) != self.num_envs:
+                raise ValueError(
+                    f"options.random_obstacles: a list per sub-env must have "
+                    f"num_envs={self.num_envs} entries, got {len(pinned)}"
+                )
+            return [
+                None if pinned[i] is None else self._single.validate_pinned(pinned[i]) for i in ids
+            ]
+        cells = self._single.validate_pinned(pinned)
+        return [cells] * len(ids)
+
+    def _occupancy(self, cells: np.ndarray) -> np.ndarray:
+        """``[K, A, A]``: the fixed layout plus each row of ``cells`` (``[K, n, 2]``)."""
+        k = len(cells)
+        occ = np.repeat(self._fixed_occ[None], k, axis=0)
+        occ[np.arange(k)[:, None], cells[..., 0], cells[..., 1]] = True
+        return occ
+
+    def _path_lengths(self, cells: np.ndarray) -> np.ndarray:
+        """``[K]`` BFS start-goal length of the fixed layout plus each row of ``cells``.
+
+        Obstacles only lengthen paths, so where one of the fixed layout's shortest routes avoids
+        every cell of a row, the length is the fixed layout's: exact, and no BFS for that row
+        (about 99% of the accepted draws on the default map).
+        """
+        a = self.grid_size
+        blocked = self._route_bits[cells[..., 0] * a + cells[..., 1]]
+        needs_bfs = np.bitwise_or.reduce(blocked, axis=1) == self._all_routes
+        lengths = np.full(len(cells), self.fixed_shortest_path, dtype=np.int64)
+        if needs_bfs.any():
+            occ = self._occupancy(cells[needs_bfs])
+            lengths[needs_bfs] = shortest_path_length(occ, self.config.start, self.config.goal)
+        return lengths
+
+    def _draw_random(self, env_ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``sample_random_obstacles`` for many sub-envs at once: each draws from its own
+        generator exactly as the single env does, one batched check per round."""
+        cfg = self.config
+        n_random, n_candidates = cfg.n_random, len(self._candidates)
+        cells = np.empty((len(env_ids), n_random, 2), dtype=np.int64)
+        lengths = np.empty(len(env_ids), dtype=np.int64)
+        pending = np.arange(len(env_ids))
+        for _ in range(cfg.max_draws):
+            idx = np.array(
+                [
+                    self._rng(env_ids[j]).choice(n_candidates, size=n_random, replace=False)
+                    for j in pending
+                ],
+                dtype=np.int64,
+            ).reshape(len(pending), n_random)
+            idx.sort(axis=1)  # candidates are sorted, so this sorts the cells
+            drawn = self._candidates[idx]
+            length = np.full(len(pending), UNREACHABLE, dtype=np.int64)
+            check = np.ones(len(pending), dtype=bool)
+            if self._required is not None:  # certainly rejected: no BFS
+                on_every = self._on_every_route[drawn[..., 0] * self.grid_size + drawn[..., 1]]
+                check = ~on_every.any(axis=1)
+            if check.any():
+                length[check] = self._path_lengths(drawn[check])
+            ok = length != UNREACHABLE
+            if self._required is not None:
+                ok &= length == self._required
+            cells[pending[ok]] = drawn[ok]
+            lengths[pending[ok]] = length[ok]
+            pending = pending[~ok]
+            if len(pending) == 0:
+                return cells, lengths
+        rule = f"a shortest path of {self._required}" if self._required is not None else "a path"
+        raise RuntimeError(
+            f"env.n_random: {cfg.max_draws} draws of {n_random} random obstacles all failed to "
+            f"keep {rule} to the goal; lower n_random, raise max_draws or set "
+            "require_shortest_path=False"
+        )
+
+    def _reset_envs(self, ids: np.ndarray, pinned: list[list[Cell] | None]) -> None:
+        """New maps for the sub-envs ``ids`` (pinned cells or random draws), UAVs at the start."""
+        cfg = self.config
+        k = len(ids)
+        cells = np.empty((k, cfg.n_random, 2), dtype=np.int64)
+        lengths = np.empty(k, dtype=np.int64)
+        is_pinned = np.array([p is not None for p in pinned], dtype=bool)
+        if is_pinned.any():
+            rows = np.flatnonzero(is_pinned)
+            given = np.array([pinned[j] for j in rows], dtype=np.int64)
+            given = given.reshape(len(rows), cfg.n_random, 2)
+            length = self._path_lengths(given)
+            if (length == UNREACHABLE).any():
+                i = int(ids[rows[np.flatnonzero(length == UNREACHABLE)[0]]])
+                raise ValueError(
+                    "options.random_obstacles: the goal is unreachable with these "
+                    f"cells (sub-env {i})"
+                )
+            cells[rows], lengths[rows] = given, length
+        if not is_pinned.all():
+            rows = np.flatnonzero(~is_pinned)
+            cells[rows], lengths[rows] = self._draw_random(ids[rows])
+
+        occ = self._occupancy(cells)
+        # sigma and phi6 per cell, as map_tables computes them
+        count, hinge = near_obstacle_sums(occ, cfg.d_min)
+        signal = self._path_loss * np.power(cfg.kappa, count)
+        self._occ[ids] = occ.reshape(k, -1)
+        self._signal[ids] = signal.reshape(k, -1)
+        self._hinge[ids] = hinge.reshape(k, -1)
+        self._random[ids] = cells
+        self._shortest[ids] = lengths
+        self._cell[ids] = self._start_cell
+        self._step[ids] = 0
+        self._ready[ids] = True
+        if cfg.obs_mode == "paper":
+            self._obs[ids, self._random_slot : -1] = cells.reshape(k, -1) * self._scale
+        else:
+            self._obs[ids, : self._pos_slot] = occ.reshape(k, -1)
+
+
+def shortest_routes(
+    fixed_occ: np.ndarray, start: Cell, goal: Cell, n_routes: int = 64
+) -> tuple[np.ndarray, np.ndarray]:
+    """Certificates for the rejection test of random obstacles on the map ``fixed_occ``.
+
+    Returns ``route_bits``, ``[C]`` uint64, whose bit ``r`` is set at the cells of shortest
+    start-goal route ``r`` (``n_routes`` <= 64 routes, each using the cells the earlier ones used
+    least, so that together they survive as many draws as possible), and ``on_every_route``,
+    ``[C]`` bool, the cells that every shortest route passes through (the only cell of its BFS
+    layer on a shortest route: a wall's gap on the default map). Adding obstacles never shortens
+    a path, so a draw that leaves one of the routes free keeps the shortest length, and a draw
+    that blocks a cell on every route loses it. Deterministic; no generator is touched.
+    """
+    if not 1 <= n_routes <= 64:
+        raise ValueError(f"n_routes: must lie in 1..64, got {n_routes}")
+    a = fixed_occ.shape[0]
+    from_start, to_goal = bfs_distances(fixed_occ, start), bfs_distances(fixed_occ, goal)
+    length = int(from_start[goal])
+    on_route = (from_start >= 0) & (to_goal >= 0) & (from_start + to_goal == length)
+    layer_sizes = np.bincount(from_start[on_route], minlength=length + 1)
+    on_every_route = np.zeros_like(on_route)
+    on_every_route[on_route] = layer_sizes[from_start[on_route]] == 1
+    successors = {
+        (x, y): [
+            (x + dx, y + dy)
+            for dx, dy in MOVES[:4].tolist()
+            if 0 <= x + dx < a
+            and 0 <= y + dy < a
+            and on_route[x + dx, y + dy]
+            and from_start[x + dx, y + dy] == from_start[x, y] + 1
+        ]
+        for x, y in np.argwhere(on_route).tolist()
+    }
+    goal_first = sorted(successors, key=lambda c: -from_start[c])
+    usage = np.zeros((a, a))
+    bits = np.zeros((a, a), dtype=np.uint64)
+    for r in range(n_routes):
+        cost: dict[Cell, float] = {}  # least total usage from a cell to the goal
+        for c in goal_first:
+            cost[c] = usage[c] + min((cost[s] for s in successors[c]), default=0.0)
+        c = start
+        while True:
+            usage[c] += 1
+            bits[c] |= np.uint64(1) << np.uint64(r)
+            if c == goal:
+                break
+            c = min(successors[c], key=cost.__getitem__)  # ties: action order
+    return bits.reshape(-1), on_every_route.reshape(-1)
+
+
+def _is_sequence(value: Any) -> bool:
+    return isinstance(value, (Sequence, np.ndarray)) and not isinstance(value, (str, bytes))
+
+
+def _is_per_env(pinned: Any) -> bool:
+    """True for a list of per-sub-env cell lists (or None), False for one list of cells."""
+    if not _is_sequence(pinned) or len(pinned) == 0:
+        return False
+    return all(p is None or (_is_sequence(p) and all(_is_sequence(c) for c in p)) for p in pinned)
+
+
+__all__ = ["UAVNavVectorEnv", "shortest_routes"]
