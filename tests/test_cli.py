@@ -29,9 +29,9 @@ def test_map_accepts_env_overrides(capsys):
     ("argv", "message"),
     [
         (["map", "--set", "env.kappa=2"], "env.kappa"),
-        (["map", "--set", "env.nrandom=3"], "unknown env field"),
+        (["map", "--set", "env.nrandom=3"], "did you mean 'n_random'"),
         (["map", "--set", "kappa"], "expected section.field=value"),
-        (["map", "--set", "agent.lr=1"], "env.* fields only"),
+        (["map", "--set", "env.goal=[3, 0]"], "inside a fixed obstacle"),
         (["map", "--set", "env.obs_mode=pixels"], "env.obs_mode"),
         (["map", "--set", "env.reward_weights=[0.5, 0.5]"], "env.reward_weights"),
         (["map", "--gamma", "2"], "gamma"),

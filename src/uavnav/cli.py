@@ -12,8 +12,6 @@ import sys
 from collections.abc import Sequence
 from typing import Any, NoReturn
 
-import tomllib
-
 EXIT_USAGE = 2
 
 
@@ -26,42 +24,27 @@ class _Parser(argparse.ArgumentParser):
         self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
-def parse_env_overrides(items: Sequence[str]) -> dict[str, Any]:
-    """``env.FIELD=VALUE`` pairs to keyword arguments; VALUE is read as TOML (``0.5``,
-    ``true``, ``[[3, 4], [5, 6]]``, ``"grid"``), or as a plain string if it is not TOML."""
-    from uavnav.env.config import field_names
+def _run_config(args: argparse.Namespace, agent: str | None = None):
+    """The RunConfig from ``--config`` and ``--set`` (and ``--agent``), validated."""
+    from uavnav import config as C
 
-    out: dict[str, Any] = {}
-    names = field_names()
-    for item in items:
-        key, sep, raw = item.partition("=")
-        if not sep:
-            raise UsageError(f"--set {item!r}: expected section.field=value")
-        section, _, name = key.strip().rpartition(".")
-        if section not in ("", "env"):
-            raise UsageError(f"--set {key}: this command takes env.* fields only")
-        if name not in names:
-            raise UsageError(f"--set {key}: unknown env field (valid: {', '.join(names)})")
-        try:
-            out[name] = tomllib.loads(f"v = {raw}")["v"]
-        except tomllib.TOMLDecodeError:
-            out[name] = raw
-    return out
+    data = C.load_toml(args.config) if getattr(args, "config", None) else {}
+    return C.build(data, list(args.set), agent=agent)
 
 
-def _make_env(overrides: dict[str, Any], **kwargs: Any):
+def _make_env(env_config, **kwargs: Any):
     import gymnasium as gym
 
     import uavnav  # noqa: F401  (registers the env)
 
-    return gym.make("uavnav/UAVNav-v0", **overrides, **kwargs).unwrapped
+    return gym.make("uavnav/UAVNav-v0", config=env_config, **kwargs).unwrapped
 
 
 def cmd_map(args: argparse.Namespace) -> int:
     """Draw the map of one episode (the paper's Fig. 1) with the oracle's optimal path."""
     from uavnav import oracle
 
-    env = _make_env(parse_env_overrides(args.set), render_mode="ansi")
+    env = _make_env(_run_config(args).env, render_mode="ansi")
     env.reset(seed=args.seed)
     solution = oracle.solve_env(env, gamma=args.gamma)
     cfg = env.config
@@ -147,15 +130,190 @@ def build_parser() -> argparse.ArgumentParser:
         default=0.99,
         help="discount factor the oracle optimises (default 0.99)",
     )
+    _config_options(p)
+    p.set_defaults(func=cmd_map)
+
+    p = sub.add_parser(
+        "train",
+        help="train one agent on UAVNav-v0 and write a run folder",
+        description=cmd_train.__doc__,
+    )
+    p.add_argument(
+        "--agent",
+        choices=AGENT_CHOICES,
+        default=None,
+        help="which agent (default: agent.name of --config, else improved_noisy_dqn)",
+    )
+    p.add_argument(
+        "--episodes",
+        type=int,
+        default=None,
+        help="training episodes (train.episodes, default 5000)",
+    )
+    p.add_argument(
+        "--seed",
+        type=int,
+        default=None,
+        help="the one seed of numpy, torch, the env and the buffer (train.seed, default 0)",
+    )
+    p.add_argument("--out", required=True, metavar="DIR", help="the run folder to write")
+    p.add_argument(
+        "--checkpoint-every",
+        type=int,
+        default=None,
+        metavar="E",
+        help="episodes between checkpoints (train.checkpoint_every, default 500; 0: final only)",
+    )
+    p.add_argument(
+        "--eval-every",
+        type=int,
+        default=None,
+        metavar="E",
+        help="episodes between greedy held-out evaluations (train.eval_every, "
+        "default 250; 0: final only)",
+    )
+    p.add_argument(
+        "--overwrite", action="store_true", help="replace a run folder that already holds a run"
+    )
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--no-tensorboard", action="store_true", help="no TensorBoard event files")
+    _config_options(p)
+    p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser(
+        "evaluate",
+        help="greedy evaluation of a trained run on held-out maps, against the oracle",
+        description=cmd_evaluate.__doc__,
+    )
+    p.add_argument("run", metavar="DIR", help="a run folder written by uavnav train")
+    p.add_argument("--maps", type=int, default=100, help="held-out maps (default 100)")
+    p.add_argument(
+        "--seed",
+        type=int,
+        default=None,
+        help="seed of the held-out maps (default: the run's train.eval_seed)",
+    )
+    p.add_argument(
+        "--checkpoint",
+        default=None,
+        metavar="PT",
+        help="checkpoint to evaluate (default: DIR/checkpoints/final.pt)",
+    )
+    p.add_argument(
+        "--render",
+        default=None,
+        metavar="PNG",
+        help="draw the greedy trajectories on the first held-out maps into this PNG",
+    )
+    p.set_defaults(func=cmd_evaluate)
+    return parser
+
+
+AGENT_CHOICES = ("dqn", "double_dqn", "noisy_dqn", "improved_noisy_dqn")
+
+
+def _config_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--config",
+        default=None,
+        metavar="TOML",
+        help="a config file with [env], [agent] and [train] tables",
+    )
     p.add_argument(
         "--set",
         action="append",
         default=[],
-        metavar="env.FIELD=VALUE",
-        help="override an environment field, e.g. --set env.n_random=8 (repeatable)",
+        metavar="SECTION.FIELD=VALUE",
+        help="override one config field, e.g. --set agent.lr=1e-3 or "
+        "--set env.n_random=8 (repeatable; VALUE is read as TOML)",
     )
-    p.set_defaults(func=cmd_map)
-    return parser
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    """Train one agent and write its run folder: config.toml, metrics.csv, evaluations.csv,
+    TensorBoard events in tb/, checkpoints/ and summary.json."""
+    from pathlib import Path
+
+    from uavnav.train import train
+
+    sets = list(args.set)
+    for flag, key in (
+        (args.episodes, "train.episodes"),
+        (args.seed, "train.seed"),
+        (args.checkpoint_every, "train.checkpoint_every"),
+        (args.eval_every, "train.eval_every"),
+    ):
+        if flag is not None:
+            sets.append(f"{key}={flag}")
+    args.set = sets
+    cfg = _run_config(args, agent=args.agent)
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out}: exists and is not a folder")
+    if (out / "metrics.csv").exists() and not args.overwrite:
+        raise UsageError(f"--out {out}: already holds a run; pass --overwrite to replace it")
+    if args.overwrite:
+        for name in ("metrics.csv", "evaluations.csv", "summary.json"):
+            (out / name).unlink(missing_ok=True)
+    result = train(cfg, out, progress=not args.no_progress, tensorboard=not args.no_tensorboard)
+    ev = result.final_evaluation
+    print(
+        f"{cfg.agent.name} seed {cfg.train.seed}: {result.episodes} episodes, "
+        f"{result.env_steps} env steps in {result.wall_time:.0f} s "
+        f"({result.env_steps / max(result.wall_time, 1e-9):,.0f} steps/s)"
+    )
+    print(
+        f"held-out greedy: success {ev.success_rate:.0%}, mean steps {ev.mean_steps:.1f}, "
+        f"optimality gap {ev.optimality_gap:.2f}, collisions {ev.collision_rate:.0%}"
+    )
+    print(f"run folder: {out}")
+    return 0
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    """Evaluate a run's greedy policy (noise off, no epsilon) on held-out maps; print a table
+    and write DIR/evaluation.json."""
+    import json
+    from pathlib import Path
+
+    from uavnav.evaluate import evaluate, held_out_maps, load_run_agent
+    from uavnav.train import atomic_write_text
+
+    run = Path(args.run)
+    if args.maps < 1:
+        raise UsageError(f"--maps: must be at least 1, got {args.maps}")
+    cfg, agent, checkpoint = load_run_agent(run, args.checkpoint)
+    seed = cfg.train.eval_seed if args.seed is None else args.seed
+    maps = held_out_maps(cfg.env, args.maps, seed, cfg.agent.gamma)
+    trajectories: list = []
+    ev = evaluate(agent.greedy, cfg.env, maps, trajectories)
+    rows = [
+        ("maps", f"{ev.maps}"),
+        ("success rate", f"{ev.success_rate:.1%}"),
+        ("collision rate", f"{ev.collision_rate:.1%}"),
+        ("mean steps", f"{ev.mean_steps:.2f}"),
+        ("optimality gap (steps)", f"{ev.optimality_gap:.2f}"),
+        ("mean return", f"{ev.mean_return:.2f}"),
+        ("return gap to oracle", f"{ev.return_gap:.2f}"),
+    ]
+    print(f"{cfg.agent.name}, {checkpoint}, held-out maps from seed {seed}")
+    width = max(len(k) for k, _ in rows)
+    for key, value in rows:
+        print(f"  {key:<{width}}  {value:>8}")
+    payload = {"checkpoint": str(checkpoint), "maps_seed": seed, **ev.to_dict()}
+    atomic_write_text(run / "evaluation.json", json.dumps(payload, indent=2) + "\n")
+    print(f"written to {run / 'evaluation.json'}")
+    if args.render:
+        from uavnav.plots import plot_trajectories, save_figure
+
+        fig = plot_trajectories(
+            cfg.env,
+            maps,
+            trajectories,
+            title=f"{cfg.agent.name}: greedy trajectories on held-out maps (seed {seed})",
+        )
+        print(f"trajectories drawn to {save_figure(fig, args.render)}")
+    return 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -15,11 +15,12 @@ import dataclasses
 import difflib
 import math
 import numbers
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+import tomllib
 
 from uavnav.env.config import EnvConfig
 
@@ -141,72 +142,108 @@ class AgentConfig:
     """Gradient-norm clip (0: off)."""
 
     def __post_init__(self) -> None:
-        _check_fields(self, "agent", {
-            "name": (str, AGENT_NAMES, None),
-            "network": (str, ("mlp", "noisy", "improved"), None),
-            "hidden": (int, 1, None),
-            "n_residual_blocks": (int, 0, None),
-            "residual": (bool, None, None),
-            "noisy_head": (bool, None, None),
-            "exploration": (str, ("epsilon", "noise"), None),
-            "eps_start": (float, 0.0, 1.0),
-            "eps_end": (float, 0.0, 1.0),
-            "eps_decay_steps": (int, 1, None),
-            "sigma0": (float, 0.0, None),
-            "adaptive_alpha": (bool, None, None),
-            "alpha_max": (float, 0.0, None),
-            "alpha_min": (float, 0.0, None),
-            "alpha_decay_steps": (int, 1, None),
-            "performance_gain": (bool, None, None),
-            "noise_reset_every": (int, 1, None),
-            "double": (bool, None, None),
-            "target_update": (str, ("hard", "soft"), None),
-            "target_update_every": (int, 1, None),
-            "tau": (float, 0.0, 1.0),
-            "loss": (str, ("mse", "huber"), None),
-            "loss_smoothing": (float, 0.0, 1.0),
-            "lr": (float, 0.0, None),
-            "lr_schedule": (str, ("constant", "warmup_cosine"), None),
-            "warmup_steps": (int, 0, None),
-            "gamma": (float, 0.0, 1.0),
-            "batch_size": (int, 1, None),
-            "buffer_size": (int, 1, None),
-            "learning_starts": (int, 0, None),
-            "train_every": (int, 1, None),
-            "gradient_steps": (int, 1, None),
-            "grad_clip": (float, 0.0, None),
-        })
+        _check_fields(
+            self,
+            "agent",
+            {
+                "name": (str, AGENT_NAMES, None),
+                "network": (str, ("mlp", "noisy", "improved"), None),
+                "hidden": (int, 1, None),
+                "n_residual_blocks": (int, 0, None),
+                "residual": (bool, None, None),
+                "noisy_head": (bool, None, None),
+                "exploration": (str, ("epsilon", "noise"), None),
+                "eps_start": (float, 0.0, 1.0),
+                "eps_end": (float, 0.0, 1.0),
+                "eps_decay_steps": (int, 1, None),
+                "sigma0": (float, 0.0, None),
+                "adaptive_alpha": (bool, None, None),
+                "alpha_max": (float, 0.0, None),
+                "alpha_min": (float, 0.0, None),
+                "alpha_decay_steps": (int, 1, None),
+                "performance_gain": (bool, None, None),
+                "noise_reset_every": (int, 1, None),
+                "double": (bool, None, None),
+                "target_update": (str, ("hard", "soft"), None),
+                "target_update_every": (int, 1, None),
+                "tau": (float, 0.0, 1.0),
+                "loss": (str, ("mse", "huber"), None),
+                "loss_smoothing": (float, 0.0, 1.0),
+                "lr": (float, 0.0, None),
+                "lr_schedule": (str, ("constant", "warmup_cosine"), None),
+                "warmup_steps": (int, 0, None),
+                "gamma": (float, 0.0, 1.0),
+                "batch_size": (int, 1, None),
+                "buffer_size": (int, 1, None),
+                "learning_starts": (int, 0, None),
+                "train_every": (int, 1, None),
+                "gradient_steps": (int, 1, None),
+                "grad_clip": (float, 0.0, None),
+            },
+        )
         if self.alpha_min > self.alpha_max:
-            raise ValueError(f"agent.alpha_min: must not exceed alpha_max={self.alpha_max}, "
-                             f"got {self.alpha_min}")
+            raise ValueError(
+                f"agent.alpha_min: must not exceed alpha_max={self.alpha_max}, got {self.alpha_min}"
+            )
         if self.eps_end > self.eps_start:
-            raise ValueError(f"agent.eps_end: must not exceed eps_start={self.eps_start}, "
-                             f"got {self.eps_end}")
+            raise ValueError(
+                f"agent.eps_end: must not exceed eps_start={self.eps_start}, got {self.eps_end}"
+            )
         if self.loss_smoothing == 0.0:
             raise ValueError("agent.loss_smoothing: must be in (0, 1]; 0 would never learn")
         if self.lr == 0.0:
             raise ValueError("agent.lr: must be positive")
         if self.exploration == "noise" and self.network == "mlp":
-            raise ValueError("agent.exploration: noise needs a noisy network "
-                             "(agent.network = noisy or improved)")
+            raise ValueError(
+                "agent.exploration: noise needs a noisy network (agent.network = noisy or improved)"
+            )
         if self.buffer_size < self.batch_size:
-            raise ValueError(f"agent.buffer_size: must hold at least one batch "
-                             f"(batch_size={self.batch_size}), got {self.buffer_size}")
+            raise ValueError(
+                f"agent.buffer_size: must hold at least one batch "
+                f"(batch_size={self.batch_size}), got {self.buffer_size}"
+            )
 
 
 #: SPEC section 3's table: what each agent is, as overrides of AgentConfig's fields.
 AGENT_DEFAULTS: dict[str, dict[str, Any]] = {
-    "dqn": dict(network="mlp", exploration="epsilon", double=False, target_update="hard",
-                loss_smoothing=1.0, lr_schedule="constant"),
-    "double_dqn": dict(network="mlp", exploration="epsilon", double=True, target_update="hard",
-                       loss_smoothing=1.0, lr_schedule="constant"),
-    "noisy_dqn": dict(network="noisy", exploration="noise", adaptive_alpha=False,
-                      performance_gain=False, noise_reset_every=1, double=False,
-                      target_update="hard", loss_smoothing=1.0, lr_schedule="constant"),
-    "improved_noisy_dqn": dict(network="improved", exploration="noise", adaptive_alpha=True,
-                               performance_gain=True, noise_reset_every=10, double=True,
-                               target_update="soft", loss_smoothing=0.1,
-                               lr_schedule="warmup_cosine"),
+    "dqn": dict(
+        network="mlp",
+        exploration="epsilon",
+        double=False,
+        target_update="hard",
+        loss_smoothing=1.0,
+        lr_schedule="constant",
+    ),
+    "double_dqn": dict(
+        network="mlp",
+        exploration="epsilon",
+        double=True,
+        target_update="hard",
+        loss_smoothing=1.0,
+        lr_schedule="constant",
+    ),
+    "noisy_dqn": dict(
+        network="noisy",
+        exploration="noise",
+        adaptive_alpha=False,
+        performance_gain=False,
+        noise_reset_every=1,
+        double=False,
+        target_update="hard",
+        loss_smoothing=1.0,
+        lr_schedule="constant",
+    ),
+    "improved_noisy_dqn": dict(
+        network="improved",
+        exploration="noise",
+        adaptive_alpha=True,
+        performance_gain=True,
+        noise_reset_every=10,
+        double=True,
+        target_update="soft",
+        loss_smoothing=0.1,
+        lr_schedule="warmup_cosine",
+    ),
 }
 
 
@@ -232,16 +269,20 @@ class TrainConfig:
     """torch.set_num_threads for the run."""
 
     def __post_init__(self) -> None:
-        _check_fields(self, "train", {
-            "episodes": (int, 1, None),
-            "seed": (int, 0, None),
-            "eval_every": (int, 0, None),
-            "eval_maps": (int, 1, None),
-            "eval_seed": (int, 0, None),
-            "checkpoint_every": (int, 0, None),
-            "success_window": (int, 1, None),
-            "torch_threads": (int, 1, None),
-        })
+        _check_fields(
+            self,
+            "train",
+            {
+                "episodes": (int, 1, None),
+                "seed": (int, 0, None),
+                "eval_every": (int, 0, None),
+                "eval_maps": (int, 1, None),
+                "eval_seed": (int, 0, None),
+                "checkpoint_every": (int, 0, None),
+                "success_window": (int, 1, None),
+                "torch_threads": (int, 1, None),
+            },
+        )
 
 
 @dataclass(frozen=True)
@@ -250,14 +291,34 @@ class RunConfig:
     agent: AgentConfig = field(default_factory=AgentConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
 
+    def __post_init__(self) -> None:
+        # The env accepts any max_steps (a short horizon is useful in tests); training on a
+        # task whose goal can never be reached in time is a mistake worth stopping.
+        if self.env.max_steps < self.env.layout_shortest_path:
+            raise ValueError(
+                f"env.max_steps: {self.env.max_steps} is below the shortest path "
+                f"({self.env.layout_shortest_path} steps): the goal could never be reached"
+            )
+        if (
+            self.agent.lr_schedule == "warmup_cosine"
+            and self.agent.warmup_steps >= self.total_steps
+        ):
+            raise ValueError(
+                f"agent.warmup_steps: must be below T_total = train.episodes x env.max_steps "
+                f"= {self.total_steps}, got {self.agent.warmup_steps}"
+            )
+
     @property
     def total_steps(self) -> int:
         """T_total of the learning-rate schedule: episodes * T_max."""
         return self.train.episodes * self.env.max_steps
 
     def to_dict(self) -> dict[str, dict[str, Any]]:
-        return {"env": self.env.to_dict(), "agent": dataclasses.asdict(self.agent),
-                "train": dataclasses.asdict(self.train)}
+        return {
+            "env": self.env.to_dict(),
+            "agent": dataclasses.asdict(self.agent),
+            "train": dataclasses.asdict(self.train),
+        }
 
 
 SECTIONS: dict[str, type] = {"env": EnvConfig, "agent": AgentConfig, "train": TrainConfig}
@@ -271,7 +332,9 @@ def _suggest(name: str, valid: list[str]) -> str:
 def _check_keys(data: Mapping[str, Any]) -> None:
     for section, values in data.items():
         if section not in SECTIONS:
-            raise ValueError(f"unknown config section {section!r}{_suggest(section, list(SECTIONS))}")
+            raise ValueError(
+                f"unknown config section {section!r}{_suggest(section, list(SECTIONS))}"
+            )
         if not isinstance(values, Mapping):
             raise TypeError(f"{section}: expected a table of fields, got {values!r}")
         valid = [f.name for f in dataclasses.fields(SECTIONS[section])]
@@ -301,8 +364,11 @@ def merge(data: dict[str, dict[str, Any]], overrides: list[str]) -> dict[str, di
     return out
 
 
-def build(data: Mapping[str, Mapping[str, Any]] | None = None, overrides: list[str] = (),
-          agent: str | None = None) -> RunConfig:
+def build(
+    data: Mapping[str, Mapping[str, Any]] | None = None,
+    overrides: list[str] = (),
+    agent: str | None = None,
+) -> RunConfig:
     """A validated RunConfig from a dict of sections (as read from TOML) and overrides.
 
     The agent's name comes from ``agent`` (e.g. ``--agent``), else ``agent.name`` in the data,
@@ -313,12 +379,19 @@ def build(data: Mapping[str, Mapping[str, Any]] | None = None, overrides: list[s
     agent_data = data.get("agent", {})
     name = agent or agent_data.get("name", AgentConfig.name)
     if name not in AGENT_DEFAULTS:
-        raise ValueError(f"agent.name: unknown agent {name!r}{_suggest(str(name), list(AGENT_NAMES))}")
+        raise ValueError(
+            f"agent.name: unknown agent {name!r}{_suggest(str(name), list(AGENT_NAMES))}"
+        )
     agent_fields = {**AGENT_DEFAULTS[name], **agent_data, "name": name}
-    env_data = {k: tuple(map(tuple, v)) if k == "fixed_obstacles" and v is not None else v
-                for k, v in data.get("env", {}).items()}
-    return RunConfig(env=EnvConfig(**env_data), agent=AgentConfig(**agent_fields),
-                     train=TrainConfig(**data.get("train", {})))
+    env_data = {
+        k: tuple(map(tuple, v)) if k == "fixed_obstacles" and v is not None else v
+        for k, v in data.get("env", {}).items()
+    }
+    return RunConfig(
+        env=EnvConfig(**env_data),
+        agent=AgentConfig(**agent_fields),
+        train=TrainConfig(**data.get("train", {})),
+    )
 
 
 def load_toml(path: str | Path) -> dict[str, Any]:

@@ -148,3 +148,59 @@ def plot_map(
         frameon=False,
     )
     return fig
+
+
+def plot_trajectories(
+    config: EnvConfig, maps, trajectories: list[list[Cell]], title: str = "", max_maps: int = 6
+) -> plt.Figure:
+    """Greedy trajectories on the first held-out maps, each over its map and signal field,
+    with the oracle's optimal path dashed for reference."""
+    from uavnav import oracle
+    from uavnav.env.uavnav_env import UAVNavEnv
+
+    n = min(max_maps, len(trajectories))
+    cols = min(3, n)
+    rows = -(-n // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 4.7 * rows), squeeze=False)
+    env = UAVNavEnv(config=config)
+    a = config.grid_size
+    for i, ax in enumerate(axes.flat):
+        if i >= n:
+            ax.axis("off")
+            continue
+        env.reset(options={"random_obstacles": maps.random_obstacles[i]})
+        best = oracle.solve_env(env)
+        ax.imshow(
+            env.tables.signal.reshape(a, a).T,
+            origin="lower",
+            cmap="viridis",
+            vmin=0,
+            vmax=1,
+            extent=(-0.5, a - 0.5, -0.5, a - 0.5),
+            interpolation="nearest",
+        )
+        for cells, colour in ((env.fixed_obstacles, "#2b2b2b"), (env.random_obstacles, "#d62728")):
+            for x, y in cells:
+                ax.add_patch(Rectangle((x - 0.5, y - 0.5), 1, 1, facecolor=colour))
+        ox, oy = zip(*best.path, strict=True)
+        ax.plot(ox, oy, color="white", linestyle="--", linewidth=1.2, label="oracle")
+        tx, ty = zip(*trajectories[i], strict=True)
+        ax.plot(tx, ty, color="#ff7f0e", linewidth=2.0, marker="o", markersize=2.5, label="agent")
+        steps = len(trajectories[i]) - 1
+        end = (
+            "goal"
+            if trajectories[i][-1] == config.goal
+            else ("crash" if trajectories[i][-1] in env.obstacles else "time out")
+        )
+        ax.set_title(f"map {i}: {steps} steps, {end} (oracle {best.steps})", fontsize=9)
+        ax.set_xlim(-0.5, a - 0.5)
+        ax.set_ylim(-0.5, a - 0.5)
+        ax.set_xticks([])
+        ax.set_yticks([])
+        ax.set_aspect("equal")
+        if i == 0:
+            ax.legend(loc="lower right", fontsize=7)
+    if title:
+        fig.suptitle(title, fontsize=11)
+    fig.tight_layout()
+    return fig

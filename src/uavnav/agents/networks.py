@@ -14,7 +14,7 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
-from uavnav.agents.noisy import NoisyLinear, reset_noise, set_noise_scale
+from uavnav.agents.noisy import NoisyLinear, noisy_layers
 
 
 class QNetwork(nn.Module):
@@ -22,11 +22,21 @@ class QNetwork(nn.Module):
 
     def reset_noise(self, generator: torch.Generator | None = None) -> None:
         """Resample the noise of every NoisyLinear layer, in module order."""
-        reset_noise(self, generator)
+        for layer in self.noisy_layers:
+            layer.reset_noise(generator)
 
     def set_noise_scale(self, alpha: float) -> None:
         """Set the noise scale ``alpha`` of every NoisyLinear layer (SPEC 3, adaptive noise)."""
-        set_noise_scale(self, alpha)
+        for layer in self.noisy_layers:
+            layer.set_noise_scale(alpha)
+
+    @property
+    def noisy_layers(self) -> list[NoisyLinear]:
+        """The NoisyLinear layers in module order, found once (the hot path calls this)."""
+        cached = self.__dict__.get("_noisy_layers")
+        if cached is None:
+            cached = self.__dict__["_noisy_layers"] = noisy_layers(self)
+        return cached
 
 
 def _check_sizes(obs_dim: int, n_actions: int, hidden_sizes: Sequence[int]) -> None:
@@ -81,14 +91,19 @@ class NoisyQNetwork(QNetwork):
 
 
 class NoisyResidualBlock(nn.Module):
-    """``h + relu(noisy(h))``: the Improved network's residual NoisyLinear block (paper 3)."""
+    """``h + relu(noisy(h))``: the Improved network's residual NoisyLinear block (paper 3).
 
-    def __init__(self, size: int, sigma0: float = 0.5) -> None:
+    ``residual=False`` gives the plain ``relu(noisy(h))`` (the ablation without skip connections).
+    """
+
+    def __init__(self, size: int, sigma0: float = 0.5, residual: bool = True) -> None:
         super().__init__()
         self.noisy = NoisyLinear(size, size, sigma0)
+        self.residual = residual
 
     def forward(self, h: torch.Tensor) -> torch.Tensor:
-        return h + torch.relu(self.noisy(h))
+        out = torch.relu(self.noisy(h))
+        return h + out if self.residual else out
 
 
 class ImprovedNoisyQNetwork(QNetwork):
@@ -109,6 +124,7 @@ class ImprovedNoisyQNetwork(QNetwork):
         n_residual_blocks: int = 2,
         sigma0: float = 0.5,
         noisy_head: bool = False,
+        residual: bool = True,
     ) -> None:
         super().__init__()
         _check_sizes(obs_dim, n_actions, [hidden_size] * max(n_feature_layers, 1))
@@ -124,7 +140,7 @@ class ImprovedNoisyQNetwork(QNetwork):
             in_size = hidden_size
         self.features = nn.Sequential(*layers)
         self.blocks = nn.Sequential(
-            *(NoisyResidualBlock(hidden_size, sigma0) for _ in range(n_residual_blocks))
+            *(NoisyResidualBlock(hidden_size, sigma0, residual) for _ in range(n_residual_blocks))
         )
         self.head: nn.Module = (
             NoisyLinear(hidden_size, n_actions, sigma0)

@@ -71,6 +71,7 @@ class NoisyLinear(nn.Module):
         self.register_buffer("weight_epsilon", torch.zeros(out_features, in_features))
         self.register_buffer("bias_epsilon", torch.zeros(out_features))
         self.register_buffer("noise_scale", torch.tensor(1.0))
+        self._alpha = 1.0  # noise_scale as a Python float, for the one-op forward
         self.reset_parameters()
         self.reset_noise()
 
@@ -119,12 +120,19 @@ class NoisyLinear(nn.Module):
         if alpha < 0:
             raise ValueError(f"NoisyLinear: noise scale alpha must be >= 0, got {alpha}")
         self.noise_scale.fill_(alpha)
+        self._alpha = float(alpha)
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs) -> None:
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+        self._alpha = float(self.noise_scale)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if not self.training:
             return F.linear(x, self.weight_mu, self.bias_mu)
-        weight = self.weight_mu + self.noise_scale * self.weight_sigma * self.weight_epsilon
-        bias = self.bias_mu + self.noise_scale * self.bias_sigma * self.bias_epsilon
+        # mu + alpha * sigma * eps in one fused op per tensor
+        weight = torch.addcmul(self.weight_mu, self.weight_sigma, self.weight_epsilon,
+                               value=self._alpha)
+        bias = torch.addcmul(self.bias_mu, self.bias_sigma, self.bias_epsilon, value=self._alpha)
         return F.linear(x, weight, bias)
 
     def extra_repr(self) -> str:

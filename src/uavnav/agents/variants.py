@@ -1,0 +1,217 @@
+"""The four agents as compositions of the parts in this package (SPEC 3).
+
+Standard DQN, Double DQN, NoisyNet DQN and Improved Noisy DQN differ only in the fields of
+their :class:`~uavnav.config.AgentConfig` (see ``uavnav.config.AGENT_DEFAULTS``): which network,
+which exploration, which target, which target sync, which loss and which learning-rate
+schedule. :class:`Agent` wires those parts together once; there is no per-agent subclass.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from uavnav.agents.buffer import ReplayBufferSamples
+from uavnav.agents.networks import ImprovedNoisyQNetwork, MLPQNetwork, NoisyQNetwork, QNetwork
+from uavnav.agents.schedules import (
+    adaptive_alpha,
+    constant_scheduler,
+    linear_epsilon,
+    noise_reset_due,
+    warmup_cosine_scheduler,
+)
+from uavnav.agents.targets import (
+    SmoothedLoss,
+    bootstrap_discount,
+    double_q_target,
+    q_learning_target,
+    td_loss,
+)
+from uavnav.agents.updates import hard_update, soft_update
+from uavnav.config import AGENT_NAMES, AgentConfig
+
+
+def make_network(cfg: AgentConfig, obs_dim: int, n_actions: int) -> QNetwork:
+    """The Q-network the config names (SPEC 3's 'network' row)."""
+    hidden = (cfg.hidden, cfg.hidden)
+    if cfg.network == "mlp":
+        return MLPQNetwork(obs_dim, n_actions, hidden)
+    if cfg.network == "noisy":
+        return NoisyQNetwork(obs_dim, n_actions, hidden, sigma0=cfg.sigma0)
+    return ImprovedNoisyQNetwork(
+        obs_dim,
+        n_actions,
+        hidden_size=cfg.hidden,
+        n_residual_blocks=cfg.n_residual_blocks,
+        sigma0=cfg.sigma0,
+        noisy_head=cfg.noisy_head,
+        residual=cfg.residual,
+    )
+
+
+class Agent:
+    """One DQN-family agent: online and target networks, optimiser, schedules, exploration.
+
+    The training loop calls, per env step: :meth:`act`, then :meth:`after_step` (noise scale,
+    noise resampling), then :meth:`learn` on a replay batch once the buffer is warm.
+    """
+
+    def __init__(
+        self, cfg: AgentConfig, obs_dim: int, n_actions: int, total_steps: int, seed: int
+    ) -> None:
+        self.cfg = cfg
+        self.n_actions = n_actions
+        torch.manual_seed(seed)  # network initialisation
+        self.online = make_network(cfg, obs_dim, n_actions)
+        self.target = make_network(cfg, obs_dim, n_actions)
+        hard_update(self.target, self.online)
+        self.target.train()  # the target's noise is active too (resampled with the online's)
+        self.noise_generator = torch.Generator().manual_seed(seed + 1)
+        self.rng = np.random.default_rng(seed + 2)  # eps-greedy draws
+        # fused: one kernel for all parameters instead of ~10 small ops per tensor
+        self.optimizer = torch.optim.Adam(self.online.parameters(), lr=cfg.lr, fused=True)
+        if cfg.lr_schedule == "warmup_cosine":
+            self.scheduler = warmup_cosine_scheduler(self.optimizer, cfg.warmup_steps, total_steps)
+        else:
+            self.scheduler = constant_scheduler(self.optimizer)
+        self.smoothed = SmoothedLoss(cfg.loss_smoothing) if cfg.loss_smoothing < 1.0 else None
+        self.noisy = cfg.exploration == "noise"
+        self.updates = 0
+        self.alpha = 1.0 if self.noisy else float("nan")
+        self.epsilon = cfg.eps_start if not self.noisy else 0.0
+        if self.noisy:
+            self._resample_noise()
+
+    # ---------------------------------------------------------------- acting
+    def act(self, obs: np.ndarray) -> int:
+        """The exploring action: eps-greedy, or greedy under the current parameter noise."""
+        if not self.noisy and self.rng.random() < self.epsilon:
+            return int(self.rng.integers(self.n_actions))
+        with torch.no_grad():
+            q = self.online(torch.from_numpy(obs).unsqueeze(0))
+        return int(q.argmax(dim=1).item())
+
+    def greedy(self, obs: np.ndarray) -> int:
+        """The evaluation action: mean weights, no noise, no epsilon."""
+        was_training = self.online.training
+        self.online.eval()
+        with torch.no_grad():
+            q = self.online(torch.from_numpy(obs).unsqueeze(0))
+        self.online.train(was_training)
+        return int(q.argmax(dim=1).item())
+
+    def after_step(self, step: int, success_rate: float) -> None:
+        """Exploration schedules after env step ``step`` (1-based): epsilon, alpha(n), resets.
+
+        ``success_rate`` is P_n, the success rate over the last episodes, for g(P).
+        """
+        cfg = self.cfg
+        if not self.noisy:
+            self.epsilon = linear_epsilon(step, cfg.eps_start, cfg.eps_end, cfg.eps_decay_steps)
+            return
+        if cfg.adaptive_alpha:
+            alpha = adaptive_alpha(
+                step,
+                success_rate if cfg.performance_gain else 0.5,
+                cfg.alpha_max,
+                cfg.alpha_min,
+                cfg.alpha_decay_steps,
+            )
+        else:
+            alpha = 1.0
+        if alpha != self.alpha:
+            self.alpha = alpha
+            self.online.set_noise_scale(alpha)
+            self.target.set_noise_scale(alpha)
+        if noise_reset_due(step, cfg.noise_reset_every):
+            self._resample_noise()
+
+    def _resample_noise(self) -> None:
+        # SPEC 3: the target network's noise is resampled whenever the online network's is
+        self.online.reset_noise(self.noise_generator)
+        self.target.reset_noise(self.noise_generator)
+
+    # ---------------------------------------------------------------- learning
+    def learn(self, batch: ReplayBufferSamples) -> tuple[float, float]:
+        """One gradient step on a replay batch; returns (raw loss, smoothed loss)."""
+        cfg = self.cfg
+        obs, actions, rewards, next_obs, terminated = batch
+        if cfg.double:
+            # one forward of the online net over [obs; next_obs] (same noise, same weights);
+            # the next_obs half only selects actions, so it is detached
+            q_both = self.online(torch.cat((obs, next_obs)))
+            q_tm1, q_t_selector = q_both[: len(obs)], q_both[len(obs) :].detach()
+        else:
+            q_tm1 = self.online(obs)
+        with torch.no_grad():
+            q_t_target = self.target(next_obs)
+            discount_t = bootstrap_discount(terminated, cfg.gamma)
+            if cfg.double:
+                target = double_q_target(rewards, discount_t, q_t_target, q_t_selector)
+            else:
+                target = q_learning_target(rewards, discount_t, q_t_target)
+        loss = td_loss(q_tm1, actions, target, kind=cfg.loss)
+        objective = self.smoothed(loss) if self.smoothed is not None else loss
+        self.optimizer.zero_grad(set_to_none=True)
+        objective.backward()
+        if cfg.grad_clip > 0:
+            nn.utils.clip_grad_norm_(self.online.parameters(), cfg.grad_clip)
+        self.optimizer.step()
+        self.scheduler.step()
+        self.updates += 1
+        if cfg.target_update == "soft":
+            soft_update(self.target, self.online, cfg.tau)
+        elif self.updates % cfg.target_update_every == 0:
+            hard_update(self.target, self.online)
+        return loss.item(), objective.item()
+
+    @property
+    def lr(self) -> float:
+        return float(self.optimizer.param_groups[0]["lr"])
+
+    def q_values(self, obs: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            return self.online(torch.as_tensor(obs, dtype=torch.float32)).numpy()
+
+    # ---------------------------------------------------------------- checkpoints
+    def state_dict(self) -> dict[str, Any]:
+        """Tensors and plain types only, so it loads with ``torch.load(weights_only=True)``."""
+        return {
+            "online": self.online.state_dict(),
+            "target": self.target.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "scheduler": self.scheduler.state_dict(),
+            "smoothed_loss": None if self.smoothed is None else self.smoothed.value,
+            "updates": self.updates,
+            "alpha": self.alpha,
+            "epsilon": self.epsilon,
+            "noise_generator": self.noise_generator.get_state(),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.online.load_state_dict(state["online"])
+        self.target.load_state_dict(state["target"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.scheduler.load_state_dict(state["scheduler"])
+        if self.smoothed is not None and state["smoothed_loss"] is not None:
+            self.smoothed.load_state_dict(
+                {"lam": self.cfg.loss_smoothing, "init": "zero", "value": state["smoothed_loss"]}
+            )
+        self.updates = int(state["updates"])
+        self.alpha = float(state["alpha"])
+        self.epsilon = float(state["epsilon"])
+        self.noise_generator.set_state(state["noise_generator"])
+
+
+def make_agent(
+    cfg: AgentConfig, obs_dim: int, n_actions: int, total_steps: int, seed: int = 0
+) -> Agent:
+    """``uavnav.agents.make_agent``: the agent ``cfg.name`` with ``cfg``'s settings."""
+    if cfg.name not in AGENT_NAMES:
+        raise ValueError(
+            f"agent.name: unknown agent {cfg.name!r} (valid: {', '.join(AGENT_NAMES)})"
+        )
+    return Agent(cfg, obs_dim, n_actions, total_steps, seed)

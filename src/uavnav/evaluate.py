@@ -1,0 +1,126 @@
+"""Greedy evaluation on held-out maps, against the oracle (SPEC 4 and 5).
+
+Held-out maps are the random obstacles that a separately seeded env draws; they are pinned
+with ``reset(options={"random_obstacles": ...})`` so every evaluation sees the same maps.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from uavnav import oracle
+from uavnav.env.config import Cell, EnvConfig
+from uavnav.env.uavnav_env import UAVNavEnv
+
+Policy = Callable[[np.ndarray], int]
+
+
+@dataclass(frozen=True)
+class HeldOutMaps:
+    """Random-obstacle sets of the held-out maps and the oracle's optimum on each."""
+
+    random_obstacles: list[list[Cell]]
+    shortest_path: np.ndarray
+    oracle_steps: np.ndarray
+    oracle_return: np.ndarray
+
+
+def held_out_maps(config: EnvConfig, n_maps: int, seed: int, gamma: float = 0.99) -> HeldOutMaps:
+    """``n_maps`` maps drawn by an env seeded ``seed`` (disjoint from training seeds)."""
+    env = UAVNavEnv(config=config)
+    env.reset(seed=seed)
+    cells, occs = [], []
+    for i in range(n_maps):
+        if i:
+            env.reset()
+        cells.append(list(env.random_obstacles))
+        occs.append(env.tables.occupancy)
+    best = oracle.solve(np.stack(occs), config, gamma)
+    return HeldOutMaps(
+        cells,
+        np.asarray(best.shortest_path),
+        np.asarray(best.steps),
+        np.asarray(best.episode_return),
+    )
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    maps: int
+    success_rate: float
+    collision_rate: float
+    mean_steps: float
+    mean_return: float
+    optimality_gap: float
+    """Mean (agent steps - shortest path) over the successful episodes (nan if none)."""
+    return_gap: float
+    """Mean (oracle return - agent return) over all maps."""
+
+    def to_dict(self) -> dict[str, float]:
+        return asdict(self)
+
+
+def evaluate(
+    policy: Policy, config: EnvConfig, maps: HeldOutMaps, trajectories: list | None = None
+) -> Evaluation:
+    """Run ``policy`` once on every held-out map; ``trajectories`` collects the visited cells."""
+    env = UAVNavEnv(config=config)
+    steps, returns, success, collision = [], [], [], []
+    for cells in maps.random_obstacles:
+        obs, _ = env.reset(options={"random_obstacles": cells})
+        total, done = 0.0, False
+        while not done:
+            obs, reward, terminated, truncated, info = env.step(policy(obs))
+            total += reward
+            done = terminated or truncated
+        steps.append(info["step"])
+        returns.append(total)
+        success.append(info["is_success"])
+        collision.append(info["collision"])
+        if trajectories is not None:
+            trajectories.append(env.trajectory)
+    steps_a, success_a = np.asarray(steps), np.asarray(success, dtype=bool)
+    gap = (steps_a - maps.shortest_path)[success_a]
+    return Evaluation(
+        maps=len(steps),
+        success_rate=float(success_a.mean()),
+        collision_rate=float(np.mean(collision)),
+        mean_steps=float(steps_a.mean()),
+        mean_return=float(np.mean(returns)),
+        optimality_gap=float(gap.mean()) if gap.size else float("nan"),
+        return_gap=float(np.mean(maps.oracle_return - np.asarray(returns))),
+    )
+
+
+def load_run_agent(run: str | os.PathLike, checkpoint: str | os.PathLike | None = None):
+    """``(RunConfig, Agent, checkpoint path)`` of a run folder written by ``uavnav train``."""
+    from uavnav import config as C
+    from uavnav.agents.variants import make_agent
+    from uavnav.files import load_checkpoint
+
+    run = Path(run)
+    if not (run / "config.toml").is_file():
+        raise ValueError(f"{run}: not a run folder (no config.toml)")
+    cfg = C.build(C.load_toml(run / "config.toml"))
+    path = Path(checkpoint) if checkpoint is not None else run / "checkpoints" / "final.pt"
+    state = load_checkpoint(path)
+    if not isinstance(state, dict) or "agent" not in state:
+        raise ValueError(f"checkpoint {path}: not a uavnav checkpoint (no agent state)")
+    env = UAVNavEnv(config=cfg.env)
+    agent = make_agent(
+        cfg.agent,
+        env.observation_space.shape[0],
+        env.action_space.n,
+        cfg.total_steps,
+        seed=cfg.train.seed,
+    )
+    try:
+        agent.load_state_dict(state["agent"])
+    except (KeyError, RuntimeError) as exc:
+        raise ValueError(f"checkpoint {path}: does not match the run's config ({exc})") from None
+    return cfg, agent, path

@@ -1,0 +1,233 @@
+"""The one training loop, shared by all four agents (SPEC 5; Algorithm 1 of the paper).
+
+A run folder holds: ``config.toml`` (the resolved config), ``metrics.csv`` (one row per
+episode), ``evaluations.csv`` (periodic greedy held-out evaluations), ``tb/`` (TensorBoard
+events), ``checkpoints/`` (periodic and final, loadable with ``torch.load(weights_only=True)``)
+and ``summary.json`` (written last: its presence marks a finished run).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import time
+from collections import deque
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from uavnav.agents.buffer import ReplayBuffer
+from uavnav.agents.variants import Agent, make_agent
+from uavnav.config import RunConfig, to_toml
+from uavnav.env.uavnav_env import UAVNavEnv
+from uavnav.evaluate import Evaluation, evaluate, held_out_maps
+from uavnav.files import CsvLog, atomic_write_text, save_checkpoint
+
+METRICS = (
+    "episode",
+    "return",
+    "steps",
+    "success",
+    "collision",
+    "min_signal",
+    "alpha",
+    "epsilon",
+    "lr",
+    "loss",
+    "smoothed_loss",
+    "env_steps",
+    "wall_time",
+)
+EVAL_FIELDS = (
+    "episode",
+    "env_steps",
+    "maps",
+    "success_rate",
+    "collision_rate",
+    "mean_steps",
+    "mean_return",
+    "optimality_gap",
+    "return_gap",
+)
+
+
+@dataclass
+class RunResult:
+    out: Path
+    episodes: int
+    env_steps: int
+    wall_time: float
+    final_evaluation: Evaluation
+
+
+def seed_everything(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed)  # noqa: NPY002  (the legacy global generator, for any library using it)
+    torch.manual_seed(seed)
+
+
+def train(
+    config: RunConfig, out: str | os.PathLike, progress: bool = True, tensorboard: bool = True
+) -> RunResult:
+    """Train ``config.agent`` on ``config.env`` for ``config.train.episodes`` episodes."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    tc, ac = config.train, config.agent
+    atomic_write_text(out / "config.toml", to_toml(config))
+    torch.set_num_threads(tc.torch_threads)
+    seed_everything(tc.seed)
+
+    env = UAVNavEnv(config=config.env)
+    obs_dim = env.observation_space.shape[0]
+    agent = make_agent(ac, obs_dim, env.action_space.n, config.total_steps, seed=tc.seed)
+    buffer = ReplayBuffer((obs_dim,), capacity=ac.buffer_size)
+    buffer_rng = np.random.default_rng(tc.seed + 3)
+    maps = held_out_maps(config.env, tc.eval_maps, tc.eval_seed, ac.gamma)
+
+    metrics = CsvLog(out / "metrics.csv", METRICS)
+    evals = CsvLog(out / "evaluations.csv", EVAL_FIELDS)
+    writer = _summary_writer(out / "tb") if tensorboard else None
+    bar = _progress(tc.episodes, ac.name, progress)
+    successes: deque[bool] = deque(maxlen=tc.success_window)
+    recent_return: deque[float] = deque(maxlen=tc.success_window)
+    recent_steps: deque[int] = deque(maxlen=tc.success_window)
+    step = 0
+    start = time.perf_counter()
+    last_eval: Evaluation | None = None
+    try:
+        for episode in range(1, tc.episodes + 1):
+            obs, info = env.reset(seed=tc.seed if episode == 1 else None)
+            ep_return, min_signal, losses, smoothed = 0.0, info["signal"], [], []
+            done = False
+            while not done:
+                action = agent.act(obs)
+                next_obs, reward, terminated, truncated, info = env.step(action)
+                buffer.add(obs, action, reward, next_obs, terminated)
+                obs = next_obs
+                step += 1
+                ep_return += reward
+                min_signal = min(min_signal, info["signal"])
+                done = terminated or truncated
+                p_success = sum(successes) / len(successes) if successes else 0.0
+                agent.after_step(step, p_success)
+                if len(buffer) > ac.learning_starts and step % ac.train_every == 0:
+                    for _ in range(ac.gradient_steps):
+                        loss, smooth = agent.learn(buffer.sample(ac.batch_size, buffer_rng))
+                        losses.append(loss)
+                        smoothed.append(smooth)
+            successes.append(bool(info["is_success"]))
+            recent_return.append(ep_return)
+            recent_steps.append(info["step"])
+            row = {
+                "episode": episode,
+                "return": ep_return,
+                "steps": info["step"],
+                "success": bool(info["is_success"]),
+                "collision": bool(info["collision"]),
+                "min_signal": float(min_signal),
+                "alpha": agent.alpha,
+                "epsilon": agent.epsilon,
+                "lr": agent.lr,
+                "loss": float(np.mean(losses)) if losses else float("nan"),
+                "smoothed_loss": float(np.mean(smoothed)) if smoothed else float("nan"),
+                "env_steps": step,
+                "wall_time": time.perf_counter() - start,
+            }
+            metrics.write(row)
+            if writer is not None:
+                for key in (
+                    "return",
+                    "steps",
+                    "success",
+                    "collision",
+                    "min_signal",
+                    "alpha",
+                    "epsilon",
+                    "lr",
+                    "loss",
+                    "smoothed_loss",
+                ):
+                    writer.add_scalar(f"train/{key}", float(row[key]), episode)
+            if (tc.eval_every and episode % tc.eval_every == 0) or episode == tc.episodes:
+                last_eval = evaluate(agent.greedy, config.env, maps)
+                evals.write({"episode": episode, "env_steps": step, **last_eval.to_dict()})
+                if writer is not None:
+                    for key, value in last_eval.to_dict().items():
+                        writer.add_scalar(f"eval/{key}", float(value), episode)
+            if tc.checkpoint_every and episode % tc.checkpoint_every == 0:
+                _checkpoint(
+                    out / "checkpoints" / f"episode_{episode:06d}.pt", agent, config, episode, step
+                )
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix_str(
+                    _postfix(
+                        agent,
+                        recent_return,
+                        recent_steps,
+                        successes,
+                        step,
+                        time.perf_counter() - start,
+                    ),
+                    refresh=False,
+                )
+    finally:
+        metrics.close()
+        evals.close()
+        if writer is not None:
+            writer.close()
+        if bar is not None:
+            bar.close()
+    wall = time.perf_counter() - start
+    _checkpoint(out / "checkpoints" / "final.pt", agent, config, tc.episodes, step)
+    summary = {
+        "agent": ac.name,
+        "seed": tc.seed,
+        "episodes": tc.episodes,
+        "env_steps": step,
+        "wall_time": wall,
+        "env_steps_per_s": step / wall if wall else float("nan"),
+        "final_evaluation": last_eval.to_dict(),
+    }
+    atomic_write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")
+    return RunResult(out, tc.episodes, step, wall, last_eval)
+
+
+def _checkpoint(path: Path, agent: Agent, config: RunConfig, episode: int, step: int) -> None:
+    save_checkpoint(
+        path,
+        {
+            "format": "uavnav-checkpoint-1",
+            "agent_name": config.agent.name,
+            "episode": episode,
+            "env_steps": step,
+            "config": config.to_dict(),
+            "agent": agent.state_dict(),
+        },
+    )
+
+
+def _postfix(agent: Agent, returns, steps, successes, step: int, elapsed: float) -> str:
+    explore = f"alpha {agent.alpha:.2f}" if agent.noisy else f"eps {agent.epsilon:.2f}"
+    rate = step / elapsed if elapsed > 0 else 0.0
+    return (
+        f"return {np.mean(returns):7.2f} steps {np.mean(steps):4.1f} "
+        f"success {np.mean(successes):4.0%} {explore} {rate:,.0f} steps/s"
+    )
+
+
+def _progress(total: int, name: str, enabled: bool):
+    if not enabled:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=name, unit="ep", dynamic_ncols=True, mininterval=0.5)
+
+
+def _summary_writer(path: Path):
+    from torch.utils.tensorboard import SummaryWriter
+
+    return SummaryWriter(log_dir=str(path))

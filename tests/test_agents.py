@@ -1,0 +1,194 @@
+"""The four agents as compositions (SPEC 3): each mechanism checked inside the Agent."""
+
+import numpy as np
+import pytest
+import torch
+
+from uavnav import config as C
+from uavnav.agents import NoisyLinear
+from uavnav.agents.buffer import ReplayBuffer
+from uavnav.agents.variants import make_agent
+
+
+def agent_for(name, *overrides, total=200_000):
+    cfg = C.build({}, list(overrides), agent=name)
+    return make_agent(cfg.agent, 97, 5, total, seed=0)
+
+
+def batch(n=64, seed=0):
+    rng = np.random.default_rng(seed)
+    buf = ReplayBuffer((97,), 1000)
+    for _ in range(200):
+        buf.add(
+            rng.random(97, dtype=np.float32),
+            int(rng.integers(5)),
+            float(rng.normal()),
+            rng.random(97, dtype=np.float32),
+            bool(rng.random() < 0.1),
+        )
+    return buf.sample(n, rng)
+
+
+def test_agent_table_matches_the_spec():
+    rows = {name: C.build({}, [], agent=name).agent for name in C.AGENT_NAMES}
+    dqn, ddqn, noisy, imp = (
+        rows[n] for n in ("dqn", "double_dqn", "noisy_dqn", "improved_noisy_dqn")
+    )
+    assert (dqn.network, dqn.exploration, dqn.double, dqn.target_update) == (
+        "mlp",
+        "epsilon",
+        False,
+        "hard",
+    )
+    assert (ddqn.network, ddqn.double) == ("mlp", True)
+    assert (
+        noisy.network,
+        noisy.exploration,
+        noisy.noise_reset_every,
+        noisy.adaptive_alpha,
+        noisy.double,
+    ) == ("noisy", "noise", 1, False, False)
+    assert (
+        imp.network,
+        imp.double,
+        imp.target_update,
+        imp.tau,
+        imp.loss_smoothing,
+        imp.lr_schedule,
+        imp.noise_reset_every,
+    ) == ("improved", True, "soft", 0.005, 0.1, "warmup_cosine", 10)
+    for cfg in rows.values():
+        assert (cfg.gamma, cfg.batch_size, cfg.buffer_size, cfg.grad_clip, cfg.lr) == (
+            0.99,
+            64,
+            50_000,
+            10.0,
+            3e-4,
+        )
+    for cfg in (dqn, ddqn, noisy):
+        assert cfg.lr_schedule == "constant" and cfg.target_update_every == 1000
+    assert (dqn.eps_start, dqn.eps_end, dqn.eps_decay_steps) == (1.0, 0.05, 50_000)
+
+
+def test_epsilon_schedule_inside_the_agent():
+    agent = agent_for("dqn")
+    agent.after_step(25_000, 0.0)
+    assert agent.epsilon == pytest.approx(1.0 - 0.95 * 0.5)
+    agent.after_step(80_000, 0.0)
+    assert agent.epsilon == pytest.approx(0.05)
+
+
+@pytest.mark.parametrize(
+    ("step", "p", "alpha"),
+    [
+        (25_000, 0.2, (0.1 + 0.9 * 0.5) * 1.2),
+        (25_000, 0.5, 0.1 + 0.9 * 0.5),
+        (50_000, 0.9, 0.1 * 0.9),
+        (100_000, 0.9, 0.1 * 0.9),
+    ],
+)
+def test_adaptive_alpha_reaches_every_noisy_layer(step, p, alpha):
+    agent = agent_for("improved_noisy_dqn")
+    agent.after_step(step, p)
+    assert agent.alpha == pytest.approx(alpha)
+    for net in (agent.online, agent.target):
+        layers = [m for m in net.modules() if isinstance(m, NoisyLinear)]
+        assert len(layers) == 2
+        assert all(float(m.noise_scale) == pytest.approx(alpha) for m in layers)
+
+
+def test_noise_resampled_every_k_steps_on_both_networks():
+    agent = agent_for("improved_noisy_dqn", "agent.noise_reset_every=10")
+    online = agent.online.blocks[0].noisy
+    target = agent.target.blocks[0].noisy
+    seen_online, seen_target = [], []
+    for step in range(1, 31):
+        before_o, before_t = online.eps_in.clone(), target.eps_in.clone()
+        agent.after_step(step, 0.0)
+        seen_online.append(not torch.equal(before_o, online.eps_in))
+        seen_target.append(not torch.equal(before_t, target.eps_in))
+    resampled = [s for s, changed in zip(range(1, 31), seen_online, strict=False) if changed]
+    assert resampled == [10, 20, 30]
+    assert seen_target == seen_online
+
+
+def test_noisynet_resamples_every_step_with_alpha_one():
+    agent = agent_for("noisy_dqn")
+    layer = (
+        agent.online.net[0]
+        if hasattr(agent.online, "net")
+        else next(m for m in agent.online.modules() if isinstance(m, NoisyLinear))
+    )
+    for step in range(1, 4):
+        before = layer.eps_in.clone()
+        agent.after_step(step, 0.0)
+        assert not torch.equal(before, layer.eps_in)
+    assert agent.alpha == 1.0
+
+
+def test_hard_target_copy_every_c_updates():
+    agent = agent_for("dqn", "agent.target_update_every=3")
+    b = batch()
+    params = lambda net: torch.cat([p.detach().flatten() for p in net.parameters()])  # noqa: E731
+    for update in range(1, 7):
+        agent.learn(b)
+        same = torch.equal(params(agent.online), params(agent.target))
+        assert same == (update % 3 == 0)
+
+
+def test_soft_update_after_each_step():
+    agent = agent_for("improved_noisy_dqn")
+    old_target = [p.detach().clone() for p in agent.target.parameters()]
+    agent.learn(batch())
+    for old, new, online in zip(
+        old_target, agent.target.parameters(), agent.online.parameters(), strict=False
+    ):
+        torch.testing.assert_close(new, 0.995 * old + 0.005 * online.detach())
+
+
+def test_learning_rate_schedule_in_the_agent():
+    agent = agent_for("improved_noisy_dqn", "agent.warmup_steps=4", total=12)
+    b = batch(8)
+    lrs = []
+    for _ in range(12):
+        lrs.append(agent.lr)
+        agent.learn(b)
+    lrs.append(agent.lr)
+    # update n uses eta_n: 1/4, 2/4, 3/4, 1 of 3e-4, then cosine down to 0 at n = 12
+    assert lrs[:4] == pytest.approx([3e-4 * k / 4 for k in (1, 2, 3, 4)])
+    assert lrs[4] == pytest.approx(3e-4 * (1 + np.cos(np.pi * 1 / 8)) / 2)
+    assert lrs[-1] == pytest.approx(0.0, abs=1e-12)
+    assert agent_for("dqn").lr == 3e-4
+
+
+def test_smoothed_loss_recursion_in_learn():
+    agent = agent_for("improved_noisy_dqn")
+    b = batch()
+    raw1, smooth1 = agent.learn(b)
+    raw2, smooth2 = agent.learn(b)
+    assert smooth1 == pytest.approx(0.1 * raw1, rel=1e-5)
+    assert smooth2 == pytest.approx(0.1 * raw2 + 0.9 * smooth1, rel=1e-5)
+    raw, plain = agent_for("dqn").learn(b)
+    assert raw == plain
+
+
+def test_greedy_uses_mean_weights():
+    agent = agent_for("noisy_dqn")
+    obs = np.random.default_rng(1).random(97, dtype=np.float32)
+    first = agent.greedy(obs)
+    for step in range(1, 20):
+        agent.after_step(step, 0.0)
+        assert agent.greedy(obs) == first
+    assert agent.online.training  # evaluation leaves the training mode as it was
+
+
+def test_agent_state_round_trip():
+    agent = agent_for("improved_noisy_dqn")
+    agent.learn(batch())
+    agent.after_step(5, 0.2)
+    state = agent.state_dict()
+    other = agent_for("improved_noisy_dqn")
+    other.load_state_dict(state)
+    obs = torch.rand(4, 97)
+    torch.testing.assert_close(other.online(obs), agent.online(obs))
+    assert other.alpha == agent.alpha and other.updates == agent.updates

@@ -1,0 +1,92 @@
+"""Typed, frozen, validated config; TOML files and --set overrides."""
+
+import dataclasses
+
+import pytest
+
+from uavnav import config as C
+
+
+def test_defaults_and_agent_specific_fields():
+    cfg = C.build()
+    assert cfg.agent.name == "improved_noisy_dqn" and cfg.env.n_random == 6
+    assert cfg.total_steps == 5000 * 40
+    assert C.build(agent="dqn").agent.exploration == "epsilon"
+
+
+def test_overrides_are_read_as_toml():
+    cfg = C.build(
+        {},
+        [
+            "agent.lr=1e-3",
+            "env.n_random=8",
+            'agent.loss="huber"',
+            "agent.loss_smoothing=1",
+            "env.reward_weights=[0.2,0.1,0.1,0.1,0.1,0.3,0.1]",
+        ],
+    )
+    assert cfg.agent.lr == 1e-3 and cfg.env.n_random == 8 and cfg.agent.loss == "huber"
+    assert isinstance(cfg.agent.loss_smoothing, float)
+    assert cfg.env.reward_weights[0] == 0.2
+    assert C.build({}, ["agent.target_update=hard"]).agent.target_update == "hard"
+
+
+def test_file_then_overrides_then_agent_flag(tmp_path):
+    path = tmp_path / "c.toml"
+    path.write_text('[agent]\nname = "noisy_dqn"\nlr = 0.001\n[train]\nepisodes = 7\n')
+    cfg = C.build(C.load_toml(path), ["agent.lr=0.002"])
+    assert (cfg.agent.name, cfg.agent.lr, cfg.train.episodes) == ("noisy_dqn", 0.002, 7)
+    assert cfg.agent.noise_reset_every == 1  # NoisyNet's own default filled in
+    assert C.build(C.load_toml(path), agent="dqn").agent.name == "dqn"
+
+
+def test_resolved_config_round_trips_through_toml(tmp_path):
+    import tomllib
+
+    cfg = C.build({}, ["env.fixed_obstacles=[[3, 3], [4, 4]]", "env.n_random=2"], agent="dqn")
+    assert C.build(tomllib.loads(C.to_toml(cfg))) == cfg
+
+
+def test_configs_are_frozen():
+    cfg = C.build()
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        cfg.agent.lr = 1.0
+
+
+@pytest.mark.parametrize(
+    ("overrides", "error", "message"),
+    [
+        (["agent.lrr=1"], ValueError, "did you mean 'lr'"),
+        (["agnt.lr=1"], ValueError, "did you mean 'agent'"),
+        (["agent.name=dqnn"], ValueError, "did you mean 'dqn'"),
+        (["agent.lr=-1"], ValueError, "agent.lr"),
+        (["agent.lr=0"], ValueError, "agent.lr"),
+        (["agent.gamma=1.5"], ValueError, "agent.gamma"),
+        (["agent.batch_size=2.5"], TypeError, "agent.batch_size"),
+        (["agent.double=1"], TypeError, "agent.double"),
+        (["agent.target_update=sooft"], ValueError, "agent.target_update"),
+        (["agent.alpha_min=2"], ValueError, "agent.alpha_min"),
+        (["agent.buffer_size=10"], ValueError, "agent.buffer_size"),
+        (["agent.network=mlp", "agent.exploration=noise"], ValueError, "agent.exploration"),
+        (["agent.warmup_steps=999999"], ValueError, "agent.warmup_steps"),
+        (["train.episodes=0"], ValueError, "train.episodes"),
+        (["env.kappa=x"], TypeError, "env.kappa"),
+        (["env.reward_weights=[0.5, 0.6, 0, 0, 0, 0, 0]"], ValueError, "sum to 1"),
+        (["env.goal=[3, 0]"], ValueError, "env.goal"),
+        (["env.grid_size=4"], ValueError, "env.grid_size"),
+        (["lr=1"], ValueError, "section.field=value"),
+        (["env.max_steps=20"], ValueError, "env.max_steps"),
+    ],
+)
+def test_bad_values_name_the_field(overrides, error, message):
+    with pytest.raises(error, match=message):
+        C.build({}, overrides)
+
+
+def test_unreadable_and_malformed_files(tmp_path):
+    with pytest.raises(ValueError, match="not found"):
+        C.load_toml(tmp_path / "nope.toml")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[agent\nlr = 1")
+    with pytest.raises(ValueError, match="malformed TOML"):
+        C.load_toml(bad)

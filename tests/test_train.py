@@ -1,0 +1,138 @@
+"""The one training loop: run folders, determinism, checkpoints, evaluation (SPEC 5)."""
+
+import csv
+import json
+
+import pytest
+import torch
+
+from uavnav import config as C
+from uavnav.cli import main
+from uavnav.evaluate import load_run_agent
+from uavnav.train import METRICS, train
+
+AGENTS = ["dqn", "double_dqn", "noisy_dqn", "improved_noisy_dqn"]
+TINY = [
+    "train.episodes=6",
+    "train.eval_every=3",
+    "train.eval_maps=3",
+    "train.checkpoint_every=3",
+    "agent.learning_starts=32",
+    "agent.batch_size=16",
+    "agent.target_update_every=20",
+    "agent.warmup_steps=50",
+]
+
+
+def tiny(agent, *extra):
+    return C.build({}, TINY + list(extra), agent=agent)
+
+
+def read_rows(path):
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+@pytest.mark.parametrize("agent", AGENTS)
+def test_run_folder_holds_everything(agent, tmp_path):
+    result = train(tiny(agent), tmp_path, progress=False)
+    rows = read_rows(tmp_path / "metrics.csv")
+    assert len(rows) == 6 and tuple(rows[0]) == METRICS
+    assert int(rows[-1]["env_steps"]) == result.env_steps == sum(int(r["steps"]) for r in rows)
+    assert all(1 <= int(r["steps"]) <= 40 for r in rows)
+    evals = read_rows(tmp_path / "evaluations.csv")
+    assert [int(r["episode"]) for r in evals] == [3, 6]
+    assert C.build(C.load_toml(tmp_path / "config.toml")) == tiny(agent)
+    assert list((tmp_path / "tb").glob("events.out.tfevents.*"))
+    names = sorted(p.name for p in (tmp_path / "checkpoints").iterdir())
+    assert names == ["episode_000003.pt", "episode_000006.pt", "final.pt"]
+    state = torch.load(tmp_path / "checkpoints" / "final.pt", weights_only=True)
+    assert state["agent_name"] == agent and state["episode"] == 6
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["env_steps"] == result.env_steps
+
+
+@pytest.mark.parametrize("agent", ["dqn", "improved_noisy_dqn"])
+def test_same_seed_same_metrics(agent, tmp_path):
+    runs = []
+    for name, seed in (("a", 3), ("b", 3), ("c", 4)):
+        train(tiny(agent, f"train.seed={seed}"), tmp_path / name, progress=False, tensorboard=False)
+        rows = read_rows(tmp_path / name / "metrics.csv")
+        runs.append([{k: v for k, v in r.items() if k != "wall_time"} for r in rows])
+    assert runs[0] == runs[1]
+    assert runs[0] != runs[2]
+
+
+def test_checkpoint_restores_the_greedy_policy(tmp_path):
+    result = train(tiny("improved_noisy_dqn"), tmp_path, progress=False, tensorboard=False)
+    cfg, agent, path = load_run_agent(tmp_path)
+    assert path.name == "final.pt"
+    from uavnav.evaluate import evaluate, held_out_maps
+
+    maps = held_out_maps(cfg.env, cfg.train.eval_maps, cfg.train.eval_seed, cfg.agent.gamma)
+    again = evaluate(agent.greedy, cfg.env, maps).to_dict()
+    assert again == pytest.approx(result.final_evaluation.to_dict(), nan_ok=True)
+
+
+def test_cli_train_then_evaluate(tmp_path, capsys):
+    out = tmp_path / "run"
+    argv = [
+        "train",
+        "--agent",
+        "dqn",
+        "--episodes",
+        "4",
+        "--seed",
+        "2",
+        "--out",
+        str(out),
+        "--no-progress",
+        "--set",
+        "train.eval_maps=2",
+        "--set",
+        "agent.learning_starts=16",
+    ]
+    assert main(argv) == 0
+    assert "run folder:" in capsys.readouterr().out
+    assert main(argv) == 2  # a folder holding a run is never silently overwritten
+    assert "--overwrite" in capsys.readouterr().err
+    png = tmp_path / "traj.png"
+    assert main(["evaluate", str(out), "--maps", "3", "--render", str(png)]) == 0
+    text = capsys.readouterr().out
+    assert "success rate" in text and "optimality gap" in text
+    payload = json.loads((out / "evaluation.json").read_text())
+    assert payload["maps"] == 3 and png.exists()
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["train", "--agent", "dqm", "--out", "x"], "invalid choice"),
+        (["train", "--out", "x", "--set", "agent.lrr=1"], "did you mean 'lr'"),
+        (["train", "--out", "x", "--episodes", "0"], "train.episodes"),
+        (["train", "--out", "x", "--config", "missing.toml"], "not found"),
+        (["evaluate", "nowhere"], "not a run folder"),
+    ],
+)
+def test_cli_bad_input(argv, message, capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit) if message == "invalid choice" else _noop():
+        assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err
+
+
+class _noop:
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+
+def test_corrupt_checkpoint_is_one_clear_error(tmp_path, capsys):
+    train(tiny("dqn"), tmp_path, progress=False, tensorboard=False)
+    (tmp_path / "checkpoints" / "final.pt").write_bytes(b"not a checkpoint")
+    assert main(["evaluate", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "final.pt" in err and len(err.strip().splitlines()) == 1
