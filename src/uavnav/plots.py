@@ -4,7 +4,6 @@ oracle's solution on it; learning-curve figures read run folders only."""
 from __future__ import annotations
 
 import os
-import tempfile
 from pathlib import Path
 
 import matplotlib
@@ -18,25 +17,44 @@ from matplotlib.patches import Patch, Rectangle  # noqa: E402
 
 from uavnav.env.config import EnvConfig  # noqa: E402
 from uavnav.env.grid import Cell  # noqa: E402
+from uavnav.files import atomic_write  # noqa: E402
 
 
 def save_figure(fig: plt.Figure, out: str | os.PathLike, dpi: int = 150) -> Path:
-    """Write ``fig`` atomically (temp file in the same folder, then ``os.replace``)."""
+    """Write ``fig`` atomically (see :func:`uavnav.files.atomic_write`) and close it."""
     out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.stem}.", suffix=out.suffix)
+    fmt = out.suffix.lstrip(".") or "png"
     try:
-        with os.fdopen(fd, "wb") as fh:
-            fig.savefig(fh, dpi=dpi, bbox_inches="tight", format=out.suffix.lstrip(".") or "png")
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, out)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+        return atomic_write(
+            out, lambda fh: fig.savefig(fh, dpi=dpi, bbox_inches="tight", format=fmt)
+        )
     finally:
         plt.close(fig)
-    return out
+
+
+FIXED_COLOUR, RANDOM_COLOUR = "#2b2b2b", "#d62728"
+
+
+def draw_map(ax: plt.Axes, a: int, signal: np.ndarray, fixed: list[Cell], random: list[Cell]):
+    """The signal field (``[A, A]``, indexed ``[x, y]``, ``y = A-1`` at the top) and the fixed
+    and random obstacles in distinct colours; returns the heat map's image."""
+    image = ax.imshow(
+        np.asarray(signal).T,
+        origin="lower",
+        cmap="viridis",
+        vmin=0.0,
+        vmax=1.0,
+        extent=(-0.5, a - 0.5, -0.5, a - 0.5),
+        interpolation="nearest",
+    )
+    for cells, colour in ((fixed, FIXED_COLOUR), (random, RANDOM_COLOUR)):
+        for x, y in cells:
+            ax.add_patch(
+                Rectangle(
+                    (x - 0.5, y - 0.5), 1, 1, facecolor=colour, edgecolor="white", linewidth=0.4
+                )
+            )
+    return image
 
 
 def plot_map(
@@ -58,27 +76,12 @@ def plot_map(
         fig, ax = plt.subplots(figsize=(6.4, 5.6))
     else:
         fig = ax.figure
-    image = ax.imshow(
-        np.asarray(signal).T,
-        origin="lower",
-        cmap="viridis",
-        vmin=0.0,
-        vmax=1.0,
-        extent=(-0.5, a - 0.5, -0.5, a - 0.5),
-        interpolation="nearest",
-    )
+    image = draw_map(ax, a, signal, fixed, random)
     cbar = fig.colorbar(image, ax=ax, fraction=0.046, pad=0.04)
     cbar.set_label(r"signal strength $\sigma(p)$")
-    for cells, colour in ((fixed, "#2b2b2b"), (random, "#d62728")):
-        for x, y in cells:
-            ax.add_patch(
-                Rectangle(
-                    (x - 0.5, y - 0.5), 1, 1, facecolor=colour, edgecolor="white", linewidth=0.4
-                )
-            )
     handles = [
-        Patch(facecolor="#2b2b2b", label=f"fixed obstacles ({len(fixed)})"),
-        Patch(facecolor="#d62728", label=f"random obstacles ({len(random)})"),
+        Patch(facecolor=FIXED_COLOUR, label=f"fixed obstacles ({len(fixed)})"),
+        Patch(facecolor=RANDOM_COLOUR, label=f"random obstacles ({len(random)})"),
     ]
     if path:
         xs, ys = zip(*path, strict=True)
@@ -170,18 +173,7 @@ def plot_trajectories(
             continue
         env.reset(options={"random_obstacles": maps.random_obstacles[i]})
         best = oracle.solve_env(env)
-        ax.imshow(
-            env.tables.signal.reshape(a, a).T,
-            origin="lower",
-            cmap="viridis",
-            vmin=0,
-            vmax=1,
-            extent=(-0.5, a - 0.5, -0.5, a - 0.5),
-            interpolation="nearest",
-        )
-        for cells, colour in ((env.fixed_obstacles, "#2b2b2b"), (env.random_obstacles, "#d62728")):
-            for x, y in cells:
-                ax.add_patch(Rectangle((x - 0.5, y - 0.5), 1, 1, facecolor=colour))
+        draw_map(ax, a, env.tables.signal.reshape(a, a), env.fixed_obstacles, env.random_obstacles)
         ox, oy = zip(*best.path, strict=True)
         ax.plot(ox, oy, color="white", linestyle="--", linewidth=1.2, label="oracle")
         tx, ty = zip(*trajectories[i], strict=True)

@@ -41,6 +41,8 @@ METRICS = (
     "env_steps",
     "wall_time",
 )
+#: metrics.csv columns logged to TensorBoard under train/ (the counters are the x axis)
+TB_SCALARS = METRICS[1:-2]
 EVAL_FIELDS = (
     "episode",
     "env_steps",
@@ -82,7 +84,9 @@ def train(
 
     env = UAVNavEnv(config=config.env)
     obs_dim = env.observation_space.shape[0]
-    agent = make_agent(ac, obs_dim, env.action_space.n, config.total_steps, seed=tc.seed)
+    agent = make_agent(
+        ac, obs_dim, env.action_space.n, config.total_steps, tc.seed, config.env.grid_size
+    )
     buffer = ReplayBuffer((obs_dim,), capacity=ac.buffer_size)
     buffer_rng = np.random.default_rng(tc.seed + 3)
     maps = held_out_maps(config.env, tc.eval_maps, tc.eval_seed, ac.gamma)
@@ -138,18 +142,7 @@ def train(
             }
             metrics.write(row)
             if writer is not None:
-                for key in (
-                    "return",
-                    "steps",
-                    "success",
-                    "collision",
-                    "min_signal",
-                    "alpha",
-                    "epsilon",
-                    "lr",
-                    "loss",
-                    "smoothed_loss",
-                ):
+                for key in TB_SCALARS:
                     writer.add_scalar(f"train/{key}", float(row[key]), episode)
             if (tc.eval_every and episode % tc.eval_every == 0) or episode == tc.episodes:
                 last_eval = evaluate(agent.greedy, config.env, maps)
