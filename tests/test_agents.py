@@ -192,3 +192,24 @@ def test_agent_state_round_trip():
     obs = torch.rand(4, 97)
     torch.testing.assert_close(other.online(obs), agent.online(obs))
     assert other.alpha == agent.alpha and other.updates == agent.updates
+
+
+def test_onehot_encoding_reads_the_paper_vector():
+    import gymnasium as gym
+
+    from uavnav.agents.encoders import OneHotCoordinates
+
+    env = gym.make("uavnav/UAVNav-v0").unwrapped
+    obs, _ = env.reset(seed=4)
+    env.step(0)
+    obs, *_ = env.step(1)  # the UAV at (1, 1)
+    enc = OneHotCoordinates(15, len(env.obstacles))
+    out = enc(torch.from_numpy(obs).unsqueeze(0))[0]
+    assert out.shape == (2 * 15 + 225 + 1,)
+    assert out[:15].argmax() == 1 and out[15:30].argmax() == 1 and out[:30].sum() == 2
+    occupancy = out[30:255].reshape(15, 15).bool().numpy()
+    np.testing.assert_array_equal(occupancy, env.tables.occupancy)
+    assert out[-1] == pytest.approx(obs[-1])
+    agent = agent_for("improved_noisy_dqn", "agent.encoding=onehot")
+    assert agent.online(torch.from_numpy(obs).unsqueeze(0)).shape == (1, 5)
+    assert len(agent.online.noisy_layers) == 2

@@ -118,6 +118,7 @@ def load_run_agent(run: str | os.PathLike, checkpoint: str | os.PathLike | None 
         env.action_space.n,
         cfg.total_steps,
         seed=cfg.train.seed,
+        grid_size=cfg.env.grid_size,
     )
     try:
         agent.load_state_dict(state["agent"])

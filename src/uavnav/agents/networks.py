@@ -150,3 +150,16 @@ class ImprovedNoisyQNetwork(QNetwork):
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         return self.head(self.blocks(self.features(obs)))
+
+
+class EncodedQNetwork(QNetwork):
+    """``body(encoder(obs))``: a Q-network reading the observation through an encoder
+    (see :mod:`uavnav.agents.encoders`); the noise interface reaches the body's layers."""
+
+    def __init__(self, encoder: nn.Module, body: QNetwork) -> None:
+        super().__init__()
+        self.encoder = encoder
+        self.body = body
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.body(self.encoder(obs))

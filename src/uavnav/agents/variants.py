@@ -15,7 +15,14 @@ import torch
 from torch import nn
 
 from uavnav.agents.buffer import ReplayBufferSamples
-from uavnav.agents.networks import ImprovedNoisyQNetwork, MLPQNetwork, NoisyQNetwork, QNetwork
+from uavnav.agents.encoders import make_encoder
+from uavnav.agents.networks import (
+    EncodedQNetwork,
+    ImprovedNoisyQNetwork,
+    MLPQNetwork,
+    NoisyQNetwork,
+    QNetwork,
+)
 from uavnav.agents.schedules import (
     adaptive_alpha,
     constant_scheduler,
@@ -34,22 +41,26 @@ from uavnav.agents.updates import hard_update, soft_update
 from uavnav.config import AGENT_NAMES, AgentConfig
 
 
-def make_network(cfg: AgentConfig, obs_dim: int, n_actions: int) -> QNetwork:
-    """The Q-network the config names (SPEC 3's 'network' row)."""
+def make_network(cfg: AgentConfig, obs_dim: int, n_actions: int, grid_size: int = 15) -> QNetwork:
+    """The Q-network the config names (SPEC 3's 'network' row), reading the observation
+    through ``cfg.encoding``."""
+    encoder, in_dim = make_encoder(cfg.encoding, grid_size, obs_dim)
     hidden = (cfg.hidden, cfg.hidden)
     if cfg.network == "mlp":
-        return MLPQNetwork(obs_dim, n_actions, hidden)
-    if cfg.network == "noisy":
-        return NoisyQNetwork(obs_dim, n_actions, hidden, sigma0=cfg.sigma0)
-    return ImprovedNoisyQNetwork(
-        obs_dim,
-        n_actions,
-        hidden_size=cfg.hidden,
-        n_residual_blocks=cfg.n_residual_blocks,
-        sigma0=cfg.sigma0,
-        noisy_head=cfg.noisy_head,
-        residual=cfg.residual,
-    )
+        body: QNetwork = MLPQNetwork(in_dim, n_actions, hidden)
+    elif cfg.network == "noisy":
+        body = NoisyQNetwork(in_dim, n_actions, hidden, sigma0=cfg.sigma0)
+    else:
+        body = ImprovedNoisyQNetwork(
+            in_dim,
+            n_actions,
+            hidden_size=cfg.hidden,
+            n_residual_blocks=cfg.n_residual_blocks,
+            sigma0=cfg.sigma0,
+            noisy_head=cfg.noisy_head,
+            residual=cfg.residual,
+        )
+    return body if cfg.encoding == "raw" else EncodedQNetwork(encoder, body)
 
 
 class Agent:
@@ -60,13 +71,19 @@ class Agent:
     """
 
     def __init__(
-        self, cfg: AgentConfig, obs_dim: int, n_actions: int, total_steps: int, seed: int
+        self,
+        cfg: AgentConfig,
+        obs_dim: int,
+        n_actions: int,
+        total_steps: int,
+        seed: int,
+        grid_size: int = 15,
     ) -> None:
         self.cfg = cfg
         self.n_actions = n_actions
         torch.manual_seed(seed)  # network initialisation
-        self.online = make_network(cfg, obs_dim, n_actions)
-        self.target = make_network(cfg, obs_dim, n_actions)
+        self.online = make_network(cfg, obs_dim, n_actions, grid_size)
+        self.target = make_network(cfg, obs_dim, n_actions, grid_size)
         hard_update(self.target, self.online)
         self.target.train()  # the target's noise is active too (resampled with the online's)
         self.noise_generator = torch.Generator().manual_seed(seed + 1)
@@ -207,11 +224,16 @@ class Agent:
 
 
 def make_agent(
-    cfg: AgentConfig, obs_dim: int, n_actions: int, total_steps: int, seed: int = 0
+    cfg: AgentConfig,
+    obs_dim: int,
+    n_actions: int,
+    total_steps: int,
+    seed: int = 0,
+    grid_size: int = 15,
 ) -> Agent:
     """``uavnav.agents.make_agent``: the agent ``cfg.name`` with ``cfg``'s settings."""
     if cfg.name not in AGENT_NAMES:
         raise ValueError(
             f"agent.name: unknown agent {cfg.name!r} (valid: {', '.join(AGENT_NAMES)})"
         )
-    return Agent(cfg, obs_dim, n_actions, total_steps, seed)
+    return Agent(cfg, obs_dim, n_actions, total_steps, seed, grid_size)

@@ -1,0 +1,1 @@
+"""Experiments over run folders: statistics, reproduction, ablations, sweeps."""
