@@ -213,3 +213,26 @@ def test_onehot_encoding_reads_the_paper_vector():
     agent = agent_for("improved_noisy_dqn", "agent.encoding=onehot")
     assert agent.online(torch.from_numpy(obs).unsqueeze(0)).shape == (1, 5)
     assert len(agent.online.noisy_layers) == 2
+
+
+def test_local_view_reads_the_window_around_the_uav():
+    import gymnasium as gym
+
+    from uavnav.agents.encoders import LocalView
+
+    env = gym.make("uavnav/UAVNav-v0").unwrapped
+    env.reset(
+        seed=0, options={"random_obstacles": [[5, 5], [5, 6], [5, 7], [6, 6], [9, 1], [9, 2]]}
+    )
+    obs, *_ = env.step(1)  # (1, 0)
+    obs, *_ = env.step(1)  # (2, 0): the wall x = 3 to the right, the grid edge below
+    enc = LocalView(15, len(env.obstacles))
+    out = enc(torch.from_numpy(obs).unsqueeze(0))[0]
+    assert out.shape == (225 + 25 + 1,)
+    assert out[:225].argmax() == 2 * 15 + 0 and out[:225].sum() == 1
+    window = out[225:250].reshape(5, 5)  # [dx + 2, dy + 2]
+    assert window[3, 2] == 1  # (3, 0): the wall
+    assert window[2, 1] == 1 and window[2, 0] == 1  # below the grid: blocked
+    assert window[2, 2] == 0 and window[1, 3] == 0  # the UAV's cell, (1, 1)
+    assert window[3, 3] == 1 and window[3, 4] == 1  # (3, 1), (3, 2): the wall
+    assert window[4, 4] == 0  # (4, 2) is free

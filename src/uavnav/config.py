@@ -79,8 +79,9 @@ class AgentConfig:
     """mlp (2 hidden ReLU layers), noisy (every layer NoisyLinear) or improved (feature
     extractor, residual NoisyLinear blocks, value head)."""
     encoding: str = "raw"
-    """How the network reads the paper's vector: raw, or onehot (UAV x and y one-hot, the
-    obstacle coordinates as an occupancy image); see uavnav.agents.encoders."""
+    """How the network reads the paper's vector: raw; onehot (UAV x and y one-hot, the
+    obstacle coordinates as an occupancy image); local (UAV cell one-hot and the 5x5 obstacle
+    window around it); see uavnav.agents.encoders."""
     hidden: int = 128
     """Width of every hidden layer."""
     n_residual_blocks: int = 2
@@ -151,7 +152,7 @@ class AgentConfig:
             {
                 "name": (str, AGENT_NAMES, None),
                 "network": (str, ("mlp", "noisy", "improved"), None),
-                "encoding": (str, ("raw", "onehot"), None),
+                "encoding": (str, ("raw", "onehot", "local"), None),
                 "hidden": (int, 1, None),
                 "n_residual_blocks": (int, 0, None),
                 "residual": (bool, None, None),

@@ -93,8 +93,8 @@ def train(
 
     metrics = CsvLog(out / "metrics.csv", METRICS)
     evals = CsvLog(out / "evaluations.csv", EVAL_FIELDS)
-    writer = _summary_writer(out / "tb") if tensorboard else None
-    bar = _progress(tc.episodes, ac.name, progress)
+    writer = summary_writer(out / "tb") if tensorboard else None
+    bar = progress_bar(tc.episodes, ac.name, progress)
     successes: deque[bool] = deque(maxlen=tc.success_window)
     recent_return: deque[float] = deque(maxlen=tc.success_window)
     recent_steps: deque[int] = deque(maxlen=tc.success_window)
@@ -151,7 +151,7 @@ def train(
                     for key, value in last_eval.to_dict().items():
                         writer.add_scalar(f"eval/{key}", float(value), episode)
             if tc.checkpoint_every and episode % tc.checkpoint_every == 0:
-                _checkpoint(
+                write_checkpoint(
                     out / "checkpoints" / f"episode_{episode:06d}.pt", agent, config, episode, step
                 )
             if bar is not None:
@@ -175,7 +175,7 @@ def train(
         if bar is not None:
             bar.close()
     wall = time.perf_counter() - start
-    _checkpoint(out / "checkpoints" / "final.pt", agent, config, tc.episodes, step)
+    write_checkpoint(out / "checkpoints" / "final.pt", agent, config, tc.episodes, step)
     summary = {
         "agent": ac.name,
         "seed": tc.seed,
@@ -189,7 +189,7 @@ def train(
     return RunResult(out, tc.episodes, step, wall, last_eval)
 
 
-def _checkpoint(path: Path, agent: Agent, config: RunConfig, episode: int, step: int) -> None:
+def write_checkpoint(path: Path, agent: Agent, config: RunConfig, episode: int, step: int) -> None:
     save_checkpoint(
         path,
         {
@@ -212,7 +212,7 @@ def _postfix(agent: Agent, returns, steps, successes, step: int, elapsed: float)
     )
 
 
-def _progress(total: int, name: str, enabled: bool):
+def progress_bar(total: int, name: str, enabled: bool):
     if not enabled:
         return None
     from tqdm import tqdm
@@ -220,7 +220,7 @@ def _progress(total: int, name: str, enabled: bool):
     return tqdm(total=total, desc=name, unit="ep", dynamic_ncols=True, mininterval=0.5)
 
 
-def _summary_writer(path: Path):
+def summary_writer(path: Path):
     from torch.utils.tensorboard import SummaryWriter
 
     return SummaryWriter(log_dir=str(path))

@@ -7,7 +7,10 @@ the replay buffer and any other library still see the paper's vector):
 
 - ``raw``: the vector as it is;
 - ``onehot``: the UAV's x and y each one-hot over the A values, the obstacle coordinates as an
-  A x A occupancy image, and sigma (``2A + A^2 + 1`` inputs).
+  A x A occupancy image, and sigma (``2A + A^2 + 1`` inputs);
+- ``local``: the UAV's cell one-hot over the A^2 cells, the obstacles in the 5 x 5 window
+  centred on the UAV (cells off the grid count as blocked), and sigma (``A^2 + 25 + 1``
+  inputs): what is beside the UAV, read off the same coordinates.
 """
 
 from __future__ import annotations
@@ -15,7 +18,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-ENCODINGS = ("raw", "onehot")
+ENCODINGS = ("raw", "onehot", "local")
+PATCH = 5  # side of the local window
 
 
 class OneHotCoordinates(nn.Module):
@@ -43,17 +47,54 @@ class OneHotCoordinates(nn.Module):
         return torch.cat((position, occupancy, obs[:, -1:]), dim=1)
 
 
+class LocalView(nn.Module):
+    """Paper vector -> ``[onehot(cell, A*A), 5x5 obstacle window around the UAV, sigma]``."""
+
+    def __init__(self, grid_size: int, n_obstacles: int, patch: int = PATCH) -> None:
+        super().__init__()
+        self.grid_size = grid_size
+        self.n_obstacles = n_obstacles
+        self.patch = patch
+        r = patch // 2
+        dx, dy = torch.meshgrid(torch.arange(-r, r + 1), torch.arange(-r, r + 1), indexing="ij")
+        self.register_buffer("dx", dx.reshape(-1), persistent=False)
+        self.register_buffer("dy", dy.reshape(-1), persistent=False)
+
+    @property
+    def out_features(self) -> int:
+        return self.grid_size**2 + self.patch**2 + 1
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        a, r = self.grid_size, self.patch // 2
+        cells = torch.round(obs[:, : 2 + 2 * self.n_obstacles] * (a - 1)).long().clamp_(0, a - 1)
+        batch = obs.shape[0]
+        x, y = cells[:, 0], cells[:, 1]
+        position = torch.zeros(batch, a * a, dtype=obs.dtype, device=obs.device)
+        position.scatter_(1, (x * a + y).unsqueeze(1), 1.0)
+        # occupancy on a grid padded by r blocked cells on every side
+        side = a + 2 * r
+        padded = torch.ones(batch, side, side, dtype=obs.dtype, device=obs.device)
+        padded[:, r : r + a, r : r + a] = 0.0
+        ox, oy = cells[:, 2::2] + r, cells[:, 3::2] + r
+        padded.view(batch, -1).scatter_(1, ox * side + oy, 1.0)
+        wx = (x + r).unsqueeze(1) + self.dx
+        wy = (y + r).unsqueeze(1) + self.dy
+        window = padded.view(batch, -1).gather(1, wx * side + wy)
+        return torch.cat((position, window, obs[:, -1:]), dim=1)
+
+
 def make_encoder(encoding: str, grid_size: int, obs_dim: int) -> tuple[nn.Module, int]:
     """``(encoder, its output width)`` for a paper observation of length ``obs_dim``."""
     if encoding == "raw":
         return nn.Identity(), obs_dim
-    if encoding == "onehot":
+    if encoding in ("onehot", "local"):
         n_obstacles = (obs_dim - 3) // 2
         if 2 + 2 * n_obstacles + 1 != obs_dim:
             raise ValueError(
-                f"agent.encoding: onehot needs the paper observation (env.obs_mode = paper); "
+                f"agent.encoding: {encoding} needs the paper observation (env.obs_mode = paper); "
                 f"an observation of length {obs_dim} is not one"
             )
-        enc = OneHotCoordinates(grid_size, n_obstacles)
+        kind = OneHotCoordinates if encoding == "onehot" else LocalView
+        enc = kind(grid_size, n_obstacles)
         return enc, enc.out_features
     raise ValueError(f"agent.encoding: must be one of {', '.join(ENCODINGS)}; got {encoding!r}")

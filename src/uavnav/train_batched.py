@@ -1,0 +1,325 @@
+"""The training loop of :mod:`uavnav.train` for ``S`` seeds of one config in one process.
+
+:func:`train_seeds` trains every seed exactly as ``train.train`` would train it alone, but
+with the ``S`` networks stacked (:mod:`uavnav.agents.ensemble`), so each op of a gradient step
+runs once for all seeds. Each seed keeps everything that is its own in ``train.train``: its env
+(a :class:`~uavnav.env.uavnav_env.UAVNavEnv` reset with its seed), its replay buffer and buffer
+generator, its network initialisation, noise and eps-greedy generators, its success window and
+``alpha(n)``, its smoothed loss, its gradient clipping, and its run folder, written with
+``train.py``'s own helpers: the same ``config.toml`` (with its seed), ``metrics.csv``,
+``evaluations.csv``, ``tb/``, ``checkpoints/`` (``Agent.state_dict`` of the member) and
+``summary.json``.
+
+Seeds step together, one env step each per iteration, so every seed that is still running has
+taken the same number of env steps and updates. A seed's episodes end whenever its own do; a
+seed whose run is over (``train.episodes`` episodes) is finalised at once and dropped from the
+batch, the others go on.
+
+Where it differs from running ``train.train`` once per seed (the numbers do not):
+
+- ``wall_time`` in ``metrics.csv`` and ``summary.json`` is time since the batch started, shared
+  by all seeds, and ``env_steps_per_s`` is the seed's steps over that time;
+- the global ``random`` / ``numpy`` / ``torch`` generators are not reseeded (``train.train``
+  seeds them with its seed; neither loop draws from them);
+- one process holds all ``S`` replay buffers (``S`` x about 39 MB at the defaults), one
+  progress bar counts every seed's episodes, and an error in any seed stops them all;
+- member ``i`` reproduces ``train.train`` of its seed bit for bit on CPU with
+  ``train.torch_threads = 1`` (the default; tested); with more threads, kernels split work at
+  different points and the last bits can differ. The ops that compute it differently yet
+  equally are listed in :mod:`uavnav.agents.ensemble`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import time
+from collections import deque
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from uavnav.agents.ensemble import EnsembleAgent, EnsembleReplayBuffer
+from uavnav.config import RunConfig, to_toml
+from uavnav.env.uavnav_env import UAVNavEnv
+from uavnav.evaluate import Evaluation, evaluate, held_out_maps
+from uavnav.files import CsvLog, atomic_write_text
+from uavnav.train import (
+    EVAL_FIELDS,
+    METRICS,
+    TB_SCALARS,
+    RunResult,
+    progress_bar,
+    summary_writer,
+    write_checkpoint,
+)
+
+
+@dataclass
+class _Seed:
+    """One seed's run: its config, env, logs and per-episode state."""
+
+    config: RunConfig
+    out: Path
+    env: UAVNavEnv
+    metrics: CsvLog
+    evals: CsvLog
+    writer: Any
+    successes: deque
+    recent_return: deque
+    recent_steps: deque
+    episode: int = 1
+    ep_return: float = 0.0
+    min_signal: float = 0.0
+    losses: list[float] = field(default_factory=list)
+    smoothed: list[float] = field(default_factory=list)
+    p_success: float = 0.0
+    last_eval: Evaluation | None = None
+    result: RunResult | None = None
+
+    def close(self) -> None:
+        self.metrics.close()
+        self.evals.close()
+        if self.writer is not None:
+            self.writer.close()
+            self.writer = None
+
+
+def seed_config(config: RunConfig, seed: int) -> RunConfig:
+    """``config`` with ``train.seed = seed`` (validated)."""
+    return dataclasses.replace(config, train=dataclasses.replace(config.train, seed=seed))
+
+
+def train_seeds(
+    config: RunConfig,
+    seeds: Sequence[int],
+    out_dirs: Sequence[str | os.PathLike],
+    progress: bool = True,
+    tensorboard: bool = True,
+) -> list[RunResult]:
+    """Train ``config`` once per seed in ``seeds``, seed ``seeds[i]`` into ``out_dirs[i]``.
+
+    ``config.train.seed`` is ignored; each run folder's ``config.toml`` holds its own seed.
+    Returns one :class:`~uavnav.train.RunResult` per seed, in order.
+    """
+    seeds = [int(s) for s in seeds]
+    outs = [Path(p) for p in out_dirs]
+    if not seeds:
+        raise ValueError("train_seeds: seeds must not be empty")
+    if len(outs) != len(seeds):
+        raise ValueError(f"train_seeds: got {len(seeds)} seeds but {len(outs)} out_dirs")
+    if len({p.resolve() for p in outs}) != len(outs):
+        raise ValueError("train_seeds: out_dirs must be distinct")
+    configs = [seed_config(config, s) for s in seeds]
+    tc, ac = config.train, config.agent
+    for out, cfg in zip(outs, configs, strict=True):
+        out.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(out / "config.toml", to_toml(cfg))
+    torch.set_num_threads(tc.torch_threads)
+
+    runs: list[_Seed] = []
+    bar = None
+    try:
+        for out, cfg in zip(outs, configs, strict=True):
+            runs.append(
+                _Seed(
+                    config=cfg,
+                    out=out,
+                    env=UAVNavEnv(config=config.env),
+                    metrics=CsvLog(out / "metrics.csv", METRICS),
+                    evals=CsvLog(out / "evaluations.csv", EVAL_FIELDS),
+                    writer=summary_writer(out / "tb") if tensorboard else None,
+                    successes=deque(maxlen=tc.success_window),
+                    recent_return=deque(maxlen=tc.success_window),
+                    recent_steps=deque(maxlen=tc.success_window),
+                )
+            )
+        env0 = runs[0].env
+        obs_dim, n_actions = env0.observation_space.shape[0], int(env0.action_space.n)
+        agent = EnsembleAgent(
+            ac, obs_dim, n_actions, config.total_steps, seeds, config.env.grid_size
+        )
+        buffer = EnsembleReplayBuffer(len(seeds), (obs_dim,), capacity=ac.buffer_size)
+        buffer_rngs = [np.random.default_rng(s + 3) for s in seeds]
+        maps = held_out_maps(config.env, tc.eval_maps, tc.eval_seed, ac.gamma)
+        bar = progress_bar(tc.episodes * len(seeds), f"{ac.name} x{len(seeds)}", progress)
+        _loop(runs, agent, buffer, buffer_rngs, maps, bar)
+    finally:
+        for run in runs:
+            run.close()
+        if bar is not None:
+            bar.close()
+    return [run.result for run in runs]
+
+
+def _loop(
+    runs: list[_Seed],
+    agent: EnsembleAgent,
+    buffer: EnsembleReplayBuffer,
+    buffer_rngs: list[np.random.Generator],
+    maps,
+    bar,
+) -> None:
+    config = runs[0].config
+    tc, ac = config.train, config.agent
+    obs = np.zeros((len(runs), buffer.obs_shape[0]), dtype=np.float32)
+    for i, run in enumerate(runs):
+        obs[i], info = run.env.reset(seed=run.config.train.seed)
+        run.min_signal = info["signal"]
+    active = list(range(len(runs)))  # the seeds still running, in the ensemble's member order
+    step = 0
+    start = time.perf_counter()
+    next_postfix = start + 0.5  # the postfix summarises every seed: refresh it twice a second
+    while active:
+        actions = agent.act(obs[active])
+        n = len(active)
+        next_obs = np.empty((n, obs.shape[1]), dtype=np.float32)
+        rewards = np.empty(n)
+        terminated = np.zeros(n, dtype=bool)
+        done = np.zeros(n, dtype=bool)
+        infos = []
+        for j, i in enumerate(active):
+            o, reward, term, trunc, info = runs[i].env.step(int(actions[j]))
+            next_obs[j], rewards[j], terminated[j], done[j] = o, reward, term, term or trunc
+            run = runs[i]
+            run.ep_return += reward
+            run.min_signal = min(run.min_signal, info["signal"])
+            infos.append(info)
+        buffer.add(active, obs[active], actions, rewards, next_obs, terminated)
+        obs[active] = next_obs
+        step += 1
+        agent.after_step(step, [runs[i].p_success for i in active])
+        if buffer.size[active[0]] > ac.learning_starts and step % ac.train_every == 0:
+            for _ in range(ac.gradient_steps):
+                batch = buffer.sample(active, ac.batch_size, [buffer_rngs[i] for i in active])
+                losses, smoothed = agent.learn(batch)
+                for j, i in enumerate(active):
+                    runs[i].losses.append(losses[j])
+                    runs[i].smoothed.append(smoothed[j])
+
+        finished = []
+        for j, i in enumerate(active):
+            if not done[j]:
+                continue
+            run = runs[i]
+            _end_episode(run, agent, j, infos[j], step, time.perf_counter() - start, maps)
+            if bar is not None:
+                bar.update(1)
+            if run.episode == tc.episodes:
+                _finish(run, agent, j, step, time.perf_counter() - start)
+                finished.append(j)
+            else:
+                run.episode += 1
+                obs[i], info = run.env.reset()
+                run.ep_return, run.min_signal = 0.0, info["signal"]
+                run.losses, run.smoothed = [], []
+        if finished:
+            keep = [j for j in range(len(active)) if j not in finished]
+            active = [active[j] for j in keep]
+            if active:
+                agent.select_members(keep)
+        now = time.perf_counter()
+        if bar is not None and active and now >= next_postfix:
+            bar.set_postfix_str(
+                _postfix([runs[i] for i in active], agent, step, now - start), refresh=False
+            )
+            next_postfix = now + 0.5
+
+
+def _end_episode(
+    run: _Seed,
+    agent: EnsembleAgent,
+    member: int,
+    info: dict[str, Any],
+    step: int,
+    elapsed: float,
+    maps,
+) -> None:
+    """``train.train``'s end of an episode, for one seed: metrics row, evaluation, checkpoint."""
+    tc = run.config.train
+    episode = run.episode
+    run.successes.append(bool(info["is_success"]))
+    run.recent_return.append(run.ep_return)
+    run.recent_steps.append(info["step"])
+    run.p_success = sum(run.successes) / len(run.successes)
+    row = {
+        "episode": episode,
+        "return": run.ep_return,
+        "steps": info["step"],
+        "success": bool(info["is_success"]),
+        "collision": bool(info["collision"]),
+        "min_signal": float(run.min_signal),
+        "alpha": agent.alpha[member],
+        "epsilon": agent.epsilon,
+        "lr": agent.lr,
+        "loss": float(np.mean(run.losses)) if run.losses else float("nan"),
+        "smoothed_loss": float(np.mean(run.smoothed)) if run.smoothed else float("nan"),
+        "env_steps": step,
+        "wall_time": elapsed,
+    }
+    run.metrics.write(row)
+    if run.writer is not None:
+        for key in TB_SCALARS:
+            run.writer.add_scalar(f"train/{key}", float(row[key]), episode)
+    evaluate_now = (tc.eval_every and episode % tc.eval_every == 0) or episode == tc.episodes
+    checkpoint_now = tc.checkpoint_every and episode % tc.checkpoint_every == 0
+    if not (evaluate_now or checkpoint_now):
+        return
+    single = agent.member_agent(member)
+    if evaluate_now:
+        run.last_eval = evaluate(single.greedy, run.config.env, maps)
+        run.evals.write({"episode": episode, "env_steps": step, **run.last_eval.to_dict()})
+        if run.writer is not None:
+            for key, value in run.last_eval.to_dict().items():
+                run.writer.add_scalar(f"eval/{key}", float(value), episode)
+    if checkpoint_now:
+        write_checkpoint(
+            run.out / "checkpoints" / f"episode_{episode:06d}.pt", single, run.config, episode, step
+        )
+
+
+def _finish(run: _Seed, agent: EnsembleAgent, member: int, step: int, wall: float) -> None:
+    """``train.train``'s end of a run, for one seed: final checkpoint, summary.json."""
+    cfg = run.config
+    run.close()
+    write_checkpoint(
+        run.out / "checkpoints" / "final.pt",
+        agent.member_agent(member),
+        cfg,
+        cfg.train.episodes,
+        step,
+    )
+    summary = {
+        "agent": cfg.agent.name,
+        "seed": cfg.train.seed,
+        "episodes": cfg.train.episodes,
+        "env_steps": step,
+        "wall_time": wall,
+        "env_steps_per_s": step / wall if wall else float("nan"),
+        "final_evaluation": run.last_eval.to_dict(),
+    }
+    atomic_write_text(run.out / "summary.json", json.dumps(summary, indent=2) + "\n")
+    run.result = RunResult(run.out, cfg.train.episodes, step, wall, run.last_eval)
+
+
+def _postfix(runs: list[_Seed], agent: EnsembleAgent, step: int, elapsed: float) -> str:
+    finished = [r for r in runs if r.successes]  # seeds with at least one episode
+    if not finished:
+        return ""
+    success = np.mean([np.mean(r.successes) for r in finished])
+    returns = np.mean([np.mean(r.recent_return) for r in finished])
+    steps = np.mean([np.mean(r.recent_steps) for r in finished])
+    explore = f"alpha {np.mean(agent.alpha):.2f}" if agent.noisy else f"eps {agent.epsilon:.2f}"
+    rate = step / elapsed if elapsed > 0 else 0.0
+    return (
+        f"return {returns:7.2f} steps {steps:4.1f} success {success:4.0%} {explore} "
+        f"{len(runs)} seeds running, {rate:,.0f} steps/s each"
+    )
+
+
+__all__ = ["seed_config", "train_seeds"]

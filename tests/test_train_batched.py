@@ -1,0 +1,370 @@
+"""Batched multi-seed training: each member of the batch is its own single-seed agent and run."""
+
+import csv
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from uavnav import config as C
+from uavnav.agents import ensemble
+from uavnav.agents.buffer import ReplayBuffer
+from uavnav.agents.encoders import ENCODINGS
+from uavnav.agents.ensemble import (
+    EnsembleAgent,
+    EnsembleReplayBuffer,
+    clip_grad_norm_per_member_,
+    make_ensemble_network,
+)
+from uavnav.agents.variants import make_agent
+from uavnav.evaluate import evaluate, held_out_maps, load_run_agent
+from uavnav.files import load_checkpoint
+from uavnav.train import train
+from uavnav.train_batched import train_seeds
+
+OBS_DIM, N_ACTIONS = 97, 5
+TINY = [
+    "train.episodes=6",
+    "train.eval_every=3",
+    "train.eval_maps=3",
+    "train.checkpoint_every=3",
+    "agent.learning_starts=32",
+    "agent.batch_size=16",
+    "agent.target_update_every=20",
+    "agent.warmup_steps=50",
+]
+#: every network type, and the Improved network's switches
+NETWORKS = {
+    "mlp": ("dqn", []),
+    "noisy": ("noisy_dqn", []),
+    "improved": ("improved_noisy_dqn", []),
+    "improved_noisy_head_no_skip": (
+        "improved_noisy_dqn",
+        ["agent.noisy_head=true", "agent.residual=false"],
+    ),
+}
+NETWORKS.update({f"{e}_encoding": ("double_dqn", [f'agent.encoding="{e}"']) for e in ENCODINGS[1:]})
+
+
+def agent_config(agent, extra=()):
+    return C.build({}, list(extra), agent=agent).agent
+
+
+def tiny(agent, *extra):
+    return C.build({}, TINY + list(extra), agent=agent)
+
+
+def read_rows(path, drop=("wall_time",)):
+    with open(path, newline="") as fh:
+        return [{k: v for k, v in row.items() if k not in drop} for row in csv.DictReader(fh)]
+
+
+def close(actual, expected):
+    torch.testing.assert_close(actual, expected, rtol=0, atol=1e-6)
+
+
+# ---------------------------------------------------------------- ensemble networks
+
+
+@pytest.mark.parametrize("kind", list(NETWORKS))
+def test_member_forward_equals_extracted_network(kind):
+    agent, extra = NETWORKS[kind]
+    cfg = agent_config(agent, extra)
+    torch.manual_seed(0)
+    ens = make_ensemble_network(cfg, 3, OBS_DIM, N_ACTIONS)
+    ens.train()
+    noisy = bool(ens.noisy_layers)
+    if noisy:
+        ens.reset_noise([torch.Generator().manual_seed(10 + i) for i in range(3)])
+        ens.set_noise_scale([1.2, 0.5, 0.0])  # per-member alpha
+    obs = torch.rand(3, 7, OBS_DIM)
+    for mode in ("train", "eval"):
+        ens.train(mode == "train")
+        with torch.no_grad():
+            q = ens(obs)
+        assert q.shape == (3, 7, N_ACTIONS)
+        for i in range(3):
+            net = ens.member(i)
+            assert net.training == (mode == "train")
+            with torch.no_grad():
+                close(q[i], net(obs[i]))
+    # members differ (independent initialisation), and member noise is the single net's draw
+    assert not torch.equal(q[0], q[1])
+    if noisy:
+        net = ens.member(1)
+        net.reset_noise(torch.Generator().manual_seed(11))
+        for key, value in ens.member_state_dict(1).items():
+            close(net.state_dict()[key], value)
+
+
+@pytest.mark.parametrize("kind", ["mlp", "improved_noisy_head_no_skip"])
+def test_load_member_round_trips_a_single_network(kind):
+    agent, extra = NETWORKS[kind]
+    cfg = agent_config(agent, extra)
+    ens = make_ensemble_network(cfg, 2, OBS_DIM, N_ACTIONS)
+    single = ens.single()
+    ens.load_member(1, single)
+    state = ens.member_state_dict(1)
+    assert state.keys() == single.state_dict().keys()
+    assert all(torch.equal(state[k], v) for k, v in single.state_dict().items())
+    with pytest.raises(ValueError, match="keys differ"):
+        ens.load_member(0, {"weight": torch.zeros(1)})
+
+
+@pytest.mark.parametrize("min_numel", [0, 1 << 40])  # the custom backward, autograd's own
+def test_batched_linear_equals_f_linear_forward_and_backward(min_numel, monkeypatch):
+    monkeypatch.setattr(ensemble, "BATCHED_LINEAR_MIN_NUMEL", min_numel)
+    gen = torch.Generator().manual_seed(0)
+    x = torch.randn(3, 16, 97, generator=gen, requires_grad=True)
+    weight = torch.randn(3, 128, 97, generator=gen, requires_grad=True)
+    bias = torch.randn(3, 128, generator=gen, requires_grad=True)
+    grad = torch.randn(3, 16, 128, generator=gen)
+    out = ensemble.batched_linear(x, weight, bias)
+    out.backward(grad)
+    for i in range(3):
+        xi, wi, bi = (t[i].detach().clone().requires_grad_() for t in (x, weight, bias))
+        yi = torch.nn.functional.linear(xi, wi, bi)
+        yi.backward(grad[i])
+        close(out[i], yi)
+        for ensemble_grad, single in ((x.grad, xi), (weight.grad, wi), (bias.grad, bi)):
+            close(ensemble_grad[i], single.grad)
+    assert weight.grad.is_contiguous()
+
+
+def test_per_member_grad_clipping_equals_clipping_each_member():
+    cfg = agent_config("improved_noisy_dqn", ["agent.noisy_head=true"])
+    ens = make_ensemble_network(cfg, 3, OBS_DIM, N_ACTIONS)
+    params = list(ens.parameters())
+    gen = torch.Generator().manual_seed(0)
+    scales = torch.tensor([0.001, 1.0, 30.0])  # below, around and far above max_norm
+    for p in params:
+        p.grad = torch.randn(p.shape, generator=gen) * scales.view(3, *([1] * (p.dim() - 1)))
+    grads = [p.grad.clone() for p in params]
+    norms = clip_grad_norm_per_member_(params, 10.0)
+    for i in range(3):
+        net = ens.member(i)
+        for q, g in zip(net.parameters(), grads, strict=True):
+            q.grad = g[i].clone()
+        norm = torch.nn.utils.clip_grad_norm_(net.parameters(), 10.0)
+        close(norms[i], norm)
+        for q, p in zip(net.parameters(), params, strict=True):
+            close(p.grad[i], q.grad)
+    assert norms[0] < 10 < norms[1] < norms[2]
+    clipped = torch.linalg.vector_norm(
+        torch.stack([torch.linalg.vector_norm(p.grad[2]) for p in params])
+    )
+    assert clipped == pytest.approx(10.0, rel=1e-5)
+    assert all(torch.equal(p.grad[0], g[0]) for p, g in zip(params, grads, strict=True))
+
+
+# ---------------------------------------------------------------- ensemble agent
+
+
+def _transition(rng, n):
+    return (
+        rng.random((n, OBS_DIM), dtype=np.float32),
+        rng.normal(size=n),
+        rng.random((n, OBS_DIM), dtype=np.float32),
+        rng.random(n) < 0.1,
+    )
+
+
+@pytest.mark.parametrize(
+    "agent, extra",
+    [
+        ("dqn", []),
+        ("double_dqn", [f'agent.encoding="{ENCODINGS[-1]}"']),
+        ("noisy_dqn", []),
+        ("improved_noisy_dqn", []),
+        (
+            "improved_noisy_dqn",
+            [
+                "agent.noisy_head=true",
+                'agent.loss="huber"',
+                "agent.grad_clip=0.5",
+                'agent.target_update="hard"',
+                "agent.target_update_every=7",
+            ],
+        ),
+    ],
+)
+def test_gradient_steps_equal_independent_single_agents(agent, extra):
+    """Same batches in, same actions, losses, parameters, optimiser and schedule state out;
+    also after a member is dropped from the batch."""
+    cfg = agent_config(agent, extra + ["agent.warmup_steps=20"])
+    seeds = [0, 1, 2]
+    ens = EnsembleAgent(cfg, OBS_DIM, N_ACTIONS, 400, seeds)
+    singles = [make_agent(cfg, OBS_DIM, N_ACTIONS, 400, seed=s) for s in seeds]
+    ens_buffer = EnsembleReplayBuffer(3, (OBS_DIM,), capacity=100)
+    buffers = [ReplayBuffer((OBS_DIM,), capacity=100) for _ in seeds]
+    ens_rngs = [np.random.default_rng(s + 3) for s in seeds]
+    rngs = [np.random.default_rng(s + 3) for s in seeds]
+    data = np.random.default_rng(7)
+    members = [0, 1, 2]  # the singles the ensemble's members stand for
+    success = [0.1, 0.5, 0.9]  # g(P) = 1.2, 1.0, 0.9: a different alpha per member
+    for step in range(1, 46):
+        if step == 30:  # drop member 1, as train_seeds drops a seed whose run ended
+            ens.select_members([0, 2])
+            members = [0, 2]
+        obs, rewards, next_obs, terminated = _transition(data, len(members))
+        actions = ens.act(obs)
+        assert actions.tolist() == [singles[m].act(obs[j]) for j, m in enumerate(members)]
+        ens_buffer.add(members, obs, actions, rewards, next_obs, terminated)
+        for j, m in enumerate(members):
+            buffers[m].add(obs[j], actions[j], rewards[j], next_obs[j], terminated[j])
+        ens.after_step(step, [success[m] for m in members])
+        for m in members:
+            singles[m].after_step(step, success[m])
+        if step > 16:
+            losses, smoothed = ens.learn(
+                ens_buffer.sample(members, 16, [ens_rngs[m] for m in members])
+            )
+            for j, m in enumerate(members):
+                loss, smooth = singles[m].learn(buffers[m].sample(16, rngs[m]))
+                assert losses[j] == pytest.approx(loss, abs=1e-6)
+                assert smoothed[j] == pytest.approx(smooth, abs=1e-6)
+    for j, m in enumerate(members):
+        got, want = ens.member_agent(j).state_dict(), singles[m].state_dict()
+        for net in ("online", "target"):
+            assert got[net].keys() == want[net].keys()
+            for key in want[net]:
+                close(got[net][key], want[net][key])
+        assert got["optimizer"]["param_groups"] == want["optimizer"]["param_groups"]
+        assert got["optimizer"]["state"].keys() == want["optimizer"]["state"].keys()
+        for index, state in want["optimizer"]["state"].items():
+            for key in state:
+                close(got["optimizer"]["state"][index][key], state[key])
+        assert got["scheduler"] == want["scheduler"]
+        assert torch.equal(got["noise_generator"], want["noise_generator"])
+        for key in ("updates", "alpha", "epsilon", "smoothed_loss"):
+            assert got[key] == pytest.approx(want[key], abs=1e-6, nan_ok=True)
+
+
+def test_replay_buffer_members_sample_as_single_buffers():
+    ens = EnsembleReplayBuffer(2, (3,), capacity=5)
+    singles = [ReplayBuffer((3,), capacity=5) for _ in range(2)]
+    data = np.random.default_rng(0)
+    for step in range(8):
+        members = [0, 1] if step < 6 else [1]  # member 0 stops early
+        obs = data.random((len(members), 3), dtype=np.float32)
+        act, rew = data.integers(5, size=len(members)), data.normal(size=len(members))
+        nxt, term = (
+            data.random((len(members), 3), dtype=np.float32),
+            data.random(len(members)) < 0.5,
+        )
+        ens.add(members, obs, act, rew, nxt, term)
+        for j, m in enumerate(members):
+            singles[m].add(obs[j], act[j], rew[j], nxt[j], term[j])
+    got = ens.sample([0, 1], 4, [np.random.default_rng(1), np.random.default_rng(2)])
+    for m, seed in ((0, 1), (1, 2)):
+        want = singles[m].sample(4, np.random.default_rng(seed))
+        for g, w in zip(got, want, strict=True):
+            assert torch.equal(g[m], w)
+
+
+# ---------------------------------------------------------------- train_seeds
+
+
+def _compare_checkpoints(a, b):
+    if isinstance(a, dict):
+        assert a.keys() == b.keys()
+        for key in a:
+            _compare_checkpoints(a[key], b[key])
+    elif isinstance(a, torch.Tensor):
+        assert torch.equal(a, b)
+    elif isinstance(a, list):
+        assert len(a) == len(b)
+        for x, y in zip(a, b, strict=True):
+            _compare_checkpoints(x, y)
+    elif isinstance(a, float) and np.isnan(a):
+        assert np.isnan(b)
+    else:
+        assert a == b
+
+
+@pytest.mark.parametrize("agent", ["dqn", "improved_noisy_dqn"])
+def test_batched_seeds_reproduce_single_seed_runs_exactly(agent, tmp_path):
+    """Member i of a batch is ``train.train`` of its seed, bit for bit (CPU, one thread):
+    metrics, evaluations, checkpoints; run folders laid out alike."""
+    seeds = [3, 4]
+    config = tiny(agent)
+    for s in seeds:
+        train(tiny(agent, f"train.seed={s}"), tmp_path / f"single{s}", progress=False)
+    results = train_seeds(config, seeds, [tmp_path / f"batch{s}" for s in seeds], progress=False)
+    steps = []
+    for s, result in zip(seeds, results, strict=True):
+        single, batch = tmp_path / f"single{s}", tmp_path / f"batch{s}"
+        assert read_rows(batch / "metrics.csv") == read_rows(single / "metrics.csv")
+        assert read_rows(batch / "evaluations.csv") == read_rows(single / "evaluations.csv")
+        assert (batch / "config.toml").read_text() == (single / "config.toml").read_text()
+        names = sorted(p.name for p in (batch / "checkpoints").iterdir())
+        assert names == sorted(p.name for p in (single / "checkpoints").iterdir())
+        for name in names:
+            _compare_checkpoints(
+                torch.load(batch / "checkpoints" / name, weights_only=True),
+                load_checkpoint(single / "checkpoints" / name),
+            )
+        assert list((batch / "tb").glob("events.out.tfevents.*"))
+        got, want = (json.loads((d / "summary.json").read_text()) for d in (batch, single))
+        assert got.keys() == want.keys()
+        for key in ("agent", "seed", "episodes", "env_steps", "final_evaluation"):
+            assert got[key] == want[key]
+        assert result.env_steps == got["env_steps"] and result.out == batch
+        steps.append(result.env_steps)
+    assert steps[0] != steps[1]  # the seeds' runs ended at different steps: one was dropped
+
+    # a batched run folder is an ordinary run folder
+    cfg, agent_, path = load_run_agent(tmp_path / "batch4")
+    maps = held_out_maps(cfg.env, cfg.train.eval_maps, cfg.train.eval_seed, cfg.agent.gamma)
+    again = evaluate(agent_.greedy, cfg.env, maps).to_dict()
+    assert again == pytest.approx(results[1].final_evaluation.to_dict(), nan_ok=True)
+
+
+@pytest.mark.parametrize("agent", ["dqn", "double_dqn", "noisy_dqn", "improved_noisy_dqn"])
+def test_episodes_before_learning_follow_the_single_seed_trajectories(agent, tmp_path):
+    """No learning (eps = 1 or noise-driven): each seed's env trajectories are the single run's."""
+    extra = ["agent.learning_starts=100000", "train.checkpoint_every=0", "train.eval_every=0"]
+    seeds = [5, 6, 7]
+    train_seeds(
+        tiny(agent, *extra),
+        seeds,
+        [tmp_path / f"b{s}" for s in seeds],
+        progress=False,
+        tensorboard=False,
+    )
+    for s in seeds:
+        train(
+            tiny(agent, *extra, f"train.seed={s}"),
+            tmp_path / f"s{s}",
+            progress=False,
+            tensorboard=False,
+        )
+        assert read_rows(tmp_path / f"b{s}" / "metrics.csv") == read_rows(
+            tmp_path / f"s{s}" / "metrics.csv"
+        )
+
+
+def test_members_are_independent(tmp_path):
+    """Changing member 1's seed changes nothing of member 0's run."""
+    config = tiny("improved_noisy_dqn", "train.checkpoint_every=0")
+    train_seeds(
+        config, [3, 4], [tmp_path / "a3", tmp_path / "a4"], progress=False, tensorboard=False
+    )
+    train_seeds(
+        config, [3, 9], [tmp_path / "b3", tmp_path / "b9"], progress=False, tensorboard=False
+    )
+    assert read_rows(tmp_path / "a3" / "metrics.csv") == read_rows(tmp_path / "b3" / "metrics.csv")
+    assert read_rows(tmp_path / "a4" / "metrics.csv") != read_rows(tmp_path / "b9" / "metrics.csv")
+
+
+def test_train_seeds_rejects_bad_arguments(tmp_path):
+    config = tiny("dqn")
+    with pytest.raises(ValueError, match="out_dirs"):
+        train_seeds(config, [1, 2], [tmp_path / "a"], progress=False)
+    with pytest.raises(ValueError, match="distinct"):
+        train_seeds(config, [1, 2], [tmp_path / "a", tmp_path / "a"], progress=False)
+    with pytest.raises(ValueError, match="empty"):
+        train_seeds(config, [], [], progress=False)
+    with pytest.raises(ValueError, match="train.seed"):
+        train_seeds(config, [-1], [tmp_path / "a"], progress=False)
