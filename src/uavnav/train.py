@@ -22,6 +22,7 @@ import torch
 from uavnav.agents.buffer import ReplayBuffer
 from uavnav.agents.variants import Agent, make_agent
 from uavnav.config import RunConfig, to_toml
+from uavnav.env.config import EnvConfig
 from uavnav.env.uavnav_env import UAVNavEnv
 from uavnav.evaluate import Evaluation, evaluate, held_out_maps
 from uavnav.files import CsvLog, atomic_write_text, save_checkpoint
@@ -33,6 +34,7 @@ METRICS = (
     "success",
     "collision",
     "min_signal",
+    "max_progress",
     "alpha",
     "epsilon",
     "lr",
@@ -63,6 +65,14 @@ class RunResult:
     env_steps: int
     wall_time: float
     final_evaluation: Evaluation
+
+
+def progress_of(position: tuple[int, int], env: EnvConfig) -> int:
+    """How far towards the goal a cell is: d(start) - d(position), d the Manhattan distance to
+    the goal (0 at the start, the shortest-path bound at the goal on a free grid). Its maximum
+    over an episode (``max_progress``) shows how deep exploration reaches."""
+    (sx, sy), (gx, gy) = env.start, env.goal
+    return abs(gx - sx) + abs(gy - sy) - abs(gx - position[0]) - abs(gy - position[1])
 
 
 def seed_everything(seed: int) -> None:
@@ -105,6 +115,7 @@ def train(
         for episode in range(1, tc.episodes + 1):
             obs, info = env.reset(seed=tc.seed if episode == 1 else None)
             ep_return, min_signal, losses, smoothed = 0.0, info["signal"], [], []
+            max_progress = 0
             done = False
             while not done:
                 action = agent.act(obs)
@@ -114,6 +125,7 @@ def train(
                 step += 1
                 ep_return += reward
                 min_signal = min(min_signal, info["signal"])
+                max_progress = max(max_progress, progress_of(info["position"], config.env))
                 done = terminated or truncated
                 p_success = sum(successes) / len(successes) if successes else 0.0
                 agent.after_step(step, p_success)
@@ -132,6 +144,7 @@ def train(
                 "success": bool(info["is_success"]),
                 "collision": bool(info["collision"]),
                 "min_signal": float(min_signal),
+                "max_progress": max_progress,
                 "alpha": agent.alpha,
                 "epsilon": agent.epsilon,
                 "lr": agent.lr,

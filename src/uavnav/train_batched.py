@@ -55,6 +55,7 @@ from uavnav.train import (
     TB_SCALARS,
     RunResult,
     progress_bar,
+    progress_of,
     summary_writer,
     write_checkpoint,
 )
@@ -76,6 +77,7 @@ class _Seed:
     episode: int = 1
     ep_return: float = 0.0
     min_signal: float = 0.0
+    max_progress: int = 0
     losses: list[float] = field(default_factory=list)
     smoothed: list[float] = field(default_factory=list)
     p_success: float = 0.0
@@ -189,6 +191,7 @@ def _loop(
             run = runs[i]
             run.ep_return += reward
             run.min_signal = min(run.min_signal, info["signal"])
+            run.max_progress = max(run.max_progress, progress_of(info["position"], config.env))
             infos.append(info)
         buffer.add(active, obs[active], actions, rewards, next_obs, terminated)
         obs[active] = next_obs
@@ -216,7 +219,7 @@ def _loop(
             else:
                 run.episode += 1
                 obs[i], info = run.env.reset()
-                run.ep_return, run.min_signal = 0.0, info["signal"]
+                run.ep_return, run.min_signal, run.max_progress = 0.0, info["signal"], 0
                 run.losses, run.smoothed = [], []
         if finished:
             keep = [j for j in range(len(active)) if j not in finished]
@@ -254,6 +257,7 @@ def _end_episode(
         "success": bool(info["is_success"]),
         "collision": bool(info["collision"]),
         "min_signal": float(run.min_signal),
+        "max_progress": run.max_progress,
         "alpha": agent.alpha[member],
         "epsilon": agent.epsilon,
         "lr": agent.lr,
