@@ -136,3 +136,35 @@ def test_corrupt_checkpoint_is_one_clear_error(tmp_path, capsys):
     assert main(["evaluate", str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert "final.pt" in err and len(err.strip().splitlines()) == 1
+
+
+def test_cli_trains_several_seeds_into_seed_folders(tmp_path, capsys):
+    out = tmp_path / "runs"
+    argv = [
+        "train",
+        "--agent",
+        "dqn",
+        "--episodes",
+        "3",
+        "--seeds",
+        "0-1",
+        "--out",
+        str(out),
+        "--no-progress",
+        "--no-tensorboard",
+        "--set",
+        "train.eval_maps=2",
+        "--set",
+        "agent.learning_starts=16",
+    ]
+    assert main(argv) == 0
+    assert sorted(p.name for p in out.iterdir()) == ["seed-0", "seed-1"]
+    assert C.load_toml(out / "seed-1" / "config.toml")["train"]["seed"] == 1
+    single = tmp_path / "single"
+    assert main(argv[:5] + ["--seed", "1", "--out", str(single)] + argv[9:]) == 0
+    batched_rows = read_rows(out / "seed-1" / "metrics.csv")
+    single_rows = read_rows(single / "metrics.csv")
+    strip = lambda rows: [{k: v for k, v in r.items() if k != "wall_time"} for r in rows]  # noqa: E731
+    assert strip(batched_rows) == strip(single_rows)
+    assert main(["train", "--out", str(out), "--seeds", "1,1"]) == 2
+    assert "distinct" in capsys.readouterr().err

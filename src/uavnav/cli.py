@@ -158,6 +158,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--out", required=True, metavar="DIR", help="the run folder to write")
     p.add_argument(
+        "--seeds",
+        default=None,
+        metavar="LIST",
+        help="train these seeds (0,1,2 or 0-4) of the same config in one process, each "
+        "bit-identical to its own single-seed run, into DIR/seed-S (overrides --seed)",
+    )
+    p.add_argument(
         "--checkpoint-every",
         type=int,
         default=None,
@@ -248,26 +255,54 @@ def cmd_train(args: argparse.Namespace) -> int:
     args.set = sets
     cfg = _run_config(args, agent=args.agent)
     out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise UsageError(f"--out {out}: exists and is not a folder")
-    if (out / "metrics.csv").exists() and not args.overwrite:
-        raise UsageError(f"--out {out}: already holds a run; pass --overwrite to replace it")
-    if args.overwrite:
-        for name in ("metrics.csv", "evaluations.csv", "summary.json"):
-            (out / name).unlink(missing_ok=True)
-    result = train(cfg, out, progress=not args.no_progress, tensorboard=not args.no_tensorboard)
-    ev = result.final_evaluation
-    print(
-        f"{cfg.agent.name} seed {cfg.train.seed}: {result.episodes} episodes, "
-        f"{result.env_steps} env steps in {result.wall_time:.0f} s "
-        f"({result.env_steps / max(result.wall_time, 1e-9):,.0f} steps/s)"
-    )
-    print(
-        f"held-out greedy: success {ev.success_rate:.0%}, mean steps {ev.mean_steps:.1f}, "
-        f"optimality gap {ev.optimality_gap:.2f}, collisions {ev.collision_rate:.0%}"
-    )
-    print(f"run folder: {out}")
+    if args.seeds is not None:
+        seeds = _parse_seeds(args.seeds)
+        outs = [out / f"seed-{s}" for s in seeds]
+    else:
+        seeds, outs = [cfg.train.seed], [out]
+    for folder in outs:
+        if folder.exists() and not folder.is_dir():
+            raise UsageError(f"--out {folder}: exists and is not a folder")
+        if (folder / "metrics.csv").exists() and not args.overwrite:
+            raise UsageError(f"--out {folder}: already holds a run; pass --overwrite to replace it")
+        if args.overwrite:
+            for name in ("metrics.csv", "evaluations.csv", "summary.json"):
+                (folder / name).unlink(missing_ok=True)
+    kwargs = dict(progress=not args.no_progress, tensorboard=not args.no_tensorboard)
+    if args.seeds is not None:
+        from uavnav.train_batched import train_seeds
+
+        results = train_seeds(cfg, seeds, outs, **kwargs)
+    else:
+        results = [train(cfg, out, **kwargs)]
+    for seed, folder, result in zip(seeds, outs, results, strict=True):
+        ev = result.final_evaluation
+        print(
+            f"{cfg.agent.name} seed {seed}: {result.episodes} episodes, "
+            f"{result.env_steps} env steps in {result.wall_time:.0f} s "
+            f"({result.env_steps / max(result.wall_time, 1e-9):,.0f} steps/s); held-out greedy: "
+            f"success {ev.success_rate:.0%}, mean steps {ev.mean_steps:.1f}, "
+            f"optimality gap {ev.optimality_gap:.2f}, collisions {ev.collision_rate:.0%}"
+        )
+        print(f"run folder: {folder}")
     return 0
+
+
+def _parse_seeds(text: str) -> list[int]:
+    """``0,1,2`` or ``0-4`` (inclusive) -> a list of distinct seeds."""
+    try:
+        if "-" in text and "," not in text:
+            lo, hi = (int(v) for v in text.split("-", 1))
+            seeds = list(range(lo, hi + 1))
+        else:
+            seeds = [int(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise UsageError(
+            f"--seeds {text!r}: expected a list like 0,1,2 or a range like 0-4"
+        ) from None
+    if not seeds or len(set(seeds)) != len(seeds) or min(seeds) < 0:
+        raise UsageError(f"--seeds {text!r}: expected distinct non-negative seeds")
+    return seeds
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
