@@ -54,3 +54,16 @@ def test_console_script_usage_errors_exit_2():
     ).stdout
     for option in ("--seed", "--out", "--ascii", "--gamma", "--set"):
         assert option in help_text
+
+
+def test_written_files_follow_the_umask(tmp_path):
+    import os
+
+    from uavnav.files import atomic_write_text
+
+    old = os.umask(0o022)
+    try:
+        path = atomic_write_text(tmp_path / "a.txt", "x")
+    finally:
+        os.umask(old)
+    assert path.stat().st_mode & 0o777 == 0o644
