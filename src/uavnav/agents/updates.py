@@ -8,15 +8,26 @@ online network's is), rather than copying the online network's draw.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import torch
 from torch import nn
 
+Params = nn.Module | Sequence[torch.Tensor]
+
+
+def _params(net: Params) -> list[torch.Tensor]:
+    tensors = net.parameters() if isinstance(net, nn.Module) else net
+    return [p.data for p in tensors]
+
 
 def _paired_parameters(
-    target: nn.Module, online: nn.Module
+    target: Params, online: Params
 ) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
-    target_params = [p.data for p in target.parameters()]
-    online_params = [p.data for p in online.parameters()]
+    """Both networks' parameters; a module or a list of its parameters (a training loop keeps
+    the list, so the hot path does not walk the module tree on every update)."""
+    target_params = _params(target)
+    online_params = _params(online)
     if len(target_params) != len(online_params) or any(
         t.shape != o.shape for t, o in zip(target_params, online_params, strict=False)
     ):
@@ -25,7 +36,7 @@ def _paired_parameters(
 
 
 @torch.no_grad()
-def soft_update(target: nn.Module, online: nn.Module, tau: float) -> None:
+def soft_update(target: Params, online: Params, tau: float) -> None:
     """Polyak update ``theta_target <- tau * theta + (1 - tau) * theta_target``, in place
     (paper's soft update, ``tau = 0.005``), as one fused ``torch._foreach_lerp_``."""
     if not 0.0 <= tau <= 1.0:
@@ -35,7 +46,7 @@ def soft_update(target: nn.Module, online: nn.Module, tau: float) -> None:
 
 
 @torch.no_grad()
-def hard_update(target: nn.Module, online: nn.Module) -> None:
+def hard_update(target: Params, online: Params) -> None:
     """``theta_target <- theta``, in place (DQN's periodic target replacement)."""
     target_params, online_params = _paired_parameters(target, online)
     torch._foreach_copy_(target_params, online_params)

@@ -89,7 +89,10 @@ class Agent:
         self.noise_generator = torch.Generator().manual_seed(seed + 1)
         self.rng = np.random.default_rng(seed + 2)  # eps-greedy draws
         # fused: one kernel for all parameters instead of ~10 small ops per tensor
-        self.optimizer = torch.optim.Adam(self.online.parameters(), lr=cfg.lr, fused=True)
+        # parameter lists kept once: the hot path would otherwise walk the module tree per step
+        self._online_params = list(self.online.parameters())
+        self._target_params = list(self.target.parameters())
+        self.optimizer = torch.optim.Adam(self._online_params, lr=cfg.lr, fused=True)
         if cfg.lr_schedule == "warmup_cosine":
             self.scheduler = warmup_cosine_scheduler(self.optimizer, cfg.warmup_steps, total_steps)
         else:
@@ -175,14 +178,14 @@ class Agent:
         self.optimizer.zero_grad(set_to_none=True)
         objective.backward()
         if cfg.grad_clip > 0:
-            nn.utils.clip_grad_norm_(self.online.parameters(), cfg.grad_clip)
+            nn.utils.clip_grad_norm_(self._online_params, cfg.grad_clip, foreach=True)
         self.optimizer.step()
         self.scheduler.step()
         self.updates += 1
         if cfg.target_update == "soft":
-            soft_update(self.target, self.online, cfg.tau)
+            soft_update(self._target_params, self._online_params, cfg.tau)
         elif self.updates % cfg.target_update_every == 0:
-            hard_update(self.target, self.online)
+            hard_update(self._target_params, self._online_params)
         return loss.item(), objective.item()
 
     @property
