@@ -213,7 +213,94 @@ def build_parser() -> argparse.ArgumentParser:
         help="draw the greedy trajectories on the first held-out maps into this PNG",
     )
     p.set_defaults(func=cmd_evaluate)
+
+    p = sub.add_parser(
+        "reproduce",
+        help="run the paper's experiment (agents x seeds x episodes) and write its report",
+        description=cmd_reproduce.__doc__,
+    )
+    p.add_argument(
+        "--preset",
+        default="quick",
+        metavar="NAME",
+        help="a bundled preset (paper, quick, smoke) or a preset .toml file (default quick)",
+    )
+    p.add_argument("--out", required=True, metavar="DIR", help="the reproduction folder")
+    p.add_argument(
+        "--workers", type=int, default=None, help="worker processes (default: one per core)"
+    )
+    p.add_argument(
+        "--seeds", default=None, metavar="LIST", help="replace the preset's seeds (0,1,2 or 0-4)"
+    )
+    p.add_argument(
+        "--episodes", type=int, default=None, help="replace the preset's episodes per run"
+    )
+    p.add_argument(
+        "--agents",
+        default=None,
+        metavar="LIST",
+        help="replace the preset's agents (comma-separated names)",
+    )
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="SECTION.FIELD=VALUE",
+        help="override a config field for every agent (repeatable)",
+    )
+    p.add_argument("--no-progress", action="store_true", help="no progress display")
+    p.set_defaults(func=cmd_reproduce)
+
+    p = sub.add_parser(
+        "plot",
+        help="rebuild a reproduction's figures and report from its run folders alone",
+        description=cmd_plot.__doc__,
+    )
+    p.add_argument("folder", metavar="DIR", help="a folder written by uavnav reproduce")
+    p.set_defaults(func=cmd_plot)
     return parser
+
+
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    """Run agents x seeds x episodes of a preset in parallel worker processes and write
+    DIR/report.md with its figures. Rerunning on the same folder skips finished runs."""
+    from uavnav.experiments.reproduce import load_preset, reproduce
+
+    if args.workers is not None and args.workers < 1:
+        raise UsageError(f"--workers: must be at least 1, got {args.workers}")
+    if args.episodes is not None and args.episodes < 1:
+        raise UsageError(f"--episodes: must be at least 1, got {args.episodes}")
+    seeds = _parse_seeds(args.seeds) if args.seeds is not None else None
+    agents = None
+    if args.agents is not None:
+        agents = [a.strip() for a in args.agents.split(",") if a.strip()]
+    preset = load_preset(args.preset, seeds=seeds, episodes=args.episodes, agents=agents)
+    for agent in preset.agents:
+        preset.config(agent, args.set)  # bad overrides fail here, before any work
+    command = "uavnav " + " ".join(sys.argv[1:]) if sys.argv[1:] else "uavnav reproduce"
+    report = reproduce(
+        args.out,
+        preset,
+        workers=args.workers,
+        command=command,
+        overrides=args.set,
+        progress=not args.no_progress,
+    )
+    print(f"report: {report}")
+    return 0
+
+
+def cmd_plot(args: argparse.Namespace) -> int:
+    """Rebuild DIR/report.md and DIR/figures/ from DIR/reproduce.json and DIR/runs/ only."""
+    from pathlib import Path
+
+    from uavnav.experiments.report import write_report
+
+    folder = Path(args.folder)
+    if not (folder / "reproduce.json").is_file():
+        raise UsageError(f"{folder}: not a reproduction folder (no reproduce.json)")
+    print(f"report: {write_report(folder)}")
+    return 0
 
 
 AGENT_CHOICES = ("dqn", "double_dqn", "noisy_dqn", "improved_noisy_dqn")

@@ -1,0 +1,79 @@
+"""uavnav reproduce: presets, the run plan, skipping finished runs (SPEC 6, issue 4)."""
+
+import json
+
+import pytest
+
+from uavnav import config as C
+from uavnav.experiments.reproduce import load_preset, plan_jobs, preset_names, reproduce, run_dir
+
+TINY = dict(seeds=[0, 1], episodes=4, agents=["dqn", "improved_noisy_dqn"])
+
+
+def test_bundled_presets():
+    assert {"paper", "quick", "smoke"} <= set(preset_names())
+    paper = load_preset("paper")
+    assert paper.agents == tuple(C.AGENT_NAMES) and paper.seeds == (0, 1, 2, 3, 4)
+    assert paper.episodes == 5000
+    quick = load_preset("quick")
+    assert len(quick.seeds) == 3 and quick.episodes >= 1000
+    smoke = load_preset("smoke")
+    assert len(smoke.seeds) == 2 and smoke.episodes <= 60
+    # each agent keeps its own SPEC defaults under the preset's shared settings
+    assert smoke.config("dqn").agent.exploration == "epsilon"
+    assert smoke.config("improved_noisy_dqn").agent.target_update == "soft"
+    assert smoke.config("dqn").train.episodes == smoke.episodes
+
+
+def test_preset_errors_name_the_problem(tmp_path):
+    with pytest.raises(ValueError, match="no such preset"):
+        load_preset("papr")
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[reproduce]\nagents = ["dqn", "ddqn"]\nseeds = [0]\nepisodes = 3\n')
+    with pytest.raises(ValueError, match="unknown agent 'ddqn'"):
+        load_preset(str(bad))
+    bad.write_text("[reproduce]\nseeds = [0, 0]\n")
+    with pytest.raises(ValueError, match="distinct"):
+        load_preset(str(bad))
+    bad.write_text("[train]\nepisodes = 3\n")
+    with pytest.raises(ValueError, match=r"\[reproduce\]"):
+        load_preset(str(bad))
+
+
+def test_plan_keeps_workers_busy_and_runs_slow_agents_first(tmp_path):
+    preset = load_preset("smoke", seeds=[0, 1, 2, 3])
+    jobs = plan_jobs(tmp_path, preset, workers=8)
+    assert jobs[0].agent in ("noisy_dqn", "improved_noisy_dqn")
+    per_agent = {}
+    for job in jobs:
+        per_agent.setdefault(job.agent, []).extend(job.seeds)
+    assert all(sorted(s) == [0, 1, 2, 3] for s in per_agent.values())
+    assert len(jobs) == 8  # 4 agents x 2 chunks for 8 workers
+    assert len(plan_jobs(tmp_path, preset, workers=2)) == 4  # one batched job per agent
+
+
+def test_rerun_skips_finished_runs_and_redoes_unfinished(tmp_path):
+    preset = load_preset("smoke", **TINY)
+    reproduce(tmp_path, preset, workers=2, command="test", progress=False, report=False)
+    runs = [run_dir(tmp_path, a, s) for a in preset.agents for s in preset.seeds]
+    assert all((r / "summary.json").is_file() for r in runs)
+    stamps = {r: (r / "summary.json").stat().st_mtime_ns for r in runs}
+    unfinished = runs[0]
+    (unfinished / "summary.json").unlink()  # as if killed before the end
+    meta = json.loads((tmp_path / "reproduce.json").read_text())
+    reproduce(tmp_path, preset, workers=2, command="test", progress=False, report=False)
+    for r in runs[1:]:
+        assert (r / "summary.json").stat().st_mtime_ns == stamps[r]  # not recomputed
+    assert (unfinished / "summary.json").is_file()
+    rows = (unfinished / "metrics.csv").read_text().splitlines()
+    assert len(rows) == 1 + preset.episodes  # started again, not appended to
+    again = json.loads((tmp_path / "reproduce.json").read_text())
+    assert again["started"] == meta["started"] and again["wall_time_s"] > meta["wall_time_s"]
+
+
+def test_a_folder_of_another_preset_is_refused(tmp_path):
+    reproduce(tmp_path, load_preset("smoke", seeds=[0], episodes=2, agents=["dqn"]),
+              workers=1, progress=False, report=False)
+    with pytest.raises(ValueError, match="preset 'smoke'"):
+        reproduce(tmp_path, load_preset("quick", seeds=[0], episodes=2, agents=["dqn"]),
+                  workers=1, progress=False, report=False)
