@@ -72,8 +72,43 @@ def test_rerun_skips_finished_runs_and_redoes_unfinished(tmp_path):
 
 
 def test_a_folder_of_another_preset_is_refused(tmp_path):
-    reproduce(tmp_path, load_preset("smoke", seeds=[0], episodes=2, agents=["dqn"]),
-              workers=1, progress=False, report=False)
+    reproduce(
+        tmp_path,
+        load_preset("smoke", seeds=[0], episodes=2, agents=["dqn"]),
+        workers=1,
+        progress=False,
+        report=False,
+    )
     with pytest.raises(ValueError, match="preset 'smoke'"):
-        reproduce(tmp_path, load_preset("quick", seeds=[0], episodes=2, agents=["dqn"]),
-                  workers=1, progress=False, report=False)
+        reproduce(
+            tmp_path,
+            load_preset("quick", seeds=[0], episodes=2, agents=["dqn"]),
+            workers=1,
+            progress=False,
+            report=False,
+        )
+
+
+def test_smoke_preset_end_to_end_through_the_cli(tmp_path, capsys):
+    from uavnav.cli import main
+    from uavnav.experiments.report import FIGURES
+
+    out = tmp_path / "smoke"
+    assert (
+        main(
+            ["reproduce", "--preset", "smoke", "--out", str(out), "--workers", "2", "--no-progress"]
+        )
+        == 0
+    )
+    assert "report:" in capsys.readouterr().out
+    text = (out / "report.md").read_text()
+    for section in ("Claims", "Fig. 1", "Fig. 2", "Fig. 3", "Fig. 4"):
+        assert section in text
+    assert text.count("reproduced") + text.count("inconclusive") >= 4
+    for name in FIGURES.values():
+        assert (out / "figures" / name).read_bytes()[:4] == b"\x89PNG"
+    before = (out / "report.md").read_text()
+    (out / "report.md").unlink()
+    assert main(["plot", str(out)]) == 0  # rebuilt from the run folders alone
+    assert (out / "report.md").read_text() == before
+    assert main(["plot", str(tmp_path)]) == 2

@@ -1,0 +1,400 @@
+"""The reproduction report: statistics helpers, verdict rules, report.md and its figures
+(SPEC 6, issue 4)."""
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from uavnav import config as C
+from uavnav.experiments import report as R
+from uavnav.experiments import stats as S
+from uavnav.experiments.stats import Interval
+from uavnav.train import EVAL_FIELDS, METRICS, train
+
+PNG = b"\x89PNG\r\n\x1a\n"
+
+
+# ---------------------------------------------------------------- statistics helpers
+def test_moving_average_is_trailing_and_shorter_at_the_start():
+    ma = S.moving_average(np.array([2.0, 4.0, 6.0, 8.0, 10.0]), 3)
+    np.testing.assert_allclose(ma, [2.0, 3.0, 4.0, 6.0, 8.0])
+
+
+def test_episodes_to_bound_counts_full_windows_only():
+    steps = np.array([40, 40, 28, 28, 28, 28], dtype=float)
+    # windows of 3 end at episodes 3..6 with means 36, 32, 28, 28
+    assert S.episodes_to_bound(steps, 28, window=3) == 5
+    assert S.episodes_to_bound(steps, 28, window=3, tolerance=4.0) == 4
+    # a short first episode must not count: its 1-episode "average" is not a full window
+    assert S.episodes_to_bound(np.array([28, 40, 40, 40.0]), 28, window=3) is None
+    assert S.episodes_to_bound(np.full(50, 40.0), 28, window=3) is None  # never
+    assert S.episodes_to_bound(np.full(2, 28.0), 28, window=3) is None  # shorter than a window
+    assert S.episodes_to_bound(np.array([28.4, 28.6, 28.5]), 28, window=3) == 3  # <= 28 + 0.5
+
+
+def test_windows_of_short_and_long_runs():
+    assert S.curve_window(5000) == 100 and S.curve_window(60) == 12 and S.curve_window(3) == 1
+    assert S.final_window(5000) == 500 and S.final_window(1500) == 500
+    assert S.final_window(1499) == 499 and S.final_window(60) == 20 and S.final_window(2) == 1
+    assert S.near_limit_fraction(np.array([40, 39, 38, 37, 28]), 40) == pytest.approx(0.6)
+
+
+def test_episodes_that_miss_the_goal_count_as_the_step_limit():
+    steps = np.array([5, 28, 12, 40, 29])
+    success = np.array([0, 1, 0, 0, 1])
+    np.testing.assert_allclose(S.steps_to_goal(steps, success, 40), [40, 28, 40, 40, 29])
+    # early crashes do not "reach" the 28-step bound
+    crashes = np.full(10, 6.0)
+    assert S.episodes_to_bound(crashes, 28, window=5) == 5
+    assert S.episodes_to_bound(S.steps_to_goal(crashes, np.zeros(10), 40), 28, window=5) is None
+
+
+def test_iqm_is_the_mean_of_the_middle_half():
+    assert S.iqm(np.array([1.0, 2.0, 3.0, 4.0, 10.0])) == pytest.approx(3.0)  # (2+3+4)/3
+    assert S.iqm(np.array([1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 100.0])) == pytest.approx(4.5)
+    assert S.iqm(np.array([1.0, 5.0])) == pytest.approx(3.0)  # too few to trim
+
+
+def test_iqm_intervals_match_rliable_per_column_and_skip_nan():
+    from rliable import metrics
+
+    scores = np.array([[1.0, 10.0], [2.0, 30.0], [3.0, 20.0], [4.0, np.nan], [10.0, 50.0]])
+    a, b = S.iqm_intervals(scores, reps=300)
+    assert a.point == pytest.approx(metrics.aggregate_iqm(scores[:, 0])) and a.n == 5
+    assert b.point == pytest.approx(25.0)  # IQM of 10, 20, 30, 50
+    assert b.n == 4
+    assert S.iqm_intervals(np.full((3, 1), np.nan))[0] is None
+
+
+def test_bootstrap_ci_contains_the_point_and_shrinks_with_more_seeds():
+    rng = np.random.default_rng(0)
+    few = S.iqm_interval(rng.normal(10.0, 2.0, size=4), reps=500)
+    many = S.iqm_interval(rng.normal(10.0, 2.0, size=64), reps=500)
+    for iv in (few, many):
+        assert iv.low <= iv.point <= iv.high
+    assert many.high - many.low < few.high - few.low
+    one = S.iqm_interval(np.array([7.0]), reps=50)
+    assert (one.point, one.low, one.high, one.n) == (7.0, 7.0, 7.0, 1)
+    # seeded: the same numbers give the same CI, whatever numpy's global state
+    np.random.seed(123)  # noqa: NPY002
+    assert S.iqm_interval(np.arange(5.0), reps=200) == S.iqm_interval(np.arange(5.0), reps=200)
+
+
+def test_bootstrap_band_brackets_the_mean_over_seeds():
+    curves = np.array([[0.0, 1.0, 2.0], [2.0, 3.0, 4.0], [4.0, 5.0, 6.0]])
+    mean, low, high = S.bootstrap_band(curves, reps=400)
+    np.testing.assert_allclose(mean, [2.0, 3.0, 4.0])
+    assert np.all(low <= mean) and np.all(mean <= high) and np.all(high - low > 0)
+    assert np.all(low >= curves.min(axis=0)) and np.all(high <= curves.max(axis=0))
+
+
+# ---------------------------------------------------------------- verdict rules
+def iv(point, half=1.0, n=5):
+    return Interval(point, point - half, point + half, n)
+
+
+def agent(name, etb=None, reached=5, ret=50.0, var=10.0, near=0.2, n=5, episodes=5000):
+    return R.AgentStats(
+        name,
+        n=n,
+        episodes=episodes,
+        reached=reached,
+        episodes_to_bound=iv(etb if etb is not None else episodes + 1, 50.0, n),
+        final_return=iv(ret, 1.0, n),
+        return_variance=iv(var, 1.0, n),
+        near_limit=iv(near, 0.05, n),
+    )
+
+
+def paper(**changes):
+    agents = {
+        "dqn": agent("dqn", reached=0, ret=20.0, var=40.0, near=0.8),
+        "double_dqn": agent("double_dqn", reached=0, ret=22.0, var=35.0, near=0.7),
+        "noisy_dqn": agent("noisy_dqn", etb=2500, ret=57.0, var=15.0),
+        "improved_noisy_dqn": agent("improved_noisy_dqn", etb=900, ret=60.0, var=5.0),
+    }
+    agents.update(changes)
+    return {k: v for k, v in agents.items() if v is not None}
+
+
+def test_claims_reproduced_when_the_data_agree():
+    verdicts = R.judge_claims(paper(), bound=28, max_steps=40, optimal_return=70.0)
+    assert [v.verdict for v in verdicts] == ["reproduced"] * 4
+    assert "28-step" in verdicts[0].claim and "40 steps" in verdicts[3].claim
+    assert "never" in verdicts[0].evidence  # DQN never reaches the bound
+
+
+def test_claim_1_not_reproduced_when_improved_never_reaches_or_another_is_faster():
+    v = R.claim_bound_fastest(paper(improved_noisy_dqn=agent("improved_noisy_dqn", reached=0)), 28)
+    assert v.verdict == "not reproduced" and "never reaches" in v.reason
+    v = R.claim_bound_fastest(paper(noisy_dqn=agent("noisy_dqn", etb=400)), 28)
+    assert v.verdict == "not reproduced"
+    v = R.claim_bound_fastest(paper(noisy_dqn=agent("noisy_dqn", etb=950)), 28)
+    assert v.label == "inconclusive (CIs overlap)"
+
+
+def test_claim_2_needs_both_highest_reward_and_smallest_variance():
+    v = R.claim_highest_reward(paper(noisy_dqn=agent("noisy_dqn", ret=61.0, var=15.0)))
+    assert v.label == "inconclusive (CIs overlap)"  # 61 +- 1 vs 60 +- 1
+    v = R.claim_highest_reward(paper(noisy_dqn=agent("noisy_dqn", ret=57.0, var=2.0)))
+    assert v.verdict == "not reproduced" and "variance" in v.reason
+    v = R.claim_highest_reward(paper(dqn=agent("dqn", ret=80.0)))
+    assert v.verdict == "not reproduced" and "final return" in v.reason
+
+
+def test_claim_3_similar_level_and_later():
+    assert R.claim_noisy_later(paper(), 70.0).verdict == "reproduced"
+    v = R.claim_noisy_later(paper(noisy_dqn=agent("noisy_dqn", reached=0, ret=57.0)), 70.0)
+    assert v.verdict == "not reproduced" and "never reaches" in v.reason
+    v = R.claim_noisy_later(paper(noisy_dqn=agent("noisy_dqn", etb=2500, ret=40.0)), 70.0)
+    assert v.verdict == "not reproduced" and "similar level" in v.reason  # 20 > 7 apart
+    v = R.claim_noisy_later(paper(noisy_dqn=agent("noisy_dqn", etb=500, ret=57.0)), 70.0)
+    assert v.verdict == "not reproduced"  # earlier, not later
+    v = R.claim_noisy_later(paper(noisy_dqn=agent("noisy_dqn", etb=950, ret=57.0)), 70.0)
+    assert v.label == "inconclusive (CIs overlap)"
+
+
+def test_claim_4_most_episodes_near_the_step_limit():
+    v = R.claim_near_limit(paper(dqn=agent("dqn", reached=0, near=0.3)), 40)
+    assert v.verdict == "not reproduced" and "38 steps" in v.reason
+    v = R.claim_near_limit(paper(dqn=agent("dqn", reached=0, near=0.52)), 40)
+    assert v.label == "inconclusive (CI includes 50%)"
+    v = R.claim_near_limit(paper(dqn=agent("dqn", reached=0, near=0.9, n=1)), 40)
+    assert v.label == "inconclusive (fewer than 2 seeds)"
+
+
+def test_missing_agents_make_claims_inconclusive_not_crash():
+    verdicts = R.judge_claims(paper(double_dqn=None), 28, 40, 70.0)
+    labels = [v.label for v in verdicts]
+    assert labels[0] == labels[1] == labels[3] == "inconclusive (agent not run)"
+    assert labels[2] == "reproduced"  # needs only NoisyNet and Improved
+    assert verdicts[3].reason == "Double DQN not run"
+    # a contradiction by the agents that did run still shows
+    v = R.claim_near_limit(paper(double_dqn=None, dqn=agent("dqn", near=0.1)), 40)
+    assert v.verdict == "not reproduced"
+    unfinished = paper(noisy_dqn=R.AgentStats("noisy_dqn"))  # planned, no run finished
+    assert R.claim_noisy_later(unfinished, 70.0).reason == "no finished run of NoisyNet DQN"
+    none = R.judge_claims({}, 28, 40)
+    assert all(v.label == "inconclusive (agent not run)" for v in none)
+
+
+# ---------------------------------------------------------------- the report end to end
+EPISODES = 60
+PROFILES = {  # agent: episode from which it flies the shortest path (None: never)
+    "dqn": None,
+    "double_dqn": None,
+    "noisy_dqn": 30,
+    "improved_noisy_dqn": 8,
+}
+
+
+def write_csv(path, fields, rows):
+    with open(path, "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fields)
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+def fake_run(folder, agent, seed, learned_from, finished=True, episodes=EPISODES):
+    """A run folder as `uavnav train` writes it, with made-up metrics."""
+    run = folder / "runs" / agent / f"seed-{seed}"
+    run.mkdir(parents=True)
+    cfg = C.build(
+        {},
+        [
+            f"train.episodes={episodes}",
+            f"train.seed={seed}",
+            "train.eval_maps=3",
+            "train.eval_every=20",
+        ],
+        agent=agent,
+    )
+    (run / "config.toml").write_text(C.to_toml(cfg))
+    rng = np.random.default_rng(seed + 10 * len(agent))
+    rows, total = [], 0
+    for e in range(1, episodes + 1):
+        late = learned_from is not None and e >= learned_from + seed
+        steps = 28 if late else int(rng.choice([40, 40, 40, 36]))
+        success = steps == 28
+        total += steps
+        rows.append(
+            {
+                "episode": e,
+                "return": (100.0 if success else 0.0) - steps + rng.normal(0, 2),
+                "steps": steps,
+                "success": int(success),
+                "collision": int(steps == 36),
+                "min_signal": 0.5,
+                "max_progress": 28 if success else 10,
+                "alpha": 0.5,
+                "epsilon": 0.1,
+                "lr": 3e-4,
+                "loss": 0.1,
+                "smoothed_loss": 0.1,
+                "env_steps": total,
+                "wall_time": e * 0.01,
+            }
+        )
+    write_csv(run / "metrics.csv", METRICS, rows if finished else rows[: episodes // 2])
+    good = learned_from is not None
+    evaluation = {
+        "maps": 3,
+        "success_rate": 1.0 if good else 0.0,
+        "collision_rate": 0.0,
+        "mean_steps": 28.0 if good else 40.0,
+        "mean_return": 70.0 if good else -40.0,
+        "optimality_gap": 0.0 if good else float("nan"),
+        "return_gap": 1.0,
+    }
+    write_csv(
+        run / "evaluations.csv",
+        EVAL_FIELDS,
+        [{"episode": e, "env_steps": e * 35, **evaluation} for e in (20, 40, 60)],
+    )
+    if finished:
+        summary = {
+            "agent": agent,
+            "seed": seed,
+            "episodes": episodes,
+            "env_steps": total,
+            "wall_time": 1.5,
+            "final_evaluation": evaluation,
+        }
+        (run / "summary.json").write_text(json.dumps(summary, indent=2))
+    return run
+
+
+def fake_reproduction(folder, agents, seeds=(0, 1)):
+    meta = {
+        "command": "uavnav reproduce --preset smoke --out " + str(folder),
+        "preset": "smoke",
+        "agents": list(agents),
+        "seeds": list(seeds),
+        "episodes": EPISODES,
+        "overrides": [],
+        "started": "2026-01-01T00:00:00+00:00",
+        "finished": "2026-01-01T00:01:00+00:00",
+        "wall_time_s": 61.5,
+        "versions": {"python": "3.11", "torch": "2.x"},
+        "machine": {"platform": "Linux", "processor": "x86_64", "cpus": 2, "python": "3.11"},
+    }
+    (folder / "reproduce.json").parent.mkdir(parents=True, exist_ok=True)
+    (folder / "reproduce.json").write_text(json.dumps(meta))
+
+
+SECTIONS = [
+    "# Reproduction report",
+    "## Figures",
+    "## Results",
+    "## Claims",
+    "## How this was produced",
+    "### Resolved configs",
+    "```toml",
+    "Package versions",
+    "Machine",
+    "Wall time",
+]
+
+
+def test_report_end_to_end(tmp_path):
+    fake_reproduction(tmp_path, PROFILES)
+    for agent, learned in PROFILES.items():
+        for seed in (0, 1):
+            fake_run(tmp_path, agent, seed, learned)
+    out = R.write_report(tmp_path, reps=200)
+    assert out == tmp_path / "report.md"
+    text = out.read_text()
+    for section in SECTIONS:
+        assert section in text, section
+    for name in R.FIGURES.values():
+        data = (tmp_path / "figures" / name).read_bytes()
+        assert data.startswith(PNG) and len(data) > 5000, name
+        assert f"figures/{name}" in text
+    assert text.count("```toml") == len(PROFILES)
+    assert "uavnav reproduce --preset smoke" in text and "1 min 02 s" in text
+    for claim in range(1, 5):
+        assert f"### Claim {claim}:" in text
+    verdicts = {v.number: v for v in R.judge_claims(*_agents(tmp_path))}
+    assert verdicts[4].verdict == "reproduced"  # the DQNs never get below 36 steps
+    assert verdicts[1].verdict != "not reproduced"  # Improved is the fastest
+    for v in verdicts.values():
+        assert f"**{v.label}**" in text
+    assert "never (0 of 2 seeds)" in text  # the DQNs never reach the bound
+    # uavnav plot rebuilds the same report from the folder alone
+    assert R.write_report(tmp_path, reps=200).read_text() == text
+
+
+def _agents(folder):
+    rep = R.read_reproduction(folder)
+    cfg = C.build(C.load_toml(rep.runs[0].path / "config.toml"))
+    oracle = R.oracle_reference(cfg, "test")
+    agents = {
+        a: R.agent_stats(
+            a, [R.run_stats(r, oracle.shortest_path, 40) for r in rep.runs_of(a)], reps=200
+        )
+        for a in rep.agents
+    }
+    return agents, oracle.shortest_path, 40, oracle.optimal_return
+
+
+def test_report_with_a_missing_agent_and_an_unfinished_run(tmp_path):
+    agents = ["dqn", "noisy_dqn", "improved_noisy_dqn"]  # a preset without double_dqn
+    fake_reproduction(tmp_path, agents)
+    for agent in agents:
+        fake_run(tmp_path, agent, 0, PROFILES[agent])
+    fake_run(tmp_path, "dqn", 1, None)
+    fake_run(tmp_path, "noisy_dqn", 1, PROFILES["noisy_dqn"], finished=False)
+    text = R.write_report(tmp_path, reps=100).read_text()
+    assert "## Unfinished runs" in text
+    assert "| NoisyNet DQN | 1 | unfinished | 30 of 60 |" in text
+    assert "| Improved Noisy DQN | 1 | not started | 0 of 60 |" in text
+    assert "inconclusive (agent not run)" in text  # claims 1, 2 and 4 need Double DQN
+    assert "Double DQN not run" in text
+    for name in R.FIGURES.values():
+        assert (tmp_path / "figures" / name).read_bytes().startswith(PNG)
+
+
+def test_report_reads_real_run_folders(tmp_path):
+    """The layout that `uavnav train` writes, not a copy of it made by the test."""
+    fake_reproduction(tmp_path, ["improved_noisy_dqn"], seeds=(0,))
+    cfg = C.build(
+        {},
+        [
+            "train.episodes=3",
+            "train.eval_maps=2",
+            "agent.learning_starts=16",
+            "agent.warmup_steps=10",
+        ],
+        agent="improved_noisy_dqn",
+    )
+    train(
+        cfg, tmp_path / "runs" / "improved_noisy_dqn" / "seed-0", progress=False, tensorboard=False
+    )
+    text = R.write_report(tmp_path, reps=50).read_text()
+    assert "| Improved Noisy DQN | 1 |" in text
+    assert "never (0 of 1 seed)" in text
+    layers, total, obs_dim = R.layer_table(cfg)
+    assert total == sum(p.numel() for p in _network(cfg, obs_dim).parameters())
+    assert f"**{total:,}**" in text
+    assert [layer.name for layer in layers if "NoisyLinear" in layer.kind] == [
+        "blocks.0.noisy",
+        "blocks.1.noisy",
+    ]
+
+
+def _network(cfg, obs_dim):
+    from uavnav.agents.variants import make_network
+
+    return make_network(cfg.agent, obs_dim, 5, cfg.env.grid_size)
+
+
+def test_plot_needs_only_the_run_folders(tmp_path):
+    """Without reproduce.json (e.g. copied runs only) agents and seeds come from runs/."""
+    for agent in ("noisy_dqn", "dqn"):
+        fake_run(tmp_path, agent, 3, PROFILES[agent])
+    text = R.write_report(tmp_path, reps=50).read_text()
+    assert "2 agents x 1 seed x ? episodes; 2 of 2 runs finished" in text
+    assert text.index("| DQN | 1 |") < text.index("| NoisyNet DQN | 1 |")  # the paper's order
+    assert "(not recorded)" in text  # no command to show
