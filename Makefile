@@ -17,9 +17,11 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --quiet -e ".[dev]"
 	touch $(STAMP)
 
+# the quick reproduction of the paper's experiment (4 agents x 3 seeds, about 10 minutes on
+# 2 cores); rerunning continues where it stopped
 run: $(STAMP)
-	$(VENV)/bin/uavnav map --seed 0 --ascii --out results/map.png
-	@echo "Map written to results/map.png"
+	$(VENV)/bin/uavnav reproduce --preset quick --out results/quick
+	@echo "Report: results/quick/report.md (figures in results/quick/figures/)"
 
 test: $(STAMP)
 	$(PY) -m pytest
