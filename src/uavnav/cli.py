@@ -182,6 +182,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--overwrite", action="store_true", help="replace a run folder that already holds a run"
     )
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the run in --out from its last checkpoint with its own config.toml; "
+        "the result equals an uninterrupted run",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--no-tensorboard", action="store_true", help="no TensorBoard event files")
     _config_options(p)
@@ -330,6 +336,8 @@ def cmd_train(args: argparse.Namespace) -> int:
 
     from uavnav.train import train
 
+    if args.resume:
+        return _resume_train(args)
     sets = list(args.set)
     for flag, key in (
         (args.episodes, "train.episodes"),
@@ -372,6 +380,54 @@ def cmd_train(args: argparse.Namespace) -> int:
             f"optimality gap {ev.optimality_gap:.2f}, collisions {ev.collision_rate:.0%}"
         )
         print(f"run folder: {folder}")
+    return 0
+
+
+def _resume_train(args: argparse.Namespace) -> int:
+    """``uavnav train --resume --out DIR``: go on from DIR's last resume checkpoint."""
+    from pathlib import Path
+
+    from uavnav import config as C
+    from uavnav.train import RESUME_FILE, train
+
+    given = [
+        flag
+        for flag, value in (
+            ("--agent", args.agent),
+            ("--episodes", args.episodes),
+            ("--seed", args.seed),
+            ("--seeds", args.seeds),
+            ("--config", args.config),
+            ("--set", args.set or None),
+            ("--checkpoint-every", args.checkpoint_every),
+            ("--eval-every", args.eval_every),
+        )
+        if value
+    ]
+    if given:
+        raise UsageError(
+            f"--resume continues with the run's own config.toml; drop {', '.join(given)}"
+        )
+    out = Path(args.out)
+    if not (out / "config.toml").is_file():
+        raise UsageError(f"--resume: {out} holds no run (no config.toml)")
+    if (out / "summary.json").is_file():
+        print(f"{out}: the run is finished; nothing to resume")
+        return 0
+    cfg = C.build(C.load_toml(out / "config.toml"))
+    where = out / "checkpoints" / RESUME_FILE
+    print(
+        f"resuming {out} from {where}"
+        if where.is_file()
+        else f"{out}: no resume checkpoint yet; starting again from episode 1"
+    )
+    result = train(
+        cfg, out, progress=not args.no_progress, tensorboard=not args.no_tensorboard, resume=True
+    )
+    print(
+        f"{cfg.agent.name} seed {cfg.train.seed}: {result.episodes} episodes done; "
+        f"run folder: {out}"
+    )
     return 0
 
 

@@ -15,6 +15,7 @@ import time
 from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -25,7 +26,7 @@ from uavnav.config import RunConfig, to_toml
 from uavnav.env.config import EnvConfig
 from uavnav.env.uavnav_env import UAVNavEnv
 from uavnav.evaluate import Evaluation, evaluate, held_out_maps
-from uavnav.files import CsvLog, atomic_write_text, save_checkpoint
+from uavnav.files import CsvLog, atomic_write_text, load_checkpoint, save_checkpoint
 
 METRICS = (
     "episode",
@@ -82,12 +83,22 @@ def seed_everything(seed: int) -> None:
 
 
 def train(
-    config: RunConfig, out: str | os.PathLike, progress: bool = True, tensorboard: bool = True
+    config: RunConfig,
+    out: str | os.PathLike,
+    progress: bool = True,
+    tensorboard: bool = True,
+    resume: bool = False,
 ) -> RunResult:
-    """Train ``config.agent`` on ``config.env`` for ``config.train.episodes`` episodes."""
+    """Train ``config.agent`` on ``config.env`` for ``config.train.episodes`` episodes.
+
+    With ``resume=True`` a run folder holding ``checkpoints/resume.pt`` continues from it: the
+    rows written after that checkpoint are dropped and recomputed, so the final metrics.csv is
+    the one an uninterrupted run writes (wall-time columns aside).
+    """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     tc, ac = config.train, config.agent
+    saved = load_resume_state(out, config) if resume else None
     atomic_write_text(out / "config.toml", to_toml(config))
     torch.set_num_threads(tc.torch_threads)
     seed_everything(tc.seed)
@@ -101,18 +112,33 @@ def train(
     buffer_rng = np.random.default_rng(tc.seed + 3)
     maps = held_out_maps(config.env, tc.eval_maps, tc.eval_seed, ac.gamma)
 
-    metrics = CsvLog(out / "metrics.csv", METRICS)
-    evals = CsvLog(out / "evaluations.csv", EVAL_FIELDS)
-    writer = summary_writer(out / "tb") if tensorboard else None
-    bar = progress_bar(tc.episodes, ac.name, progress)
     successes: deque[bool] = deque(maxlen=tc.success_window)
     recent_return: deque[float] = deque(maxlen=tc.success_window)
     recent_steps: deque[int] = deque(maxlen=tc.success_window)
-    step = 0
-    start = time.perf_counter()
+    step, first, elapsed = 0, 1, 0.0
+    if saved is not None:
+        agent.load_state_dict(saved["agent"])
+        buffer.load_state_dict(tensors_to_arrays(saved["buffer"]))
+        buffer_rng.bit_generator.state = saved["buffer_rng"]
+        env.reset(seed=tc.seed)  # creates the env's generator; its state comes next
+        env.np_random.bit_generator.state = saved["env_rng"]
+        successes.extend(saved["successes"])
+        recent_return.extend(saved["recent_return"])
+        recent_steps.extend(saved["recent_steps"])
+        step, first, elapsed = saved["env_steps"], saved["episode"] + 1, saved["elapsed"]
+        keep_rows(out / "metrics.csv", lambda row: int(row["episode"]) < first)
+        keep_rows(out / "evaluations.csv", lambda row: int(row["episode"]) < first)
+    else:
+        for name in ("metrics.csv", "evaluations.csv"):
+            (out / name).unlink(missing_ok=True)
+    metrics = CsvLog(out / "metrics.csv", METRICS)
+    evals = CsvLog(out / "evaluations.csv", EVAL_FIELDS)
+    writer = summary_writer(out / "tb", purge_step=first) if tensorboard else None
+    bar = progress_bar(tc.episodes, ac.name, progress, initial=first - 1)
+    start = time.perf_counter() - elapsed
     last_eval: Evaluation | None = None
     try:
-        for episode in range(1, tc.episodes + 1):
+        for episode in range(first, tc.episodes + 1):
             obs, info = env.reset(seed=tc.seed if episode == 1 else None)
             ep_return, min_signal, losses, smoothed = 0.0, info["signal"], [], []
             max_progress = 0
@@ -167,6 +193,23 @@ def train(
                 write_checkpoint(
                     out / "checkpoints" / f"episode_{episode:06d}.pt", agent, config, episode, step
                 )
+                if episode < tc.episodes:
+                    save_checkpoint(
+                        out / "checkpoints" / RESUME_FILE,
+                        resume_state(
+                            agent,
+                            config,
+                            episode,
+                            step,
+                            buffer.state_dict(),
+                            buffer_rng,
+                            env.np_random,
+                            successes,
+                            recent_return,
+                            recent_steps,
+                            time.perf_counter() - start,
+                        ),
+                    )
             if bar is not None:
                 bar.update(1)
                 bar.set_postfix_str(
@@ -189,6 +232,7 @@ def train(
             bar.close()
     wall = time.perf_counter() - start
     write_checkpoint(out / "checkpoints" / "final.pt", agent, config, tc.episodes, step)
+    (out / "checkpoints" / RESUME_FILE).unlink(missing_ok=True)  # finished: nothing to resume
     summary = {
         "agent": ac.name,
         "seed": tc.seed,
@@ -200,6 +244,80 @@ def train(
     }
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")
     return RunResult(out, tc.episodes, step, wall, last_eval)
+
+
+RESUME_FILE = "resume.pt"
+RESUME_FORMAT = "uavnav-resume-1"
+
+
+def resume_state(
+    agent: Agent,
+    config: RunConfig,
+    episode: int,
+    step: int,
+    buffer_state: dict[str, Any],
+    buffer_rng: np.random.Generator,
+    env_rng: np.random.Generator,
+    successes,
+    recent_return,
+    recent_steps,
+    elapsed: float,
+) -> dict[str, Any]:
+    """Everything a run needs to go on exactly after ``episode`` (tensors and plain types
+    only, so it loads with ``torch.load(weights_only=True)``)."""
+    return {
+        "format": RESUME_FORMAT,
+        "config": config.to_dict(),
+        "episode": episode,
+        "env_steps": step,
+        "elapsed": elapsed,
+        "agent": agent.state_dict(),
+        "buffer": arrays_to_tensors(buffer_state),
+        "buffer_rng": buffer_rng.bit_generator.state,
+        "env_rng": env_rng.bit_generator.state,
+        "successes": [bool(v) for v in successes],
+        "recent_return": [float(v) for v in recent_return],
+        "recent_steps": [int(v) for v in recent_steps],
+    }
+
+
+def load_resume_state(out: Path, config: RunConfig) -> dict[str, Any] | None:
+    """The run's resume state, checked against ``config``; None when the run has none yet
+    (killed before its first checkpoint: it starts again from episode 1)."""
+    path = out / "checkpoints" / RESUME_FILE
+    if not path.is_file():
+        return None
+    state = load_checkpoint(path)
+    if not isinstance(state, dict) or state.get("format") != RESUME_FORMAT:
+        raise ValueError(f"checkpoint {path}: not a uavnav resume checkpoint")
+    if state["config"] != config.to_dict():
+        raise ValueError(
+            f"checkpoint {path}: was written with another config than "
+            f"{out / 'config.toml'}; resume with the run's own config"
+        )
+    return state
+
+
+def arrays_to_tensors(state: dict[str, Any]) -> dict[str, Any]:
+    return {k: torch.from_numpy(v) if isinstance(v, np.ndarray) else v for k, v in state.items()}
+
+
+def tensors_to_arrays(state: dict[str, Any]) -> dict[str, Any]:
+    return {k: v.numpy() if isinstance(v, torch.Tensor) else v for k, v in state.items()}
+
+
+def keep_rows(path: Path, keep) -> None:
+    """Rewrite a CSV log atomically with only the rows ``keep(row)`` accepts."""
+    import csv
+
+    if not path.is_file():
+        return
+    with open(path, newline="") as fh:
+        reader = csv.DictReader(fh)
+        fields = reader.fieldnames or []
+        rows = [r for r in reader if keep(r)]
+    lines = [",".join(fields)] + [",".join(r[f] for f in fields) for r in rows]
+    atomic_write_text(path, "\n".join(lines) + "\n")
 
 
 def write_checkpoint(path: Path, agent: Agent, config: RunConfig, episode: int, step: int) -> None:
@@ -225,15 +343,18 @@ def _postfix(agent: Agent, returns, steps, successes, step: int, elapsed: float)
     )
 
 
-def progress_bar(total: int, name: str, enabled: bool):
+def progress_bar(total: int, name: str, enabled: bool, initial: int = 0):
     if not enabled:
         return None
     from tqdm import tqdm
 
-    return tqdm(total=total, desc=name, unit="ep", dynamic_ncols=True, mininterval=0.5)
+    return tqdm(
+        total=total, initial=initial, desc=name, unit="ep", dynamic_ncols=True, mininterval=0.5
+    )
 
 
-def summary_writer(path: Path):
+def summary_writer(path: Path, purge_step: int | None = None):
+    """TensorBoard writer; ``purge_step`` drops events a resumed run is about to rewrite."""
     from torch.utils.tensorboard import SummaryWriter
 
-    return SummaryWriter(log_dir=str(path))
+    return SummaryWriter(log_dir=str(path), purge_step=purge_step)

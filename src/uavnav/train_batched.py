@@ -48,14 +48,16 @@ from uavnav.agents.ensemble import EnsembleAgent, EnsembleReplayBuffer
 from uavnav.config import RunConfig, to_toml
 from uavnav.env.uavnav_env import UAVNavEnv
 from uavnav.evaluate import Evaluation, evaluate, held_out_maps
-from uavnav.files import CsvLog, atomic_write_text
+from uavnav.files import CsvLog, atomic_write_text, save_checkpoint
 from uavnav.train import (
     EVAL_FIELDS,
     METRICS,
+    RESUME_FILE,
     TB_SCALARS,
     RunResult,
     progress_bar,
     progress_of,
+    resume_state,
     summary_writer,
     write_checkpoint,
 )
@@ -210,7 +212,16 @@ def _loop(
             if not done[j]:
                 continue
             run = runs[i]
-            _end_episode(run, agent, j, infos[j], step, time.perf_counter() - start, maps)
+            _end_episode(
+                run,
+                agent,
+                j,
+                infos[j],
+                step,
+                time.perf_counter() - start,
+                maps,
+                (buffer, i, buffer_rngs[i]),
+            )
             if bar is not None:
                 bar.update(1)
             if run.episode == tc.episodes:
@@ -242,8 +253,11 @@ def _end_episode(
     step: int,
     elapsed: float,
     maps,
+    replay: tuple[EnsembleReplayBuffer, int, np.random.Generator],
 ) -> None:
-    """``train.train``'s end of an episode, for one seed: metrics row, evaluation, checkpoint."""
+    """``train.train``'s end of an episode, for one seed: metrics row, evaluation, checkpoint
+    (and the same resume state ``train.train`` writes, so ``uavnav train --resume`` goes on
+    from it exactly)."""
     tc = run.config.train
     episode = run.episode
     run.successes.append(bool(info["is_success"]))
@@ -285,6 +299,24 @@ def _end_episode(
         write_checkpoint(
             run.out / "checkpoints" / f"episode_{episode:06d}.pt", single, run.config, episode, step
         )
+        if episode < tc.episodes:
+            buffer, index, buffer_rng = replay
+            save_checkpoint(
+                run.out / "checkpoints" / RESUME_FILE,
+                resume_state(
+                    single,
+                    run.config,
+                    episode,
+                    step,
+                    buffer.member_state_dict(index),
+                    buffer_rng,
+                    run.env.np_random,
+                    run.successes,
+                    run.recent_return,
+                    run.recent_steps,
+                    elapsed,
+                ),
+            )
 
 
 def _finish(run: _Seed, agent: EnsembleAgent, member: int, step: int, wall: float) -> None:
@@ -298,6 +330,7 @@ def _finish(run: _Seed, agent: EnsembleAgent, member: int, step: int, wall: floa
         cfg.train.episodes,
         step,
     )
+    (run.out / "checkpoints" / RESUME_FILE).unlink(missing_ok=True)  # finished
     summary = {
         "agent": cfg.agent.name,
         "seed": cfg.train.seed,

@@ -779,6 +779,15 @@ class EnsembleReplayBuffer:
         self.pos = np.zeros(s, dtype=np.int64)
         self.size = np.zeros(s, dtype=np.int64)
 
+    def member_state_dict(self, i: int) -> dict[str, Any]:
+        """Member ``i``'s buffer in :meth:`ReplayBuffer.state_dict`'s format (a copy)."""
+        state: dict[str, Any] = {
+            name: getattr(self, name)[i].copy()
+            for name in ("observations", "actions", "rewards", "next_observations", "terminated")
+        }
+        state.update(capacity=self.capacity, pos=int(self.pos[i]), size=int(self.size[i]))
+        return state
+
     def add(
         self,
         members: Sequence[int],

@@ -209,6 +209,7 @@ class Agent:
             "alpha": self.alpha,
             "epsilon": self.epsilon,
             "noise_generator": self.noise_generator.get_state(),
+            "rng": self.rng.bit_generator.state,  # the eps-greedy draws
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -224,6 +225,8 @@ class Agent:
         self.alpha = float(state["alpha"])
         self.epsilon = float(state["epsilon"])
         self.noise_generator.set_state(state["noise_generator"])
+        if "rng" in state:  # checkpoints from before the eps-greedy state was kept lack it
+            self.rng.bit_generator.state = state["rng"]
 
 
 def make_agent(

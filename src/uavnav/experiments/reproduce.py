@@ -12,7 +12,9 @@ The folder it writes::
     DIR/report.md, DIR/figures/     the report, rebuilt by ``uavnav plot DIR`` from the runs
 
 Rerunning the same command on the same folder skips finished runs (those with a
-``summary.json``); an unfinished run is started again from its first episode.
+``summary.json``) and continues unfinished ones from their last resume checkpoint
+(``checkpoints/resume.pt``; bit-identical to an uninterrupted run); a run killed before its
+first checkpoint starts again from episode 1.
 """
 
 from __future__ import annotations
@@ -118,6 +120,14 @@ class Job:
     seeds: tuple[int, ...]
     config: dict[str, Any]
     outs: tuple[str, ...]
+    resume: bool = False
+    """Continue one run from its resume checkpoint (single-seed loop)."""
+
+
+def is_resumable(run: Path) -> bool:
+    from uavnav.train import RESUME_FILE
+
+    return not is_finished(run) and (run / "checkpoints" / RESUME_FILE).is_file()
 
 
 def plan_jobs(
@@ -127,12 +137,19 @@ def plan_jobs(
     batched trainer, split into enough jobs to keep ``workers`` processes busy. Slowest
     agents first."""
     slow_first = sorted(preset.agents, key=lambda a: ("noisy" not in a, preset.agents.index(a)))
-    todo = {
-        a: [s for s in preset.seeds if not is_finished(run_dir(folder, a, s))] for a in slow_first
-    }
+    jobs: list[Job] = []
+    todo: dict[str, list[int]] = {}
+    for agent in slow_first:
+        cfg = preset.config(agent, overrides).to_dict()
+        todo[agent] = []
+        for seed in preset.seeds:
+            run = run_dir(folder, agent, seed)
+            if is_resumable(run):  # interrupted: goes on where it stopped, a job of its own
+                jobs.append(Job(agent, (seed,), cfg, (str(run),), resume=True))
+            elif not is_finished(run):
+                todo[agent].append(seed)
     n_agents = max(1, sum(1 for seeds in todo.values() if seeds))
     split = max(1, -(-workers // n_agents))
-    jobs = []
     for agent in slow_first:
         seeds = todo[agent]
         if not seeds:
@@ -149,7 +166,13 @@ def _run_job(job: Job) -> str:
     """Worker: train one job's seeds (one process, one torch thread)."""
     from uavnav.train_batched import train_seeds
 
-    for out in job.outs:  # an unfinished run starts again from its first episode
+    if job.resume:
+        from uavnav.train import train
+
+        cfg = C.build(C.load_toml(Path(job.outs[0]) / "config.toml"))
+        train(cfg, job.outs[0], progress=False, resume=True)
+        return job.agent
+    for out in job.outs:  # a run without a resume checkpoint starts again from episode 1
         for name in RUN_FILES:
             (Path(out) / name).unlink(missing_ok=True)
     if len(job.seeds) == 1:

@@ -1,0 +1,155 @@
+"""Exact resume after a kill (issue 6): SIGKILL a training process, resume, compare."""
+
+import csv
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from uavnav import config as C
+from uavnav.cli import main
+from uavnav.train import train
+
+SETTINGS = [
+    "train.episodes=16",
+    "train.eval_every=4",
+    "train.eval_maps=3",
+    "train.checkpoint_every=4",
+    "agent.learning_starts=32",
+    "agent.batch_size=16",
+    "agent.warmup_steps=50",
+]
+
+
+def rows_without_wall_time(path):
+    with open(path, newline="") as fh:
+        return [{k: v for k, v in r.items() if k != "wall_time"} for r in csv.DictReader(fh)]
+
+
+def start_training(out, agent):
+    argv = [
+        sys.executable,
+        "-m",
+        "uavnav.cli",
+        "train",
+        "--agent",
+        agent,
+        "--seed",
+        "5",
+        "--out",
+        str(out),
+        "--no-progress",
+        "--no-tensorboard",
+    ]
+    for item in SETTINGS:
+        argv += ["--set", item]
+    return subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+
+def kill_after(proc, out, episodes, timeout=120):
+    """SIGKILL ``proc`` once metrics.csv has ``episodes`` rows (or it finished)."""
+    deadline = time.monotonic() + timeout
+    path = out / "metrics.csv"
+    while time.monotonic() < deadline and proc.poll() is None:
+        if path.exists() and len(path.read_text().splitlines()) - 1 >= episodes:
+            break
+        time.sleep(0.01)
+    if proc.poll() is None:
+        os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+
+
+@pytest.mark.parametrize(("agent", "kill_at"), [("improved_noisy_dqn", 6), ("dqn", 10)])
+def test_killed_run_resumes_to_the_uninterrupted_metrics(agent, kill_at, tmp_path):
+    reference = tmp_path / "reference"
+    cfg = C.build({}, SETTINGS + ["train.seed=5"], agent=agent)
+    train(cfg, reference, progress=False, tensorboard=False)
+
+    out = tmp_path / "killed"
+    kill_after(start_training(out, agent), out, kill_at)
+    assert not (out / "summary.json").exists()  # really interrupted
+    assert main(["train", "--resume", "--out", str(out), "--no-progress", "--no-tensorboard"]) == 0
+    assert rows_without_wall_time(out / "metrics.csv") == rows_without_wall_time(
+        reference / "metrics.csv"
+    )
+    assert rows_without_wall_time(out / "evaluations.csv") == rows_without_wall_time(
+        reference / "evaluations.csv"
+    )
+    assert not (out / "checkpoints" / "resume.pt").exists()  # removed once finished
+
+
+def test_resume_before_the_first_checkpoint_starts_again(tmp_path):
+    reference = tmp_path / "reference"
+    train(
+        C.build({}, SETTINGS + ["train.seed=5"], agent="dqn"),
+        reference,
+        progress=False,
+        tensorboard=False,
+    )
+    out = tmp_path / "early"
+    kill_after(start_training(out, "dqn"), out, 1)
+    assert main(["train", "--resume", "--out", str(out), "--no-progress", "--no-tensorboard"]) == 0
+    assert rows_without_wall_time(out / "metrics.csv") == rows_without_wall_time(
+        reference / "metrics.csv"
+    )
+
+
+def test_resume_errors(tmp_path, capsys):
+    assert main(["train", "--resume", "--out", str(tmp_path / "none")]) == 2
+    assert "holds no run" in capsys.readouterr().err
+    assert main(["train", "--resume", "--out", str(tmp_path), "--episodes", "3"]) == 2
+    assert "drop --episodes" in capsys.readouterr().err
+
+
+def test_batched_run_killed_then_resumed_seed_by_seed(tmp_path):
+    reference = tmp_path / "reference"
+    train(
+        C.build({}, SETTINGS + ["train.seed=6"], agent="improved_noisy_dqn"),
+        reference,
+        progress=False,
+        tensorboard=False,
+    )
+    out = tmp_path / "batch"
+    argv = [
+        sys.executable,
+        "-m",
+        "uavnav.cli",
+        "train",
+        "--agent",
+        "improved_noisy_dqn",
+        "--seeds",
+        "5,6",
+        "--out",
+        str(out),
+        "--no-progress",
+        "--no-tensorboard",
+    ]
+    for item in SETTINGS:
+        argv += ["--set", item]
+    proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    kill_after(proc, out / "seed-6", 9)
+    assert not (out / "seed-6" / "summary.json").exists()
+    assert (out / "seed-6" / "checkpoints" / "resume.pt").exists()
+    assert (
+        main(
+            ["train", "--resume", "--out", str(out / "seed-6"), "--no-progress", "--no-tensorboard"]
+        )
+        == 0
+    )
+    assert rows_without_wall_time(out / "seed-6" / "metrics.csv") == rows_without_wall_time(
+        reference / "metrics.csv"
+    )
+
+
+def test_reproduce_plans_interrupted_runs_as_resume_jobs(tmp_path):
+    from uavnav.experiments.reproduce import load_preset, plan_jobs, run_dir
+
+    preset = load_preset("smoke", seeds=[0, 1], agents=["dqn"])
+    run = run_dir(tmp_path, "dqn", 1)
+    (run / "checkpoints").mkdir(parents=True)
+    (run / "checkpoints" / "resume.pt").write_bytes(b"x")
+    jobs = plan_jobs(tmp_path, preset, workers=2)
+    assert [(j.seeds, j.resume) for j in jobs] == [((1,), True), ((0,), False)]
