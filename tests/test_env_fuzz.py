@@ -42,7 +42,7 @@ def test_random_steps_keep_every_invariant():
         kwargs = random_config(rng)
         env = gym.make("uavnav/UAVNav-v0", **kwargs).unwrapped
         configs += 1
-        for episode in range(20):
+        for _ in range(20):  # episodes per config
             obs, info = env.reset(seed=int(rng.integers(2**31)))
             obstacles = set(env.obstacles)
             t = 0
