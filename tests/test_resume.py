@@ -153,3 +153,20 @@ def test_reproduce_plans_interrupted_runs_as_resume_jobs(tmp_path):
     (run / "checkpoints" / "resume.pt").write_bytes(b"x")
     jobs = plan_jobs(tmp_path, preset, workers=2)
     assert [(j.seeds, j.resume) for j in jobs] == [((1,), True), ((0,), False)]
+
+
+def test_a_kill_during_writes_leaves_the_last_good_state(tmp_path):
+    """A half-written metrics row and a temp file from an interrupted checkpoint write (what a
+    SIGKILL inside CsvLog.write or save_checkpoint leaves) do not disturb the resume."""
+    reference = tmp_path / "reference"
+    cfg = C.build({}, SETTINGS + ["train.seed=5"], agent="dqn")
+    train(cfg, reference, progress=False, tensorboard=False)
+    out = tmp_path / "killed"
+    kill_after(start_training(out, "dqn"), out, 9)
+    with open(out / "metrics.csv", "a") as fh:
+        fh.write("1")  # the start of a row, cut off: episode "1..." must not be kept
+    (out / "checkpoints" / ".resume.abc123.pt").write_bytes(b"\x80\x02partial")
+    assert main(["train", "--resume", "--out", str(out), "--no-progress", "--no-tensorboard"]) == 0
+    assert rows_without_wall_time(out / "metrics.csv") == rows_without_wall_time(
+        reference / "metrics.csv"
+    )

@@ -315,7 +315,8 @@ def keep_rows(path: Path, keep) -> None:
     with open(path, newline="") as fh:
         reader = csv.DictReader(fh)
         fields = reader.fieldnames or []
-        rows = [r for r in reader if keep(r)]
+        # a kill can cut the last row short: only whole rows count
+        rows = [r for r in reader if None not in r.values() and None not in r and keep(r)]
     lines = [",".join(fields)] + [",".join(r[f] for f in fields) for r in rows]
     atomic_write_text(path, "\n".join(lines) + "\n")
 
