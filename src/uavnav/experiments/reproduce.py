@@ -36,6 +36,7 @@ from uavnav import config as C
 from uavnav.files import atomic_write_text
 
 PRESET_DIR = Path(__file__).resolve().parent.parent / "configs"
+SHORT = {"dqn": "D", "double_dqn": "DD", "noisy_dqn": "N", "improved_noisy_dqn": "I"}
 RUN_FILES = ("metrics.csv", "evaluations.csv", "summary.json", "config.toml")
 
 
@@ -291,14 +292,19 @@ def _run_pool(
                     future.result()  # a failed run stops the reproduction with its error
                 counts = [_episodes_done(r) for r in runs]
                 finished = sum(1 for r in runs if is_finished(r))
+                running = [(r, c) for r, c in zip(runs, counts, strict=True) if 0 < c < episodes]
                 line = f"runs done {finished}/{len(runs)}; " + " ".join(
-                    f"{r.parent.name}/{r.name}:{c}"
-                    for r, c in zip(runs, counts, strict=True)
-                    if 0 < c < episodes
+                    f"{r.parent.name}/{r.name}:{c}" for r, c in running
                 )
                 if bar is not None:
                     bar.n = min(sum(counts), total)
-                    bar.set_postfix_str(f"runs done {finished}/{len(runs)}", refresh=False)
+                    # the episode each running run is at, e.g. "I0:812" = improved, seed 0
+                    now = " ".join(
+                        f"{SHORT.get(r.parent.name, r.parent.name)}"
+                        f"{r.name.removeprefix('seed-')}:{c}"
+                        for r, c in running
+                    )
+                    bar.set_postfix_str(f"runs done {finished}/{len(runs)} {now}", refresh=False)
                     bar.refresh()
                 if on_progress is not None:
                     on_progress(line)
