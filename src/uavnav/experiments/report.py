@@ -104,6 +104,21 @@ SIMILAR_RETURN = 0.10
 """'A similar level': final returns within this fraction of the oracle's optimal return."""
 
 REPRODUCED, NOT_REPRODUCED, INCONCLUSIVE = "reproduced", "not reproduced", "inconclusive"
+#: the columns shared by the per-agent and the per-seed results tables
+RESULT_COLUMNS = (
+    "final return",
+    "final steps",
+    "episodes to bound",
+    "best moving average",
+    "success",
+    "collision",
+    "return variance",
+    "near limit",
+    "held-out success",
+    "held-out steps",
+    "held-out optimality gap",
+)
+
 FIGURES = {
     "map": "fig1_map.png",
     "architecture": "fig2_architecture.png",
@@ -1239,21 +1254,7 @@ def _section_results(ctx: _Context) -> list[str]:
             ]
         )
     lines += _table(
-        [
-            "agent",
-            "seeds",
-            "final return",
-            "final steps",
-            "episodes to bound",
-            "best moving average",
-            "success",
-            "collision",
-            "return variance",
-            "near limit",
-            "held-out success",
-            "held-out steps",
-            "held-out optimality gap",
-        ],
+        ["agent", "seeds", *RESULT_COLUMNS],
         rows,
     )
     lines.append("")
@@ -1262,22 +1263,7 @@ def _section_results(ctx: _Context) -> list[str]:
             continue
         lines += [f"### {label(agent)}: per seed", ""]
         lines += _table(
-            [
-                "seed",
-                "episodes",
-                "final return",
-                "final steps",
-                "episodes to bound",
-                "best moving average",
-                "success",
-                "collision",
-                "return variance",
-                "near limit",
-                "held-out success",
-                "held-out steps",
-                "held-out optimality gap",
-                "wall time (s)",
-            ],
+            ["seed", "episodes", *RESULT_COLUMNS, "wall time (s)"],
             [
                 [
                     str(r.seed),
