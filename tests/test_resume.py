@@ -49,6 +49,23 @@ def start_training(out, agent):
     return subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 
 
+def reference_run(tmp_path, agent, seed):
+    """The uninterrupted run a resumed one must equal."""
+    out = tmp_path / "reference"
+    cfg = C.build({}, SETTINGS + [f"train.seed={seed}"], agent=agent)
+    train(cfg, out, progress=False, tensorboard=False)
+    return out
+
+
+def resume_matches(out, reference):
+    """``uavnav train --resume`` on ``out``; True if its logs then equal the reference's."""
+    assert main(["train", "--resume", "--out", str(out), "--no-progress", "--no-tensorboard"]) == 0
+    return all(
+        rows_without_wall_time(out / name) == rows_without_wall_time(reference / name)
+        for name in ("metrics.csv", "evaluations.csv")
+    )
+
+
 def kill_after(proc, out, episodes, timeout=120):
     """SIGKILL ``proc`` once metrics.csv has ``episodes`` rows (or it finished)."""
     deadline = time.monotonic() + timeout
@@ -64,37 +81,19 @@ def kill_after(proc, out, episodes, timeout=120):
 
 @pytest.mark.parametrize(("agent", "kill_at"), [("improved_noisy_dqn", 6), ("dqn", 10)])
 def test_killed_run_resumes_to_the_uninterrupted_metrics(agent, kill_at, tmp_path):
-    reference = tmp_path / "reference"
-    cfg = C.build({}, SETTINGS + ["train.seed=5"], agent=agent)
-    train(cfg, reference, progress=False, tensorboard=False)
-
+    reference = reference_run(tmp_path, agent, seed=5)
     out = tmp_path / "killed"
     kill_after(start_training(out, agent), out, kill_at)
     assert not (out / "summary.json").exists()  # really interrupted
-    assert main(["train", "--resume", "--out", str(out), "--no-progress", "--no-tensorboard"]) == 0
-    assert rows_without_wall_time(out / "metrics.csv") == rows_without_wall_time(
-        reference / "metrics.csv"
-    )
-    assert rows_without_wall_time(out / "evaluations.csv") == rows_without_wall_time(
-        reference / "evaluations.csv"
-    )
+    assert resume_matches(out, reference)
     assert not (out / "checkpoints" / "resume.pt").exists()  # removed once finished
 
 
 def test_resume_before_the_first_checkpoint_starts_again(tmp_path):
-    reference = tmp_path / "reference"
-    train(
-        C.build({}, SETTINGS + ["train.seed=5"], agent="dqn"),
-        reference,
-        progress=False,
-        tensorboard=False,
-    )
+    reference = reference_run(tmp_path, "dqn", seed=5)
     out = tmp_path / "early"
     kill_after(start_training(out, "dqn"), out, 1)
-    assert main(["train", "--resume", "--out", str(out), "--no-progress", "--no-tensorboard"]) == 0
-    assert rows_without_wall_time(out / "metrics.csv") == rows_without_wall_time(
-        reference / "metrics.csv"
-    )
+    assert resume_matches(out, reference)
 
 
 def test_resume_errors(tmp_path, capsys):
@@ -105,13 +104,7 @@ def test_resume_errors(tmp_path, capsys):
 
 
 def test_batched_run_killed_then_resumed_seed_by_seed(tmp_path):
-    reference = tmp_path / "reference"
-    train(
-        C.build({}, SETTINGS + ["train.seed=6"], agent="improved_noisy_dqn"),
-        reference,
-        progress=False,
-        tensorboard=False,
-    )
+    reference = reference_run(tmp_path, "improved_noisy_dqn", seed=6)
     out = tmp_path / "batch"
     argv = [
         sys.executable,
@@ -133,15 +126,7 @@ def test_batched_run_killed_then_resumed_seed_by_seed(tmp_path):
     kill_after(proc, out / "seed-6", 9)
     assert not (out / "seed-6" / "summary.json").exists()
     assert (out / "seed-6" / "checkpoints" / "resume.pt").exists()
-    assert (
-        main(
-            ["train", "--resume", "--out", str(out / "seed-6"), "--no-progress", "--no-tensorboard"]
-        )
-        == 0
-    )
-    assert rows_without_wall_time(out / "seed-6" / "metrics.csv") == rows_without_wall_time(
-        reference / "metrics.csv"
-    )
+    assert resume_matches(out / "seed-6", reference)
 
 
 def test_reproduce_plans_interrupted_runs_as_resume_jobs(tmp_path):
@@ -158,15 +143,10 @@ def test_reproduce_plans_interrupted_runs_as_resume_jobs(tmp_path):
 def test_a_kill_during_writes_leaves_the_last_good_state(tmp_path):
     """A half-written metrics row and a temp file from an interrupted checkpoint write (what a
     SIGKILL inside CsvLog.write or save_checkpoint leaves) do not disturb the resume."""
-    reference = tmp_path / "reference"
-    cfg = C.build({}, SETTINGS + ["train.seed=5"], agent="dqn")
-    train(cfg, reference, progress=False, tensorboard=False)
+    reference = reference_run(tmp_path, "dqn", seed=5)
     out = tmp_path / "killed"
     kill_after(start_training(out, "dqn"), out, 9)
     with open(out / "metrics.csv", "a") as fh:
         fh.write("1")  # the start of a row, cut off: episode "1..." must not be kept
     (out / "checkpoints" / ".resume.abc123.pt").write_bytes(b"\x80\x02partial")
-    assert main(["train", "--resume", "--out", str(out), "--no-progress", "--no-tensorboard"]) == 0
-    assert rows_without_wall_time(out / "metrics.csv") == rows_without_wall_time(
-        reference / "metrics.csv"
-    )
+    assert resume_matches(out, reference)
