@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import torch
 
+from test_train import TINY  # the same tiny training config as the single-seed tests
 from uavnav import config as C
 from uavnav.agents import ensemble
 from uavnav.agents.buffer import ReplayBuffer
@@ -24,16 +25,6 @@ from uavnav.train import train
 from uavnav.train_batched import train_seeds
 
 OBS_DIM, N_ACTIONS = 97, 5
-TINY = [
-    "train.episodes=6",
-    "train.eval_every=3",
-    "train.eval_maps=3",
-    "train.checkpoint_every=3",
-    "agent.learning_starts=32",
-    "agent.batch_size=16",
-    "agent.target_update_every=20",
-    "agent.warmup_steps=50",
-]
 #: every network type, and the Improved network's switches
 NETWORKS = {
     "mlp": ("dqn", []),

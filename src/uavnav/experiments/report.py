@@ -466,6 +466,26 @@ def _compare(a, b, what, name_a, name_b, digits, want: int) -> Check:
     return Check("holds" if side == want else "contradicted", note)
 
 
+def _improved_against(
+    agents: Mapping[str, AgentStats], others, field: str, what: str, digits: int, want: int
+) -> list[Check]:
+    """Improved's ``field`` compared with each other agent that ran (see :func:`_compare`)."""
+    imp = agents[IMPROVED]
+    return [
+        _compare(
+            getattr(imp, field),
+            getattr(agents[a], field),
+            what,
+            label(IMPROVED),
+            label(a),
+            digits,
+            want=want,
+        )
+        for a in others
+        if _has(agents, a)
+    ]
+
+
 def claim_bound_fastest(agents: Mapping[str, AgentStats], bound: float) -> Verdict:
     """Claim 1: Improved reaches the shortest-path bound fastest."""
     claim = f"{label(IMPROVED)} reaches the {bound:g}-step bound fastest."
@@ -484,19 +504,9 @@ def claim_bound_fastest(agents: Mapping[str, AgentStats], bound: float) -> Verdi
                 )
             )
         else:
-            for a in others:
-                if _has(agents, a):
-                    checks.append(
-                        _compare(
-                            imp.episodes_to_bound,
-                            agents[a].episodes_to_bound,
-                            "episodes to the bound",
-                            label(IMPROVED),
-                            label(a),
-                            0,
-                            want=-1,
-                        )
-                    )
+            checks += _improved_against(
+                agents, others, "episodes_to_bound", "episodes to the bound", 0, want=-1
+            )
     return _combine(1, claim, checks, evidence)
 
 
@@ -512,31 +522,10 @@ def claim_highest_reward(agents: Mapping[str, AgentStats]) -> Verdict:
         if _has(agents, a)
     )
     if _has(agents, IMPROVED):
-        imp = agents[IMPROVED]
-        for a in others:
-            if _has(agents, a):
-                checks.append(
-                    _compare(
-                        imp.final_return,
-                        agents[a].final_return,
-                        "final return",
-                        label(IMPROVED),
-                        label(a),
-                        2,
-                        want=1,
-                    )
-                )
-                checks.append(
-                    _compare(
-                        imp.return_variance,
-                        agents[a].return_variance,
-                        "return variance",
-                        label(IMPROVED),
-                        label(a),
-                        1,
-                        want=-1,
-                    )
-                )
+        checks += _improved_against(agents, others, "final_return", "final return", 2, want=1)
+        checks += _improved_against(
+            agents, others, "return_variance", "return variance", 1, want=-1
+        )
     return _combine(2, claim, checks, evidence)
 
 
