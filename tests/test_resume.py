@@ -29,7 +29,7 @@ def rows_without_wall_time(path):
         return [{k: v for k, v in r.items() if k != "wall_time"} for r in csv.DictReader(fh)]
 
 
-def start_training(out, agent):
+def start_training(out, agent, extra=()):
     argv = [
         sys.executable,
         "-m",
@@ -46,6 +46,7 @@ def start_training(out, agent):
     ]
     for item in SETTINGS:
         argv += ["--set", item]
+    argv += list(extra)
     return subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 
 
@@ -66,14 +67,16 @@ def resume_matches(out, reference):
     )
 
 
-def kill_after(proc, out, episodes, timeout=120):
-    """SIGKILL ``proc`` once metrics.csv has ``episodes`` rows (or it finished)."""
+def kill_after(proc, out, episodes, timeout=120, delay=0.0):
+    """SIGKILL ``proc`` ``delay`` seconds after metrics.csv has ``episodes`` rows (or once it
+    finished)."""
     deadline = time.monotonic() + timeout
     path = out / "metrics.csv"
     while time.monotonic() < deadline and proc.poll() is None:
         if path.exists() and len(path.read_text().splitlines()) - 1 >= episodes:
             break
         time.sleep(0.01)
+    time.sleep(delay)
     if proc.poll() is None:
         os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
@@ -150,3 +153,26 @@ def test_a_kill_during_writes_leaves_the_last_good_state(tmp_path):
         fh.write("1")  # the start of a row, cut off: episode "1..." must not be kept
     (out / "checkpoints" / ".resume.abc123.pt").write_bytes(b"\x80\x02partial")
     assert resume_matches(out, reference)
+
+
+def test_repeated_kills_with_a_checkpoint_every_episode(tmp_path):
+    """Killed three times, at staggered moments of runs that checkpoint after every episode
+    (so a kill can land inside a checkpoint write), resumed each time: still the same logs."""
+    every = ["--set", "train.checkpoint_every=1"]
+    reference = tmp_path / "reference"
+    cfg = C.build({}, SETTINGS + ["train.seed=5", "train.checkpoint_every=1"], agent="dqn")
+    train(cfg, reference, progress=False, tensorboard=False)
+    out = tmp_path / "killed"
+    resume = [sys.executable, "-m", "uavnav.cli", "train", "--resume", "--out", str(out)]
+    resume += ["--no-progress", "--no-tensorboard"]
+    proc = start_training(out, "dqn", extra=every)
+    for kill_at, delay in ((3, 0.0), (7, 0.02), (12, 0.05)):
+        kill_after(proc, out, kill_at, delay=delay)
+        assert not (out / "summary.json").exists()
+        proc = subprocess.Popen(resume, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc.wait()
+    assert proc.returncode == 0
+    assert all(
+        rows_without_wall_time(out / name) == rows_without_wall_time(reference / name)
+        for name in ("metrics.csv", "evaluations.csv")
+    )
