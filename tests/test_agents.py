@@ -236,3 +236,21 @@ def test_local_view_reads_the_window_around_the_uav():
     assert window[2, 2] == 0 and window[1, 3] == 0  # the UAV's cell, (1, 1)
     assert window[3, 3] == 1 and window[3, 4] == 1  # (3, 1), (3, 2): the wall
     assert window[4, 4] == 0  # (4, 2) is free
+
+
+def test_raw_window_is_the_paper_vector_then_the_local_window():
+    import gymnasium as gym
+
+    from uavnav.agents.encoders import LocalView, RawWithWindow
+
+    env = gym.make("uavnav/UAVNav-v0").unwrapped
+    obs, _ = env.reset(seed=3)
+    obs, *_ = env.step(1)
+    batch = torch.from_numpy(obs).unsqueeze(0)
+    out = RawWithWindow(15, len(env.obstacles))(batch)[0]
+    assert out.shape == (len(obs) + 25,)
+    np.testing.assert_array_equal(out[: len(obs)].numpy(), obs)
+    local = LocalView(15, len(env.obstacles))(batch)[0]
+    np.testing.assert_array_equal(out[len(obs) :].numpy(), local[225:250].numpy())
+    agent = agent_for("dqn", "agent.encoding=raw_window")
+    assert agent.online(batch).shape == (1, 5)

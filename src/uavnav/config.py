@@ -81,7 +81,8 @@ class AgentConfig:
     encoding: str = "raw"
     """How the network reads the paper's vector: raw; onehot (UAV x and y one-hot, the
     obstacle coordinates as an occupancy image); local (UAV cell one-hot and the 5x5 obstacle
-    window around it); see uavnav.agents.encoders."""
+    window around it); raw_window (the raw vector followed by that window); see
+    uavnav.agents.encoders."""
     hidden: int = 128
     """Width of every hidden layer."""
     n_residual_blocks: int = 2
@@ -152,7 +153,7 @@ class AgentConfig:
             {
                 "name": (str, AGENT_NAMES, None),
                 "network": (str, ("mlp", "noisy", "improved"), None),
-                "encoding": (str, ("raw", "onehot", "local"), None),
+                "encoding": (str, ("raw", "onehot", "local", "raw_window"), None),
                 "hidden": (int, 1, None),
                 "n_residual_blocks": (int, 0, None),
                 "residual": (bool, None, None),

@@ -10,7 +10,10 @@ the replay buffer and any other library still see the paper's vector):
   A x A occupancy image, and sigma (``2A + A^2 + 1`` inputs);
 - ``local``: the UAV's cell one-hot over the A^2 cells, the obstacles in the 5 x 5 window
   centred on the UAV (cells off the grid count as blocked), and sigma (``A^2 + 25 + 1``
-  inputs): what is beside the UAV, read off the same coordinates.
+  inputs): what is beside the UAV, read off the same coordinates;
+- ``raw_window``: the vector as it is followed by that 5 x 5 window (``obs_dim + 25`` inputs):
+  the coordinates stay scalars, so what the network learns about one cell carries over to its
+  neighbours, and the window says where the walls are.
 """
 
 from __future__ import annotations
@@ -18,7 +21,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-ENCODINGS = ("raw", "onehot", "local")
+ENCODINGS = ("raw", "onehot", "local", "raw_window")
 PATCH = 5  # side of the local window
 
 
@@ -64,13 +67,12 @@ class LocalView(nn.Module):
     def out_features(self) -> int:
         return self.grid_size**2 + self.patch**2 + 1
 
-    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+    def window(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(UAV cell index x*A+y, the 5x5 obstacle window around it)`` of a batch."""
         a, r = self.grid_size, self.patch // 2
         cells = torch.round(obs[:, : 2 + 2 * self.n_obstacles] * (a - 1)).long().clamp_(0, a - 1)
         batch = obs.shape[0]
         x, y = cells[:, 0], cells[:, 1]
-        position = torch.zeros(batch, a * a, dtype=obs.dtype, device=obs.device)
-        position.scatter_(1, (x * a + y).unsqueeze(1), 1.0)
         # occupancy on a grid padded by r blocked cells on every side
         side = a + 2 * r
         padded = torch.ones(batch, side, side, dtype=obs.dtype, device=obs.device)
@@ -79,22 +81,40 @@ class LocalView(nn.Module):
         padded.view(batch, -1).scatter_(1, ox * side + oy, 1.0)
         wx = (x + r).unsqueeze(1) + self.dx
         wy = (y + r).unsqueeze(1) + self.dy
-        window = padded.view(batch, -1).gather(1, wx * side + wy)
+        return x * a + y, padded.view(batch, -1).gather(1, wx * side + wy)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        cell, window = self.window(obs)
+        position = torch.zeros(obs.shape[0], self.grid_size**2, dtype=obs.dtype, device=obs.device)
+        position.scatter_(1, cell.unsqueeze(1), 1.0)
         return torch.cat((position, window, obs[:, -1:]), dim=1)
+
+
+class RawWithWindow(LocalView):
+    """Paper vector -> ``[the paper vector, 5x5 obstacle window around the UAV]``."""
+
+    @property
+    def out_features(self) -> int:
+        return 2 + 2 * self.n_obstacles + 1 + self.patch**2
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return torch.cat((obs, self.window(obs)[1]), dim=1)
 
 
 def make_encoder(encoding: str, grid_size: int, obs_dim: int) -> tuple[nn.Module, int]:
     """``(encoder, its output width)`` for a paper observation of length ``obs_dim``."""
     if encoding == "raw":
         return nn.Identity(), obs_dim
-    if encoding in ("onehot", "local"):
+    if encoding in ("onehot", "local", "raw_window"):
         n_obstacles = (obs_dim - 3) // 2
         if 2 + 2 * n_obstacles + 1 != obs_dim:
             raise ValueError(
                 f"agent.encoding: {encoding} needs the paper observation (env.obs_mode = paper); "
                 f"an observation of length {obs_dim} is not one"
             )
-        kind = OneHotCoordinates if encoding == "onehot" else LocalView
+        kind = {"onehot": OneHotCoordinates, "local": LocalView, "raw_window": RawWithWindow}[
+            encoding
+        ]
         enc = kind(grid_size, n_obstacles)
         return enc, enc.out_features
     raise ValueError(f"agent.encoding: must be one of {', '.join(ENCODINGS)}; got {encoding!r}")
