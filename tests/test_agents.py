@@ -7,7 +7,7 @@ import torch
 from uavnav import config as C
 from uavnav.agents import NoisyLinear
 from uavnav.agents.buffer import ReplayBuffer
-from uavnav.agents.variants import make_agent
+from uavnav.agents import make_agent
 
 
 def agent_for(name, *overrides, total=200_000):
@@ -254,3 +254,24 @@ def test_raw_window_is_the_paper_vector_then_the_local_window():
     np.testing.assert_array_equal(out[len(obs) :].numpy(), local[225:250].numpy())
     agent = agent_for("dqn", "agent.encoding=raw_window")
     assert agent.online(batch).shape == (1, 5)
+
+
+@pytest.mark.parametrize(
+    ("agent", "extra"), [("improved_noisy_dqn", "agent.noisy_head=true"), ("noisy_dqn", None)]
+)
+def test_head_bias_sigma_sets_the_value_heads_bias_noise(agent, extra):
+    from uavnav.agents.noisy import NoisyLinear
+
+    settings = ["agent.head_bias_sigma=1.5"] + ([extra] if extra else [])
+    net = agent_for(agent, *settings).online
+    layers = [m for m in net.modules() if isinstance(m, NoisyLinear)]
+    head = layers[-1]
+    assert head.out_features == 5
+    assert torch.all(head.bias_sigma == 1.5)
+    assert torch.allclose(head.weight_sigma, torch.full_like(head.weight_sigma, 0.5 / 128**0.5))
+    for layer in layers[:-1]:  # the other layers keep sigma0 / sqrt(fan_in)
+        expected = 0.5 / layer.in_features**0.5
+        assert torch.allclose(layer.bias_sigma, torch.full_like(layer.bias_sigma, expected))
+    plain = [m for m in agent_for(agent, *settings[1:]).online.modules()]
+    assert isinstance(plain[-1], NoisyLinear)
+    assert torch.allclose(plain[-1].bias_sigma, torch.full((5,), 0.5 / 128**0.5))

@@ -91,6 +91,11 @@ class AgentConfig:
     """h = h + relu(noisy(h)) in the improved network's blocks (False: h = relu(noisy(h)))."""
     noisy_head: bool = False
     """Make the improved network's value head NoisyLinear too."""
+    head_bias_sigma: float = 0.0
+    """Initial sigma of the noisy value head's bias noise (the improved network with
+    noisy_head, or the NoisyNet head); one draw shifts each action's Q by the same amount in
+    every state, a consistent per-action bias while the noise is held. 0: the NoisyLinear
+    default, sigma0 / sqrt(hidden)."""
     exploration: str = "noise"
     """epsilon (eps-greedy) or noise (parameter noise of the NoisyLinear layers)."""
     eps_start: float = 1.0
@@ -158,6 +163,7 @@ class AgentConfig:
                 "n_residual_blocks": (int, 0, None),
                 "residual": (bool, None, None),
                 "noisy_head": (bool, None, None),
+                "head_bias_sigma": (float, 0.0, None),
                 "exploration": (str, ("epsilon", "noise"), None),
                 "eps_start": (float, 0.0, 1.0),
                 "eps_end": (float, 0.0, 1.0),

@@ -34,8 +34,10 @@ from uavnav.agents.targets import (
     td_loss,
 )
 from uavnav.agents.updates import hard_update, soft_update
+from uavnav.agents.variants import Agent, make_agent, make_network
 
 __all__ = [
+    "Agent",
     "ImprovedNoisyQNetwork",
     "MLPQNetwork",
     "NoisyLinear",
@@ -53,6 +55,8 @@ __all__ = [
     "double_q_target",
     "hard_update",
     "linear_epsilon",
+    "make_agent",
+    "make_network",
     "noise_reset_due",
     "noisy_layers",
     "performance_gain",

@@ -16,6 +16,7 @@ from torch import nn
 
 from uavnav.agents.buffer import ReplayBufferSamples
 from uavnav.agents.encoders import make_encoder
+from uavnav.agents.noisy import NoisyLinear
 from uavnav.agents.networks import (
     EncodedQNetwork,
     ImprovedNoisyQNetwork,
@@ -60,6 +61,10 @@ def make_network(cfg: AgentConfig, obs_dim: int, n_actions: int, grid_size: int 
             noisy_head=cfg.noisy_head,
             residual=cfg.residual,
         )
+    head = body.net[-1] if isinstance(body, NoisyQNetwork) else getattr(body, "head", None)
+    if cfg.head_bias_sigma > 0 and isinstance(head, NoisyLinear):
+        with torch.no_grad():
+            head.bias_sigma.fill_(cfg.head_bias_sigma)
     return body if cfg.encoding == "raw" else EncodedQNetwork(encoder, body)
 
 
