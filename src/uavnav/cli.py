@@ -218,6 +218,15 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="PNG",
         help="draw the greedy trajectories on the first held-out maps into this PNG",
     )
+    p.add_argument(
+        "--n-random",
+        default=None,
+        metavar="LIST",
+        help="generalisation: evaluate on held-out maps with each of these numbers of random "
+        "obstacles (e.g. 6,10,14,18; only reachability of the goal is required) and write "
+        "DIR/generalisation.json and DIR/generalisation.png; needs a run trained with "
+        "env.obs_mode=grid",
+    )
     p.set_defaults(func=cmd_evaluate)
 
     p = sub.add_parser(
@@ -229,12 +238,10 @@ def build_parser() -> argparse.ArgumentParser:
         "--preset",
         default="quick",
         metavar="NAME",
-        help="a bundled preset (paper, quick, smoke) or a preset .toml file (default quick)",
+        help="a bundled preset (paper, quick, smoke, ablation) or a preset .toml file "
+        "(default quick)",
     )
     p.add_argument("--out", required=True, metavar="DIR", help="the reproduction folder")
-    p.add_argument(
-        "--workers", type=int, default=None, help="worker processes (default: one per core)"
-    )
     p.add_argument(
         "--seeds", default=None, metavar="LIST", help="replace the preset's seeds (0,1,2 or 0-4)"
     )
@@ -245,17 +252,53 @@ def build_parser() -> argparse.ArgumentParser:
         "--agents",
         default=None,
         metavar="LIST",
-        help="replace the preset's agents (comma-separated names)",
+        help="replace the preset's agents (comma-separated names); for a preset with "
+        "[variants] (ablation), run only these of its groups",
     )
     p.add_argument(
         "--set",
         action="append",
         default=[],
         metavar="SECTION.FIELD=VALUE",
-        help="override a config field for every agent (repeatable)",
+        help="override a config field for every group (repeatable; a variant's own settings win)",
     )
+    _backend_options(p)
     p.add_argument("--no-progress", action="store_true", help="no progress display")
     p.set_defaults(func=cmd_reproduce)
+
+    p = sub.add_parser(
+        "sweep",
+        help="train one agent over a grid of settings x seeds, locally or on a Ray cluster",
+        description=cmd_sweep.__doc__,
+    )
+    p.add_argument("--agent", choices=AGENT_CHOICES, required=True, help="the agent to sweep")
+    p.add_argument(
+        "--grid",
+        action="append",
+        default=[],
+        required=True,
+        metavar="SECTION.FIELD=V1,V2,...",
+        help="a config field and its values (repeatable: the sweep is the Cartesian product; "
+        "values read like --set values, split at commas), e.g. "
+        "--grid agent.noise_reset_every=1,10,40 --grid agent.lr=1e-4,3e-4",
+    )
+    p.add_argument(
+        "--seeds",
+        default="0",
+        metavar="LIST",
+        help="seeds of every point (0,1,2 or 0-4; default 0)",
+    )
+    p.add_argument(
+        "--episodes",
+        type=int,
+        default=None,
+        help="episodes per run (default: train.episodes of --config, else 5000)",
+    )
+    p.add_argument("--out", required=True, metavar="DIR", help="the sweep folder")
+    _backend_options(p)
+    _config_options(p)
+    p.add_argument("--no-progress", action="store_true", help="no progress display")
+    p.set_defaults(func=cmd_sweep)
 
     p = sub.add_parser(
         "plot",
@@ -268,12 +311,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
-    """Run agents x seeds x episodes of a preset in parallel worker processes and write
-    DIR/report.md with its figures. Rerunning on the same folder skips finished runs."""
-    from uavnav.experiments.reproduce import load_preset, reproduce
+    """Run the groups (agents, or a preset's variants) x seeds x episodes of a preset in
+    parallel (local worker processes or Ray tasks) and write DIR/report.md with its figures.
+    Rerunning on the same folder skips finished runs."""
+    from uavnav.experiments.reproduce import check_plan, load_preset, reproduce
 
-    if args.workers is not None and args.workers < 1:
-        raise UsageError(f"--workers: must be at least 1, got {args.workers}")
+    _check_backend_options(args)
     if args.episodes is not None and args.episodes < 1:
         raise UsageError(f"--episodes: must be at least 1, got {args.episodes}")
     seeds = _parse_seeds(args.seeds) if args.seeds is not None else None
@@ -281,19 +324,102 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     if args.agents is not None:
         agents = [a.strip() for a in args.agents.split(",") if a.strip()]
     preset = load_preset(args.preset, seeds=seeds, episodes=args.episodes, agents=agents)
-    for agent in preset.agents:
-        preset.config(agent, args.set)  # bad overrides fail here, before any work
+    check_plan(preset, args.set)  # bad overrides fail here, before any work
+    backend = _backend(args)
     command = "uavnav " + " ".join(sys.argv[1:]) if sys.argv[1:] else "uavnav reproduce"
     report = reproduce(
         args.out,
         preset,
-        workers=args.workers,
         command=command,
         overrides=args.set,
         progress=not args.no_progress,
+        backend=backend,
     )
     print(f"report: {report}")
     return 0
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    """Train one agent on every point of a grid of settings (the Cartesian product of the
+    --grid options) x seeds, each point a run group DIR/runs/POINT/seed-S/, on local worker
+    processes or Ray tasks, and write DIR/report.md ranking the points. Rerunning on the same
+    folder skips finished points and resumes interrupted ones."""
+    from uavnav import config as C
+    from uavnav.experiments.reproduce import reproduce
+    from uavnav.experiments.sweep import parse_grid, sweep_preset
+
+    _check_backend_options(args)
+    if args.episodes is not None and args.episodes < 1:
+        raise UsageError(f"--episodes: must be at least 1, got {args.episodes}")
+    seeds = _parse_seeds(args.seeds)
+    sections = C.load_toml(args.config) if args.config else {}
+    episodes = args.episodes
+    if episodes is None:
+        episodes = (sections.get("train") or {}).get("episodes", C.TrainConfig.episodes)
+    axes = parse_grid(args.grid)
+    preset = sweep_preset(args.agent, axes, seeds, episodes, sections, args.set)
+    backend = _backend(args)
+    command = "uavnav " + " ".join(sys.argv[1:]) if sys.argv[1:] else "uavnav sweep"
+    points, seeds = len(preset.groups), len(preset.seeds)
+    print(
+        f"sweep: {points} point{'s' * (points != 1)} x {seeds} seed{'s' * (seeds != 1)} x "
+        f"{preset.episodes} episodes of {args.agent} on the {backend.name} backend"
+    )
+    report = reproduce(
+        args.out,
+        preset,
+        command=command,
+        overrides=args.set,
+        progress=not args.no_progress,
+        backend=backend,
+    )
+    print(f"report: {report}")
+    return 0
+
+
+def _backend_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--backend",
+        choices=("local", "ray"),
+        default="local",
+        help="local: worker processes on this machine (default); ray: Ray tasks on the cluster "
+        "at --address, or on a local Ray instance (the output folder must be on a filesystem "
+        "every node shares, and uavnav installed on every node)",
+    )
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        help="jobs at once: local worker processes, or the CPUs of a local Ray instance "
+        "(default: one per core; on a Ray cluster, its CPUs / --cpus-per-trial)",
+    )
+    p.add_argument(
+        "--address",
+        default=None,
+        metavar="ADDR",
+        help="with --backend ray: the Ray cluster to join (e.g. ray://head:10001 or auto)",
+    )
+    p.add_argument(
+        "--cpus-per-trial",
+        type=float,
+        default=None,
+        metavar="C",
+        help="with --backend ray: CPUs each job (one run, or a batch of seeds) reserves "
+        "(default 1)",
+    )
+
+
+def _check_backend_options(args: argparse.Namespace) -> None:
+    if args.workers is not None and args.workers < 1:
+        raise UsageError(f"--workers: must be at least 1, got {args.workers}")
+    if args.cpus_per_trial is not None and not args.cpus_per_trial > 0:
+        raise UsageError(f"--cpus-per-trial: must be positive, got {args.cpus_per_trial}")
+
+
+def _backend(args: argparse.Namespace):
+    from uavnav.experiments.backends import make_backend
+
+    return make_backend(args.backend, args.workers, args.address, args.cpus_per_trial)
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
@@ -460,6 +586,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     run = Path(args.run)
     if args.maps < 1:
         raise UsageError(f"--maps: must be at least 1, got {args.maps}")
+    if args.n_random is not None:
+        return _evaluate_generalisation(args)
     cfg, agent, checkpoint = load_run_agent(run, args.checkpoint)
     seed = cfg.train.eval_seed if args.seed is None else args.seed
     maps = held_out_maps(cfg.env, args.maps, seed, cfg.agent.gamma)
@@ -492,6 +620,52 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         )
         print(f"trajectories drawn to {save_figure(fig, args.render)}")
     return 0
+
+
+def _evaluate_generalisation(args: argparse.Namespace) -> int:
+    """``uavnav evaluate DIR --n-random 6,10,14``: success and gap to the oracle per count."""
+    from pathlib import Path
+
+    from uavnav.experiments.generalisation import (
+        evaluate_generalisation,
+        write_generalisation,
+    )
+
+    if args.render:
+        raise UsageError("--render: draws the ordinary evaluation; drop it with --n-random")
+    counts = _parse_counts(args.n_random)
+    run = Path(args.run)
+    result = evaluate_generalisation(run, counts, args.maps, args.seed, args.checkpoint)
+    print(
+        f"{result['agent']}, {result['checkpoint']}: trained with {result['trained_n_random']} "
+        f"random obstacles; {result['maps']} held-out maps per count from seed "
+        f"{result['maps_seed']} (only reachability of the goal required)"
+    )
+    header = ("random obstacles", "success", "oracle success", "gap to oracle", "collisions")
+    print("  " + "  ".join(f"{h:>16}" for h in header))
+    for row in result["results"]:
+        cells = (
+            f"{row['n_random']}",
+            f"{row['success_rate']:.1%}",
+            f"{row['oracle_success_rate']:.1%}",
+            f"{row['gap_to_oracle']:.2f}",
+            f"{row['collision_rate']:.1%}",
+        )
+        print("  " + "  ".join(f"{c:>16}" for c in cells))
+    json_path, png_path = write_generalisation(run, result)
+    print(f"written to {json_path} and {png_path}")
+    return 0
+
+
+def _parse_counts(text: str) -> list[int]:
+    """``6,10,14`` -> distinct non-negative obstacle counts, ascending."""
+    try:
+        counts = [int(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise UsageError(f"--n-random {text!r}: expected counts like 6,10,14,18") from None
+    if not counts or len(set(counts)) != len(counts) or min(counts) < 0:
+        raise UsageError(f"--n-random {text!r}: expected distinct non-negative counts")
+    return sorted(counts)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -28,6 +28,8 @@ class HeldOutMaps:
     shortest_path: np.ndarray
     oracle_steps: np.ndarray
     oracle_return: np.ndarray
+    oracle_success: np.ndarray | None = None
+    """Whether the oracle's optimal policy reaches the goal on each map (within T_max)."""
 
 
 def held_out_maps(config: EnvConfig, n_maps: int, seed: int, gamma: float = 0.99) -> HeldOutMaps:
@@ -46,6 +48,7 @@ def held_out_maps(config: EnvConfig, n_maps: int, seed: int, gamma: float = 0.99
         np.asarray(best.shortest_path),
         np.asarray(best.steps),
         np.asarray(best.episode_return),
+        np.asarray(best.success, dtype=bool),
     )
 
 

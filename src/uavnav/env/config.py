@@ -221,8 +221,11 @@ class EnvConfig:
         object.__setattr__(self, "_layout_shortest_path", int(length))
         room = len(random_candidates(occ, self.start, self.goal, self.safe_radius))
         if self.n_random > room:
-            raise _fail("n_random", f"{self.n_random} random obstacles do not fit in the {room} "
-                        "cells outside the fixed layout and the safe zones")
+            raise _fail(
+                "n_random",
+                f"{self.n_random} random obstacles do not fit in the {room} "
+                "cells outside the fixed layout and the safe zones",
+            )
 
     @property
     def layout_shortest_path(self) -> int:

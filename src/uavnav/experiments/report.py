@@ -66,6 +66,21 @@ overlap / fewer than 2 seeds / ...)" if any check is unsure; else "reproduced".
 4. *DQN and Double DQN spend most episodes near 40 steps.* One check each: holds if the CI of
    its share of episodes with ``steps >= T_max - 2`` lies wholly above 50%, contradicted if
    the CI's upper end is at most 50%, else unsure.
+
+Ablations and sweeps
+--------------------
+When reproduce.json's ``kind`` is ``ablation`` or ``sweep``, the run groups are variants
+(``groups`` in reproduce.json: each one's agent, settings and what it removes), and the
+claims section gives way to a comparison (:mod:`uavnav.experiments.compare`): each group's
+episodes to the bound, final return and held-out success as means over seeds with 95%
+bootstrap CIs, each one's difference from the reference group with the bootstrap CI of the
+difference, and a conclusion per component computed from those; a sweep without a reference
+is ranked by held-out success, then final return. Fig. 2 shows the reference group's network
+when it is an Improved Noisy DQN.
+
+Any finished run with a ``generalisation.json`` (``uavnav evaluate RUN --n-random ...``,
+:mod:`uavnav.experiments.generalisation`) adds a generalisation section: success and gap to
+the oracle per obstacle count, averaged over each group's seeds, and Fig. 6.
 """
 
 from __future__ import annotations
@@ -156,11 +171,22 @@ class Reproduction:
     folder: Path
     meta: dict[str, Any]
     agents: tuple[str, ...]
+    """The run groups (folders under runs/): agent names in an ordinary reproduction."""
     seeds: tuple[int, ...]
     runs: tuple[Run, ...]
+    kind: str = "reproduce"
+    """reproduce, ablation or sweep (reproduce.json's ``kind``)."""
+    reference: str | None = None
+    groups: dict[str, dict[str, Any]] = field(default_factory=dict)
+    """Group -> its recorded ``agent``, ``set`` and ``removes`` (reproduce.json's ``groups``)."""
 
     def runs_of(self, agent: str, finished: bool = True) -> list[Run]:
         return [r for r in self.runs if r.agent == agent and (r.finished or not finished)]
+
+    @property
+    def variants(self) -> bool:
+        """Whether the groups are variants (an ablation or a sweep), not the paper's agents."""
+        return self.kind in ("ablation", "sweep")
 
 
 def read_reproduction(folder: str | os.PathLike) -> Reproduction:
@@ -169,7 +195,8 @@ def read_reproduction(folder: str | os.PathLike) -> Reproduction:
     meta_path = folder / "reproduce.json"
     meta = json.loads(meta_path.read_text()) if meta_path.is_file() else {}
     runs_dir = folder / "runs"
-    agents = list(meta.get("agents", []))
+    recorded = meta.get("groups") or {}
+    agents = list(recorded) if recorded else list(meta.get("agents", []))
     found = sorted(p.name for p in runs_dir.iterdir() if p.is_dir()) if runs_dir.is_dir() else []
     agents += [a for a in sorted(found, key=_paper_order) if a not in agents]
     seeds = [int(s) for s in meta.get("seeds", [])]
@@ -191,7 +218,22 @@ def read_reproduction(folder: str | os.PathLike) -> Reproduction:
             else:
                 state = "missing"
             runs.append(Run(agent, seed, path, state, _count_rows(path / "metrics.csv")))
-    return Reproduction(folder, meta, tuple(agents), tuple(seeds), tuple(runs))
+    kind = meta.get("kind", "reproduce")
+    groups = {name: dict(recorded.get(name) or {}) for name in agents}
+    for name, info in groups.items():
+        info.setdefault("agent", name if name in PAPER_AGENTS else None)
+        info.setdefault("set", [])
+        info.setdefault("removes", None)
+    return Reproduction(
+        folder,
+        meta,
+        tuple(agents),
+        tuple(seeds),
+        tuple(runs),
+        kind if kind in ("reproduce", "ablation", "sweep") else "reproduce",
+        meta.get("reference"),
+        groups,
+    )
 
 
 def _paper_order(agent: str) -> tuple[int, str]:
@@ -865,6 +907,7 @@ def figure_curves(
 
     fig, ax = plt.subplots(figsize=(8.5, 4.8))
     windows = set()
+    colours = group_colours(rep.agents)
     for agent in rep.agents:
         runs = rep.runs_of(agent)
         found = _curves(runs, column) if runs else None
@@ -873,13 +916,13 @@ def figure_curves(
         x, curves, w = found
         windows.add(w)
         mean, low, high = stats.bootstrap_band(curves, CONFIDENCE)
-        colour = COLOURS.get(agent)
+        colour = colours[agent]
         ax.plot(
             x,
             mean,
             color=colour,
-            linewidth=_width(agent),
-            label=f"{label(agent)} ({curves.shape[0]} seeds)",
+            linewidth=_width(agent, rep),
+            label=_curve_label(agent, rep, curves.shape[0]),
         )
         ax.fill_between(x, low, high, color=colour, alpha=0.2, linewidth=0)
     if oracle is not None:
@@ -937,18 +980,51 @@ def figure_curves(
     return save_figure(fig, path)
 
 
-def _width(agent: str) -> float:
+def _width(agent: str, rep: Reproduction | None = None) -> float:
     """DQN's line is drawn wider, under the others: with the same seeds, DQN and Double DQN act
-    alike while epsilon is near 1, and identical curves should still show both colours."""
+    alike while epsilon is near 1, and identical curves should still show both colours. Among
+    variants, the reference group's line is the wide one."""
+    if rep is not None and rep.variants:
+        return 2.8 if agent == rep.reference else 1.4
     return 3.0 if agent == DQN else 1.6
 
 
+def _curve_label(group: str, rep: Reproduction, n: int) -> str:
+    text = f"{label(group)} ({_count(n, 'seed')})"
+    return text + ", reference" if rep.variants and group == rep.reference else text
+
+
+#: markers of groups that are not the paper's agents, in group order
+MARKER_CYCLE = ("o", "s", "D", "^", "v", "<", ">", "P", "X", "*", "h", "p")
+
+
+def group_colours(groups: Sequence[str]) -> dict[str, str]:
+    """A colour per group: the paper's colours when every group is one of its agents, else a
+    qualitative palette in group order (tab10, or tab20 beyond 10 groups)."""
+    if all(g in COLOURS for g in groups):
+        return {g: COLOURS[g] for g in groups}
+    import matplotlib
+    from matplotlib.colors import to_hex
+
+    cmap = matplotlib.colormaps["tab10" if len(groups) <= 10 else "tab20"]
+    return {g: to_hex(cmap(i % cmap.N)) for i, g in enumerate(groups)}
+
+
+def group_markers(groups: Sequence[str]) -> dict[str, str]:
+    if all(g in MARKERS for g in groups):
+        return {g: MARKERS[g] for g in groups}
+    return {g: MARKER_CYCLE[i % len(MARKER_CYCLE)] for i, g in enumerate(groups)}
+
+
 def _legend_below(ax) -> None:
-    """The legend under the axes, where it hides no curve."""
-    if ax.get_legend_handles_labels()[0]:
-        ax.legend(
-            fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=3, frameon=False
-        )
+    """The legend under the axes, where it hides no curve: 3 columns, 2 for long labels (a
+    sweep's point names), 4 for many short ones (an ablation's dozen groups)."""
+    handles, labels = ax.get_legend_handles_labels()
+    if not handles:
+        return
+    longest = max(len(t) for t in labels)
+    ncol = 2 if longest > 40 else (4 if len(labels) > 9 and longest <= 28 else 3)
+    ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=ncol, frameon=False)
 
 
 def figure_heldout(rep: Reproduction, path: Path) -> Path:
@@ -959,6 +1035,7 @@ def figure_heldout(rep: Reproduction, path: Path) -> Path:
 
     fig, ax = plt.subplots(figsize=(8.5, 4.0))
     drawn = False
+    colours, markers = group_colours(rep.agents), group_markers(rep.agents)
     for agent in rep.agents:
         evals = [stats.read_evaluations(r.path) for r in rep.runs_of(agent)]
         evals = [e for e in evals if e]
@@ -969,16 +1046,16 @@ def figure_heldout(rep: Reproduction, path: Path) -> Path:
             continue
         curves = np.stack([e["success_rate"][np.searchsorted(e["episode"], common)] for e in evals])
         mean, low, high = stats.bootstrap_band(curves, CONFIDENCE)
-        colour = COLOURS.get(agent)
-        width = _width(agent)
+        colour = colours[agent]
+        width = _width(agent, rep)
         ax.plot(
             common,
             mean,
             color=colour,
-            marker=MARKERS.get(agent, "o"),
+            marker=markers[agent],
             markersize=2 + 1.5 * width,
             linewidth=width,
-            label=f"{label(agent)} ({len(evals)} seeds)",
+            label=_curve_label(agent, rep, len(evals)),
         )
         ax.fill_between(common, low, high, color=colour, alpha=0.2, linewidth=0)
         drawn = True
@@ -1006,6 +1083,47 @@ def figure_heldout(rep: Reproduction, path: Path) -> Path:
     return save_figure(fig, path)
 
 
+GENERALISATION_FIGURE = "fig6_generalisation.png"
+"""Written only when some run holds a generalisation.json."""
+
+
+def figure_generalisation_groups(
+    rep: Reproduction, general: Mapping[str, list[dict[str, Any]]], path: Path
+) -> Path:
+    """Fig. 6: held-out greedy success (mean over seeds, 95% CI) and gap to the oracle against
+    the number of random obstacles, per group with generalisation runs."""
+    from uavnav.experiments.generalisation import figure_generalisation
+
+    colours = group_colours(rep.agents)
+    curves = []
+    for group, rows in general.items():
+        n = max(r["seeds"] for r in rows)
+        success = [r["success"] for r in rows]
+        curves.append(
+            {
+                "label": _curve_label(group, rep, n),
+                "colour": colours.get(group),
+                "n_random": [r["n_random"] for r in rows],
+                "success_rate": [iv.point if iv else float("nan") for iv in success],
+                "success_low": [iv.low if iv else float("nan") for iv in success],
+                "success_high": [iv.high if iv else float("nan") for iv in success],
+                "gap_to_oracle": [
+                    r["gap_to_oracle"].point if r["gap_to_oracle"] else float("nan") for r in rows
+                ],
+            }
+        )
+    first = next(iter(general.values()))
+    trained = {r["trained_n_random"] for rows in general.values() for r in rows}
+    return figure_generalisation(
+        curves,
+        path,
+        "Fig. 6: greedy success and steps above the oracle on held-out maps with more random "
+        "obstacles (mean over seeds, 95% bootstrap CI)",
+        trained=trained.pop() if len(trained) == 1 else None,
+        oracle=[(r["n_random"], r["oracle_success"]) for r in first],
+    )
+
+
 # ====================================================================== the report
 @dataclass
 class _Context:
@@ -1019,6 +1137,66 @@ class _Context:
     total_params: int
     arch_source: str
     notes: list[str] = field(default_factory=list)
+    comparisons: list[Any] = field(default_factory=list)
+    """:class:`uavnav.experiments.compare.GroupComparison` per group (ablations, sweeps)."""
+    generalisation: dict[str, list[dict[str, Any]]] = field(default_factory=dict)
+    """Group -> per obstacle count, the seeds' generalisation numbers (see _generalisation)."""
+
+
+def _reference_group(rep: Reproduction, configs: Mapping[str, tuple[Any, Run]]) -> str | None:
+    """Whose config gives the oracle reference and Fig. 1: the reference group, else Improved
+    (the paper's agent), else the first group with a config."""
+    if rep.reference in configs:
+        return rep.reference
+    return _improved_group(rep, configs) or next(iter(configs), None)
+
+
+def _improved_group(rep: Reproduction, configs: Mapping[str, tuple[Any, Run]]) -> str | None:
+    """The group whose network Fig. 2 shows: an Improved Noisy DQN group, the reference one
+    first; None if no group is one."""
+    candidates = [rep.reference, IMPROVED, *configs]
+    for group in candidates:
+        if group in configs and configs[group][0].agent.name == IMPROVED:
+            return group
+    return None
+
+
+def _generalisation(rep: Reproduction, reps: int) -> dict[str, list[dict[str, Any]]]:
+    """Group -> one row per obstacle count over the group's finished runs that hold a
+    generalisation.json: seeds, mean success [95% CI], mean gap to the oracle, oracle
+    success."""
+    from uavnav.experiments.generalisation import read_generalisation
+
+    out: dict[str, list[dict[str, Any]]] = {}
+    for group in rep.agents:
+        found = [g for g in (read_generalisation(r.path) for r in rep.runs_of(group)) if g]
+        if not found:
+            continue
+        per_count: dict[int, list[dict[str, Any]]] = {}
+        for g in found:
+            for row in g.get("results", []):
+                per_count.setdefault(int(row["n_random"]), []).append(row)
+        rows = []
+        for k in sorted(per_count):
+            seeds = per_count[k]
+
+            def column(name: str, rows_of_k=seeds) -> list[float]:
+                return [_number(r.get(name)) for r in rows_of_k]
+
+            rows.append(
+                {
+                    "n_random": k,
+                    "seeds": len(seeds),
+                    "trained_n_random": found[0].get("trained_n_random"),
+                    "maps": seeds[0].get("maps"),
+                    "success": stats.mean_interval(column("success_rate"), CONFIDENCE, reps),
+                    "gap_to_oracle": stats.mean_interval(column("gap_to_oracle"), CONFIDENCE, reps),
+                    "oracle_success": float(np.nanmean(column("oracle_success_rate"))),
+                    "collision": float(np.nanmean(column("collision_rate"))),
+                }
+            )
+        out[group] = rows
+    return out
 
 
 def write_report(folder: str | os.PathLike, reps: int = BOOTSTRAP_REPS) -> Path:
@@ -1036,7 +1214,10 @@ def write_report(folder: str | os.PathLike, reps: int = BOOTSTRAP_REPS) -> Path:
     for run in rep.runs:
         if run.agent not in configs and (run.path / "config.toml").is_file():
             configs[run.agent] = (_load_config(run.path), run)
-    ref_agent = IMPROVED if IMPROVED in configs else next(iter(configs), None)
+    for group, (cfg, _) in configs.items():
+        if rep.groups.get(group, {}).get("agent") is None:
+            rep.groups.setdefault(group, {})["agent"] = cfg.agent.name
+    ref_agent = _reference_group(rep, configs)
     if ref_agent is not None:
         ref_cfg, ref_run = configs[ref_agent]
         ref_source = f"config of runs/{ref_run.agent}/{ref_run.path.name}"
@@ -1067,11 +1248,25 @@ def write_report(folder: str | os.PathLike, reps: int = BOOTSTRAP_REPS) -> Path:
                 f"{label(agent)}'s runs differ in length ({sorted(lengths)} episodes): "
                 "its curves are cut to the shortest."
             )
-    verdicts = judge_claims(agents, bound, max_steps, oracle.optimal_return if oracle else None)
+    verdicts, comparisons = [], []
+    if rep.variants:
+        from uavnav.experiments.compare import compare_groups
 
-    improved_cfg, improved_run = configs.get(IMPROVED, (None, None))
-    if improved_cfg is not None:
-        arch_cfg, arch_source = improved_cfg, f"config of runs/{IMPROVED}/{improved_run.path.name}"
+        comparisons = compare_groups(
+            {g: s.runs for g, s in agents.items()},
+            rep.reference,
+            {g: info.get("removes") for g, info in rep.groups.items()},
+            CONFIDENCE,
+            reps,
+        )
+    else:
+        verdicts = judge_claims(agents, bound, max_steps, oracle.optimal_return if oracle else None)
+
+    arch_group = _improved_group(rep, configs)
+    if arch_group is not None:
+        improved_cfg, improved_run = configs[arch_group]
+        arch_cfg = improved_cfg
+        arch_source = f"config of runs/{arch_group}/{improved_run.path.name}"
     else:
         # the agent's defaults on the recorded env (the env sets the observation size)
         env_data = C.load_toml(ref_run.path / "config.toml").get("env", {}) if ref_agent else {}
@@ -1092,9 +1287,25 @@ def write_report(folder: str | os.PathLike, reps: int = BOOTSTRAP_REPS) -> Path:
         rep, "steps", figures / FIGURES["steps"], oracle, "Fig. 4: steps per episode", "steps"
     )
     figure_heldout(rep, figures / FIGURES["heldout"])
+    general = _generalisation(rep, reps)
+    if general:
+        figure_generalisation_groups(rep, general, figures / GENERALISATION_FIGURE)
+    else:
+        (figures / GENERALISATION_FIGURE).unlink(missing_ok=True)  # none left: no stale figure
 
     ctx = _Context(
-        rep, agents, oracle, bound, max_steps, verdicts, layers, total, arch_source, notes
+        rep,
+        agents,
+        oracle,
+        bound,
+        max_steps,
+        verdicts,
+        layers,
+        total,
+        arch_source,
+        notes,
+        comparisons,
+        general,
     )
     out = rep.folder / "report.md"
     atomic_write_text(out, render_markdown(ctx, configs))
@@ -1105,24 +1316,171 @@ def render_markdown(ctx: _Context, configs: Mapping[str, tuple[Any, Run]]) -> st
     rep, meta = ctx.rep, ctx.rep.meta
     done = sum(r.finished for r in rep.runs)
     episodes = meta.get("episodes")
-    lines = [f"# Reproduction report: preset `{meta.get('preset', 'unknown')}`", ""]
+    title = {"reproduce": "Reproduction", "ablation": "Ablation", "sweep": "Sweep"}[rep.kind]
+    unit = "group" if rep.variants else "agent"
+    lines = [f"# {title} report: preset `{meta.get('preset', 'unknown')}`", ""]
     lines += [
-        f"{_count(len(rep.agents), 'agent')} x {_count(len(rep.seeds), 'seed')} x "
+        f"{_count(len(rep.agents), unit)} x {_count(len(rep.seeds), 'seed')} x "
         f"{episodes if episodes is not None else '?'} episodes; {done} of {len(rep.runs)} runs "
         f"finished. Wall time {_duration(meta.get('wall_time_s'))}.",
         "",
-        "Claims: " + "; ".join(f"({v.number}) {v.label}" for v in ctx.verdicts) + ".",
-        "",
+    ]
+    if rep.variants:
+        lines += _summary_comparison(ctx)
+    else:
+        lines += [
+            "Claims: " + "; ".join(f"({v.number}) {v.label}" for v in ctx.verdicts) + ".",
+            "",
+        ]
+    lines += [
         "Every number below is computed from the run folders under `runs/` by "
         "`uavnav.experiments.report`; `uavnav plot` rebuilds this file from them.",
         "",
     ]
     lines += _section_figures(ctx)
     lines += _section_results(ctx)
-    lines += _section_claims(ctx)
+    lines += _section_comparison(ctx) if rep.variants else _section_claims(ctx)
+    lines += _section_generalisation(ctx)
     lines += _section_unfinished(ctx)
     lines += _section_reproduce(ctx, configs)
     return "\n".join(lines).rstrip() + "\n"
+
+
+def _summary_comparison(ctx: _Context) -> list[str]:
+    """The line under the title: each variant's verdict, or the best point of a sweep."""
+    from uavnav.experiments.compare import ranked
+
+    judged = [c for c in ctx.comparisons if c.verdict is not None]
+    if judged:
+        return [
+            "Against the reference `"
+            + str(ctx.rep.reference)
+            + "`: "
+            + "; ".join(f"`{c.group}` {c.verdict}" for c in judged)
+            + ".",
+            "",
+        ]
+    best = [c for c in ranked(ctx.comparisons) if c.n]
+    if best:
+        return [f"Best by held-out success, then final return: `{best[0].group}`.", ""]
+    return ["No finished runs yet.", ""]
+
+
+def _section_comparison(ctx: _Context) -> list[str]:
+    from uavnav.experiments.compare import BOOTSTRAP_REPS as REPS
+    from uavnav.experiments.compare import COMPARED, fmt, ranked
+
+    rep = ctx.rep
+    comparisons = ctx.comparisons
+    has_reference = any(c.verdict is not None for c in comparisons) or (
+        rep.reference is not None and rep.reference in rep.agents
+    )
+    heading = "## Ablation" if rep.kind == "ablation" else "## Comparison"
+    lines = [heading, ""]
+    lines += [
+        "Per group: mean over its finished seeds [95% percentile-bootstrap CI, seeds "
+        "resampled, seeded]; episodes to the bound as in the results table (fewer is better; "
+        "a seed that never gets there counts as episodes + 1, so such a mean is a lower "
+        "bound); final return and held-out success: more is better.",
+        "",
+    ]
+    if not has_reference:
+        lines += ["Ranked by held-out success, then final return (means):", ""]
+        rows = []
+        for i, c in enumerate(ranked(comparisons), 1):
+            rows.append(
+                [str(i), f"`{c.group}`", str(c.n)]
+                + [fmt(c.metric(m.name).value, m) for m in COMPARED]
+                + [f"{c.reached} of {c.n}"]
+            )
+        lines += _table(
+            ["rank", "group", "seeds", *(m.label for m in COMPARED), "reached the bound"], rows
+        )
+        return lines + [""]
+    lines += [
+        f"Δ: the group minus the reference `{rep.reference}`, with the 95% bootstrap CI of the "
+        f"difference (each group's seeds resampled independently, {REPS} resamples, seeded). "
+        "An effect is called only when that CI excludes 0; the conclusion follows the rules of "
+        "`uavnav.experiments.compare`.",
+        "",
+    ]
+    header = ["group", "removes", "seeds"]
+    for m in COMPARED:
+        header += [m.label, "Δ"]
+    header.append("conclusion")
+    rows = []
+    for c in comparisons:
+        info = rep.groups.get(c.group, {})
+        row = [
+            f"`{c.group}`",
+            info.get("removes") or ("reference" if c.group == rep.reference else ""),
+            str(c.n),
+        ]
+        for mc in c.metrics:
+            value = fmt(mc.value, mc.metric)
+            if mc.metric.name == "episodes_to_bound":
+                value += f" ({c.reached} of {c.n} reached)"
+            row += [value, fmt(mc.difference, mc.metric, signed=True) if mc.difference else ""]
+        row.append(
+            f"**{c.verdict}**" if c.verdict else ("reference" if c.group == rep.reference else "")
+        )
+        rows.append(row)
+    lines += _table(header, rows)
+    lines.append("")
+    judged = [c for c in comparisons if c.conclusion]
+    if judged:
+        lines += ["Conclusions:", ""]
+        lines += [f"- `{c.group}`: {c.conclusion}" for c in judged]
+        lines.append("")
+    return lines
+
+
+def _section_generalisation(ctx: _Context) -> list[str]:
+    if not ctx.generalisation:
+        return []
+    lines = [
+        "## Generalisation to more obstacles",
+        "",
+        f"![Fig. 6: generalisation](figures/{GENERALISATION_FIGURE})",
+        "",
+        "Fig. 6 and the table: the finished runs' `generalisation.json` (written by "
+        "`uavnav evaluate RUN --n-random ...`): greedy success on held-out maps with each "
+        "number of random obstacles (only reachability of the goal required), mean over "
+        "seeds [95% bootstrap CI]; gap to the oracle = agent steps minus the oracle's steps on "
+        "the same map, over the maps both solve; oracle success = share of maps the oracle's "
+        "optimal policy solves within the step limit.",
+        "",
+    ]
+    rows = []
+    for group, per_count in ctx.generalisation.items():
+        for r in per_count:
+            trained = r["trained_n_random"]
+            rows.append(
+                [
+                    label(group),
+                    f"{r['n_random']}" + (" (trained)" if r["n_random"] == trained else ""),
+                    str(r["seeds"]),
+                    str(r["maps"]),
+                    _fmt(r["success"], percent=True),
+                    _fmt(r["gap_to_oracle"], 2),
+                    _value(r["oracle_success"], percent=True),
+                    _value(r["collision"], percent=True),
+                ]
+            )
+    lines += _table(
+        [
+            "group",
+            "random obstacles",
+            "seeds",
+            "maps",
+            "success",
+            "gap to oracle (steps)",
+            "oracle success",
+            "collisions",
+        ],
+        rows,
+    )
+    return lines + [""]
 
 
 def _section_figures(ctx: _Context) -> list[str]:
@@ -1243,7 +1601,7 @@ def _section_results(ctx: _Context) -> list[str]:
             ]
         )
     lines += _table(
-        ["agent", "seeds", *RESULT_COLUMNS],
+        ["group" if ctx.rep.variants else "agent", "seeds", *RESULT_COLUMNS],
         rows,
     )
     lines.append("")
@@ -1324,7 +1682,7 @@ def _section_unfinished(ctx: _Context) -> list[str]:
         "",
     ]
     lines += _table(
-        ["agent", "seed", "state", "episodes recorded"],
+        ["group" if rep.variants else "agent", "seed", "state", "episodes recorded"],
         [
             [
                 label(r.agent),
@@ -1344,13 +1702,20 @@ def _section_reproduce(ctx: _Context, configs: Mapping[str, tuple[Any, Run]]) ->
     command = meta.get("command") or "(not recorded)"
     lines += ["Command:", "", "```sh", command, "```", ""]
     lines += [
-        f"- Preset: `{meta.get('preset', 'unknown')}`; agents: "
+        f"- Preset: `{meta.get('preset', 'unknown')}`; "
+        f"{'groups' if ctx.rep.variants else 'agents'}: "
         f"{', '.join(ctx.rep.agents) or 'none'}; seeds: "
         f"{', '.join(map(str, ctx.rep.seeds)) or 'none'}; episodes: "
         f"{meta.get('episodes', 'unknown')}",
     ]
     if meta.get("overrides"):
         lines.append("- Overrides: " + ", ".join(f"`{o}`" for o in meta["overrides"]))
+    if ctx.rep.variants:
+        lines.append(
+            f"- Kind: {ctx.rep.kind}; reference group: "
+            + (f"`{ctx.rep.reference}`" if ctx.rep.reference else "none")
+            + f"; backend: {meta.get('backend', 'local')}"
+        )
     run_time = sum(
         r.wall_time for s in ctx.agents.values() for r in s.runs if math.isfinite(r.wall_time)
     )
@@ -1371,11 +1736,26 @@ def _section_reproduce(ctx: _Context, configs: Mapping[str, tuple[Any, Run]]) ->
         lines += ["Package versions:", ""]
         lines += _table(["package", "version"], [[k, str(v)] for k, v in versions.items()])
         lines.append("")
+    if ctx.rep.variants:
+        lines += ["Groups (each one's own settings are applied after every other):", ""]
+        lines += _table(
+            ["group", "agent", "settings", "removes"],
+            [
+                [
+                    f"`{g}`",
+                    str(info.get("agent") or "unknown"),
+                    ", ".join(f"`{x}`" for x in info.get("set") or []) or "none",
+                    info.get("removes") or "",
+                ]
+                for g, info in ctx.rep.groups.items()
+            ],
+        )
+        lines.append("")
     lines += [
         "### Resolved configs",
         "",
-        "One per agent: the `config.toml` of its first seed, and how its other seeds' "
-        "configs differ from it.",
+        f"One per {'group' if ctx.rep.variants else 'agent'}: the `config.toml` of its first "
+        "seed, and how its other seeds' configs differ from it.",
         "",
     ]
     for agent in ctx.rep.agents:

@@ -5,16 +5,27 @@ table (``agents``, ``seeds``, ``episodes``) and optional ``[env]``, ``[agent]``,
 tables applied to every agent (each agent's own SPEC defaults fill the rest) and
 ``[agent_overrides.NAME]`` tables for one agent only.
 
+The runs come in *groups*, one folder ``runs/GROUP/`` each. In an ordinary preset a group is
+an agent (group = agent name). A preset may instead list ``[variants.NAME]`` tables, each a
+group with ``agent = "..."``, optional ``set = ["agent.residual=false", ...]`` (``--set``-style
+overrides of this group only, applied after every other setting, ``--set`` included) and
+optional ``removes = "..."`` (what it takes away from the reference, in plain words), plus
+``reference = "NAME"`` (the group the others are compared with) and ``kind`` (``ablation``,
+the default with a reference, else ``sweep``) in ``[reproduce]``. ``uavnav sweep`` builds such
+a preset from a grid (:mod:`uavnav.experiments.sweep`).
+
 The folder it writes::
 
-    DIR/reproduce.json              what ran, when, with which versions, on which machine
-    DIR/runs/AGENT/seed-S/          one ordinary run folder per (agent, seed)
+    DIR/reproduce.json              what ran (kind, groups, seeds, episodes), when, with which
+                                    versions, on which machine
+    DIR/runs/GROUP/seed-S/          one ordinary run folder per (group, seed)
     DIR/report.md, DIR/figures/     the report, rebuilt by ``uavnav plot DIR`` from the runs
 
 Rerunning the same command on the same folder skips finished runs (those with a
 ``summary.json``) and continues unfinished ones from their last resume checkpoint
 (``checkpoints/resume.pt``; bit-identical to an uninterrupted run); a run killed before its
-first checkpoint starts again from episode 1.
+first checkpoint starts again from episode 1. The runs go to a backend
+(:mod:`uavnav.experiments.backends`): local worker processes, or Ray tasks.
 """
 
 from __future__ import annotations
@@ -22,10 +33,10 @@ from __future__ import annotations
 import json
 import os
 import platform
+import re
 import sys
 import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from importlib import metadata
@@ -33,6 +44,7 @@ from pathlib import Path
 from typing import Any
 
 from uavnav import config as C
+from uavnav.experiments.backends import Backend, LocalBackend, drive
 from uavnav.files import atomic_write_text
 
 PRESET_DIR = Path(__file__).resolve().parent.parent / "configs"
@@ -40,25 +52,121 @@ SHORT = {"dqn": "D", "double_dqn": "DD", "noisy_dqn": "N", "improved_noisy_dqn":
 RUN_FILES = ("metrics.csv", "evaluations.csv", "summary.json", "config.toml")
 
 
+KINDS = ("reproduce", "ablation", "sweep")
+"""reproduce: the paper's agents, judged by its claims; ablation: variants compared with a
+reference group; sweep: variants ranked (or compared with a reference, if one is named)."""
+GROUP_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.,=+-]*")
+"""A group name is a folder name: letters, digits and ``_ . , = + -``."""
+NOT_PER_GROUP = {
+    "agent.name": "the group's agent",
+    "train.seed": "the plan's seeds",
+    "train.episodes": "the plan's episodes",
+}
+"""Fields a group's own settings may not set, and what sets them instead."""
+
+
+@dataclass(frozen=True)
+class Group:
+    """One run group: the folder ``runs/NAME/``, one agent with its own settings."""
+
+    name: str
+    agent: str
+    """One of the four agents (SPEC 3); its defaults fill what the settings leave open."""
+    set: tuple[str, ...] = ()
+    """``section.field=value`` overrides of this group only, applied last."""
+    removes: str | None = None
+    """For an ablation variant: what it removes from the reference group, in plain words."""
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"agent": self.agent, "set": list(self.set), "removes": self.removes}
+
+
 @dataclass(frozen=True)
 class Preset:
     name: str
-    agents: tuple[str, ...]
+    groups: tuple[Group, ...]
     seeds: tuple[int, ...]
     episodes: int
     sections: dict[str, dict[str, Any]] = field(default_factory=dict)
     agent_overrides: dict[str, dict[str, Any]] = field(default_factory=dict)
+    kind: str = "reproduce"
+    reference: str | None = None
+    """The group the others are compared with (ablations); None: none."""
 
-    def config(self, agent: str, overrides: Sequence[str] = ()) -> C.RunConfig:
-        """The resolved config of one agent (train.seed is set per run)."""
+    @property
+    def names(self) -> tuple[str, ...]:
+        """The group names (the folders under runs/), in the preset's order."""
+        return tuple(g.name for g in self.groups)
+
+    @property
+    def agents(self) -> tuple[str, ...]:
+        """The distinct agents of the groups, in order (an ordinary preset: its groups)."""
+        return tuple(dict.fromkeys(g.agent for g in self.groups))
+
+    def group(self, name: str) -> Group:
+        for g in self.groups:
+            if g.name == name:
+                return g
+        raise ValueError(f"preset {self.name}: no group {name!r} (groups: {', '.join(self.names)})")
+
+    def config(self, group: str, overrides: Sequence[str] = ()) -> C.RunConfig:
+        """The resolved config of one group (train.seed is set per run): the preset's tables,
+        its agent's overrides, ``overrides`` (``--set``), then the group's own settings."""
+        g = self.group(group)
         data = {k: dict(v) for k, v in self.sections.items()}
-        data.setdefault("agent", {}).update(self.agent_overrides.get(agent, {}))
+        data.setdefault("agent", {}).update(self.agent_overrides.get(g.agent, {}))
         data.setdefault("train", {})["episodes"] = self.episodes
-        return C.build(data, list(overrides), agent=agent)
+        return C.build(data, [*overrides, *g.set], agent=g.agent)
 
 
 def preset_names() -> list[str]:
     return sorted(p.stem for p in PRESET_DIR.glob("*.toml"))
+
+
+def check_group_name(name: str, where: str) -> None:
+    if not isinstance(name, str) or not GROUP_NAME.fullmatch(name) or len(name) > 200:
+        raise ValueError(
+            f"{where}: {name!r} is not a usable folder name (letters, digits and _ . , = + -, "
+            "starting with a letter or digit, at most 200 characters)"
+        )
+
+
+def check_group_settings(items: Any, where: str) -> tuple[str, ...]:
+    """A group's ``set`` list, each item a valid ``section.field=value`` it may set."""
+    if not isinstance(items, list) or not all(isinstance(i, str) for i in items):
+        raise ValueError(f'{where}: expected a list of "section.field=value" strings')
+    for item in items:
+        section, name, _ = C.parse_override(item)
+        key = f"{section}.{name}"
+        if key in NOT_PER_GROUP:
+            raise ValueError(f"{where}: {key} is set by {NOT_PER_GROUP[key]}, not here")
+    return tuple(items)
+
+
+def _variant_groups(variants: Any, path: Path) -> tuple[Group, ...]:
+    if not isinstance(variants, dict) or not variants:
+        raise ValueError(f"preset {path}: [variants] needs at least one [variants.NAME] table")
+    groups = []
+    for name, table in variants.items():
+        where = f"variants.{name}"
+        check_group_name(name, where)
+        if not isinstance(table, dict):
+            raise ValueError(f"{where}: expected a table with agent, set, removes")
+        unknown = set(table) - {"agent", "set", "removes"}
+        if unknown:
+            raise ValueError(f"{where}: unknown field(s) {', '.join(sorted(unknown))}")
+        agent = table.get("agent")
+        if agent not in C.AGENT_NAMES:
+            raise ValueError(
+                f"{where}.agent: unknown agent {agent!r} (valid: {', '.join(C.AGENT_NAMES)})"
+            )
+        removes = table.get("removes")
+        if removes is not None and not (isinstance(removes, str) and removes.strip()):
+            raise ValueError(f"{where}.removes: expected a description, got {removes!r}")
+        groups.append(
+            Group(name, agent, check_group_settings(table.get("set", []), where), removes)
+        )
+    return tuple(groups)
 
 
 def load_preset(
@@ -67,7 +175,8 @@ def load_preset(
     episodes: int | None = None,
     agents: Sequence[str] | None = None,
 ) -> Preset:
-    """A preset by name (bundled) or path, with optional replacements of its run plan."""
+    """A preset by name (bundled) or path, with optional replacements of its run plan
+    (``agents``: the agents of an ordinary preset, or some of a variant preset's groups)."""
     path = Path(name)
     if not (path.suffix == ".toml" and path.is_file()):
         path = PRESET_DIR / f"{name}.toml"
@@ -80,18 +189,42 @@ def load_preset(
     plan = data.pop("reproduce", None)
     if not isinstance(plan, dict):
         raise ValueError(f"preset {path}: needs a [reproduce] table with agents, seeds, episodes")
-    unknown = set(plan) - {"agents", "seeds", "episodes"}
+    unknown = set(plan) - {"agents", "seeds", "episodes", "reference", "kind"}
     if unknown:
         raise ValueError(f"preset {path}: unknown reproduce field(s) {', '.join(sorted(unknown))}")
     overrides = data.pop("agent_overrides", {})
-    plan_agents = tuple(agents if agents is not None else plan.get("agents", C.AGENT_NAMES))
+    variants = data.pop("variants", None)
     plan_seeds = tuple(int(s) for s in (seeds if seeds is not None else plan.get("seeds", [0])))
     plan_episodes = int(episodes if episodes is not None else plan.get("episodes", 5000))
-    for agent in plan_agents:
-        if agent not in C.AGENT_NAMES:
+    reference = plan.get("reference")
+    if variants is not None:
+        if "agents" in plan:
             raise ValueError(
-                f"reproduce.agents: unknown agent {agent!r} (valid: {', '.join(C.AGENT_NAMES)})"
+                f"preset {path}: reproduce.agents and [variants] exclude each other "
+                "(a variant names its agent)"
             )
+        groups = _variant_groups(variants, path)
+        if agents is not None:
+            chosen = list(agents)
+            for n in chosen:
+                if n not in {g.name for g in groups}:
+                    raise ValueError(
+                        f"--agents: {n!r} is not a group of preset {path.stem} "
+                        f"(groups: {', '.join(g.name for g in groups)})"
+                    )
+            if reference is not None and reference not in chosen:
+                raise ValueError(f"--agents: must keep the reference group {reference!r}")
+            groups = tuple(g for g in groups if g.name in chosen)
+    else:
+        plan_agents = tuple(agents if agents is not None else plan.get("agents", C.AGENT_NAMES))
+        for agent in plan_agents:
+            if agent not in C.AGENT_NAMES:
+                raise ValueError(
+                    f"reproduce.agents: unknown agent {agent!r} (valid: {', '.join(C.AGENT_NAMES)})"
+                )
+        if len(set(plan_agents)) != len(plan_agents):
+            raise ValueError(f"reproduce.agents: each agent once, got {list(plan_agents)}")
+        groups = tuple(Group(a, a) for a in plan_agents)
     for agent in overrides:
         if agent not in C.AGENT_NAMES:
             raise ValueError(f"agent_overrides.{agent}: unknown agent")
@@ -101,14 +234,40 @@ def load_preset(
         )
     if plan_episodes < 1:
         raise ValueError(f"reproduce.episodes: must be at least 1, got {plan_episodes}")
-    preset = Preset(path.stem, plan_agents, plan_seeds, plan_episodes, data, overrides)
-    for agent in plan_agents:
-        preset.config(agent)  # validate every agent's config now, not in a worker later
+    default_kind = "reproduce" if variants is None else ("ablation" if reference else "sweep")
+    kind = plan.get("kind", default_kind)
+    preset = Preset(path.stem, groups, plan_seeds, plan_episodes, data, overrides, kind, reference)
+    check_plan(preset, where=f"preset {path}")
     return preset
 
 
-def run_dir(folder: Path, agent: str, seed: int) -> Path:
-    return folder / "runs" / agent / f"seed-{seed}"
+def check_plan(preset: Preset, overrides: Sequence[str] = (), where: str = "") -> None:
+    """Every group's config resolves (checked now, not in a worker later); kind and
+    reference agree. Errors name the group."""
+    prefix = f"{where}: " if where else ""
+    if preset.kind not in KINDS:
+        raise ValueError(f"{prefix}reproduce.kind: must be one of {', '.join(KINDS)}")
+    if preset.kind == "ablation" and preset.reference is None:
+        raise ValueError(f"{prefix}reproduce.reference: an ablation needs a reference group")
+    if preset.reference is not None and preset.reference not in preset.names:
+        raise ValueError(
+            f"{prefix}reproduce.reference: {preset.reference!r} is not one of the groups "
+            f"({', '.join(preset.names)})"
+        )
+    if len(set(preset.names)) != len(preset.names):
+        raise ValueError(f"{prefix}group names must be distinct, got {list(preset.names)}")
+    ordinary = all(g.name == g.agent and not g.set for g in preset.groups)
+    for g in preset.groups:
+        try:
+            preset.config(g.name, overrides)
+        except (ValueError, TypeError) as exc:
+            if ordinary:
+                raise
+            raise type(exc)(f"group {g.name}: {exc}") from None
+
+
+def run_dir(folder: Path, group: str, seed: int) -> Path:
+    return folder / "runs" / group / f"seed-{seed}"
 
 
 def is_finished(run: Path) -> bool:
@@ -117,7 +276,10 @@ def is_finished(run: Path) -> bool:
 
 @dataclass(frozen=True)
 class Job:
+    group: str
+    """The run group (the folder under runs/)."""
     agent: str
+    """The group's agent: the name its config is built with."""
     seeds: tuple[int, ...]
     config: dict[str, Any]
     outs: tuple[str, ...]
@@ -134,37 +296,37 @@ def is_resumable(run: Path) -> bool:
 def plan_jobs(
     folder: Path, preset: Preset, workers: int, overrides: Sequence[str] = ()
 ) -> list[Job]:
-    """The unfinished (agent, seed) runs as jobs: each agent's seeds trained together by the
-    batched trainer, split into enough jobs to keep ``workers`` processes busy. Slowest
-    agents first."""
-    slow_first = sorted(preset.agents, key=lambda a: ("noisy" not in a, preset.agents.index(a)))
+    """The unfinished (group, seed) runs as jobs: each group's seeds trained together by the
+    batched trainer, split into enough jobs to keep ``workers`` processes busy. Groups of the
+    slowest (noisy) agents first."""
+    order = list(preset.groups)
+    slow_first = sorted(order, key=lambda g: ("noisy" not in g.agent, order.index(g)))
     jobs: list[Job] = []
     todo: dict[str, list[int]] = {}
-    for agent in slow_first:
-        cfg = preset.config(agent, overrides).to_dict()
-        todo[agent] = []
+    configs = {g.name: preset.config(g.name, overrides).to_dict() for g in slow_first}
+    for g in slow_first:
+        todo[g.name] = []
         for seed in preset.seeds:
-            run = run_dir(folder, agent, seed)
+            run = run_dir(folder, g.name, seed)
             if is_resumable(run):  # interrupted: goes on where it stopped, a job of its own
-                jobs.append(Job(agent, (seed,), cfg, (str(run),), resume=True))
+                jobs.append(Job(g.name, g.agent, (seed,), configs[g.name], (str(run),), True))
             elif not is_finished(run):
-                todo[agent].append(seed)
-    n_agents = max(1, sum(1 for seeds in todo.values() if seeds))
-    split = max(1, -(-workers // n_agents))
-    for agent in slow_first:
-        seeds = todo[agent]
+                todo[g.name].append(seed)
+    n_groups = max(1, sum(1 for seeds in todo.values() if seeds))
+    split = max(1, -(-workers // n_groups))
+    for g in slow_first:
+        seeds = todo[g.name]
         if not seeds:
             continue
-        cfg = preset.config(agent, overrides).to_dict()
         chunks = [seeds[i::split] for i in range(min(split, len(seeds)))]
         for chunk in chunks:
-            outs = tuple(str(run_dir(folder, agent, s)) for s in chunk)
-            jobs.append(Job(agent, tuple(chunk), cfg, outs))
+            outs = tuple(str(run_dir(folder, g.name, s)) for s in chunk)
+            jobs.append(Job(g.name, g.agent, tuple(chunk), configs[g.name], outs))
     return jobs
 
 
 def _run_job(job: Job) -> str:
-    """Worker: train one job's seeds (one process, one torch thread)."""
+    """Worker: train one job's seeds (one process, one torch thread); returns its group."""
     from uavnav.train_batched import train_seeds
 
     if job.resume:
@@ -172,7 +334,7 @@ def _run_job(job: Job) -> str:
 
         cfg = C.build(C.load_toml(Path(job.outs[0]) / "config.toml"))
         train(cfg, job.outs[0], progress=False, resume=True)
-        return job.agent
+        return job.group
     for out in job.outs:  # a run without a resume checkpoint starts again from episode 1
         for name in RUN_FILES:
             (Path(out) / name).unlink(missing_ok=True)
@@ -185,12 +347,21 @@ def _run_job(job: Job) -> str:
     else:
         cfg = C.build(job.config, agent=job.agent)
         train_seeds(cfg, list(job.seeds), [Path(o) for o in job.outs], progress=False)
-    return job.agent
+    return job.group
 
 
 def versions() -> dict[str, str]:
     out = {"python": platform.python_version()}
-    for name in ("uavnav", "torch", "numpy", "gymnasium", "matplotlib", "tensorboard", "rliable"):
+    for name in (
+        "uavnav",
+        "torch",
+        "numpy",
+        "gymnasium",
+        "matplotlib",
+        "tensorboard",
+        "rliable",
+        "ray",
+    ):
         try:
             out[name] = metadata.version(name)
         except metadata.PackageNotFoundError:
@@ -215,6 +386,27 @@ def _episodes_done(run: Path) -> int:
         return 0
 
 
+def _check_folder(folder: Path, previous: dict[str, Any], preset: Preset) -> None:
+    """Refuse a folder that holds another preset's runs, or a group of the same name run
+    with other settings (its finished runs would be skipped as if they were this one's)."""
+    if previous and previous.get("preset") != preset.name:
+        raise ValueError(
+            f"{folder}: holds a reproduction of preset {previous.get('preset')!r}, "
+            f"not {preset.name!r}; choose another --out"
+        )
+    before = previous.get("groups") or {}
+    for g in preset.groups:
+        old = before.get(g.name)
+        if old is not None and (old.get("agent"), list(old.get("set", []))) != (
+            g.agent,
+            list(g.set),
+        ):
+            raise ValueError(
+                f"{folder}: group {g.name} was run as {old.get('agent')} with settings "
+                f"{old.get('set', [])}, not {g.agent} with {list(g.set)}; choose another --out"
+            )
+
+
 def reproduce(
     folder: str | os.PathLike,
     preset: Preset,
@@ -224,28 +416,28 @@ def reproduce(
     progress: bool = True,
     report: bool = True,
     on_progress: Callable[[str], None] | None = None,
+    backend: Backend | None = None,
 ) -> Path:
-    """Run every unfinished (agent, seed) of ``preset`` into ``folder``, then the report."""
+    """Run every unfinished (group, seed) of ``preset`` into ``folder`` on ``backend`` (default:
+    ``workers`` local processes, one per core), then write the report."""
     folder = Path(folder)
+    backend = backend if backend is not None else LocalBackend(workers)
     folder.mkdir(parents=True, exist_ok=True)
-    workers = workers or os.cpu_count() or 1
-    if workers < 1:
-        raise ValueError(f"--workers: must be at least 1, got {workers}")
     meta_path = folder / "reproduce.json"
     previous = json.loads(meta_path.read_text()) if meta_path.is_file() else {}
-    if previous and previous.get("preset") != preset.name:
-        raise ValueError(
-            f"{folder}: holds a reproduction of preset {previous.get('preset')!r}, "
-            f"not {preset.name!r}; choose another --out"
-        )
+    _check_folder(folder, previous, preset)
     started = datetime.now(timezone.utc).isoformat(timespec="seconds")
     meta = {
         "command": command,
+        "kind": preset.kind,
         "preset": preset.name,
         "agents": list(preset.agents),
+        "groups": {g.name: g.to_dict() for g in preset.groups},
+        "reference": preset.reference,
         "seeds": list(preset.seeds),
         "episodes": preset.episodes,
         "overrides": list(overrides),
+        "backend": backend.name,
         "started": previous.get("started", started),
         "finished": None,
         "wall_time_s": float(previous.get("wall_time_s", 0.0)),
@@ -253,12 +445,19 @@ def reproduce(
         "machine": machine(),
     }
     atomic_write_text(meta_path, json.dumps(meta, indent=2) + "\n")
-    jobs = plan_jobs(folder, preset, workers, overrides)
-    runs = [run_dir(folder, a, s) for a in preset.agents for s in preset.seeds]
-    total = len(runs) * preset.episodes
+    runs = [run_dir(folder, g, s) for g in preset.names for s in preset.seeds]
     t0 = time.perf_counter()
-    if jobs:
-        _run_pool(jobs, workers, runs, total, preset.episodes, progress, on_progress)
+    if not all(is_finished(r) for r in runs):
+        try:
+            jobs = plan_jobs(folder, preset, backend.slots, overrides)
+        except BaseException:
+            backend.close()
+            raise
+        tick = _Progress(runs, preset.episodes, progress, on_progress, preset.kind)
+        try:
+            drive(backend, _run_job, jobs, tick)
+        finally:
+            tick.close()
     meta["wall_time_s"] += time.perf_counter() - t0
     meta["finished"] = datetime.now(timezone.utc).isoformat(timespec="seconds")
     atomic_write_text(meta_path, json.dumps(meta, indent=2) + "\n")
@@ -269,49 +468,46 @@ def reproduce(
     return folder
 
 
-def _run_pool(
-    jobs: list[Job],
-    workers: int,
-    runs: list[Path],
-    total: int,
-    episodes: int,
-    progress: bool,
-    on_progress,
-) -> None:
-    bar = None
-    if progress:
-        from tqdm import tqdm
+class _Progress:
+    """The progress display, called about once a second while the jobs run: a tqdm bar of
+    episodes over all runs (and ``on_progress(line)``), read from the run folders."""
 
-        bar = tqdm(total=total, unit="ep", desc="reproduce", dynamic_ncols=True)
-    with ProcessPoolExecutor(max_workers=min(workers, len(jobs))) as pool:
-        pending = {pool.submit(_run_job, job) for job in jobs}
-        try:
-            while pending:
-                done, pending = wait(pending, timeout=1.0, return_when=FIRST_COMPLETED)
-                for future in done:
-                    future.result()  # a failed run stops the reproduction with its error
-                counts = [_episodes_done(r) for r in runs]
-                finished = sum(1 for r in runs if is_finished(r))
-                running = [(r, c) for r, c in zip(runs, counts, strict=True) if 0 < c < episodes]
-                line = f"runs done {finished}/{len(runs)}; " + " ".join(
-                    f"{r.parent.name}/{r.name}:{c}" for r, c in running
-                )
-                if bar is not None:
-                    bar.n = min(sum(counts), total)
-                    # the episode each running run is at, e.g. "I0:812" = improved, seed 0
-                    now = " ".join(
-                        f"{SHORT.get(r.parent.name, r.parent.name)}"
-                        f"{r.name.removeprefix('seed-')}:{c}"
-                        for r, c in running
-                    )
-                    bar.set_postfix_str(f"runs done {finished}/{len(runs)} {now}", refresh=False)
-                    bar.refresh()
-                if on_progress is not None:
-                    on_progress(line)
-        except BaseException:
-            for future in pending:
-                future.cancel()
-            raise
-        finally:
-            if bar is not None:
-                bar.close()
+    def __init__(
+        self,
+        runs: list[Path],
+        episodes: int,
+        bar: bool,
+        on_progress: Callable[[str], None] | None,
+        desc: str,
+    ) -> None:
+        self.runs, self.episodes, self.on_progress = runs, episodes, on_progress
+        self.total = len(runs) * episodes
+        self.bar = None
+        if bar:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=self.total, unit="ep", desc=desc, dynamic_ncols=True)
+
+    def __call__(self) -> None:
+        runs, episodes = self.runs, self.episodes
+        counts = [_episodes_done(r) for r in runs]
+        finished = sum(1 for r in runs if is_finished(r))
+        running = [(r, c) for r, c in zip(runs, counts, strict=True) if 0 < c < episodes]
+        line = f"runs done {finished}/{len(runs)}; " + " ".join(
+            f"{r.parent.name}/{r.name}:{c}" for r, c in running
+        )
+        if self.bar is not None:
+            self.bar.n = min(sum(counts), self.total)
+            # the episode each running run is at, e.g. "I0:812" = improved, seed 0
+            now = " ".join(
+                f"{SHORT.get(r.parent.name, r.parent.name)}{r.name.removeprefix('seed-')}:{c}"
+                for r, c in running
+            )
+            self.bar.set_postfix_str(f"runs done {finished}/{len(runs)} {now}", refresh=False)
+            self.bar.refresh()
+        if self.on_progress is not None:
+            self.on_progress(line)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()

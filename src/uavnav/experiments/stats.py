@@ -232,3 +232,51 @@ def bootstrap_band(
     tail = 100 * (1 - confidence) / 2
     low, high = np.percentile(means, [tail, 100 - tail], axis=0)
     return mean, low, high
+
+
+# ------------------------------------------------------------------ comparing two groups
+def _finite(values) -> np.ndarray:
+    values = np.asarray(values, dtype=np.float64).reshape(-1)
+    return values[np.isfinite(values)]
+
+
+def _bootstrap_means(values: np.ndarray, reps: int, rng: np.random.Generator) -> np.ndarray:
+    """``reps`` means of resamples (with replacement) of ``values``."""
+    n = len(values)
+    weights = rng.multinomial(n, np.full(n, 1.0 / n), size=reps) / n  # [reps, n]
+    return weights @ values
+
+
+def mean_interval(
+    values, confidence: float = 0.95, reps: int = 2000, seed: int = 0
+) -> Interval | None:
+    """The mean over seeds and its percentile-bootstrap CI (seeds resampled with replacement,
+    seeded generator). NaN values are left out; None if none is left."""
+    x = _finite(values)
+    if x.size == 0:
+        return None
+    rng = np.random.default_rng(seed)
+    means = _bootstrap_means(x, reps, rng)
+    tail = 100 * (1 - confidence) / 2
+    low, high = np.percentile(means, [tail, 100 - tail])
+    point = float(x.mean())
+    return Interval(point, min(float(low), point), max(float(high), point), int(x.size))
+
+
+def difference_interval(
+    a, b, confidence: float = 0.95, reps: int = 2000, seed: int = 0
+) -> Interval | None:
+    """mean(a) - mean(b) and its percentile-bootstrap CI: the seeds of ``a`` and of ``b``
+    resampled independently (two groups of runs share nothing), seeded. ``n`` is the smaller
+    of the two sample sizes; None if either has no finite value."""
+    x, y = _finite(a), _finite(b)
+    if x.size == 0 or y.size == 0:
+        return None
+    rng = np.random.default_rng(seed)
+    diffs = _bootstrap_means(x, reps, rng) - _bootstrap_means(y, reps, rng)
+    tail = 100 * (1 - confidence) / 2
+    low, high = np.percentile(diffs, [tail, 100 - tail])
+    point = float(x.mean() - y.mean())
+    return Interval(
+        point, min(float(low), point), max(float(high), point), int(min(x.size, y.size))
+    )

@@ -1,0 +1,97 @@
+"""Generalisation to more random obstacles: uavnav evaluate DIR --n-random (issue 7)."""
+
+import json
+
+import numpy as np
+import pytest
+
+from uavnav import config as C
+from uavnav.cli import main
+from uavnav.experiments import report as R
+from uavnav.experiments.generalisation import evaluate_generalisation
+from uavnav.train import train
+
+TINY = [
+    "train.episodes=2",
+    "train.eval_every=0",
+    "train.eval_maps=2",
+    "train.checkpoint_every=0",
+    "agent.batch_size=16",
+    "agent.learning_starts=16",
+]
+
+
+@pytest.fixture(scope="module")
+def grid_run(tmp_path_factory):
+    """A tiny finished run with the grid observation, inside a one-group ablation folder."""
+    folder = tmp_path_factory.mktemp("gen")
+    cfg = C.build({}, [*TINY, "env.obs_mode=grid"], agent="dqn")
+    run = folder / "runs" / "grid" / "seed-0"
+    train(cfg, run, progress=False, tensorboard=False)
+    meta = {
+        "kind": "ablation",
+        "preset": "test",
+        "reference": "grid",
+        "groups": {"grid": {"agent": "dqn", "set": ["env.obs_mode=grid"], "removes": None}},
+        "seeds": [0],
+        "episodes": 2,
+    }
+    (folder / "reproduce.json").write_text(json.dumps(meta))
+    return run
+
+
+def test_generalisation_per_obstacle_count(grid_run, capsys):
+    assert main(["evaluate", str(grid_run), "--n-random", "12,6", "--maps", "4"]) == 0
+    printed = capsys.readouterr().out
+    assert "trained with 6 random obstacles" in printed
+    data = json.loads((grid_run / "generalisation.json").read_text())
+    assert data["trained_n_random"] == 6 and data["require_shortest_path"] is False
+    rows = data["results"]
+    assert [r["n_random"] for r in rows] == [6, 12]
+    for r in rows:
+        assert r["maps"] == 4
+        assert 0.0 <= r["success_rate"] <= 1.0 and 0.0 <= r["oracle_success_rate"] <= 1.0
+        assert r["mean_shortest_path"] >= 28  # no path is shorter than the layout's 28 steps
+        assert r["mean_oracle_steps"] >= r["mean_shortest_path"]
+        if r["success_rate"] == 0:
+            assert np.isnan(r["gap_to_oracle"])
+    assert (grid_run / "generalisation.png").read_bytes().startswith(b"\x89PNG")
+    # the same maps and the same greedy policy: the same numbers
+    again = evaluate_generalisation(grid_run, [6, 12], maps=4)
+    assert json.dumps(again["results"]) == json.dumps(rows)
+
+
+def test_more_obstacles_keep_the_observation_length(grid_run):
+    import dataclasses
+
+    from uavnav.env.uavnav_env import UAVNavEnv
+
+    cfg = C.build(C.load_toml(grid_run / "config.toml"))
+    more = dataclasses.replace(cfg.env, n_random=18, require_shortest_path=False)
+    assert (
+        UAVNavEnv(config=more).observation_space.shape
+        == UAVNavEnv(config=cfg.env).observation_space.shape
+    )
+
+
+def test_report_adds_a_generalisation_section(grid_run):
+    from uavnav.experiments.generalisation import write_generalisation
+
+    write_generalisation(grid_run, evaluate_generalisation(grid_run, [6, 12], maps=4))
+    folder = grid_run.parent.parent.parent
+    text = R.write_report(folder, reps=50).read_text()
+    assert "## Generalisation to more obstacles" in text
+    assert "| grid | 6 (trained) | 1 | 4 |" in text and "| grid | 12 | 1 | 4 |" in text
+    assert (folder / "figures" / R.GENERALISATION_FIGURE).read_bytes().startswith(b"\x89PNG")
+
+
+def test_paper_observation_runs_are_refused_in_one_line(tmp_path, capsys):
+    run = tmp_path / "paper"
+    train(C.build({}, TINY, agent="dqn"), run, progress=False, tensorboard=False)
+    assert main(["evaluate", str(run), "--n-random", "6,10"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "env.obs_mode=grid" in err
+    assert not (run / "generalisation.json").exists()
+    assert main(["evaluate", str(run), "--n-random", "6,x"]) == 2
+    assert "--n-random" in capsys.readouterr().err
+    assert main(["evaluate", str(run), "--n-random", "6", "--render", "x.png"]) == 2
