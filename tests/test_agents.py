@@ -5,9 +5,8 @@ import pytest
 import torch
 
 from uavnav import config as C
-from uavnav.agents import NoisyLinear
+from uavnav.agents import NoisyLinear, make_agent
 from uavnav.agents.buffer import ReplayBuffer
-from uavnav.agents import make_agent
 
 
 def agent_for(name, *overrides, total=200_000):
@@ -275,3 +274,19 @@ def test_head_bias_sigma_sets_the_value_heads_bias_noise(agent, extra):
     plain = [m for m in agent_for(agent, *settings[1:]).online.modules()]
     assert isinstance(plain[-1], NoisyLinear)
     assert torch.allclose(plain[-1].bias_sigma, torch.full((5,), 0.5 / 128**0.5))
+
+
+def test_learn_sigma_false_keeps_the_noise_scales_fixed():
+    agent = agent_for("improved_noisy_dqn", "agent.noisy_head=true", "agent.learn_sigma=false")
+    params = dict(agent.online.named_parameters())
+    before = {k: v.detach().clone() for k, v in params.items()}
+    agent.learn(batch())
+    for name, value in params.items():
+        if name.endswith("_sigma"):
+            assert torch.equal(value, before[name]), name
+            assert not value.requires_grad
+    assert not torch.equal(params["head.weight_mu"], before["head.weight_mu"])
+    learnt = agent_for("improved_noisy_dqn", "agent.noisy_head=true")
+    sigma_before = learnt.online.head.weight_sigma.detach().clone()
+    learnt.learn(batch())
+    assert not torch.equal(learnt.online.head.weight_sigma, sigma_before)

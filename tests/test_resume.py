@@ -8,6 +8,7 @@ import sys
 import time
 
 import pytest
+import torch
 
 from uavnav import config as C
 from uavnav.cli import main
@@ -176,3 +177,15 @@ def test_repeated_kills_with_a_checkpoint_every_episode(tmp_path):
         rows_without_wall_time(out / name) == rows_without_wall_time(reference / name)
         for name in ("metrics.csv", "evaluations.csv")
     )
+
+
+def test_resume_of_a_checkpoint_written_before_a_config_field_existed(tmp_path):
+    """A field added to the config since the checkpoint was written takes its default."""
+    reference = reference_run(tmp_path, "dqn", seed=5)
+    out = tmp_path / "older"
+    kill_after(start_training(out, "dqn"), out, 9)
+    path = out / "checkpoints" / "resume.pt"
+    state = torch.load(path, weights_only=True)
+    del state["config"]["agent"]["learn_sigma"]  # as written before learn_sigma existed
+    torch.save(state, path)
+    assert resume_matches(out, reference)

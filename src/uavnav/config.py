@@ -91,6 +91,9 @@ class AgentConfig:
     """h = h + relu(noisy(h)) in the improved network's blocks (False: h = relu(noisy(h)))."""
     noisy_head: bool = False
     """Make the improved network's value head NoisyLinear too."""
+    learn_sigma: bool = True
+    """Train the NoisyLinear sigmas with the rest of the network (NoisyNet). False: they stay
+    at their initial values, so the noise is exactly sigma x alpha(n), the schedule's."""
     head_bias_sigma: float = 0.0
     """Initial sigma of the noisy value head's bias noise (the improved network with
     noisy_head, or the NoisyNet head); one draw shifts each action's Q by the same amount in
@@ -163,6 +166,7 @@ class AgentConfig:
                 "n_residual_blocks": (int, 0, None),
                 "residual": (bool, None, None),
                 "noisy_head": (bool, None, None),
+                "learn_sigma": (bool, None, None),
                 "head_bias_sigma": (float, 0.0, None),
                 "exploration": (str, ("epsilon", "noise"), None),
                 "eps_start": (float, 0.0, 1.0),

@@ -22,7 +22,7 @@ import torch
 
 from uavnav.agents.buffer import ReplayBuffer
 from uavnav.agents.variants import Agent, make_agent
-from uavnav.config import RunConfig, to_toml
+from uavnav.config import RunConfig, build, to_toml
 from uavnav.env.config import EnvConfig
 from uavnav.env.uavnav_env import UAVNavEnv
 from uavnav.evaluate import Evaluation, evaluate, held_out_maps
@@ -290,7 +290,11 @@ def load_resume_state(out: Path, config: RunConfig) -> dict[str, Any] | None:
     state = load_checkpoint(path)
     if not isinstance(state, dict) or state.get("format") != RESUME_FORMAT:
         raise ValueError(f"checkpoint {path}: not a uavnav resume checkpoint")
-    if state["config"] != config.to_dict():
+    try:  # rebuilt, so fields added since the checkpoint was written take their defaults
+        saved = build(state["config"]).to_dict()
+    except (TypeError, ValueError):
+        saved = state["config"]
+    if saved != config.to_dict():
         raise ValueError(
             f"checkpoint {path}: was written with another config than "
             f"{out / 'config.toml'}; resume with the run's own config"

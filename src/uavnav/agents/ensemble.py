@@ -59,7 +59,7 @@ from uavnav.agents.networks import (
     NoisyQNetwork,
     QNetwork,
 )
-from uavnav.agents.noisy import signed_sqrt
+from uavnav.agents.noisy import freeze_sigmas, signed_sqrt
 from uavnav.agents.schedules import (
     adaptive_alpha,
     constant_scheduler,
@@ -573,6 +573,8 @@ def make_ensemble_network(
             noisy_head=cfg.noisy_head,
             residual=cfg.residual,
         )
+    if not cfg.learn_sigma:
+        freeze_sigmas(body)
     return body if cfg.encoding == "raw" else EnsembleEncodedQNetwork(encoder, body)
 
 
@@ -871,7 +873,9 @@ class EnsembleAgent:
         self.target.train()
         self.noise_generators = [torch.Generator().manual_seed(s + 1) for s in seeds]
         self.rngs = [np.random.default_rng(s + 2) for s in seeds]
-        self.optimizer = EnsembleAdam(self.online.parameters(), lr=cfg.lr)
+        self.optimizer = EnsembleAdam(
+            [p for p in self.online.parameters() if p.requires_grad], lr=cfg.lr
+        )
         if cfg.lr_schedule == "warmup_cosine":
             self.scheduler = warmup_cosine_scheduler(self.optimizer, cfg.warmup_steps, total_steps)
         else:

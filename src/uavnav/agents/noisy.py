@@ -130,8 +130,9 @@ class NoisyLinear(nn.Module):
         if not self.training:
             return F.linear(x, self.weight_mu, self.bias_mu)
         # mu + alpha * sigma * eps in one fused op per tensor
-        weight = torch.addcmul(self.weight_mu, self.weight_sigma, self.weight_epsilon,
-                               value=self._alpha)
+        weight = torch.addcmul(
+            self.weight_mu, self.weight_sigma, self.weight_epsilon, value=self._alpha
+        )
         bias = torch.addcmul(self.bias_mu, self.bias_sigma, self.bias_epsilon, value=self._alpha)
         return F.linear(x, weight, bias)
 
@@ -145,6 +146,14 @@ class NoisyLinear(nn.Module):
 def noisy_layers(module: nn.Module) -> list[NoisyLinear]:
     """Every :class:`NoisyLinear` inside ``module``, in ``module.modules()`` order."""
     return [m for m in module.modules() if isinstance(m, NoisyLinear)]
+
+
+def freeze_sigmas(module: nn.Module) -> None:
+    """Stop training the noise scales ``weight_sigma``/``bias_sigma`` of every noisy layer in
+    ``module`` (any layer holding such parameters, stacked ensembles included)."""
+    for name, param in module.named_parameters():
+        if name.rsplit(".", 1)[-1] in ("weight_sigma", "bias_sigma"):
+            param.requires_grad_(False)
 
 
 def reset_noise(module: nn.Module, generator: torch.Generator | None = None) -> None:

@@ -16,7 +16,6 @@ from torch import nn
 
 from uavnav.agents.buffer import ReplayBufferSamples
 from uavnav.agents.encoders import make_encoder
-from uavnav.agents.noisy import NoisyLinear
 from uavnav.agents.networks import (
     EncodedQNetwork,
     ImprovedNoisyQNetwork,
@@ -24,6 +23,7 @@ from uavnav.agents.networks import (
     NoisyQNetwork,
     QNetwork,
 )
+from uavnav.agents.noisy import NoisyLinear, freeze_sigmas
 from uavnav.agents.schedules import (
     adaptive_alpha,
     constant_scheduler,
@@ -65,6 +65,8 @@ def make_network(cfg: AgentConfig, obs_dim: int, n_actions: int, grid_size: int 
     if cfg.head_bias_sigma > 0 and isinstance(head, NoisyLinear):
         with torch.no_grad():
             head.bias_sigma.fill_(cfg.head_bias_sigma)
+    if not cfg.learn_sigma:
+        freeze_sigmas(body)
     return body if cfg.encoding == "raw" else EncodedQNetwork(encoder, body)
 
 
@@ -96,8 +98,9 @@ class Agent:
         # fused: one kernel for all parameters instead of ~10 small ops per tensor
         # parameter lists kept once: the hot path would otherwise walk the module tree per step
         self._online_params = list(self.online.parameters())
+        self._trained_params = [p for p in self._online_params if p.requires_grad]
         self._target_params = list(self.target.parameters())
-        self.optimizer = torch.optim.Adam(self._online_params, lr=cfg.lr, fused=True)
+        self.optimizer = torch.optim.Adam(self._trained_params, lr=cfg.lr, fused=True)
         if cfg.lr_schedule == "warmup_cosine":
             self.scheduler = warmup_cosine_scheduler(self.optimizer, cfg.warmup_steps, total_steps)
         else:
@@ -183,7 +186,7 @@ class Agent:
         self.optimizer.zero_grad(set_to_none=True)
         objective.backward()
         if cfg.grad_clip > 0:
-            nn.utils.clip_grad_norm_(self._online_params, cfg.grad_clip, foreach=True)
+            nn.utils.clip_grad_norm_(self._trained_params, cfg.grad_clip, foreach=True)
         self.optimizer.step()
         self.scheduler.step()
         self.updates += 1
