@@ -92,8 +92,8 @@ class RefParams:
     reward_weights: tuple[float, ...] = (0.25, 0.10, 0.05, 0.10, 0.05, 0.30, 0.15)  # nu
     r_goal: float = 100.0
     r_collision: float = -20.0
-    r_progress: float = 0.0
-    step_cost: float = 0.0
+    r_progress: float = 20.0  # README deviations: the shipped shaping (0, 0: the paper's reward)
+    step_cost: float = 0.6
     obs_mode: str = "paper"
 
     @property

@@ -10,7 +10,8 @@ from uavnav.agents.buffer import ReplayBuffer
 
 
 def agent_for(name, *overrides, total=200_000):
-    cfg = C.build({}, list(overrides), agent=name)
+    """The agent on the paper's 97-long vector, read raw unless an override says otherwise."""
+    cfg = C.build({}, ["agent.encoding=raw", *overrides], agent=name)
     return make_agent(cfg.agent, 97, 5, total, seed=0)
 
 
@@ -54,8 +55,16 @@ def test_agent_table_matches_the_spec():
         imp.tau,
         imp.loss_smoothing,
         imp.lr_schedule,
+    ) == ("improved", True, "soft", 0.005, 0.1, "warmup_cosine")
+    # ours, from docs/learning.md (README deviations)
+    assert (
         imp.noise_reset_every,
-    ) == ("improved", True, "soft", 0.005, 0.1, "warmup_cosine", 10)
+        imp.noisy_head,
+        imp.head_bias_sigma,
+        imp.learn_sigma,
+        imp.alpha_decay_steps,
+    ) == (40, True, 0.5, False, 150_000)
+    assert all(cfg.encoding == "local" for cfg in rows.values())
     for cfg in rows.values():
         assert (cfg.gamma, cfg.batch_size, cfg.buffer_size, cfg.grad_clip, cfg.lr) == (
             0.99,
@@ -87,12 +96,12 @@ def test_epsilon_schedule_inside_the_agent():
     ],
 )
 def test_adaptive_alpha_reaches_every_noisy_layer(step, p, alpha):
-    agent = agent_for("improved_noisy_dqn")
+    agent = agent_for("improved_noisy_dqn", "agent.alpha_decay_steps=50000")
     agent.after_step(step, p)
     assert agent.alpha == pytest.approx(alpha)
     for net in (agent.online, agent.target):
         layers = [m for m in net.modules() if isinstance(m, NoisyLinear)]
-        assert len(layers) == 2
+        assert len(layers) == 3  # two residual blocks and the noisy head
         assert all(float(m.noise_scale) == pytest.approx(alpha) for m in layers)
 
 
@@ -211,7 +220,7 @@ def test_onehot_encoding_reads_the_paper_vector():
     assert out[-1] == pytest.approx(obs[-1])
     agent = agent_for("improved_noisy_dqn", "agent.encoding=onehot")
     assert agent.online(torch.from_numpy(obs).unsqueeze(0)).shape == (1, 5)
-    assert len(agent.online.noisy_layers) == 2
+    assert len(agent.online.noisy_layers) == 3
 
 
 def test_local_view_reads_the_window_around_the_uav():
@@ -271,7 +280,7 @@ def test_head_bias_sigma_sets_the_value_heads_bias_noise(agent, extra):
     for layer in layers[:-1]:  # the other layers keep sigma0 / sqrt(fan_in)
         expected = 0.5 / layer.in_features**0.5
         assert torch.allclose(layer.bias_sigma, torch.full_like(layer.bias_sigma, expected))
-    plain = [m for m in agent_for(agent, *settings[1:]).online.modules()]
+    plain = [m for m in agent_for(agent, "agent.head_bias_sigma=0", *settings[1:]).online.modules()]
     assert isinstance(plain[-1], NoisyLinear)
     assert torch.allclose(plain[-1].bias_sigma, torch.full((5,), 0.5 / 128**0.5))
 
@@ -286,7 +295,25 @@ def test_learn_sigma_false_keeps_the_noise_scales_fixed():
             assert torch.equal(value, before[name]), name
             assert not value.requires_grad
     assert not torch.equal(params["head.weight_mu"], before["head.weight_mu"])
-    learnt = agent_for("improved_noisy_dqn", "agent.noisy_head=true")
+    learnt = agent_for("improved_noisy_dqn", "agent.noisy_head=true", "agent.learn_sigma=true")
     sigma_before = learnt.online.head.weight_sigma.detach().clone()
     learnt.learn(batch())
     assert not torch.equal(learnt.online.head.weight_sigma, sigma_before)
+
+
+def test_local_view_reads_the_grid_observation_as_the_paper_vector():
+    import gymnasium as gym
+
+    from uavnav.agents.encoders import make_encoder
+
+    views = []
+    for mode in ("paper", "grid"):
+        env = gym.make("uavnav/UAVNav-v0", obs_mode=mode).unwrapped
+        env.reset(seed=7)
+        for action in (0, 0, 1, 1, 0):
+            obs, *_ = env.step(action)
+        enc, width = make_encoder("local", 15, len(obs))
+        out = enc(torch.from_numpy(obs).unsqueeze(0))[0]
+        assert out.shape == (width,) == (225 + 25 + 1,)
+        views.append(out)
+    torch.testing.assert_close(views[0], views[1])

@@ -40,6 +40,7 @@ ATOL = 1e-5
 CONFIGS: dict[str, RefParams] = {
     "default": RefParams(),
     "kappa_0.5": RefParams(kappa=0.5),
+    "paper_reward": RefParams(r_progress=0.0, step_cost=0.0),
     "r_progress_10": RefParams(r_progress=10.0),
     "step_cost_0.45": RefParams(step_cost=0.45),
     "progress_and_cost": RefParams(r_progress=3.0, step_cost=0.2),
@@ -472,8 +473,10 @@ def check_calibration(results) -> None:
     on_shortest = sum(1 for steps, _, ok, sp in results if ok and steps == sp)
     assert on_shortest >= 0.99 * len(results), f"{on_shortest}/{len(results)} on the bound"
     returns = [total for _, total, ok, _ in results if ok]
-    # "within a few units of 100"; the SPEC's own preliminary check saw 101.7-104.2.
-    assert 98.0 <= min(returns) and max(returns) <= 106.0, (min(returns), max(returns))
+    # "within a few units of 100", the band test_oracle.py checks on the env itself: [95, 110].
+    # The paper's reward (no shaping, no cost) gives 101.7-104.2; the shipped r_progress = 20
+    # with step_cost = 0.6 adds 20 - 28 x 0.6 = 3.2 along a shortest path: 104.3-107.4.
+    assert 95.0 <= min(returns) and max(returns) <= 110.0, (min(returns), max(returns))
 
 
 def test_calibration_on_40_maps():

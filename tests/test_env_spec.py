@@ -29,7 +29,9 @@ SHORTEST_ROUTE = [U] * 4 + [R] * 6 + [U] * 4 + [R] * 4 + [U] + [R] * 4 + [U] * 5
 
 
 def make(**kwargs) -> gym.Env:
-    return gym.make("uavnav/UAVNav-v0", **kwargs)
+    """The env with the paper's reward (no shaping, no step cost) unless kwargs say otherwise:
+    the hand-computed values below are Eq. 1-2's."""
+    return gym.make("uavnav/UAVNav-v0", **{"r_progress": 0.0, "step_cost": 0.0, **kwargs})
 
 
 def reset_pinned(env: gym.Env, cells=PINNED):
@@ -402,12 +404,23 @@ def test_make_kwargs_reach_the_config():
 
 
 def test_default_config_matches_the_spec():
-    config = make().unwrapped.config
+    config = gym.make("uavnav/UAVNav-v0").unwrapped.config
     assert config.grid_size == 15 and config.max_steps == 40 and config.n_random == 6
     assert (config.beta, config.kappa, config.d_min, config.sigma_min) == (2.5, 0.7, 2.5, 0.0)
     assert tuple(config.reward_weights) == NU
     assert (config.r_goal, config.r_collision) == (100.0, -20.0)
-    assert (config.r_progress, config.step_cost, config.obs_mode) == (0.0, 0.0, "paper")
+    # ours (README deviations, docs/learning.md): the shaping and cost the agents learn with
+    assert (config.r_progress, config.step_cost, config.obs_mode) == (20.0, 0.6, "paper")
+
+
+def test_default_env_adds_the_progress_shaping_and_the_step_cost():
+    env = gym.make("uavnav/UAVNav-v0")
+    reset_pinned(env)
+    _, reward, _, _, _ = env.step(R)
+    # the paper's 0.115854, + 20 * (28 - 27) / 28 for the step of progress, - 0.6
+    assert reward == pytest.approx(0.1158539869677819 + 20.0 / 28 - 0.6, abs=1e-9)
+    _, reward, _, _, _ = env.step(H)  # hover at (1, 0): no progress, still the cost
+    assert reward < 0
 
 
 @pytest.mark.parametrize(

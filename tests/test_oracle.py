@@ -113,3 +113,11 @@ def test_bfs_shortest_path_on_bare_grid():
 def test_gamma_is_validated():
     with pytest.raises(ValueError, match="gamma"):
         oracle.solve(occupancy([], 15), EnvConfig(n_random=0), gamma=1.5)
+
+
+def test_calibration_with_the_papers_reward(make_env):
+    """Without our shaping and cost the optimal return is the paper's "nearly 100"."""
+    config, occs = sample_maps(make_env, 200, r_progress=0.0, step_cost=0.0)
+    sol = oracle.solve(occs, config, gamma=0.99)
+    assert np.mean(sol.success & (sol.steps == sol.shortest_path)) >= 0.99
+    assert 100.0 <= sol.episode_return.min() and sol.episode_return.max() <= 105.0

@@ -376,11 +376,15 @@ def test_report_reads_real_run_folders(tmp_path):
     assert "| Improved Noisy DQN | 1 |" in text
     assert "never (0 of 1 seed)" in text
     layers, total, obs_dim = R.layer_table(cfg)
-    assert total == sum(p.numel() for p in _network(cfg, obs_dim).parameters())
+    # learnable parameters: the default Improved agent keeps its noise sigmas fixed
+    net = _network(cfg, obs_dim)
+    assert total == sum(p.numel() for p in net.parameters() if p.requires_grad)
+    assert total < sum(p.numel() for p in net.parameters())
     assert f"**{total:,}**" in text
     assert [layer.name for layer in layers if "NoisyLinear" in layer.kind] == [
-        "blocks.0.noisy",
-        "blocks.1.noisy",
+        "body.blocks.0.noisy",
+        "body.blocks.1.noisy",
+        "body.head",
     ]
 
 

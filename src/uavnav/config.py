@@ -78,7 +78,7 @@ class AgentConfig:
     network: str = "improved"
     """mlp (2 hidden ReLU layers), noisy (every layer NoisyLinear) or improved (feature
     extractor, residual NoisyLinear blocks, value head)."""
-    encoding: str = "raw"
+    encoding: str = "local"
     """How the network reads the paper's vector: raw; onehot (UAV x and y one-hot, the
     obstacle coordinates as an occupancy image); local (UAV cell one-hot and the 5x5 obstacle
     window around it); raw_window (the raw vector followed by that window); see
@@ -254,7 +254,14 @@ AGENT_DEFAULTS: dict[str, dict[str, Any]] = {
         exploration="noise",
         adaptive_alpha=True,
         performance_gain=True,
-        noise_reset_every=10,
+        # ours, from docs/learning.md (S2): a noisy head whose bias noise (a per-action bias
+        # in every state) is held for a whole episode, with fixed sigmas so that alpha(n)
+        # alone sets the noise, decaying over 150,000 steps
+        noisy_head=True,
+        head_bias_sigma=0.5,
+        learn_sigma=False,
+        noise_reset_every=40,
+        alpha_decay_steps=150_000,
         double=True,
         target_update="soft",
         loss_smoothing=0.1,

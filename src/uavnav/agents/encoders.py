@@ -53,7 +53,8 @@ class OneHotCoordinates(nn.Module):
 class LocalView(nn.Module):
     """Paper vector -> ``[onehot(cell, A*A), 5x5 obstacle window around the UAV, sigma]``."""
 
-    def __init__(self, grid_size: int, n_obstacles: int, patch: int = PATCH) -> None:
+    def __init__(self, grid_size: int, n_obstacles: int | None, patch: int = PATCH) -> None:
+        """``n_obstacles=None`` reads the grid observation (``obs_mode="grid"``) instead."""
         super().__init__()
         self.grid_size = grid_size
         self.n_obstacles = n_obstacles
@@ -70,15 +71,21 @@ class LocalView(nn.Module):
     def window(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(UAV cell index x*A+y, the 5x5 obstacle window around it)`` of a batch."""
         a, r = self.grid_size, self.patch // 2
-        cells = torch.round(obs[:, : 2 + 2 * self.n_obstacles] * (a - 1)).long().clamp_(0, a - 1)
         batch = obs.shape[0]
-        x, y = cells[:, 0], cells[:, 1]
-        # occupancy on a grid padded by r blocked cells on every side
         side = a + 2 * r
+        # occupancy on a grid padded by r blocked cells on every side
         padded = torch.ones(batch, side, side, dtype=obs.dtype, device=obs.device)
-        padded[:, r : r + a, r : r + a] = 0.0
-        ox, oy = cells[:, 2::2] + r, cells[:, 3::2] + r
-        padded.view(batch, -1).scatter_(1, ox * side + oy, 1.0)
+        if self.n_obstacles is None:  # the grid observation: occupancy, x, y, sigma
+            xy = torch.round(obs[:, a * a : a * a + 2] * (a - 1)).long().clamp_(0, a - 1)
+            x, y = xy[:, 0], xy[:, 1]
+            padded[:, r : r + a, r : r + a] = obs[:, : a * a].reshape(batch, a, a)
+        else:
+            n = 2 + 2 * self.n_obstacles
+            cells = torch.round(obs[:, :n] * (a - 1)).long().clamp_(0, a - 1)
+            x, y = cells[:, 0], cells[:, 1]
+            padded[:, r : r + a, r : r + a] = 0.0
+            ox, oy = cells[:, 2::2] + r, cells[:, 3::2] + r
+            padded.view(batch, -1).scatter_(1, ox * side + oy, 1.0)
         wx = (x + r).unsqueeze(1) + self.dx
         wy = (y + r).unsqueeze(1) + self.dy
         return x * a + y, padded.view(batch, -1).gather(1, wx * side + wy)
@@ -102,9 +109,14 @@ class RawWithWindow(LocalView):
 
 
 def make_encoder(encoding: str, grid_size: int, obs_dim: int) -> tuple[nn.Module, int]:
-    """``(encoder, its output width)`` for a paper observation of length ``obs_dim``."""
+    """``(encoder, its output width)`` for an observation of length ``obs_dim``: the paper's
+    vector, or for ``local`` also the grid observation (length ``A*A + 3``)."""
     if encoding == "raw":
         return nn.Identity(), obs_dim
+    if encoding == "local" and obs_dim == grid_size**2 + 3:
+        # the grid observation [occupancy (A*A), x, y, sigma]: the same view, read off the grid
+        enc = LocalView(grid_size, None)
+        return enc, enc.out_features
     if encoding in ("onehot", "local", "raw_window"):
         n_obstacles = (obs_dim - 3) // 2
         if 2 + 2 * n_obstacles + 1 != obs_dim:

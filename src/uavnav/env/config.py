@@ -93,10 +93,14 @@ class EnvConfig:
     """Bonus added on reaching the goal."""
     r_collision: float = -20.0
     """Penalty added on a collision (Eq. 2: R_n = -|R| + r_collision)."""
-    r_progress: float = 0.0
-    """Potential-based progress shaping: r_progress * (d(p_{n-1}) - d(p_n)) / L (ours)."""
-    step_cost: float = 0.0
-    """Subtracted from every step's reward (ours)."""
+    r_progress: float = 20.0
+    """Potential-based progress shaping: r_progress * (d(p_{n-1}) - d(p_n)) / L (ours; 0 is
+    the paper's reward). The default gives the per-step reward a direction, without which no
+    agent in docs/learning.md ever reached the goal."""
+    step_cost: float = 0.6
+    """Subtracted from every step's reward (ours; 0 is the paper's reward). The default takes
+    back what the shaping adds along a shortest path (28 x 0.6 = 16.8 of 20), keeping the
+    optimal return near 100 (SPEC 2.6 calibration)."""
     obs_mode: str = "paper"
     """'paper': the paper's state vector s_n; 'grid': occupancy grid plus position and signal."""
     render_cell_pixels: int = 24
