@@ -381,6 +381,7 @@ def test_report_reads_real_run_folders(tmp_path):
     assert total == sum(p.numel() for p in net.parameters() if p.requires_grad)
     assert total < sum(p.numel() for p in net.parameters())
     assert f"**{total:,}**" in text
+    assert "learnable μ, fixed σ" in text
     assert [layer.name for layer in layers if "NoisyLinear" in layer.kind] == [
         "body.blocks.0.noisy",
         "body.blocks.1.noisy",

@@ -824,7 +824,9 @@ def _layer_note(module) -> str:
     if isinstance(module, NoisyResidualBlock):
         return "h + ReLU(NoisyLinear(h))" if module.residual else "ReLU(NoisyLinear(h))"
     if isinstance(module, NoisyLinear):
-        return "learnable μ and σ; noise scaled by α"
+        if module.weight_sigma.requires_grad:
+            return "learnable μ and σ; noise scaled by α"
+        return "learnable μ, fixed σ; noise scaled by α"
     return ""
 
 
