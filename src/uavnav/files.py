@@ -70,7 +70,8 @@ def load_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
 
 
 class CsvLog:
-    """Append-only CSV whose rows are written whole and flushed (header on creation)."""
+    """Append-only CSV whose rows are written whole, flushed and fsynced (header on creation):
+    a kill leaves at most one cut-off last row, which a resume drops."""
 
     def __init__(self, path: Path, fields: tuple[str, ...]) -> None:
         self.path, self.fields = path, fields
@@ -79,11 +80,15 @@ class CsvLog:
         self._writer = csv.writer(self._fh)
         if new:
             self._writer.writerow(fields)
-            self._fh.flush()
+            self._sync()
 
     def write(self, row: dict[str, Any]) -> None:
         self._writer.writerow([_fmt(row[f]) for f in self.fields])
+        self._sync()
+
+    def _sync(self) -> None:
         self._fh.flush()
+        os.fsync(self._fh.fileno())
 
     def close(self) -> None:
         self._fh.close()
