@@ -16,7 +16,7 @@ def test_bundled_presets():
     assert paper.agents == tuple(C.AGENT_NAMES) and paper.seeds == (0, 1, 2, 3, 4)
     assert paper.episodes == 5000
     quick = load_preset("quick")
-    assert len(quick.seeds) >= 2 and quick.episodes >= 1000
+    assert len(quick.seeds) == 3 and quick.episodes >= 1000
     smoke = load_preset("smoke")
     assert len(smoke.seeds) == 2 and smoke.episodes <= 60
     # each agent keeps its own SPEC defaults under the preset's shared settings
