@@ -34,7 +34,7 @@ def _flat(cfg):
 def test_ablation_preset_differs_from_the_reference_in_exactly_the_removed_field():
     preset = load_preset("ablation")
     assert preset.kind == "ablation" and preset.reference == "improved"
-    assert preset.seeds == (0, 1, 2, 3, 4) and preset.episodes == 2000
+    assert preset.seeds == (0, 1, 2, 3, 4) and preset.episodes == 5000
     assert set(preset.names) == {"improved", "noisy_dqn", *ABLATED}
     ref = _flat(preset.config("improved"))
     assert ref["agent.name"] == "improved_noisy_dqn" and ref["agent.target_update_every"] == 1000
