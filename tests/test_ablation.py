@@ -23,6 +23,9 @@ ABLATED = {
     "no_soft_update": ("target_update", "hard"),
     "no_smoothed_loss": ("loss_smoothing", 1.0),
     "no_lr_schedule": ("lr_schedule", "constant"),
+    "no_noisy_head": ("noisy_head", False),
+    "no_head_bias": ("head_bias_sigma", 0.0),
+    "learnt_sigma": ("learn_sigma", True),
 }
 
 
