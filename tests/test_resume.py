@@ -30,31 +30,21 @@ def rows_without_wall_time(path):
         return [{k: v for k, v in r.items() if k != "wall_time"} for r in csv.DictReader(fh)]
 
 
-def start_training(out, agent, extra=()):
-    argv = [
-        sys.executable,
-        "-m",
-        "uavnav.cli",
-        "train",
-        "--agent",
-        agent,
-        "--seed",
-        "5",
-        "--out",
-        str(out),
-        "--no-progress",
-        "--no-tensorboard",
-    ]
-    for item in SETTINGS:
-        argv += ["--set", item]
-    argv += list(extra)
+def cli_process(*args):
+    """``python -m uavnav.cli train ARGS --no-progress --no-tensorboard``, output discarded."""
+    argv = [sys.executable, "-m", "uavnav.cli", "train", *args, "--no-progress", "--no-tensorboard"]
     return subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 
 
-def reference_run(tmp_path, agent, seed):
+def start_training(out, agent, extra=(), seeds=("--seed", "5")):
+    settings = [arg for item in [*SETTINGS, *extra] for arg in ("--set", item)]
+    return cli_process("--agent", agent, *seeds, "--out", str(out), *settings)
+
+
+def reference_run(tmp_path, agent, seed, extra=()):
     """The uninterrupted run a resumed one must equal."""
     out = tmp_path / "reference"
-    cfg = C.build({}, SETTINGS + [f"train.seed={seed}"], agent=agent)
+    cfg = C.build({}, [*SETTINGS, *extra, f"train.seed={seed}"], agent=agent)
     train(cfg, out, progress=False, tensorboard=False)
     return out
 
@@ -110,23 +100,7 @@ def test_resume_errors(tmp_path, capsys):
 def test_batched_run_killed_then_resumed_seed_by_seed(tmp_path):
     reference = reference_run(tmp_path, "improved_noisy_dqn", seed=6)
     out = tmp_path / "batch"
-    argv = [
-        sys.executable,
-        "-m",
-        "uavnav.cli",
-        "train",
-        "--agent",
-        "improved_noisy_dqn",
-        "--seeds",
-        "5,6",
-        "--out",
-        str(out),
-        "--no-progress",
-        "--no-tensorboard",
-    ]
-    for item in SETTINGS:
-        argv += ["--set", item]
-    proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = start_training(out, "improved_noisy_dqn", seeds=("--seeds", "5,6"))
     kill_after(proc, out / "seed-6", 9)
     assert not (out / "seed-6" / "summary.json").exists()
     assert (out / "seed-6" / "checkpoints" / "resume.pt").exists()
@@ -159,18 +133,14 @@ def test_a_kill_during_writes_leaves_the_last_good_state(tmp_path):
 def test_repeated_kills_with_a_checkpoint_every_episode(tmp_path):
     """Killed three times, at staggered moments of runs that checkpoint after every episode
     (so a kill can land inside a checkpoint write), resumed each time: still the same logs."""
-    every = ["--set", "train.checkpoint_every=1"]
-    reference = tmp_path / "reference"
-    cfg = C.build({}, SETTINGS + ["train.seed=5", "train.checkpoint_every=1"], agent="dqn")
-    train(cfg, reference, progress=False, tensorboard=False)
+    every = ["train.checkpoint_every=1"]
+    reference = reference_run(tmp_path, "dqn", seed=5, extra=every)
     out = tmp_path / "killed"
-    resume = [sys.executable, "-m", "uavnav.cli", "train", "--resume", "--out", str(out)]
-    resume += ["--no-progress", "--no-tensorboard"]
     proc = start_training(out, "dqn", extra=every)
     for kill_at, delay in ((3, 0.0), (7, 0.02), (12, 0.05)):
         kill_after(proc, out, kill_at, delay=delay)
         assert not (out / "summary.json").exists()
-        proc = subprocess.Popen(resume, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        proc = cli_process("--resume", "--out", str(out))
     proc.wait()
     assert proc.returncode == 0
     assert all(
