@@ -314,7 +314,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     """Run the groups (agents, or a preset's variants) x seeds x episodes of a preset in
     parallel (local worker processes or Ray tasks) and write DIR/report.md with its figures.
     Rerunning on the same folder skips finished runs."""
-    from uavnav.experiments.reproduce import check_plan, load_preset, reproduce
+    from uavnav.experiments.reproduce import check_plan, load_preset
 
     _check_backend_options(args)
     if args.episodes is not None and args.episodes < 1:
@@ -325,18 +325,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         agents = [a.strip() for a in args.agents.split(",") if a.strip()]
     preset = load_preset(args.preset, seeds=seeds, episodes=args.episodes, agents=agents)
     check_plan(preset, args.set)  # bad overrides fail here, before any work
-    backend = _backend(args)
-    command = "uavnav " + " ".join(sys.argv[1:]) if sys.argv[1:] else "uavnav reproduce"
-    report = reproduce(
-        args.out,
-        preset,
-        command=command,
-        overrides=args.set,
-        progress=not args.no_progress,
-        backend=backend,
-    )
-    print(f"report: {report}")
-    return 0
+    return _run_plan(args, preset, _backend(args), "reproduce")
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
@@ -345,7 +334,6 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     processes or Ray tasks, and write DIR/report.md ranking the points. Rerunning on the same
     folder skips finished points and resumes interrupted ones."""
     from uavnav import config as C
-    from uavnav.experiments.reproduce import reproduce
     from uavnav.experiments.sweep import parse_grid, sweep_preset
 
     _check_backend_options(args)
@@ -359,12 +347,19 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     axes = parse_grid(args.grid)
     preset = sweep_preset(args.agent, axes, seeds, episodes, sections, args.set)
     backend = _backend(args)
-    command = "uavnav " + " ".join(sys.argv[1:]) if sys.argv[1:] else "uavnav sweep"
     points, seeds = len(preset.groups), len(preset.seeds)
     print(
         f"sweep: {points} point{'s' * (points != 1)} x {seeds} seed{'s' * (seeds != 1)} x "
         f"{preset.episodes} episodes of {args.agent} on the {backend.name} backend"
     )
+    return _run_plan(args, preset, backend, "sweep")
+
+
+def _run_plan(args: argparse.Namespace, preset, backend, name: str) -> int:
+    """Run a reproduction or sweep plan into ``args.out``, then say where its report is."""
+    from uavnav.experiments.reproduce import reproduce
+
+    command = "uavnav " + " ".join(sys.argv[1:]) if sys.argv[1:] else f"uavnav {name}"
     report = reproduce(
         args.out,
         preset,

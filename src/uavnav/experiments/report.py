@@ -961,16 +961,7 @@ def figure_curves(
                 label=f"step limit T_max = {oracle.max_steps}",
             )
     if not windows:
-        ax.text(
-            0.5,
-            0.5,
-            "no finished runs",
-            transform=ax.transAxes,
-            ha="center",
-            va="center",
-            fontsize=12,
-            color="grey",
-        )
+        _no_runs_note(ax)
     w = "/".join(str(v) for v in sorted(windows)) or "-"
     ax.set_title(
         f"{title} ({w}-episode moving average; mean over seeds, 95% bootstrap CI)", fontsize=10
@@ -1018,6 +1009,20 @@ def group_markers(groups: Sequence[str]) -> dict[str, str]:
     return {g: MARKER_CYCLE[i % len(MARKER_CYCLE)] for i, g in enumerate(groups)}
 
 
+def _no_runs_note(ax) -> None:
+    """An empty figure's only content: say why it is empty."""
+    ax.text(
+        0.5,
+        0.5,
+        "no finished runs",
+        transform=ax.transAxes,
+        ha="center",
+        va="center",
+        fontsize=12,
+        color="grey",
+    )
+
+
 def _legend_below(ax) -> None:
     """The legend under the axes, where it hides no curve: 3 columns, 2 for long labels (a
     sweep's point names), 4 for many short ones (an ablation's dozen groups)."""
@@ -1062,16 +1067,7 @@ def figure_heldout(rep: Reproduction, path: Path) -> Path:
         ax.fill_between(common, low, high, color=colour, alpha=0.2, linewidth=0)
         drawn = True
     if not drawn:
-        ax.text(
-            0.5,
-            0.5,
-            "no finished runs",
-            transform=ax.transAxes,
-            ha="center",
-            va="center",
-            fontsize=12,
-            color="grey",
-        )
+        _no_runs_note(ax)
     _legend_below(ax)
     ax.set_ylim(-0.03, 1.03)
     ax.set_title(
