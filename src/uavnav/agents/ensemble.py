@@ -312,6 +312,15 @@ class EnsembleQNetwork(nn.Module):
         _check_members(n_members)
         self.n_members = n_members
 
+    def encode(self, obs: torch.Tensor) -> torch.Tensor:
+        """The features the body reads (``[S, B, F]``); the identity without an encoder."""
+        return obs
+
+    def from_features(self, features: torch.Tensor) -> torch.Tensor:
+        """``Q`` from :meth:`encode`'s features: ``net.from_features(net.encode(obs))`` is
+        ``net(obs)``."""
+        return self(features)
+
     @property
     def noisy_layers(self) -> list[EnsembleNoisyLinear]:
         """The noisy layers in module order (the order a single network draws noise in)."""
@@ -546,10 +555,15 @@ class EnsembleEncodedQNetwork(EnsembleQNetwork):
     def single(self) -> QNetwork:
         return EncodedQNetwork(copy.deepcopy(self.encoder), self.body.single())
 
-    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+    def encode(self, obs: torch.Tensor) -> torch.Tensor:
         s, b = obs.shape[:2]
-        encoded = self.encoder(obs.reshape(s * b, *obs.shape[2:]))
-        return self.body(encoded.reshape(s, b, -1))
+        return self.encoder(obs.reshape(s * b, *obs.shape[2:])).reshape(s, b, -1)
+
+    def from_features(self, features: torch.Tensor) -> torch.Tensor:
+        return self.body(features)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.body(self.encode(obs))
 
 
 def make_ensemble_network(
@@ -873,9 +887,12 @@ class EnsembleAgent:
         self.target.train()
         self.noise_generators = [torch.Generator().manual_seed(s + 1) for s in seeds]
         self.rngs = [np.random.default_rng(s + 2) for s in seeds]
-        self.optimizer = EnsembleAdam(
-            [p for p in self.online.parameters() if p.requires_grad], lr=cfg.lr
-        )
+        self._soft_target, self._trained = [], []
+        for t, o in zip(self.target.parameters(), self.online.parameters(), strict=True):
+            if o.requires_grad:
+                self._soft_target.append(t)
+                self._trained.append(o)
+        self.optimizer = EnsembleAdam(self._trained, lr=cfg.lr)
         if cfg.lr_schedule == "warmup_cosine":
             self.scheduler = warmup_cosine_scheduler(self.optimizer, cfg.warmup_steps, total_steps)
         else:
@@ -954,11 +971,14 @@ class EnsembleAgent:
         # Agent.learn runs the online net once over [obs; next_obs] for Double DQN; two passes
         # (the selector's without autograd) give the same numbers, bit for bit (tested), and
         # spare the backward pass the detached half of the batch
-        q_tm1 = self.online(obs)
+        # [obs; next_obs] encoded once (parameter-free, row-wise), read by both networks
+        features = self.online.encode(torch.cat((obs, next_obs), dim=1))
+        b = obs.shape[1]
+        q_tm1 = self.online.from_features(features[:, :b])
         with torch.no_grad():
             if cfg.double:
-                q_t_selector = self.online(next_obs)
-            q_t_target = self.target(next_obs)
+                q_t_selector = self.online.from_features(features[:, b:])
+            q_t_target = self.target.from_features(features[:, b:])
             discount_t = bootstrap_discount(terminated, cfg.gamma)
             if cfg.double:
                 target = double_q_target(rewards, discount_t, q_t_target, q_t_selector)
@@ -974,7 +994,8 @@ class EnsembleAgent:
         self.scheduler.step()
         self.updates += 1
         if cfg.target_update == "soft":
-            soft_update(self.target, self.online, cfg.tau)
+            # trained parameters only: a frozen sigma is the same in both networks (Agent.learn)
+            soft_update(self._soft_target, self._trained, cfg.tau)
         elif self.updates % cfg.target_update_every == 0:
             hard_update(self.target, self.online)
         return loss.tolist(), objective.detach().tolist()

@@ -163,3 +163,12 @@ class EncodedQNetwork(QNetwork):
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         return self.body(self.encoder(obs))
+
+
+def encoder_and_body(net: nn.Module) -> tuple[nn.Module, nn.Module]:
+    """``(encoder, body)`` with ``net(obs) == body(encoder(obs))``: an encoded network's two
+    parts, else ``(identity, net)``. The encoders are parameter-free and row-wise, so a
+    training step can encode a batch once and feed every network that reads it."""
+    if hasattr(net, "encoder") and hasattr(net, "body"):
+        return net.encoder, net.body
+    return nn.Identity(), net

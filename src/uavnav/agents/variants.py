@@ -22,6 +22,7 @@ from uavnav.agents.networks import (
     MLPQNetwork,
     NoisyQNetwork,
     QNetwork,
+    encoder_and_body,
 )
 from uavnav.agents.noisy import NoisyLinear, freeze_sigmas
 from uavnav.agents.schedules import (
@@ -100,6 +101,15 @@ class Agent:
         self._online_params = list(self.online.parameters())
         self._trained_params = [p for p in self._online_params if p.requires_grad]
         self._target_params = list(self.target.parameters())
+        # the soft update lerps the trained parameters only: a frozen sigma (learn_sigma =
+        # false) is the same tensor value in both networks for the whole run, so lerping it
+        # would change nothing, bit for bit, and costs as much as lerping its mean
+        self._soft_target = [
+            t for t, o in zip(self._target_params, self._online_params, strict=True)
+            if o.requires_grad
+        ]
+        self._encode, self._online_body = encoder_and_body(self.online)
+        self._target_body = encoder_and_body(self.target)[1]
         self.optimizer = torch.optim.Adam(self._trained_params, lr=cfg.lr, fused=True)
         if cfg.lr_schedule == "warmup_cosine":
             self.scheduler = warmup_cosine_scheduler(self.optimizer, cfg.warmup_steps, total_steps)
@@ -167,15 +177,19 @@ class Agent:
         """One gradient step on a replay batch; returns (raw loss, smoothed loss)."""
         cfg = self.cfg
         obs, actions, rewards, next_obs, terminated = batch
+        n = len(obs)
+        # [obs; next_obs] encoded once (the encoder is parameter-free and row-wise); the online
+        # and the target network read the same features
+        features = self._encode(torch.cat((obs, next_obs)))
         if cfg.double:
             # one forward of the online net over [obs; next_obs] (same noise, same weights);
             # the next_obs half only selects actions, so it is detached
-            q_both = self.online(torch.cat((obs, next_obs)))
-            q_tm1, q_t_selector = q_both[: len(obs)], q_both[len(obs) :].detach()
+            q_both = self._online_body(features)
+            q_tm1, q_t_selector = q_both[:n], q_both[n:].detach()
         else:
-            q_tm1 = self.online(obs)
+            q_tm1 = self._online_body(features[:n])
         with torch.no_grad():
-            q_t_target = self.target(next_obs)
+            q_t_target = self._target_body(features[n:])
             discount_t = bootstrap_discount(terminated, cfg.gamma)
             if cfg.double:
                 target = double_q_target(rewards, discount_t, q_t_target, q_t_selector)
@@ -191,7 +205,7 @@ class Agent:
         self.scheduler.step()
         self.updates += 1
         if cfg.target_update == "soft":
-            soft_update(self._target_params, self._online_params, cfg.tau)
+            soft_update(self._soft_target, self._trained_params, cfg.tau)
         elif self.updates % cfg.target_update_every == 0:
             hard_update(self._target_params, self._online_params)
         return loss.item(), objective.item()
