@@ -38,7 +38,7 @@ def test_ablation_preset_differs_from_the_reference_in_exactly_the_removed_field
     preset = load_preset("ablation")
     assert preset.kind == "ablation" and preset.reference == "improved"
     assert preset.seeds == (0, 1, 2, 3, 4) and preset.episodes == 5000
-    assert set(preset.names) == {"improved", "noisy_dqn", *ABLATED}
+    assert set(preset.names) == {"improved", "noisy_dqn", "improved_grid", *ABLATED}
     ref = _flat(preset.config("improved"))
     assert ref["agent.name"] == "improved_noisy_dqn" and ref["agent.target_update_every"] == 1000
     for name, (field, value) in ABLATED.items():
@@ -47,6 +47,9 @@ def test_ablation_preset_differs_from_the_reference_in_exactly_the_removed_field
         assert differ == {f"agent.{field}"}, name
         assert cfg[f"agent.{field}"] == value
         assert preset.group(name).removes  # a plain-language description for the report
+    grid = _flat(preset.config("improved_grid"))  # the reference on the grid observation
+    assert {k for k in grid if grid[k] != ref[k]} == {"env.obs_mode"}
+    assert grid["env.obs_mode"] == "grid" and not preset.group("improved_grid").removes
     floor = preset.config("noisy_dqn").agent
     assert floor.name == "noisy_dqn" and floor.network == "noisy" and floor.noise_reset_every == 1
     # the preset's [train] table applies to every variant

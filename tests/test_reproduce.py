@@ -71,6 +71,19 @@ def test_rerun_skips_finished_runs_and_redoes_unfinished(tmp_path):
     assert again["started"] == meta["started"] and again["wall_time_s"] > meta["wall_time_s"]
 
 
+def test_a_finished_run_made_with_other_settings_is_refused(tmp_path):
+    """Rerunning skips finished runs only when they are this plan's runs: other settings (an
+    override, more episodes) name the run and the first field that differs."""
+    preset = load_preset("smoke", seeds=[0], episodes=2, agents=["dqn"])
+    reproduce(tmp_path, preset, workers=1, progress=False, report=False)
+    with pytest.raises(ValueError, match=r"seed-0: was run with agent\.lr = 0\.0003.*0\.002"):
+        plan_jobs(tmp_path, preset, workers=1, overrides=["agent.lr=0.002"])
+    longer = load_preset("smoke", seeds=[0], episodes=3, agents=["dqn"])
+    with pytest.raises(ValueError, match=r"train\.episodes = 2, this plan has 3"):
+        plan_jobs(tmp_path, longer, workers=1)
+    assert plan_jobs(tmp_path, preset, workers=1) == []  # the same plan: nothing to do
+
+
 def test_a_folder_of_another_preset_is_refused(tmp_path):
     reproduce(
         tmp_path,

@@ -114,6 +114,9 @@ def test_reproduce_plans_interrupted_runs_as_resume_jobs(tmp_path):
     run = run_dir(tmp_path, "dqn", 1)
     (run / "checkpoints").mkdir(parents=True)
     (run / "checkpoints" / "resume.pt").write_bytes(b"x")
+    # an interrupted run holds the config.toml train() wrote first (the plan checks it)
+    cfg = C.build(preset.config("dqn").to_dict(), ["train.seed=1"])
+    (run / "config.toml").write_text(C.to_toml(cfg))
     jobs = plan_jobs(tmp_path, preset, workers=2)
     assert [(j.seeds, j.resume) for j in jobs] == [((1,), True), ((0,), False)]
 

@@ -9,6 +9,7 @@ import torch
 from uavnav import config as C
 from uavnav.cli import main
 from uavnav.evaluate import load_run_agent
+from uavnav.env import UAVNavEnv
 from uavnav.train import METRICS, train
 
 AGENTS = ["dqn", "double_dqn", "noisy_dqn", "improved_noisy_dqn"]
@@ -61,6 +62,30 @@ def test_same_seed_same_metrics(agent, tmp_path):
         runs.append([{k: v for k, v in r.items() if k != "wall_time"} for r in rows])
     assert runs[0] == runs[1]
     assert runs[0] != runs[2]
+
+
+def test_grid_observation_trains_exactly_as_the_paper_vector(tmp_path):
+    """The local encoder reads the same features off the grid observation as off the paper's
+    vector, so the same seed gives the same run (the ablation's improved_grid group relies on
+    this), and the observation really differs in length."""
+    runs = {}
+    for mode in ("paper", "grid"):
+        cfg = tiny("improved_noisy_dqn", "train.episodes=12", f"env.obs_mode={mode}")
+        train(cfg, tmp_path / mode, progress=False, tensorboard=False)
+        rows = read_rows(tmp_path / mode / "metrics.csv")
+        runs[mode] = [{k: v for k, v in r.items() if k != "wall_time"} for r in rows]
+    assert runs["paper"] == runs["grid"]
+    assert any(float(r["loss"]) > 0 for r in runs["grid"])  # it learnt, not only acted
+    lengths = {
+        mode: len(
+            UAVNavEnv(config=C.build(C.load_toml(tmp_path / mode / "config.toml")).env).reset(
+                seed=0
+            )[0]
+        )
+        for mode in runs
+    }
+    assert lengths["grid"] == 15 * 15 + 3 and (lengths["paper"] - 3) % 2 == 0
+    assert lengths["paper"] != lengths["grid"]
 
 
 def test_checkpoint_restores_the_greedy_policy(tmp_path):

@@ -293,6 +293,26 @@ def is_resumable(run: Path) -> bool:
     return not is_finished(run) and (run / "checkpoints" / RESUME_FILE).is_file()
 
 
+def check_run_config(run: Path, expected: dict[str, Any], seed: int) -> None:
+    """Refuse a finished or resumable run whose ``config.toml`` differs from the plan's (it
+    would be skipped, or continued, as if it were this plan's run): one line naming the first
+    field that differs. Fields added since the run was made take their defaults."""
+    try:
+        have = C.build(C.load_toml(run / "config.toml")).to_dict()
+    except FileNotFoundError:
+        raise ValueError(f"{run}: holds a run without its config.toml; remove it") from None
+    want = {section: dict(fields) for section, fields in expected.items()}
+    want["train"]["seed"] = seed
+    for section, fields in want.items():
+        for key, value in fields.items():
+            old = have.get(section, {}).get(key)
+            if old != value:
+                raise ValueError(
+                    f"{run}: was run with {section}.{key} = {old!r}, this plan has {value!r}; "
+                    "choose another --out (or remove that run)"
+                )
+
+
 def plan_jobs(
     folder: Path, preset: Preset, workers: int, overrides: Sequence[str] = ()
 ) -> list[Job]:
@@ -308,6 +328,8 @@ def plan_jobs(
         todo[g.name] = []
         for seed in preset.seeds:
             run = run_dir(folder, g.name, seed)
+            if is_finished(run) or is_resumable(run):
+                check_run_config(run, configs[g.name], seed)
             if is_resumable(run):  # interrupted: goes on where it stopped, a job of its own
                 jobs.append(Job(g.name, g.agent, (seed,), configs[g.name], (str(run),), True))
             elif not is_finished(run):
