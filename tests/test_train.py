@@ -8,8 +8,8 @@ import torch
 
 from uavnav import config as C
 from uavnav.cli import main
-from uavnav.evaluate import load_run_agent
 from uavnav.env import UAVNavEnv
+from uavnav.evaluate import load_run_agent
 from uavnav.train import METRICS, train
 
 AGENTS = ["dqn", "double_dqn", "noisy_dqn", "improved_noisy_dqn"]

@@ -105,7 +105,8 @@ class Agent:
         # false) is the same tensor value in both networks for the whole run, so lerping it
         # would change nothing, bit for bit, and costs as much as lerping its mean
         self._soft_target = [
-            t for t, o in zip(self._target_params, self._online_params, strict=True)
+            t
+            for t, o in zip(self._target_params, self._online_params, strict=True)
             if o.requires_grad
         ]
         self._encode, self._online_body = encoder_and_body(self.online)
