@@ -182,14 +182,12 @@ class Agent:
         # [obs; next_obs] encoded once (the encoder is parameter-free and row-wise); the online
         # and the target network read the same features
         features = self._encode(torch.cat((obs, next_obs)))
-        if cfg.double:
-            # one forward of the online net over [obs; next_obs] (same noise, same weights);
-            # the next_obs half only selects actions, so it is detached
-            q_both = self._online_body(features)
-            q_tm1, q_t_selector = q_both[:n], q_both[n:].detach()
-        else:
-            q_tm1 = self._online_body(features[:n])
+        q_tm1 = self._online_body(features[:n])
         with torch.no_grad():
+            if cfg.double:
+                # the online net (same noise, same weights) only selects the next actions: a
+                # pass without autograd, so the backward pass skips these rows
+                q_t_selector = self._online_body(features[n:])
             q_t_target = self._target_body(features[n:])
             discount_t = bootstrap_discount(terminated, cfg.gamma)
             if cfg.double:
