@@ -7,7 +7,7 @@ import torch
 from torch import nn
 
 from uavnav.agents.networks import NoisyQNetwork
-from uavnav.agents.updates import hard_update, soft_update
+from uavnav.agents.updates import hard_update, soft_update, trained_pairs
 
 
 def _linear(w: list[float], b: float) -> nn.Linear:
@@ -71,3 +71,12 @@ def test_mismatched_networks_raise() -> None:
         hard_update(nn.Linear(2, 1), nn.Linear(3, 1))
     with pytest.raises(ValueError, match="tau"):
         soft_update(nn.Linear(2, 1), nn.Linear(2, 1), tau=1.5)
+
+
+def test_trained_pairs_leave_out_frozen_parameters() -> None:
+    online, target = _linear([1.0, 2.0], 0.5), _linear([3.0, 4.0], -0.5)
+    online.bias.requires_grad_(False)
+    targets, onlines = trained_pairs(target, online)
+    assert targets == [target.weight] and onlines == [online.weight]
+    soft_update(targets, onlines, 0.5)
+    assert target.weight.tolist() == [[2.0, 3.0]] and target.bias.item() == -0.5

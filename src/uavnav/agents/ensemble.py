@@ -73,7 +73,7 @@ from uavnav.agents.targets import (
     q_learning_target,
     q_value_at,
 )
-from uavnav.agents.updates import hard_update, soft_update
+from uavnav.agents.updates import hard_update, soft_update, trained_pairs
 from uavnav.agents.variants import Agent, make_network
 from uavnav.config import AgentConfig
 
@@ -887,11 +887,7 @@ class EnsembleAgent:
         self.target.train()
         self.noise_generators = [torch.Generator().manual_seed(s + 1) for s in seeds]
         self.rngs = [np.random.default_rng(s + 2) for s in seeds]
-        self._soft_target, self._trained = [], []
-        for t, o in zip(self.target.parameters(), self.online.parameters(), strict=True):
-            if o.requires_grad:
-                self._soft_target.append(t)
-                self._trained.append(o)
+        self._soft_target, self._trained = trained_pairs(self.target, self.online)
         self.optimizer = EnsembleAdam(self._trained, lr=cfg.lr)
         if cfg.lr_schedule == "warmup_cosine":
             self.scheduler = warmup_cosine_scheduler(self.optimizer, cfg.warmup_steps, total_steps)
@@ -994,7 +990,7 @@ class EnsembleAgent:
         self.scheduler.step()
         self.updates += 1
         if cfg.target_update == "soft":
-            # trained parameters only: a frozen sigma is the same in both networks (Agent.learn)
+            # trained parameters only (updates.trained_pairs)
             soft_update(self._soft_target, self._trained, cfg.tau)
         elif self.updates % cfg.target_update_every == 0:
             hard_update(self.target, self.online)

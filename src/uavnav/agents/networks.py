@@ -4,7 +4,10 @@ All map a batch of observations ``[B, obs_dim]`` to Q-values ``[B, n_actions]`` 
 small interface, so the training loop treats them alike:
 
 - ``reset_noise(generator=None)``: resample every NoisyLinear (a no-op for the plain MLP);
-- ``set_noise_scale(alpha)``: set ``alpha`` on every NoisyLinear (a no-op for the plain MLP).
+- ``set_noise_scale(alpha)``: set ``alpha`` on every NoisyLinear (a no-op for the plain MLP);
+- ``encode(obs)`` and ``from_features(features)``: ``net(obs)`` in two steps, so a training
+  step can encode a batch once and feed every network that reads it (the encoders are
+  parameter-free and row-wise; without one, ``encode`` is the identity).
 """
 
 from __future__ import annotations
@@ -29,6 +32,15 @@ class QNetwork(nn.Module):
         """Set the noise scale ``alpha`` of every NoisyLinear layer (SPEC 3, adaptive noise)."""
         for layer in self.noisy_layers:
             layer.set_noise_scale(alpha)
+
+    def encode(self, obs: torch.Tensor) -> torch.Tensor:
+        """The features the network's layers read; the identity without an encoder."""
+        return obs
+
+    def from_features(self, features: torch.Tensor) -> torch.Tensor:
+        """``Q`` from :meth:`encode`'s features: ``net.from_features(net.encode(obs))`` is
+        ``net(obs)``."""
+        return self(features)
 
     @property
     def noisy_layers(self) -> list[NoisyLinear]:
@@ -161,14 +173,11 @@ class EncodedQNetwork(QNetwork):
         self.encoder = encoder
         self.body = body
 
+    def encode(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.encoder(obs)
+
+    def from_features(self, features: torch.Tensor) -> torch.Tensor:
+        return self.body(features)
+
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         return self.body(self.encoder(obs))
-
-
-def encoder_and_body(net: nn.Module) -> tuple[nn.Module, nn.Module]:
-    """``(encoder, body)`` with ``net(obs) == body(encoder(obs))``: an encoded network's two
-    parts, else ``(identity, net)``. The encoders are parameter-free and row-wise, so a
-    training step can encode a batch once and feed every network that reads it."""
-    if hasattr(net, "encoder") and hasattr(net, "body"):
-        return net.encoder, net.body
-    return nn.Identity(), net

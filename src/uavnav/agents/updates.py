@@ -35,6 +35,17 @@ def _paired_parameters(
     return target_params, online_params
 
 
+def trained_pairs(target: Params, online: Params) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+    """The parameters a soft update has to move: ``(target's, online's)`` for every online
+    parameter that is trained. A frozen one (a fixed sigma, ``learn_sigma = false``) holds the
+    same value in both networks for the whole run, so lerping it changes nothing, bit for bit,
+    and costs as much as lerping its mean."""
+    targets = list(target.parameters()) if isinstance(target, nn.Module) else list(target)
+    onlines = list(online.parameters()) if isinstance(online, nn.Module) else list(online)
+    pairs = [(t, o) for t, o in zip(targets, onlines, strict=True) if o.requires_grad]
+    return [t for t, _ in pairs], [o for _, o in pairs]
+
+
 @torch.no_grad()
 def soft_update(target: Params, online: Params, tau: float) -> None:
     """Polyak update ``theta_target <- tau * theta + (1 - tau) * theta_target``, in place

@@ -22,7 +22,6 @@ from uavnav.agents.networks import (
     MLPQNetwork,
     NoisyQNetwork,
     QNetwork,
-    encoder_and_body,
 )
 from uavnav.agents.noisy import NoisyLinear, freeze_sigmas
 from uavnav.agents.schedules import (
@@ -39,7 +38,7 @@ from uavnav.agents.targets import (
     q_learning_target,
     td_loss,
 )
-from uavnav.agents.updates import hard_update, soft_update
+from uavnav.agents.updates import hard_update, soft_update, trained_pairs
 from uavnav.config import AGENT_NAMES, AgentConfig
 
 
@@ -99,18 +98,10 @@ class Agent:
         # fused: one kernel for all parameters instead of ~10 small ops per tensor
         # parameter lists kept once: the hot path would otherwise walk the module tree per step
         self._online_params = list(self.online.parameters())
-        self._trained_params = [p for p in self._online_params if p.requires_grad]
         self._target_params = list(self.target.parameters())
-        # the soft update lerps the trained parameters only: a frozen sigma (learn_sigma =
-        # false) is the same tensor value in both networks for the whole run, so lerping it
-        # would change nothing, bit for bit, and costs as much as lerping its mean
-        self._soft_target = [
-            t
-            for t, o in zip(self._target_params, self._online_params, strict=True)
-            if o.requires_grad
-        ]
-        self._encode, self._online_body = encoder_and_body(self.online)
-        self._target_body = encoder_and_body(self.target)[1]
+        self._soft_target, self._trained_params = trained_pairs(
+            self._target_params, self._online_params
+        )
         self.optimizer = torch.optim.Adam(self._trained_params, lr=cfg.lr, fused=True)
         if cfg.lr_schedule == "warmup_cosine":
             self.scheduler = warmup_cosine_scheduler(self.optimizer, cfg.warmup_steps, total_steps)
@@ -181,14 +172,14 @@ class Agent:
         n = len(obs)
         # [obs; next_obs] encoded once (the encoder is parameter-free and row-wise); the online
         # and the target network read the same features
-        features = self._encode(torch.cat((obs, next_obs)))
-        q_tm1 = self._online_body(features[:n])
+        features = self.online.encode(torch.cat((obs, next_obs)))
+        q_tm1 = self.online.from_features(features[:n])
         with torch.no_grad():
             if cfg.double:
                 # the online net (same noise, same weights) only selects the next actions: a
                 # pass without autograd, so the backward pass skips these rows
-                q_t_selector = self._online_body(features[n:])
-            q_t_target = self._target_body(features[n:])
+                q_t_selector = self.online.from_features(features[n:])
+            q_t_target = self.target.from_features(features[n:])
             discount_t = bootstrap_discount(terminated, cfg.gamma)
             if cfg.double:
                 target = double_q_target(rewards, discount_t, q_t_target, q_t_selector)
