@@ -317,3 +317,40 @@ def test_local_view_reads_the_grid_observation_as_the_paper_vector():
         assert out.shape == (width,) == (225 + 25 + 1,)
         views.append(out)
     torch.testing.assert_close(views[0], views[1])
+
+
+@pytest.mark.parametrize("mode", ["paper", "grid"])
+def test_local_view_numpy_path_equals_the_torch_ops(mode):
+    """CPU batches take LocalView's NumPy path; autograd inputs (and other devices) the torch
+    ops. Both must give the same features, bit for bit, on real observations: edges, corners
+    (the start, the goal) and walls included."""
+    import gymnasium as gym
+
+    from uavnav.agents.encoders import make_encoder
+
+    env = gym.make("uavnav/UAVNav-v0", obs_mode=mode).unwrapped
+    rng = np.random.default_rng(0)
+    observations = []
+    for episode in range(20):
+        obs, _ = env.reset(seed=episode)
+        observations.append(obs)
+        for _ in range(40):
+            obs, _, terminated, truncated, _ = env.step(int(rng.integers(5)))
+            observations.append(obs)
+            if terminated or truncated:
+                break
+    corner = observations[0].copy()
+    if mode == "paper":
+        corner[:2] = 1.0  # the goal corner (14, 14)
+    else:
+        corner[225:227] = 1.0
+    observations.append(corner)
+    enc, _ = make_encoder("local", 15, len(observations[0]))
+    batch = torch.from_numpy(np.stack(observations))
+    fast = enc(batch)
+    slow = enc(batch.clone().requires_grad_(True)).detach()  # the torch ops
+    assert fast.dtype == slow.dtype == torch.float32
+    assert torch.equal(fast, slow)
+    assert torch.equal(enc(batch[:1]), slow[:1])  # one row: the acting path
+    assert fast[:, :225].sum(1).eq(1).all()
+    assert fast[-1, :225].argmax() == 14 * 15 + 14

@@ -18,6 +18,7 @@ the replay buffer and any other library still see the paper's vector):
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -63,6 +64,8 @@ class LocalView(nn.Module):
         dx, dy = torch.meshgrid(torch.arange(-r, r + 1), torch.arange(-r, r + 1), indexing="ij")
         self.register_buffer("dx", dx.reshape(-1), persistent=False)
         self.register_buffer("dy", dy.reshape(-1), persistent=False)
+        # the window's cells as offsets into the padded grid, flattened (the NumPy path)
+        self._window_offsets = (dx * (grid_size + 2 * r) + dy).reshape(-1).numpy()
 
     @property
     def out_features(self) -> int:
@@ -91,10 +94,40 @@ class LocalView(nn.Module):
         return x * a + y, padded.view(batch, -1).gather(1, wx * side + wy)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        if obs.device.type == "cpu" and not obs.requires_grad:
+            # the same features from a few NumPy ops: a third of the torch version's time on
+            # the acting path's single row, where per-op dispatch is the whole cost
+            return torch.from_numpy(self.features_numpy(obs.numpy()))
         cell, window = self.window(obs)
         position = torch.zeros(obs.shape[0], self.grid_size**2, dtype=obs.dtype, device=obs.device)
         position.scatter_(1, cell.unsqueeze(1), 1.0)
         return torch.cat((position, window, obs[:, -1:]), dim=1)
+
+    def features_numpy(self, obs: np.ndarray) -> np.ndarray:
+        """:meth:`forward` of a NumPy batch, value for value (0/1 indicators and a copy of
+        sigma: no arithmetic that could round differently)."""
+        a, r = self.grid_size, self.patch // 2
+        batch = obs.shape[0]
+        side = a + 2 * r
+        rows = np.arange(batch)[:, None]
+        padded = np.ones((batch, side, side), dtype=obs.dtype)
+        if self.n_obstacles is None:  # the grid observation: occupancy, x, y, sigma
+            xy = np.clip(np.rint(obs[:, a * a : a * a + 2] * (a - 1)).astype(np.int64), 0, a - 1)
+            x, y = xy[:, 0], xy[:, 1]
+            padded[:, r : r + a, r : r + a] = obs[:, : a * a].reshape(batch, a, a)
+        else:
+            n = 2 + 2 * self.n_obstacles
+            cells = np.clip(np.rint(obs[:, :n] * (a - 1)).astype(np.int64), 0, a - 1)
+            x, y = cells[:, 0], cells[:, 1]
+            padded[:, r : r + a, r : r + a] = 0.0
+            flat_padded = padded.reshape(batch, -1)
+            flat_padded[rows, (cells[:, 2::2] + r) * side + cells[:, 3::2] + r] = 1.0
+        out = np.zeros((batch, self.out_features), dtype=obs.dtype)
+        out[rows[:, 0], x * a + y] = 1.0
+        window = (x + r)[:, None] * side + (y + r)[:, None] + self._window_offsets
+        out[:, a * a : a * a + self.patch**2] = padded.reshape(batch, -1)[rows, window]
+        out[:, -1] = obs[:, -1]
+        return out
 
 
 class RawWithWindow(LocalView):

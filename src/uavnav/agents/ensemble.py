@@ -48,7 +48,6 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
-from torch.optim.adam import adam as functional_adam
 
 from uavnav.agents.buffer import ReplayBufferSamples
 from uavnav.agents.encoders import make_encoder
@@ -60,6 +59,7 @@ from uavnav.agents.networks import (
     QNetwork,
 )
 from uavnav.agents.noisy import freeze_sigmas, signed_sqrt
+from uavnav.agents.optim import fused_adam_update
 from uavnav.agents.schedules import (
     adaptive_alpha,
     constant_scheduler,
@@ -725,22 +725,8 @@ class EnsembleAdam(torch.optim.Optimizer):
                         exp_avgs.append(state["exp_avg"][i])
                         exp_avg_sqs.append(state["exp_avg_sq"][i])
                         steps.append(state["step"][i])
-            beta1, beta2 = group["betas"]
-            functional_adam(
-                params,
-                grads,
-                exp_avgs,
-                exp_avg_sqs,
-                [],
-                steps,
-                fused=True,
-                amsgrad=False,
-                beta1=beta1,
-                beta2=beta2,
-                lr=group["lr"],
-                weight_decay=0.0,
-                eps=group["eps"],
-                maximize=False,
+            fused_adam_update(
+                params, grads, exp_avgs, exp_avg_sqs, steps, group["lr"], group["betas"], group["eps"]
             )
         return None
 

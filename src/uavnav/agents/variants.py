@@ -24,6 +24,7 @@ from uavnav.agents.networks import (
     QNetwork,
 )
 from uavnav.agents.noisy import NoisyLinear, freeze_sigmas
+from uavnav.agents.optim import LeanAdam
 from uavnav.agents.schedules import (
     adaptive_alpha,
     constant_scheduler,
@@ -95,14 +96,14 @@ class Agent:
         self.target.train()  # the target's noise is active too (resampled with the online's)
         self.noise_generator = torch.Generator().manual_seed(seed + 1)
         self.rng = np.random.default_rng(seed + 2)  # eps-greedy draws
-        # fused: one kernel for all parameters instead of ~10 small ops per tensor
         # parameter lists kept once: the hot path would otherwise walk the module tree per step
         self._online_params = list(self.online.parameters())
         self._target_params = list(self.target.parameters())
         self._soft_target, self._trained_params = trained_pairs(
             self._target_params, self._online_params
         )
-        self.optimizer = torch.optim.Adam(self._trained_params, lr=cfg.lr, fused=True)
+        # Adam(fused=True): one kernel for all parameters; LeanAdam.update skips its bookkeeping
+        self.optimizer = LeanAdam(self._trained_params, lr=cfg.lr)
         if cfg.lr_schedule == "warmup_cosine":
             self.scheduler = warmup_cosine_scheduler(self.optimizer, cfg.warmup_steps, total_steps)
         else:
@@ -191,7 +192,7 @@ class Agent:
         objective.backward()
         if cfg.grad_clip > 0:
             nn.utils.clip_grad_norm_(self._trained_params, cfg.grad_clip, foreach=True)
-        self.optimizer.step()
+        self.optimizer.update()
         self.scheduler.step()
         self.updates += 1
         if cfg.target_update == "soft":

@@ -1,0 +1,97 @@
+"""Adam's fused update without its per-call Python bookkeeping (a training-step speed-up).
+
+``torch.optim.Adam(fused=True).step()`` spends about 150 us a call on Python work (step hooks,
+a profiler scope, ``_init_group`` walking every parameter's state, grouping the tensors by
+device and dtype) around a kernel that updates the SPEC 3 networks' ~80k parameters in about
+15 us; with one gradient step per env step that bookkeeping was ~5% of a training run.
+:func:`fused_adam_update` issues exactly the two ops ``torch.optim.adam._fused_adam`` issues
+for one device's tensors (count the step, then ``torch._fused_adam_``), so the numbers are
+Adam's, bit for bit (``tests/test_optim.py`` checks it against ``torch.optim.Adam``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+
+
+@torch.no_grad()
+def fused_adam_update(
+    params: Sequence[torch.Tensor],
+    grads: Sequence[torch.Tensor],
+    exp_avgs: Sequence[torch.Tensor],
+    exp_avg_sqs: Sequence[torch.Tensor],
+    steps: Sequence[torch.Tensor],
+    lr: float,
+    betas: tuple[float, float],
+    eps: float,
+) -> None:
+    """One Adam step (no weight decay, no amsgrad) on tensors of one device and dtype."""
+    torch._foreach_add_(steps, 1)
+    torch._fused_adam_(
+        params,
+        grads,
+        exp_avgs,
+        exp_avg_sqs,
+        [],
+        steps,
+        amsgrad=False,
+        lr=lr,
+        beta1=betas[0],
+        beta2=betas[1],
+        weight_decay=0.0,
+        eps=eps,
+        maximize=False,
+        grad_scale=None,
+        found_inf=None,
+    )
+
+
+class LeanAdam(torch.optim.Adam):
+    """``torch.optim.Adam(fused=True)`` with :meth:`update`: the same step, minus the overhead.
+
+    :meth:`update` runs Adam's own :meth:`step` the first time (it creates the state) and after
+    :meth:`load_state_dict`; from then on it hands the cached per-parameter lists straight to
+    :func:`fused_adam_update`. The learning rate is read from ``param_groups[0]`` at every call,
+    so schedulers work as with ``step``. ``state_dict``, ``load_state_dict`` and ``step`` are
+    Adam's: a checkpoint is an ordinary ``torch.optim.Adam`` checkpoint.
+
+    Supports one parameter group whose parameters all get a gradient every step (otherwise
+    :meth:`update` falls back to :meth:`step`, which skips parameters without one).
+    """
+
+    def __init__(
+        self,
+        params,
+        lr: float = 1e-3,
+        betas: tuple[float, float] = (0.9, 0.999),
+        eps: float = 1e-8,
+    ) -> None:
+        super().__init__(params, lr=lr, betas=betas, eps=eps, fused=True)
+        if len(self.param_groups) != 1:
+            raise ValueError("LeanAdam: takes one parameter group")
+        self._lists: tuple[list[torch.Tensor], ...] | None = None
+
+    def load_state_dict(self, state_dict) -> None:
+        super().load_state_dict(state_dict)
+        self._lists = None  # the state tensors were replaced
+
+    @torch.no_grad()
+    def update(self) -> None:
+        """One Adam step on the current gradients (``step()``'s numbers, faster)."""
+        group = self.param_groups[0]
+        params = group["params"]
+        grads = [p.grad for p in params]
+        if self._lists is None or any(g is None for g in grads):
+            self.step()
+            if all(p in self.state for p in params):
+                states = [self.state[p] for p in params]
+                self._lists = tuple(
+                    [s[key] for s in states] for key in ("exp_avg", "exp_avg_sq", "step")
+                )
+            return
+        exp_avgs, exp_avg_sqs, steps = self._lists
+        fused_adam_update(
+            params, grads, exp_avgs, exp_avg_sqs, steps, group["lr"], group["betas"], group["eps"]
+        )

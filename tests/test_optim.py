@@ -1,0 +1,70 @@
+"""LeanAdam: torch.optim.Adam(fused=True)'s numbers, bit for bit, through its faster update."""
+
+import torch
+
+from uavnav.agents.optim import LeanAdam
+
+
+def _params(seed: int) -> list[torch.nn.Parameter]:
+    g = torch.Generator().manual_seed(seed)
+    shapes = [(128, 251), (128,), (5, 128), (5,)]  # a 5-element tensor: the kernel's scalar tail
+    return [torch.nn.Parameter(torch.randn(s, generator=g)) for s in shapes]
+
+
+def _grads(step: int, params) -> list[torch.Tensor]:
+    g = torch.Generator().manual_seed(1000 + step)
+    return [torch.randn(p.shape, generator=g) * 10.0 ** (-(step % 4)) for p in params]
+
+
+def _run(opt_cls, n_steps: int, **kwargs):
+    params = _params(0)
+    opt = opt_cls(params, lr=3e-3, **kwargs)
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: min(1.0, (s + 1) / 5))
+    for step in range(n_steps):
+        for p, grad in zip(params, _grads(step, params), strict=True):
+            p.grad = grad
+        opt.update() if isinstance(opt, LeanAdam) else opt.step()
+        sched.step()
+    return params, opt
+
+
+def test_update_equals_fused_adam_step_bit_for_bit():
+    lean, lean_opt = _run(LeanAdam, 12)
+    ref, ref_opt = _run(torch.optim.Adam, 12, fused=True)
+    for a, b in zip(lean, ref, strict=True):
+        assert torch.equal(a, b)
+    lean_state, ref_state = lean_opt.state_dict(), ref_opt.state_dict()
+    for key, state in ref_state["state"].items():
+        for name, value in state.items():
+            assert torch.equal(lean_state["state"][key][name], value), name
+    assert float(lean_state["state"][0]["step"]) == 12
+
+
+def test_update_after_load_state_dict_uses_the_loaded_state():
+    params, opt = _run(LeanAdam, 3)
+    saved = opt.state_dict()
+    ref_params, ref_opt = _run(torch.optim.Adam, 3, fused=True)
+    fresh_params = [torch.nn.Parameter(p.detach().clone()) for p in params]
+    fresh = LeanAdam(fresh_params, lr=3e-3)
+    fresh.load_state_dict(saved)
+    for p, grad, q, ref_grad in zip(
+        fresh_params, _grads(3, params), ref_params, _grads(3, params), strict=True
+    ):
+        p.grad, q.grad = grad, ref_grad
+    fresh.update()
+    ref_opt.step()
+    for a, b in zip(fresh_params, ref_params, strict=True):
+        assert torch.equal(a, b)
+
+
+def test_a_parameter_without_gradient_is_skipped_as_adam_skips_it():
+    params = _params(0)
+    opt = LeanAdam(params, lr=1e-2)
+    for p in params:
+        p.grad = torch.ones_like(p)
+    opt.update()
+    frozen, moving = params[0].detach().clone(), params[1].detach().clone()
+    params[0].grad = None
+    opt.update()  # falls back to Adam's step, which skips it
+    assert torch.equal(params[0], frozen)
+    assert not torch.equal(params[1], moving)
