@@ -726,7 +726,14 @@ class EnsembleAdam(torch.optim.Optimizer):
                         exp_avg_sqs.append(state["exp_avg_sq"][i])
                         steps.append(state["step"][i])
             fused_adam_update(
-                params, grads, exp_avgs, exp_avg_sqs, steps, group["lr"], group["betas"], group["eps"]
+                params,
+                grads,
+                exp_avgs,
+                exp_avg_sqs,
+                steps,
+                group["lr"],
+                group["betas"],
+                group["eps"],
             )
         return None
 
