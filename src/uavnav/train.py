@@ -76,6 +76,17 @@ def progress_of(position: tuple[int, int], env: EnvConfig) -> int:
     return abs(gx - sx) + abs(gy - sy) - abs(gx - position[0]) - abs(gy - position[1])
 
 
+def configure_torch(threads: int) -> None:
+    """The process-wide torch settings of a training run: ``threads`` intra-op threads, and
+    subnormal floats flushed to zero. Adam's moments of weights that stop getting gradient (the
+    one-hot columns of cells a policy no longer visits) decay through the subnormal range,
+    where x86 arithmetic is ~100x slower: without the flush, the fused Adam kernel took 420 us
+    instead of 60 us a step after 300 episodes. A flushed value is below 1.2e-38: the 5000-episode
+    Improved run of seed 0 writes the same metrics.csv with and without the flush, row for row."""
+    torch.set_num_threads(threads)
+    torch.set_flush_denormal(True)
+
+
 def seed_everything(seed: int) -> None:
     random.seed(seed)
     np.random.seed(seed)  # noqa: NPY002  (the legacy global generator, for any library using it)
@@ -100,7 +111,7 @@ def train(
     tc, ac = config.train, config.agent
     saved = load_resume_state(out, config) if resume else None
     atomic_write_text(out / "config.toml", to_toml(config))
-    torch.set_num_threads(tc.torch_threads)
+    configure_torch(tc.torch_threads)
     seed_everything(tc.seed)
 
     env = UAVNavEnv(config=config.env)

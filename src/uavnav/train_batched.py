@@ -42,7 +42,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 
 from uavnav.agents.ensemble import EnsembleAgent, EnsembleReplayBuffer
 from uavnav.config import RunConfig, to_toml
@@ -55,6 +54,7 @@ from uavnav.train import (
     RESUME_FILE,
     TB_SCALARS,
     RunResult,
+    configure_torch,
     progress_bar,
     progress_of,
     resume_state,
@@ -124,7 +124,7 @@ def train_seeds(
     for out, cfg in zip(outs, configs, strict=True):
         out.mkdir(parents=True, exist_ok=True)
         atomic_write_text(out / "config.toml", to_toml(cfg))
-    torch.set_num_threads(tc.torch_threads)
+    configure_torch(tc.torch_threads)
 
     runs: list[_Seed] = []
     bar = None

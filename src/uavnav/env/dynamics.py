@@ -74,36 +74,60 @@ class MapTables:
         return self.goal | self.collision
 
 
+class MapTabulator:
+    """:func:`map_tables` for one config and move set, with the map-independent parts (the
+    next cells, phi1..phi5, the shaping's distances, the obstacle-free signal) computed once.
+
+    A reset then only adds what the obstacles decide: collisions, phi6, phi7 and the reward,
+    through the same functions, so the tables are :func:`map_tables`' to the last bit.
+    """
+
+    def __init__(self, config: EnvConfig, moves: Moves | None = None) -> None:
+        a = config.grid_size
+        self.config = config
+        self.moves = moves = moves if moves is not None else grid_moves(a)
+        nxt = moves.next_cell
+        self._goal_at_next = nxt == config.goal[0] * a + config.goal[1]
+        nx, ny = moves.x[nxt], moves.y[nxt]
+        # phi6 and phi7 are the map's: placeholders here, filled in per map
+        self._terms = reward_terms(nx, ny, moves.moved, 0.0, 0.0, config)
+        self._d_prev = manhattan_to_goal(moves.x, moves.y, config)[:, None]
+        self._d_new = manhattan_to_goal(nx, ny, config)
+        self._path_loss = path_loss(a, config.base_station, config.beta)
+
+    def __call__(self, occ: np.ndarray) -> MapTables:
+        """Tabulate the MDP of the map(s) ``occ`` (``[..., A, A]`` bool)."""
+        config, nxt = self.config, self.moves.next_cell
+        a = config.grid_size
+        occ = np.asarray(occ, dtype=bool)
+        batch = occ.shape[:-2]
+        count, hinge = near_obstacle_sums(occ, config.d_min)
+        signal = self._path_loss * np.power(config.kappa, count)
+        signal = signal.reshape(*batch, a * a)
+        hinge = hinge.reshape(*batch, a * a)
+        occ_flat = occ.reshape(*batch, a * a)
+
+        collision = occ_flat[..., nxt]
+        goal = self._goal_at_next & ~collision
+        terms = np.broadcast_to(self._terms, (*batch, *self._terms.shape)).copy()
+        terms[..., 5] = hinge[..., nxt]
+        terms[..., 6] = signal[..., nxt] - config.sigma_min  # reward_terms' phi6, phi7
+        reward = step_reward(terms, goal, collision, self._d_prev, self._d_new, config)
+        return MapTables(
+            occupancy=occ,
+            signal=signal,
+            hinge=hinge,
+            collision=collision,
+            goal=goal,
+            terms=terms,
+            reward=reward,
+        )
+
+
 def map_tables(occ: np.ndarray, config: EnvConfig, moves: Moves | None = None) -> MapTables:
-    """Tabulate the MDP of the map(s) ``occ`` (``[..., A, A]`` bool)."""
-    a = config.grid_size
-    moves = moves if moves is not None else grid_moves(a)
-    occ = np.asarray(occ, dtype=bool)
-    batch = occ.shape[:-2]
-    count, hinge = near_obstacle_sums(occ, config.d_min)
-    signal = path_loss(a, config.base_station, config.beta) * np.power(config.kappa, count)
-    signal = signal.reshape(*batch, a * a)
-    hinge = hinge.reshape(*batch, a * a)
-    occ_flat = occ.reshape(*batch, a * a)
-
-    nxt = moves.next_cell
-    collision = occ_flat[..., nxt]
-    goal_cell = config.goal[0] * a + config.goal[1]
-    goal = (nxt == goal_cell) & ~collision
-    nx, ny = moves.x[nxt], moves.y[nxt]
-    terms = reward_terms(nx, ny, moves.moved, hinge[..., nxt], signal[..., nxt], config)
-    d_prev = manhattan_to_goal(moves.x, moves.y, config)[:, None]
-    d_new = manhattan_to_goal(nx, ny, config)
-    reward = step_reward(terms, goal, collision, d_prev, d_new, config)
-    return MapTables(
-        occupancy=occ,
-        signal=signal,
-        hinge=hinge,
-        collision=collision,
-        goal=goal,
-        terms=terms,
-        reward=reward,
-    )
+    """Tabulate the MDP of the map(s) ``occ`` (``[..., A, A]`` bool); for many maps of one
+    config, a :class:`MapTabulator` does the map-independent work once."""
+    return MapTabulator(config, moves)(occ)
 
 
-__all__ = ["MapTables", "Moves", "N_ACTIONS", "grid_moves", "map_tables"]
+__all__ = ["MapTables", "MapTabulator", "Moves", "N_ACTIONS", "grid_moves", "map_tables"]

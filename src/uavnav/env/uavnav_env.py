@@ -10,7 +10,7 @@ import numpy as np
 from gymnasium import spaces
 
 from uavnav.env.config import Cell, EnvConfig
-from uavnav.env.dynamics import MapTables, grid_moves, map_tables
+from uavnav.env.dynamics import MapTables, MapTabulator, grid_moves
 from uavnav.env.grid import N_ACTIONS, UNREACHABLE, chebyshev_mask, occupancy, shortest_path_length
 from uavnav.env.layouts import random_candidates, sample_random_obstacles
 from uavnav.env.reward import N_TERMS
@@ -94,6 +94,10 @@ class UAVNavEnv(gym.Env):
             a, cfg.goal, max(cfg.safe_radius, 1)
         )
         self._moves = grid_moves(a)
+        self._tabulate = MapTabulator(cfg, self._moves)
+        # hot-path copies as Python lists: scalar indexing of lists beats numpy's
+        self._next = self._moves.next_cell.tolist()
+        self._off_grid = self._moves.off_grid.tolist()
         self._goal_cell = cfg.goal[0] * a + cfg.goal[1]
         self._scale = 1.0 / (a - 1)
 
@@ -157,10 +161,7 @@ class UAVNavEnv(gym.Env):
             occ[drawn[:, 0], drawn[:, 1]] = True
         self.random_obstacles = cells
         self.shortest_path = int(length)
-        self.tables = tables = map_tables(occ, cfg, self._moves)
-        # hot-path copies as Python lists: scalar indexing of lists beats numpy's
-        self._next = self._moves.next_cell.tolist()
-        self._off_grid = self._moves.off_grid.tolist()
+        self.tables = tables = self._tabulate(occ)
         self._reward = tables.reward.tolist()
         self._collision = tables.collision.tolist()
         self._goal = tables.goal.tolist()

@@ -1,0 +1,81 @@
+"""Where a training step's time goes (issue 5, "profile first"): the single-seed loop of one
+agent split into its calls, then PyTorch's profiler over the gradient steps.
+
+    .venv/bin/python bench/train_step_profile.py [--agent improved_noisy_dqn] [--episodes 300]
+
+Runs ``train.py``'s loop body (act, env step, buffer add, schedules, sample, learn) with a
+timer around each call, on the default env and the agent's shipped config, one torch thread.
+Run it on an idle core: the numbers are per env step and move by 10% between runs here.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from collections import defaultdict, deque
+
+import numpy as np
+import torch
+
+from uavnav import config as C
+from uavnav.agents import make_agent
+from uavnav.agents.buffer import ReplayBuffer
+from uavnav.env import UAVNavEnv
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--agent", default="improved_noisy_dqn", help="agent name")
+    parser.add_argument("--episodes", type=int, default=300, help="episodes to time")
+    parser.add_argument("--profile-steps", type=int, default=300, help="learn calls profiled")
+    args = parser.parse_args()
+
+    torch.set_num_threads(1)
+    cfg = C.build({}, [], agent=args.agent)
+    ac = cfg.agent
+    env = UAVNavEnv(config=cfg.env)
+    obs_dim = env.observation_space.shape[0]
+    agent = make_agent(ac, obs_dim, env.action_space.n, cfg.total_steps, 0, cfg.env.grid_size)
+    buffer = ReplayBuffer((obs_dim,), capacity=ac.buffer_size)
+    rng = np.random.default_rng(3)
+    spent: dict[str, float] = defaultdict(float)
+    clock = time.perf_counter
+
+    def timed(name, fn, *a):
+        t = clock()
+        out = fn(*a)
+        spent[name] += clock() - t
+        return out
+
+    successes: deque[bool] = deque(maxlen=100)
+    step, start = 0, clock()
+    for episode in range(args.episodes):
+        obs, info = env.reset(seed=0 if episode == 0 else None)
+        done = False
+        while not done:
+            action = timed("act", agent.act, obs)
+            next_obs, reward, terminated, truncated, info = timed("env step", env.step, action)
+            timed("buffer add", buffer.add, obs, action, reward, next_obs, terminated)
+            obs, step, done = next_obs, step + 1, terminated or truncated
+            rate = sum(successes) / len(successes) if successes else 0.0
+            timed("after_step", agent.after_step, step, rate)
+            if len(buffer) > ac.learning_starts:
+                batch = timed("sample", buffer.sample, ac.batch_size, rng)
+                timed("learn", agent.learn, batch)
+        successes.append(bool(info["is_success"]))
+    total = clock() - start
+    print(f"{args.agent}: {step:,} env steps, {total / step * 1e6:,.0f} us per step")
+    for name, seconds in spent.items():
+        print(f"  {name:>11}: {seconds / step * 1e6:7.1f} us per step")
+    print(f"  {'the rest':>11}: {(total - sum(spent.values())) / step * 1e6:7.1f} us per step")
+
+    batches = [buffer.sample(ac.batch_size, rng) for _ in range(50)]
+    with torch.profiler.profile(activities=[torch.profiler.ProfilerActivity.CPU]) as prof:
+        for i in range(args.profile_steps):
+            agent.learn(batches[i % len(batches)])
+    print(f"\nlearn(), {args.profile_steps} calls, by op (self CPU time, profiler overhead in):")
+    print(prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=15))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,76 @@
+"""MapTabulator: the env's per-map MDP tables, bit for bit the direct composition of the
+reward functions (it only moves the map-independent work out of the reset)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from uavnav.env.config import EnvConfig
+from uavnav.env.dynamics import MapTabulator, grid_moves, map_tables
+from uavnav.env.reward import manhattan_to_goal, reward_terms, step_reward
+from uavnav.env.signal import near_obstacle_sums, near_offsets, path_loss
+from uavnav.env.uavnav_env import UAVNavEnv
+
+
+def direct_tables(occ: np.ndarray, config: EnvConfig):
+    """The tables written out as SPEC 2.3-2.6 compose them, every term on every (cell, action)."""
+    a = config.grid_size
+    moves = grid_moves(a)
+    count, hinge = near_obstacle_sums(occ, config.d_min)
+    signal = path_loss(a, config.base_station, config.beta) * np.power(config.kappa, count)
+    batch = occ.shape[:-2]
+    signal, hinge = signal.reshape(*batch, a * a), hinge.reshape(*batch, a * a)
+    nxt = moves.next_cell
+    collision = occ.reshape(*batch, a * a)[..., nxt]
+    goal = (nxt == config.goal[0] * a + config.goal[1]) & ~collision
+    nx, ny = moves.x[nxt], moves.y[nxt]
+    terms = reward_terms(nx, ny, moves.moved, hinge[..., nxt], signal[..., nxt], config)
+    d_prev = manhattan_to_goal(moves.x, moves.y, config)[:, None]
+    reward = step_reward(terms, goal, collision, d_prev, manhattan_to_goal(nx, ny, config), config)
+    return signal, hinge, collision, goal, terms, reward
+
+
+def _maps(config: EnvConfig, n: int) -> np.ndarray:
+    env = UAVNavEnv(config)
+    maps = []
+    for seed in range(n):
+        env.reset(seed=seed)
+        maps.append(env.tables.occupancy)
+    return np.stack(maps)
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [{}, {"r_progress": 0.0, "step_cost": 0.0}, {"n_random": 12, "d_min": 5.0, "kappa": 0.3}],
+)
+def test_tabulator_equals_the_direct_composition_bit_for_bit(kwargs):
+    config = EnvConfig(**kwargs)
+    maps = _maps(config, 25)
+    tabulate = MapTabulator(config)
+    for occ in maps:
+        got = tabulate(occ)
+        want = direct_tables(occ, config)
+        for name, value in zip(
+            ("signal", "hinge", "collision", "goal", "terms", "reward"), want, strict=True
+        ):
+            assert np.array_equal(getattr(got, name), value), name
+    batched = map_tables(maps.reshape(5, 5, *maps.shape[1:]), config)  # leading batch dims
+    assert batched.reward.shape == (5, 5, 225, 5)
+    assert np.array_equal(batched.reward.reshape(25, 225, 5), direct_tables(maps, config)[-1])
+
+
+def test_near_obstacle_sums_by_hand():
+    occ = np.zeros((15, 15), dtype=bool)
+    occ[0, 0] = occ[7, 8] = True
+    count, hinge = near_obstacle_sums(occ, 2.5)
+    assert count[0, 0] == 1 and count[1, 1] == 1 and count[2, 0] == 0  # d2 = 4 > 2.5
+    assert count[7, 7] == 1 and count[6, 9] == 1 and count[7, 8] == 1
+    assert hinge[0, 0] == pytest.approx(-1.0)  # (0 - 2.5) / 2.5
+    assert hinge[0, 1] == pytest.approx(-0.6) and hinge[1, 1] == pytest.approx(-0.2)
+    assert count.sum() == 4 + 9  # the corner obstacle is seen from 4 cells, the other from 9
+    assert len(near_offsets(2.5)) == 9
+    # corner: -1 - 2 x 0.6 - 0.2; interior: -1 - 4 x 0.6 - 4 x 0.2
+    assert math.isclose(hinge.sum(), -2.4 - 4.2)
