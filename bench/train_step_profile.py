@@ -21,6 +21,7 @@ from uavnav import config as C
 from uavnav.agents import make_agent
 from uavnav.agents.buffer import ReplayBuffer
 from uavnav.env import UAVNavEnv
+from uavnav.train import configure_torch
 
 
 def main() -> None:
@@ -30,7 +31,7 @@ def main() -> None:
     parser.add_argument("--profile-steps", type=int, default=300, help="learn calls profiled")
     args = parser.parse_args()
 
-    torch.set_num_threads(1)
+    configure_torch(1)  # as train(): one thread, subnormals flushed
     cfg = C.build({}, [], agent=args.agent)
     ac = cfg.agent
     env = UAVNavEnv(config=cfg.env)

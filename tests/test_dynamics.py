@@ -74,3 +74,41 @@ def test_near_obstacle_sums_by_hand():
     assert len(near_offsets(2.5)) == 9
     # corner: -1 - 2 x 0.6 - 0.2; interior: -1 - 4 x 0.6 - 4 x 0.2
     assert math.isclose(hinge.sum(), -2.4 - 4.2)
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {},
+        {"r_progress": 0.0, "step_cost": 0.0, "sigma_min": 0.2},
+        {"n_random": 12, "d_min": 5.0, "kappa": 0.3},  # 13 offsets: the summing loop, no table
+        {"grid_size": 21, "n_random": 10},
+        {"d_min": 1.0, "kappa": 0.5},  # the cell itself only
+    ],
+)
+def test_with_obstacles_equals_the_full_tabulation_bit_for_bit(kwargs):
+    """The reset's incremental tables (fixed layout's, patched near the random obstacles)."""
+    config = EnvConfig(**kwargs)
+    env = UAVNavEnv(config)
+    tabulate = MapTabulator(config)
+    names = ("occupancy", "signal", "hinge", "collision", "goal", "terms", "reward")
+    draws = []
+    for seed in range(40):
+        env.reset(seed=seed)
+        cells = np.array(env.random_obstacles)
+        draws.append(cells)
+        got, want = tabulate.with_obstacles(cells), tabulate(env.tables.occupancy)
+        for name in names:
+            g, w = getattr(got, name), getattr(want, name)
+            assert g.dtype == w.dtype and np.array_equal(g, w), name
+    bare = tabulate.with_obstacles(np.zeros((0, 2), dtype=np.int64))
+    want = tabulate(bare.occupancy)
+    assert all(np.array_equal(getattr(bare, n), getattr(want, n)) for n in names)
+    # near_fields for a batch of maps: every changed cell's sigma and phi6 as the full tables'
+    changed, signal, hinge = tabulate.near_fields(np.stack(draws))
+    for i, cells in enumerate(draws):
+        full = tabulate.with_obstacles(cells)
+        assert np.array_equal(signal[i], full.signal[changed[i]])
+        assert np.array_equal(hinge[i], full.hinge[changed[i]])
+        flat = cells[:, 0] * config.grid_size + cells[:, 1]
+        assert set(flat.tolist()) <= set(changed[i].tolist())

@@ -3,9 +3,10 @@
 import numpy as np
 import pytest
 
-from uavnav.env.grid import chebyshev_mask, occupancy, shortest_path_length
+from uavnav.env.grid import BITBOARD_MAX_MAPS, chebyshev_mask, occupancy, shortest_path_length
 from uavnav.env.layouts import (
     PAPER_LAYOUT,
+    RandomObstacleSampler,
     border_routes_blocked,
     generate_layout,
     has_two_routes,
@@ -122,3 +123,59 @@ def test_obstacle_cells_are_canonical_in_the_observation(make_env):
     coords = np.rint(obs[2:-1].reshape(-1, 2) * 14).astype(int)
     expected = sorted(env.fixed_obstacles) + sorted(env.random_obstacles)
     assert [tuple(c) for c in coords] == expected
+
+
+def _reference_draw(rng, fixed_occ, candidates, n_random, required, max_draws=10_000):
+    """SPEC 2.2's rejection draw written out: one choice, one BFS per draw."""
+    for _ in range(max_draws):
+        cells = candidates[np.sort(rng.choice(len(candidates), size=n_random, replace=False))]
+        occ = fixed_occ.copy()
+        occ[cells[:, 0], cells[:, 1]] = True
+        length = shortest_path_length(occ, (0, 0), (len(occ) - 1, len(occ) - 1))
+        if length != -1 and (required is None or length == required):
+            return cells, length
+    raise AssertionError("no draw")
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {},
+        {"n_random": 20},
+        {"n_random": 30, "require_shortest_path": False},
+        {"grid_size": 21, "n_random": 12},
+    ],
+)
+def test_sampler_certificates_decide_as_the_bfs_does(make_env, kwargs):
+    """RandomObstacleSampler skips most BFS checks (route certificates); it must draw and
+    accept exactly what the plain rejection loop does, draw for draw, generator state included."""
+    env = make_env(**kwargs).unwrapped
+    cfg = env.config
+    required = env.fixed_shortest_path if cfg.require_shortest_path else None
+    sampler = RandomObstacleSampler(
+        env._fixed_occ, env._candidates, cfg.n_random, cfg.start, cfg.goal, required, 10_000
+    )
+    ours, theirs = np.random.default_rng(7), np.random.default_rng(7)
+    for _ in range(200):
+        cells, length = sampler(ours)
+        want_cells, want_length = _reference_draw(
+            theirs, env._fixed_occ, env._candidates, cfg.n_random, required
+        )
+        np.testing.assert_array_equal(cells, want_cells)
+        assert length == want_length
+    assert ours.random() == theirs.random()  # the same number of draws consumed
+
+
+def test_batched_path_lengths_agree_between_bitboards_and_numpy_bfs(make_env):
+    env = make_env(n_random=40, require_shortest_path=False).unwrapped
+    maps = []
+    for seed in range(BITBOARD_MAX_MAPS + 8):
+        env.reset(seed=seed)
+        maps.append(env.tables.occupancy)
+    maps = np.stack(maps)
+    maps[0, 1, 0] = maps[0, 0, 1] = True  # start walled in: unreachable
+    small = shortest_path_length(maps[:BITBOARD_MAX_MAPS], (0, 0), (14, 14))  # bitboards
+    large = shortest_path_length(maps, (0, 0), (14, 14))  # numpy BFS
+    np.testing.assert_array_equal(small, large[:BITBOARD_MAX_MAPS])
+    assert small[0] == -1 and small.dtype == large.dtype
+    assert len(set(large.tolist())) > 2

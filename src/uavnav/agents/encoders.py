@@ -64,8 +64,15 @@ class LocalView(nn.Module):
         dx, dy = torch.meshgrid(torch.arange(-r, r + 1), torch.arange(-r, r + 1), indexing="ij")
         self.register_buffer("dx", dx.reshape(-1), persistent=False)
         self.register_buffer("dy", dy.reshape(-1), persistent=False)
-        # the window's cells as offsets into the padded grid, flattened (the NumPy path)
+        # the NumPy path: the window's cells as offsets into the padded grid, flattened (grid
+        # observation), and per UAV cell the window's off-grid cells (1.0) plus a spare column
+        # for obstacles outside the window (paper observation)
         self._window_offsets = (dx * (grid_size + 2 * r) + dy).reshape(-1).numpy()
+        cx, cy = np.divmod(np.arange(grid_size**2), grid_size)
+        wx, wy = cx[:, None] + dx.reshape(1, -1).numpy(), cy[:, None] + dy.reshape(1, -1).numpy()
+        off_grid = (wx < 0) | (wx >= grid_size) | (wy < 0) | (wy >= grid_size)
+        self._off_grid_window = np.zeros((grid_size**2, patch * patch + 1), dtype=np.float32)
+        self._off_grid_window[:, :-1] = off_grid
 
     @property
     def out_features(self) -> int:
@@ -106,26 +113,36 @@ class LocalView(nn.Module):
     def features_numpy(self, obs: np.ndarray) -> np.ndarray:
         """:meth:`forward` of a NumPy batch, value for value (0/1 indicators and a copy of
         sigma: no arithmetic that could round differently)."""
-        a, r = self.grid_size, self.patch // 2
+        a, r, p = self.grid_size, self.patch // 2, self.patch
         batch = obs.shape[0]
-        side = a + 2 * r
-        rows = np.arange(batch)[:, None]
-        padded = np.ones((batch, side, side), dtype=obs.dtype)
+        rows = np.arange(batch)
         if self.n_obstacles is None:  # the grid observation: occupancy, x, y, sigma
+            side = a + 2 * r
+            padded = np.ones((batch, side, side), dtype=obs.dtype)
             xy = np.clip(np.rint(obs[:, a * a : a * a + 2] * (a - 1)).astype(np.int64), 0, a - 1)
             x, y = xy[:, 0], xy[:, 1]
             padded[:, r : r + a, r : r + a] = obs[:, : a * a].reshape(batch, a, a)
+            cell = x * a + y
+            window_at = (x + r)[:, None] * side + (y + r)[:, None] + self._window_offsets
+            window = padded.reshape(batch, -1)[rows[:, None], window_at]
         else:
+            # the obstacles' offsets from the UAV: those inside the window mark their cell,
+            # the others the spare column; the off-grid cells come from the UAV's cell
             n = 2 + 2 * self.n_obstacles
-            cells = np.clip(np.rint(obs[:, :n] * (a - 1)).astype(np.int64), 0, a - 1)
-            x, y = cells[:, 0], cells[:, 1]
-            padded[:, r : r + a, r : r + a] = 0.0
-            flat_padded = padded.reshape(batch, -1)
-            flat_padded[rows, (cells[:, 2::2] + r) * side + cells[:, 3::2] + r] = 1.0
+            cells = np.rint(obs[:, :n] * (a - 1))
+            np.clip(cells, 0, a - 1, out=cells)
+            cells = cells.astype(np.int32)  # small temporaries: int64 ones cost 3x at B = 640
+            x, y = cells[:, :1], cells[:, 1:2]
+            dx, dy = cells[:, 2::2] - x + r, cells[:, 3::2] - y + r
+            at = dx * p + dy
+            at[(dx < 0) | (dx >= p) | (dy < 0) | (dy >= p)] = p * p
+            cell = (x * a + y)[:, 0]
+            window = self._off_grid_window[cell]
+            window[rows[:, None], at] = 1.0
+            window = window[:, : p * p]
         out = np.zeros((batch, self.out_features), dtype=obs.dtype)
-        out[rows[:, 0], x * a + y] = 1.0
-        window = (x + r)[:, None] * side + (y + r)[:, None] + self._window_offsets
-        out[:, a * a : a * a + self.patch**2] = padded.reshape(batch, -1)[rows, window]
+        out[rows, cell] = 1.0
+        out[:, a * a : a * a + p * p] = window
         out[:, -1] = obs[:, -1]
         return out
 

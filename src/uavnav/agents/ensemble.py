@@ -195,6 +195,16 @@ def _noisy_parameter(
     return torch.addcmul(mu, sigma * alpha, eps)
 
 
+def _check_noise_scale(alpha: torch.Tensor) -> None:
+    if bool((alpha < 0).any()):
+        raise ValueError(f"EnsembleNoisyLinear: noise scale alpha must be >= 0, got {alpha}")
+
+
+def _shared_scale(scale: torch.Tensor) -> float | None:
+    """``scale[0]`` as a float when every member has that scale, else None."""
+    return float(scale[0]) if bool((scale == scale[0]).all()) else None
+
+
 class EnsembleNoisyLinear(nn.Module):
     """``S`` independent :class:`~uavnav.agents.noisy.NoisyLinear` layers (factorised noise).
 
@@ -255,16 +265,13 @@ class EnsembleNoisyLinear(nn.Module):
 
     def set_noise_scale(self, alpha: torch.Tensor) -> None:
         """Each member's noise scale ``alpha`` (``[S]``, in place)."""
-        if bool((alpha < 0).any()):
-            raise ValueError(f"EnsembleNoisyLinear: noise scale alpha must be >= 0, got {alpha}")
+        _check_noise_scale(alpha)
         self.noise_scale.copy_(alpha)
         self.sync_noise_scale()
 
     def sync_noise_scale(self) -> None:
         """Re-read ``noise_scale`` (after it was replaced or loaded)."""
-        scale = self.noise_scale
-        shared = bool((scale == scale[0]).all())
-        self._shared_alpha = float(scale[0]) if shared else None
+        self._shared_alpha = _shared_scale(self.noise_scale)
 
     def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs) -> None:
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
@@ -357,8 +364,11 @@ class EnsembleQNetwork(nn.Module):
             raise ValueError(
                 f"set_noise_scale: expected {self.n_members} alphas, got {tuple(alpha.shape)}"
             )
+        _check_noise_scale(alpha)
+        shared = _shared_scale(alpha)  # once for all layers (after_step calls this every step)
         for layer in self.noisy_layers:
-            layer.set_noise_scale(alpha)
+            layer.noise_scale.copy_(alpha)
+            layer._shared_alpha = shared
 
     # ------------------------------------------------------------ members
     def single(self) -> QNetwork:

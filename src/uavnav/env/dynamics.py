@@ -15,9 +15,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from uavnav.env.config import EnvConfig
-from uavnav.env.grid import MOVES, N_ACTIONS
-from uavnav.env.reward import manhattan_to_goal, reward_terms, step_reward
-from uavnav.env.signal import near_obstacle_sums, path_loss
+from uavnav.env.grid import MOVES, N_ACTIONS, occupancy
+from uavnav.env.reward import N_TERMS, manhattan_to_goal, reward_terms, step_reward
+from uavnav.env.signal import near_obstacle_sums, near_offsets, path_loss
 
 
 @dataclass(frozen=True)
@@ -94,6 +94,7 @@ class MapTabulator:
         self._d_prev = manhattan_to_goal(moves.x, moves.y, config)[:, None]
         self._d_new = manhattan_to_goal(nx, ny, config)
         self._path_loss = path_loss(a, config.base_station, config.beta)
+        self._fixed: _FixedMap | None = None  # with_obstacles' base, built on first use
 
     def __call__(self, occ: np.ndarray) -> MapTables:
         """Tabulate the MDP of the map(s) ``occ`` (``[..., A, A]`` bool)."""
@@ -122,6 +123,178 @@ class MapTabulator:
             terms=terms,
             reward=reward,
         )
+
+    def with_obstacles(self, cells: np.ndarray) -> MapTables:
+        """The tables of the config's fixed layout plus obstacles at ``cells`` (``[k, 2]``),
+        equal to ``self(occupancy)`` bit for bit.
+
+        Only a new obstacle's neighbourhood changes: the cells within ``sqrt(d_min)`` of it
+        (their sigma and phi6) and the (cell, action) pairs that enter those cells (collision,
+        goal, phi6, phi7, reward). Those are recomputed with :meth:`__call__`'s expressions,
+        summed in the same order; everything else is copied from the fixed layout's tables.
+        """
+        fixed = self._fixed_map()
+        config, base = self.config, fixed.tables
+        cells = np.asarray(cells, dtype=np.int64).reshape(-1, 2)
+        occ = base.occupancy.copy()
+        occ[cells[:, 0], cells[:, 1]] = True
+        changed, signal_changed, hinge_changed = (v[0] for v in self.near_fields(cells[None]))
+        signal = base.signal.copy()
+        signal[changed] = signal_changed
+        hinge = base.hinge.copy()
+        hinge[changed] = hinge_changed
+        near = np.zeros(len(signal), dtype=bool)
+        near[changed] = True
+
+        pairs = np.flatnonzero(near[fixed.next_flat])  # (cell, action) entering a changed cell
+        nxt = fixed.next_flat[pairs]
+        collision_p = occ.reshape(-1)[nxt]
+        goal_p = fixed.goal_at_next[pairs] & ~collision_p
+        terms_p = fixed.terms[pairs]
+        terms_p[:, 5] = hinge[nxt]
+        terms_p[:, 6] = signal[nxt] - config.sigma_min
+        reward_p = step_reward(
+            terms_p, goal_p, collision_p, fixed.d_prev[pairs], fixed.d_new[pairs], config
+        )
+        collision, goal = base.collision.copy(), base.goal.copy()
+        terms, reward = base.terms.copy(), base.reward.copy()
+        collision.reshape(-1)[pairs] = collision_p
+        goal.reshape(-1)[pairs] = goal_p
+        terms.reshape(-1, N_TERMS)[pairs] = terms_p
+        reward.reshape(-1)[pairs] = reward_p
+        return MapTables(
+            occupancy=occ,
+            signal=signal,
+            hinge=hinge,
+            collision=collision,
+            goal=goal,
+            terms=terms,
+            reward=reward,
+        )
+
+    def near_fields(self, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Where obstacles added to the fixed layout change sigma and phi6, and to what.
+
+        ``cells`` is ``[k, n, 2]``: ``k`` maps, each the fixed layout plus ``n`` obstacles.
+        Returns ``(changed, signal, hinge)``, each ``[k, n * M]``: flat cells within
+        ``sqrt(d_min)`` of a new obstacle (each obstacle's ``M`` nearest, some repeated) and
+        their sigma and phi6 on that map, as :meth:`__call__` computes them, bit for bit.
+        Every other cell keeps the fixed layout's values.
+        """
+        fixed = self._fixed_map()
+        cells = np.asarray(cells, dtype=np.int64)
+        k = cells.shape[0]
+        flat = cells[..., 0] * self.config.grid_size + cells[..., 1]  # [k, n]
+        side2 = len(fixed.padded)
+        padded = np.repeat(fixed.padded[None], k, axis=0)
+        padded[np.arange(k)[:, None], fixed.padded_index[flat]] = 1.0
+        changed = fixed.near_cells[flat].reshape(k, -1)
+        # near_obstacle_sums at the changed cells: [offsets, k, n * M], offsets in its order
+        rows = (np.arange(k) * side2)[None, :, None]
+        seen = padded.reshape(-1)[fixed.neighbours[:, changed] + rows]
+        if fixed.by_pattern is not None:
+            pattern = (fixed.pattern_bits @ seen.reshape(len(seen), -1)).astype(np.int64)  # exact
+            pattern = pattern.reshape(changed.shape)
+            count, hinge = fixed.by_pattern[:, pattern]
+        else:
+            count, hinge = _near_sums(seen, fixed.hinge_weights)
+        signal = self._path_loss.reshape(-1)[changed] * np.power(self.config.kappa, count)
+        return changed, signal, hinge
+
+    def _fixed_map(self) -> _FixedMap:
+        return self._fixed if self._fixed is not None else self._build_fixed()
+
+    def _build_fixed(self) -> _FixedMap:
+        config, moves = self.config, self.moves
+        a = config.grid_size
+        occ = occupancy(config.layout, a)
+        offsets = near_offsets(config.d_min)
+        r = max((max(abs(dx), abs(dy)) for dx, dy, _ in offsets), default=0)
+        side = a + 2 * r
+        padded = np.zeros((side, side))
+        padded[r : r + a, r : r + a] = occ
+        x, y = moves.x, moves.y
+        neighbours = np.array(
+            [(x + r + dx) * side + (y + r + dy) for dx, dy, _ in offsets], dtype=np.int64
+        ).reshape(len(offsets), a * a)
+        # each cell's cells within sqrt(d_min), itself first, padded with itself to one length
+        dx, dy = x[:, None] - x[None, :], y[:, None] - y[None, :]
+        near = dx * dx + dy * dy < config.d_min
+        near[np.arange(a * a), np.arange(a * a)] = False
+        width = 1 + int(near.sum(axis=1).max())
+        near_cells = np.repeat(np.arange(a * a)[:, None], width, axis=1)
+        for c in range(a * a):
+            others = np.flatnonzero(near[c])
+            near_cells[c, 1 : 1 + len(others)] = others
+        weights = [(d2 - config.d_min) / config.d_min for _, _, d2 in offsets]
+        by_pattern = None
+        if len(offsets) <= MAX_PATTERN_OFFSETS:
+            # every pattern of obstacles among the offsets (bit k: offset k), summed as the loop
+            patterns = np.arange(1 << len(offsets))
+            seen_by_pattern = ((patterns[None, :] >> np.arange(len(offsets))[:, None]) & 1).astype(
+                np.float64
+            )
+            by_pattern = np.stack(_near_sums(seen_by_pattern, weights))
+        self._fixed = _FixedMap(
+            tables=self(occ),
+            padded=padded.reshape(-1),
+            padded_index=(x + r) * side + (y + r),
+            neighbours=neighbours,
+            hinge_weights=weights,
+            pattern_bits=2.0 ** np.arange(len(offsets)),
+            by_pattern=by_pattern,
+            near_cells=near_cells,
+            next_flat=moves.next_cell.reshape(-1),
+            goal_at_next=self._goal_at_next.reshape(-1),
+            terms=self._terms.reshape(-1, N_TERMS),
+            d_prev=np.broadcast_to(self._d_prev, self._d_new.shape).reshape(-1),
+            d_new=self._d_new.reshape(-1),
+        )
+        return self._fixed
+
+
+#: :meth:`MapTabulator.with_obstacles` looks the near-obstacle sums up by pattern up to this
+#: many offsets (9 for the default d_min = 2.5: a 512-entry table)
+MAX_PATTERN_OFFSETS = 12
+
+
+def _near_sums(seen: np.ndarray, weights: list[float]) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`~uavnav.env.signal.near_obstacle_sums`' two sums from ``seen`` (``[offsets,
+    ...]``, 1.0 where an obstacle lies at that offset), accumulated in the same order."""
+    count = np.zeros(seen.shape[1:])
+    hinge = np.zeros(seen.shape[1:])
+    for k, weight in enumerate(weights):
+        count += seen[k]
+        hinge += seen[k] * weight
+    return count, hinge
+
+
+@dataclass(frozen=True)
+class _FixedMap:
+    """:meth:`MapTabulator.with_obstacles`' precomputed base: the fixed layout's tables and
+    the index arrays that find what a new obstacle changes (flat cells ``c``, pairs ``c*5+a``)."""
+
+    tables: MapTables
+    padded: np.ndarray
+    """the fixed occupancy as float64, zero-padded by the offsets' reach, flattened"""
+    padded_index: np.ndarray
+    """``[C]`` each cell's index in ``padded``"""
+    neighbours: np.ndarray
+    """``[offsets, C]`` index in ``padded`` of cell + offset, offsets in near_offsets' order"""
+    hinge_weights: list[float]
+    """``(d2 - d_min) / d_min`` per offset, as near_obstacle_sums computes it"""
+    pattern_bits: np.ndarray
+    """``2**k`` for offset ``k``: a cell's pattern of nearby obstacles as one number"""
+    by_pattern: np.ndarray | None
+    """``[2, 2**offsets]`` (count, hinge) of every pattern; None for many offsets"""
+    near_cells: np.ndarray
+    """``[C, M]`` each cell, then the cells at squared distance below d_min (padded with it)"""
+    next_flat: np.ndarray
+    goal_at_next: np.ndarray
+    terms: np.ndarray
+    """``[C*5, 7]`` the map-independent terms (phi6, phi7 placeholders)"""
+    d_prev: np.ndarray
+    d_new: np.ndarray
 
 
 def map_tables(occ: np.ndarray, config: EnvConfig, moves: Moves | None = None) -> MapTables:

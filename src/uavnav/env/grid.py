@@ -69,22 +69,41 @@ def shortest_path_length(occ: np.ndarray, start: Cell, goal: Cell) -> np.ndarray
     occ = np.asarray(occ, dtype=bool)
     if occ.ndim == 2:
         return _bfs_length_bits(occ, start, goal)
+    maps = occ.reshape(-1, *occ.shape[-2:])
+    if len(maps) <= BITBOARD_MAX_MAPS:
+        lengths = [_bfs_length_bits(m, start, goal) for m in maps]
+        return np.array(lengths, dtype=np.int64).reshape(occ.shape[:-2])
     return bfs_distances(occ, start)[..., goal[0], goal[1]]
 
 
+#: up to this many maps, :func:`shortest_path_length` runs one bitboard BFS per map (~10 us
+#: each) rather than one numpy BFS for all (~0.4 ms, whatever the batch)
+BITBOARD_MAX_MAPS = 32
+
+
 def _bfs_length_bits(occ: np.ndarray, start: Cell, goal: Cell) -> int:
-    """One map's BFS length with the grid as a Python integer bitboard, stopping at the goal.
+    """One map's BFS length with the grid as a Python integer bitboard (:func:`free_bits`)."""
+    w = occ.shape[0] + 1
+    return bfs_length_bits(free_bits(occ), start[0] * w + start[1], goal[0] * w + goal[1], w)
+
+
+def free_bits(occ: np.ndarray) -> int:
+    """The free cells of one ``[A, A]`` map as a Python integer bitboard.
 
     Cell ``(x, y)`` is bit ``x * (A + 1) + y``; the spare bit closing each row is never free, so
-    a shift by 1 (a y move) cannot wrap into the next row. A BFS layer is a handful of integer
-    operations, some 30x faster than a numpy layer on a 15 x 15 grid.
+    a shift by 1 (a y move) cannot wrap into the next row. A BFS layer is then a handful of
+    integer operations, some 30x faster than a numpy layer on a 15 x 15 grid.
     """
     a = occ.shape[0]
-    w = a + 1
-    padded = np.zeros((a, w), dtype=bool)
+    padded = np.zeros((a, a + 1), dtype=bool)
     padded[:, :a] = ~occ
-    free = int.from_bytes(np.packbits(padded.ravel(), bitorder="little").tobytes(), "little")
-    source, target = 1 << (start[0] * w + start[1]), 1 << (goal[0] * w + goal[1])
+    return int.from_bytes(np.packbits(padded.ravel(), bitorder="little").tobytes(), "little")
+
+
+def bfs_length_bits(free: int, source: int, target: int, width: int) -> int:
+    """BFS length from bit ``source`` to bit ``target`` over the bitboard ``free`` (rows of
+    ``width`` bits, :func:`free_bits`), stopping at the target; ``UNREACHABLE`` if none."""
+    source, target = 1 << source, 1 << target
     if not free & source or not free & target:
         return UNREACHABLE
     frontier = reached = source
@@ -92,11 +111,61 @@ def _bfs_length_bits(occ: np.ndarray, start: Cell, goal: Cell) -> int:
     while frontier:
         if frontier & target:
             return d
-        grown = (frontier << 1) | (frontier >> 1) | (frontier << w) | (frontier >> w)
+        grown = (frontier << 1) | (frontier >> 1) | (frontier << width) | (frontier >> width)
         frontier = grown & free & ~reached
         reached |= frontier
         d += 1
     return UNREACHABLE
+
+
+def shortest_routes(
+    fixed_occ: np.ndarray, start: Cell, goal: Cell, n_routes: int = 64
+) -> tuple[np.ndarray, np.ndarray]:
+    """Certificates for the rejection test of random obstacles on the map ``fixed_occ``.
+
+    Returns ``route_bits``, ``[C]`` uint64, whose bit ``r`` is set at the cells of shortest
+    start-goal route ``r`` (``n_routes`` <= 64 routes, each using the cells the earlier ones used
+    least, so that together they survive as many draws as possible), and ``on_every_route``,
+    ``[C]`` bool, the cells that every shortest route passes through (the only cell of its BFS
+    layer on a shortest route: a wall's gap on the default map). Adding obstacles never shortens
+    a path, so a draw that leaves one of the routes free keeps the shortest length, and a draw
+    that blocks a cell on every route loses it. Deterministic; no generator is touched.
+    """
+    if not 1 <= n_routes <= 64:
+        raise ValueError(f"n_routes: must lie in 1..64, got {n_routes}")
+    a = fixed_occ.shape[0]
+    from_start, to_goal = bfs_distances(fixed_occ, start), bfs_distances(fixed_occ, goal)
+    length = int(from_start[goal])
+    on_route = (from_start >= 0) & (to_goal >= 0) & (from_start + to_goal == length)
+    layer_sizes = np.bincount(from_start[on_route], minlength=length + 1)
+    on_every_route = np.zeros_like(on_route)
+    on_every_route[on_route] = layer_sizes[from_start[on_route]] == 1
+    successors = {
+        (x, y): [
+            (x + dx, y + dy)
+            for dx, dy in MOVES[:4].tolist()
+            if 0 <= x + dx < a
+            and 0 <= y + dy < a
+            and on_route[x + dx, y + dy]
+            and from_start[x + dx, y + dy] == from_start[x, y] + 1
+        ]
+        for x, y in np.argwhere(on_route).tolist()
+    }
+    goal_first = sorted(successors, key=lambda c: -from_start[c])
+    usage = np.zeros((a, a))
+    bits = np.zeros((a, a), dtype=np.uint64)
+    for r in range(n_routes):
+        cost: dict[Cell, float] = {}  # least total usage from a cell to the goal
+        for c in goal_first:
+            cost[c] = usage[c] + min((cost[s] for s in successors[c]), default=0.0)
+        c = start
+        while True:
+            usage[c] += 1
+            bits[c] |= np.uint64(1) << np.uint64(r)
+            if c == goal:
+                break
+            c = min(successors[c], key=cost.__getitem__)  # ties: action order
+    return bits.reshape(-1), on_every_route.reshape(-1)
 
 
 def shortest_path(occ: np.ndarray, start: Cell, goal: Cell) -> list[Cell] | None:

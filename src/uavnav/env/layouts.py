@@ -16,10 +16,13 @@ from uavnav.env.grid import (
     UNREACHABLE,
     Cell,
     bfs_distances,
+    bfs_length_bits,
     cells_of,
     chebyshev_mask,
+    free_bits,
     occupancy,
     shortest_path_length,
+    shortest_routes,
 )
 
 #: SPEC 2.2, rows from y = 14 (top) to y = 0; '#' obstacle, 'S' start, 'G' goal.
@@ -191,41 +194,77 @@ def random_candidates(
     return np.argwhere(allowed)
 
 
-def sample_random_obstacles(
-    rng: np.random.Generator,
-    fixed_occ: np.ndarray,
-    candidates: np.ndarray,
-    n_random: int,
-    start: Cell,
-    goal: Cell,
-    required_length: int | None,
-    max_draws: int,
-) -> tuple[np.ndarray, int]:
-    """Draw ``n_random`` cells uniformly without replacement from ``candidates``.
+class RandomObstacleSampler:
+    """Draws ``n_random`` cells uniformly without replacement from ``candidates`` (SPEC 2.2).
 
     The whole draw is rejected and redrawn until the goal is reachable and, when
-    ``required_length`` is given, the shortest path has exactly that length (SPEC 2.2).
-    Returns the cells ``[n_random, 2]`` sorted by ``(x, y)`` and the BFS length.
+    ``required_length`` is given, the shortest path has exactly that length. Calling it with a
+    generator returns the cells ``[n_random, 2]`` sorted by ``(x, y)`` and the BFS length.
+
+    Each draw is one ``rng.choice(len(candidates), n_random, replace=False)``; what a draw
+    consumes and which draws are accepted do not depend on how the test is decided. Most are
+    decided without a BFS by :func:`~uavnav.env.grid.shortest_routes`' certificates (obstacles
+    only lengthen paths): a draw that leaves one of the fixed layout's shortest routes free keeps
+    its length, one that blocks a cell on every shortest route loses it. The rest get a
+    bitboard BFS.
     """
-    for _ in range(max_draws):
-        idx = rng.choice(len(candidates), size=n_random, replace=False)
-        cells = candidates[np.sort(idx)]  # candidates are sorted, so this sorts the cells
-        occ = fixed_occ.copy()
-        occ[cells[:, 0], cells[:, 1]] = True
-        length = shortest_path_length(occ, start, goal)
-        if length != UNREACHABLE and (required_length is None or length == required_length):
-            return cells, length
-    rule = f"a shortest path of {required_length}" if required_length is not None else "a path"
-    raise RuntimeError(
-        f"env.n_random: {max_draws} draws of {n_random} random obstacles all failed to keep {rule} "
-        "to the goal; lower n_random, raise max_draws or set require_shortest_path=False"
-    )
+
+    def __init__(
+        self,
+        fixed_occ: np.ndarray,
+        candidates: np.ndarray,
+        n_random: int,
+        start: Cell,
+        goal: Cell,
+        required_length: int | None,
+        max_draws: int,
+    ) -> None:
+        a = fixed_occ.shape[0]
+        w = a + 1
+        self.candidates = candidates
+        self.n_random, self.required_length, self.max_draws = n_random, required_length, max_draws
+        self.fixed_length = shortest_path_length(fixed_occ, start, goal)
+        route_bits, on_every_route = shortest_routes(fixed_occ, start, goal)
+        flat = (candidates[:, 0] * a + candidates[:, 1]).tolist()
+        self._routes = [int(route_bits[c]) for c in flat]
+        self._all_routes = int(np.bitwise_or.reduce(route_bits))
+        self._on_every = [bool(on_every_route[c]) for c in flat]
+        self._bits = [1 << (x * w + y) for x, y in candidates.tolist()]
+        self._free = free_bits(fixed_occ)
+        self._source, self._target, self._width = start[0] * w + start[1], goal[0] * w + goal[1], w
+
+    def __call__(self, rng: np.random.Generator) -> tuple[np.ndarray, int]:
+        required, fixed_length = self.required_length, self.fixed_length
+        n_candidates = len(self.candidates)
+        for _ in range(self.max_draws):
+            idx = sorted(rng.choice(n_candidates, size=self.n_random, replace=False).tolist())
+            if required is not None and any(self._on_every[i] for i in idx):
+                continue  # blocks every shortest route: certainly longer
+            blocked = 0
+            for i in idx:
+                blocked |= self._routes[i]
+            if blocked != self._all_routes:  # a shortest route of the fixed layout is free
+                length = fixed_length
+            else:
+                free = self._free
+                for i in idx:
+                    free &= ~self._bits[i]
+                length = bfs_length_bits(free, self._source, self._target, self._width)
+            if length != UNREACHABLE and (required is None or length == required):
+                return self.candidates[idx], length  # candidates are sorted, so are the cells
+        rule = f"a shortest path of {required}" if required is not None else "a path"
+        raise RuntimeError(
+            f"env.n_random: {self.max_draws} draws of {self.n_random} random obstacles all failed "
+            f"to keep {rule} to the goal; lower n_random, raise max_draws or set "
+            "require_shortest_path=False"
+        )
 
 
 __all__ = [
     "LAYOUT_SAFE_RADIUS",
     "PAPER_LAYOUT",
     "PAPER_LAYOUT_ASCII",
+    "RandomObstacleSampler",
     "bfs_distances",
     "border_routes_blocked",
     "default_layout",
@@ -234,7 +273,6 @@ __all__ = [
     "layout_problems",
     "parse_ascii",
     "random_candidates",
-    "sample_random_obstacles",
     "wall_columns",
     "wall_openings",
 ]

@@ -12,7 +12,7 @@ from gymnasium import spaces
 from uavnav.env.config import Cell, EnvConfig
 from uavnav.env.dynamics import MapTables, MapTabulator, grid_moves
 from uavnav.env.grid import N_ACTIONS, UNREACHABLE, chebyshev_mask, occupancy, shortest_path_length
-from uavnav.env.layouts import random_candidates, sample_random_obstacles
+from uavnav.env.layouts import RandomObstacleSampler, random_candidates
 from uavnav.env.reward import N_TERMS
 
 
@@ -95,7 +95,17 @@ class UAVNavEnv(gym.Env):
         )
         self._moves = grid_moves(a)
         self._tabulate = MapTabulator(cfg, self._moves)
-        # hot-path copies as Python lists: scalar indexing of lists beats numpy's
+        self._sample = RandomObstacleSampler(
+            self._fixed_occ,
+            self._candidates,
+            cfg.n_random,
+            cfg.start,
+            cfg.goal,
+            self.fixed_shortest_path if cfg.require_shortest_path else None,
+            cfg.max_draws,
+        )
+        # hot-path copies as Python lists: scalar indexing of lists beats numpy's (the per-map
+        # tables are read with ndarray.item instead: converting them at every reset costs more)
         self._next = self._moves.next_cell.tolist()
         self._off_grid = self._moves.off_grid.tolist()
         self._goal_cell = cfg.goal[0] * a + cfg.goal[1]
@@ -114,6 +124,13 @@ class UAVNavEnv(gym.Env):
         self.shortest_path = self.fixed_shortest_path
         self.tables: MapTables | None = None
         self._obs = np.zeros(obs_len, dtype=np.float32)
+        if cfg.obs_mode == "paper":
+            fixed = np.asarray(self.fixed_obstacles, dtype=np.float64).reshape(-1) * self._scale
+            self._random_slot = 2 + len(fixed)
+            self._obs[2 : self._random_slot] = fixed
+            self._pos_slot = 0
+        else:
+            self._pos_slot = a * a
         self._cell = cfg.start[0] * a + cfg.start[1]
         self._step = 0
         self._done = True
@@ -136,44 +153,27 @@ class UAVNavEnv(gym.Env):
         pinned = (options or {}).get("random_obstacles")
         if pinned is not None:
             cells = self.validate_pinned(pinned)
+            drawn = np.array(cells, dtype=np.int64).reshape(-1, 2)
             occ = self._fixed_occ.copy()
-            if cells:
-                occ[np.array(cells)[:, 0], np.array(cells)[:, 1]] = True
+            occ[drawn[:, 0], drawn[:, 1]] = True
             length = shortest_path_length(occ, cfg.start, cfg.goal)
             if length == UNREACHABLE:
                 raise ValueError(
                     "options.random_obstacles: the goal is unreachable with these cells"
                 )
         else:
-            required = self.fixed_shortest_path if cfg.require_shortest_path else None
-            drawn, length = sample_random_obstacles(
-                self.np_random,
-                self._fixed_occ,
-                self._candidates,
-                cfg.n_random,
-                cfg.start,
-                cfg.goal,
-                required,
-                cfg.max_draws,
-            )
-            cells = [(int(x), int(y)) for x, y in drawn]
-            occ = self._fixed_occ.copy()
-            occ[drawn[:, 0], drawn[:, 1]] = True
+            drawn, length = self._sample(self.np_random)
+            cells = [tuple(c) for c in drawn.tolist()]
         self.random_obstacles = cells
         self.shortest_path = int(length)
-        self.tables = tables = self._tabulate(occ)
-        self._reward = tables.reward.tolist()
-        self._collision = tables.collision.tolist()
-        self._goal = tables.goal.tolist()
-        self._signal = tables.signal.tolist()
+        self.tables = tables = self._tabulate.with_obstacles(drawn)
+        self._reward, self._collision = tables.reward, tables.collision
+        self._goal, self._signal = tables.goal, tables.signal
 
-        if cfg.obs_mode == "paper":
-            obstacle_coords = np.asarray(self.obstacles, dtype=np.float64).reshape(-1) * self._scale
-            self._obs[2:-1] = obstacle_coords
-            self._pos_slot = 0
+        if cfg.obs_mode == "paper":  # the fixed obstacles' coordinates never change
+            self._obs[self._random_slot : -1] = drawn.reshape(-1) * self._scale
         else:
-            self._obs[: self.grid_size**2] = occ.reshape(-1)
-            self._pos_slot = self.grid_size**2
+            self._obs[: self.grid_size**2] = tables.occupancy.reshape(-1)
         self._cell = cfg.start[0] * self.grid_size + cfg.start[1]
         self._step = 0
         self._done = False
@@ -194,9 +194,9 @@ class UAVNavEnv(gym.Env):
             raise ValueError(f"action: must be an integer in 0..{N_ACTIONS - 1}, got {action!r}")
         c = self._cell
         nxt = self._next[c][a]
-        reward = self._reward[c][a]
-        collision = self._collision[c][a]
-        success = self._goal[c][a]
+        reward = self._reward.item(c, a)
+        collision = self._collision.item(c, a)
+        success = self._goal.item(c, a)
         self._cell = nxt
         self._step += 1
         self._trajectory.append(divmod(nxt, self.grid_size))
@@ -216,13 +216,13 @@ class UAVNavEnv(gym.Env):
         i = self._pos_slot
         self._obs[i] = x * self._scale
         self._obs[i + 1] = y * self._scale
-        self._obs[-1] = self._signal[self._cell]
+        self._obs[-1] = self._signal.item(self._cell)
         return self._obs.copy()
 
     def _info(
         self, off_grid: bool, collision: bool, success: bool, terms: np.ndarray
     ) -> dict[str, Any]:
-        sigma = self._signal[self._cell]
+        sigma = self._signal.item(self._cell)
         self._last_info = info = {
             "position": divmod(self._cell, self.grid_size),
             "step": self._step,

@@ -7,8 +7,11 @@ evaluates them with the same pure functions that :func:`uavnav.env.dynamics.map_
 tabulate the single env's MDP (:func:`~uavnav.env.reward.reward_terms`,
 :func:`~uavnav.env.reward.step_reward`), so the rewards are the single env's to the last bit
 without ``[N, C, 5]`` tables to build at every reset. Resets are batched: one rejection-sampling
-round for all sub-envs that need a map, where exact certificates (:func:`shortest_routes`) decide
-most draws and one batched BFS the rest, then one signal computation. Every sub-env keeps its own
+round for all sub-envs that need a map, where exact certificates
+(:func:`~uavnav.env.grid.shortest_routes`) decide most draws and a BFS the rest, then sigma and
+phi6 of the cells near the new obstacles for all of them at once
+(:meth:`~uavnav.env.dynamics.MapTabulator.near_fields`; the rest are the fixed layout's). Every
+sub-env keeps its own
 ``np.random.Generator`` and draws from it exactly what the single env draws: sub-env ``i`` reset
 with seed ``s`` is the single env reset with seed ``s``, step for step.
 """
@@ -25,18 +28,16 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from uavnav.env.config import Cell, EnvConfig
-from uavnav.env.dynamics import grid_moves
+from uavnav.env.dynamics import MapTabulator, grid_moves
 from uavnav.env.grid import (
-    MOVES,
     N_ACTIONS,
     UNREACHABLE,
-    bfs_distances,
     occupancy,
     shortest_path_length,
+    shortest_routes,
 )
 from uavnav.env.layouts import random_candidates
 from uavnav.env.reward import N_TERMS, manhattan_to_goal, reward_terms, step_reward
-from uavnav.env.signal import near_obstacle_sums, path_loss
 from uavnav.env.uavnav_env import UAVNavEnv
 
 
@@ -133,7 +134,9 @@ class UAVNavVectorEnv(VectorEnv):
         self._off_grid = moves.off_grid.reshape(-1)
         self._moved = moves.moved.reshape(-1)
         self._to_goal = manhattan_to_goal(self._x, self._y, cfg)
-        self._path_loss = path_loss(a, cfg.base_station, cfg.beta)
+        self._tabulate = MapTabulator(cfg, moves)
+        fixed_tables = self._tabulate.with_obstacles(np.zeros((0, 2), dtype=np.int64))
+        self._fixed_signal, self._fixed_hinge = fixed_tables.signal, fixed_tables.hinge
         self._route_bits, self._on_every_route = shortest_routes(
             self._fixed_occ, cfg.start, cfg.goal
         )
@@ -392,14 +395,11 @@ class UAVNavVectorEnv(VectorEnv):
         cells = np.empty((len(env_ids), n_random, 2), dtype=np.int64)
         lengths = np.empty(len(env_ids), dtype=np.int64)
         pending = np.arange(len(env_ids))
+        rngs = [self._rng(i) for i in env_ids.tolist()]
         for _ in range(cfg.max_draws):
-            idx = np.array(
-                [
-                    self._rng(env_ids[j]).choice(n_candidates, size=n_random, replace=False)
-                    for j in pending
-                ],
-                dtype=np.int64,
-            ).reshape(len(pending), n_random)
+            idx = np.empty((len(pending), n_random), dtype=np.int64)
+            for row, j in enumerate(pending.tolist()):
+                idx[row] = rngs[j].choice(n_candidates, size=n_random, replace=False)
             idx.sort(axis=1)  # candidates are sorted, so this sorts the cells
             drawn = self._candidates[idx]
             length = np.full(len(pending), UNREACHABLE, dtype=np.int64)
@@ -448,12 +448,15 @@ class UAVNavVectorEnv(VectorEnv):
             cells[rows], lengths[rows] = self._draw_random(ids[rows])
 
         occ = self._occupancy(cells)
-        # sigma and phi6 per cell, as map_tables computes them
-        count, hinge = near_obstacle_sums(occ, cfg.d_min)
-        signal = self._path_loss * np.power(cfg.kappa, count)
+        # sigma and phi6 per cell, as map_tables computes them: the fixed layout's, then the
+        # cells near a random obstacle
+        changed, signal, hinge = self._tabulate.near_fields(cells)
+        rows = ids[:, None]
         self._occ[ids] = occ.reshape(k, -1)
-        self._signal[ids] = signal.reshape(k, -1)
-        self._hinge[ids] = hinge.reshape(k, -1)
+        self._signal[ids] = self._fixed_signal
+        self._signal[rows, changed] = signal
+        self._hinge[ids] = self._fixed_hinge
+        self._hinge[rows, changed] = hinge
         self._random[ids] = cells
         self._shortest[ids] = lengths
         self._cell[ids] = self._start_cell
@@ -463,56 +466,6 @@ class UAVNavVectorEnv(VectorEnv):
             self._obs[ids, self._random_slot : -1] = cells.reshape(k, -1) * self._scale
         else:
             self._obs[ids, : self._pos_slot] = occ.reshape(k, -1)
-
-
-def shortest_routes(
-    fixed_occ: np.ndarray, start: Cell, goal: Cell, n_routes: int = 64
-) -> tuple[np.ndarray, np.ndarray]:
-    """Certificates for the rejection test of random obstacles on the map ``fixed_occ``.
-
-    Returns ``route_bits``, ``[C]`` uint64, whose bit ``r`` is set at the cells of shortest
-    start-goal route ``r`` (``n_routes`` <= 64 routes, each using the cells the earlier ones used
-    least, so that together they survive as many draws as possible), and ``on_every_route``,
-    ``[C]`` bool, the cells that every shortest route passes through (the only cell of its BFS
-    layer on a shortest route: a wall's gap on the default map). Adding obstacles never shortens
-    a path, so a draw that leaves one of the routes free keeps the shortest length, and a draw
-    that blocks a cell on every route loses it. Deterministic; no generator is touched.
-    """
-    if not 1 <= n_routes <= 64:
-        raise ValueError(f"n_routes: must lie in 1..64, got {n_routes}")
-    a = fixed_occ.shape[0]
-    from_start, to_goal = bfs_distances(fixed_occ, start), bfs_distances(fixed_occ, goal)
-    length = int(from_start[goal])
-    on_route = (from_start >= 0) & (to_goal >= 0) & (from_start + to_goal == length)
-    layer_sizes = np.bincount(from_start[on_route], minlength=length + 1)
-    on_every_route = np.zeros_like(on_route)
-    on_every_route[on_route] = layer_sizes[from_start[on_route]] == 1
-    successors = {
-        (x, y): [
-            (x + dx, y + dy)
-            for dx, dy in MOVES[:4].tolist()
-            if 0 <= x + dx < a
-            and 0 <= y + dy < a
-            and on_route[x + dx, y + dy]
-            and from_start[x + dx, y + dy] == from_start[x, y] + 1
-        ]
-        for x, y in np.argwhere(on_route).tolist()
-    }
-    goal_first = sorted(successors, key=lambda c: -from_start[c])
-    usage = np.zeros((a, a))
-    bits = np.zeros((a, a), dtype=np.uint64)
-    for r in range(n_routes):
-        cost: dict[Cell, float] = {}  # least total usage from a cell to the goal
-        for c in goal_first:
-            cost[c] = usage[c] + min((cost[s] for s in successors[c]), default=0.0)
-        c = start
-        while True:
-            usage[c] += 1
-            bits[c] |= np.uint64(1) << np.uint64(r)
-            if c == goal:
-                break
-            c = min(successors[c], key=cost.__getitem__)  # ties: action order
-    return bits.reshape(-1), on_every_route.reshape(-1)
 
 
 def _is_sequence(value: Any) -> bool:
