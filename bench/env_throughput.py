@@ -1,6 +1,10 @@
 """Env throughput (issue 5, benchmark 1): the single env, and the numpy-batched vector env
 against Gymnasium's SyncVectorEnv of the single env at the same N, measured in the same run.
 
+The vector env runs twice: with ``draws="per_env"`` (the default: sub-env ``i`` is the single env
+of its seed, one ``Generator.choice`` per reset) and ``draws="shared"`` (the same distribution of
+maps from one generator, drawn for all resetting sub-envs at once).
+
     .venv/bin/python bench/env_throughput.py [--num-envs 1 64 1024 4096] [--seconds 3]
 
 Goals: single env >= 100k steps/s; vector env >= 5M env-steps/s at N = 4096 (one core).
@@ -21,6 +25,7 @@ import numpy as np
 import uavnav  # noqa: F401  (registers the env)
 from uavnav.env import ENV_ID
 from uavnav.env.grid import N_ACTIONS
+from uavnav.env.vector import DRAWS
 
 
 def measure(env: gym.vector.VectorEnv, seconds: float, seed: int = 0) -> tuple[float, float]:
@@ -71,23 +76,31 @@ def main() -> None:
 
     single = measure_single(args.seconds)
     print(f"single env: {single:,.0f} steps/s (goal 100,000: {single / 1e5:.2f}x)")
-    print(f"{'N':>6} {'steps/s':>12} {'transitions/s':>14} {'sync steps/s':>13} {'x sync':>8}")
-    rate = peer_rate = 0.0
+    print(
+        f"{'N':>6} {'draws':>8} {'steps/s':>12} {'transitions/s':>14} {'sync steps/s':>13} "
+        f"{'x sync':>8}"
+    )
+    rates: dict[str, float] = {}
+    peer_rate = 0.0
     for n in args.num_envs:
         peer = gym.make_vec(ENV_ID, num_envs=n, vectorization_mode="sync")
         peer_rate, _ = measure(peer, min(args.seconds, 2.0))
         peer.close()
-        vec = gym.make_vec(ENV_ID, num_envs=n, vectorization_mode="vector_entry_point")
-        rate, transitions = measure(vec, args.seconds)
-        print(
-            f"{n:>6} {rate:>12,.0f} {transitions:>14,.0f} {peer_rate:>13,.0f} "
-            f"{rate / peer_rate:>8.1f}"
-        )
+        for draws in DRAWS:
+            vec = gym.make_vec(
+                ENV_ID, num_envs=n, vectorization_mode="vector_entry_point", draws=draws
+            )
+            rates[draws], transitions = measure(vec, args.seconds)
+            print(
+                f"{n:>6} {draws:>8} {rates[draws]:>12,.0f} {transitions:>14,.0f} "
+                f"{peer_rate:>13,.0f} {rates[draws] / peer_rate:>8.1f}"
+            )
     n = args.num_envs[-1]
-    print(
-        f"ratio: vector env at N={n} {rate / peer_rate:.1f}x SyncVectorEnv; "
-        f"{rate / 5e6:.2f}x the 5M steps/s goal; single env {single / 1e5:.2f}x the 100k goal"
+    vector = "; ".join(
+        f"draws={d} {r / peer_rate:.1f}x SyncVectorEnv, {r / 5e6:.2f}x the 5M goal"
+        for d, r in rates.items()
     )
+    print(f"ratio: vector env at N={n}: {vector}; single env {single / 1e5:.2f}x the 100k goal")
 
 
 if __name__ == "__main__":

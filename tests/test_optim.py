@@ -1,7 +1,9 @@
-"""LeanAdam: torch.optim.Adam(fused=True)'s numbers, bit for bit, through its faster update."""
+"""LeanAdam and EnsembleAdam: torch.optim.Adam(fused=True)'s numbers, bit for bit, through their
+faster update."""
 
 import torch
 
+from uavnav.agents.ensemble import EnsembleAdam
 from uavnav.agents.optim import LeanAdam
 
 
@@ -68,3 +70,45 @@ def test_a_parameter_without_gradient_is_skipped_as_adam_skips_it():
     opt.update()  # falls back to Adam's step, which skips it
     assert torch.equal(params[0], frozen)
     assert not torch.equal(params[1], moving)
+
+
+def _stacked(seed: int, n_members: int = 3) -> list[torch.nn.Parameter]:
+    g = torch.Generator().manual_seed(seed)
+    shapes = [(n_members, 128, 64), (n_members, 5)]  # aligned, and per-member slices (5 actions)
+    return [torch.nn.Parameter(torch.randn(s, generator=g)) for s in shapes]
+
+
+def test_ensemble_adam_update_equals_its_step_through_member_selection():
+    """EnsembleAdam.update (cached lists, no wrappers) against EnsembleAdam.step, bit for bit,
+    including after select_members replaced the state (the cache must be rebuilt)."""
+    a, b = _stacked(0), _stacked(0)
+    opt_a, opt_b = EnsembleAdam(a, lr=3e-3), EnsembleAdam(b, lr=3e-3)
+    sched_a = torch.optim.lr_scheduler.LambdaLR(opt_a, lambda s: min(1.0, (s + 1) / 5))
+    sched_b = torch.optim.lr_scheduler.LambdaLR(opt_b, lambda s: min(1.0, (s + 1) / 5))
+    for step in range(10):
+        if step == 6:  # drop member 1, as train_seeds does when a seed finishes
+            for params, opt in ((a, opt_a), (b, opt_b)):
+                for p in params:
+                    p.data = p.data[[0, 2]].clone()
+                opt.select_members([0, 2])
+        for p, q, grad in zip(a, b, _grads(step, a), strict=True):
+            p.grad, q.grad = grad.clone(), grad.clone()
+        opt_a.update()
+        opt_b.step()
+        sched_a.step()
+        sched_b.step()
+        for p, q in zip(a, b, strict=True):
+            assert torch.equal(p, q), step
+        opt_a.zero_grad()
+        assert all(p.grad is None for p in a)
+
+
+def test_zero_grad_clears_or_zeroes_as_optimizer_zero_grad():
+    params = _params(0)
+    opt = LeanAdam(params, lr=1e-2)
+    for p in params:
+        p.grad = torch.ones_like(p)
+    opt.zero_grad(set_to_none=False)
+    assert all(p.grad is not None and not p.grad.any() for p in params)
+    opt.zero_grad()
+    assert all(p.grad is None for p in params)

@@ -436,3 +436,100 @@ def test_large_batch_rows_match_single_envs():
                 single = env.step(actions[t, i])
             assert_row_matches(i, *out, single)
             done[i] = single[2] or single[3]
+
+
+@pytest.mark.parametrize("name", list(CONFIGS))
+def test_shared_draws_step_as_single_envs_on_their_maps(name):
+    """draws="shared": each sub-env's map is a valid draw (SPEC 2.2 rules, its BFS length, its
+    tables), and on that map the sub-env steps exactly as a single env with those obstacles
+    pinned, through autoresets (which draw again from the shared generator)."""
+    kwargs = CONFIGS[name]
+    n = 16
+    vec = UAVNavVectorEnv(num_envs=n, draws="shared", **kwargs)
+    cfg = vec.config
+    fixed = set(vec.fixed_obstacles)
+    safe_start = {(x, y) for x in range(2) for y in range(2)}
+    far = cfg.grid_size - 1
+    safe_goal = {(far - x, far - y) for x in range(2) for y in range(2)}
+    singles = [UAVNavEnv(**kwargs) for _ in range(n)]
+    obs, info = vec.reset(seed=5)
+    rng = np.random.default_rng(0)
+
+    def check_maps(rows):
+        for i in rows:
+            cells = [tuple(c) for c in vec.random_obstacles[i].tolist()]
+            assert len(set(cells)) == cfg.n_random and cells == sorted(cells)
+            assert not set(cells) & (fixed | safe_start | safe_goal)
+            occ = occupancy(vec.fixed_obstacles + cells, cfg.grid_size)
+            length = shortest_path_length(occ, cfg.start, cfg.goal)
+            assert length == vec.shortest_path[i] >= 0
+            if cfg.require_shortest_path:
+                assert length == vec.fixed_shortest_path
+            tables = map_tables(occ, cfg)
+            np.testing.assert_array_equal(vec.signal_field[i].reshape(-1), tables.signal)
+            s_obs, s_info = singles[i].reset(options={"random_obstacles": cells})
+            np.testing.assert_array_equal(obs[i], s_obs)
+            assert_info_row(info, i, s_info)
+
+    check_maps(range(n))
+    resets = 0
+    for _ in range(120):
+        actions = rng.integers(0, N_ACTIONS, n)
+        was_done = vec._autoreset.copy()
+        obs, reward, terminated, truncated, info = vec.step(actions)
+        check_maps(np.flatnonzero(was_done))
+        resets += int(was_done.sum())
+        for i in np.flatnonzero(~was_done):
+            assert_row_matches(
+                i, obs, reward, terminated, truncated, info, singles[i].step(int(actions[i]))
+            )
+    assert resets > n  # the autoresets were exercised
+
+
+def test_shared_draws_are_reproducible_and_uniform():
+    """Same seed, same maps; and the random cells follow the per-env (single env) draw's
+    distribution: a chi-square of the cell counts over 4000 maps of each stays far below what a
+    biased draw gives (~ its degrees of freedom for equal distributions)."""
+    n = 4000
+    first = UAVNavVectorEnv(num_envs=n, draws="shared")
+    first.reset(seed=1)
+    again = UAVNavVectorEnv(num_envs=n, draws="shared")
+    again.reset(seed=1)
+    np.testing.assert_array_equal(first.random_obstacles, again.random_obstacles)
+    per_env = UAVNavVectorEnv(num_envs=n)
+    per_env.reset(seed=1)
+    cells = first._candidates
+    index = {tuple(c): k for k, c in enumerate(cells.tolist())}
+
+    def counts(vec):
+        flat = [index[tuple(c)] for c in vec.random_obstacles.reshape(-1, 2).tolist()]
+        return np.bincount(flat, minlength=len(cells)).astype(float)
+
+    a, b = counts(first), counts(per_env)
+    keep = (a + b) > 0
+    chi2 = float((((a - b) ** 2)[keep] / (a + b)[keep]).sum())
+    dof = int(keep.sum()) - 1
+    assert chi2 < dof + 6 * np.sqrt(2 * dof), (chi2, dof)
+    # a draw biased toward low candidate indices fails the same test by far
+    biased = np.bincount(
+        np.random.default_rng(0).integers(0, len(cells) // 2, size=int(a.sum())),
+        minlength=len(cells),
+    ).astype(float)
+    keep = (biased + b) > 0
+    assert float((((biased - b) ** 2)[keep] / (biased + b)[keep]).sum()) > 10 * dof
+
+
+def test_shared_draws_arguments():
+    with pytest.raises(ValueError, match="draws"):
+        UAVNavVectorEnv(num_envs=2, draws="batched")
+    vec = gym.make_vec(ENV_ID, num_envs=2, vectorization_mode="vector_entry_point", draws="shared")
+    assert vec.unwrapped.draws == "shared"
+    with pytest.raises(ValueError, match="seed"):
+        vec.reset(seed=[1, 2])
+    vec.reset(seed=3)
+    assert vec.unwrapped.np_random_seed == 3
+    assert isinstance(vec.unwrapped.np_random, np.random.Generator)
+    big = UAVNavVectorEnv(num_envs=4, draws="shared", n_random=30, require_shortest_path=False)
+    assert not big._draw_with_replacement  # many cells: random keys per candidate instead
+    big.reset(seed=0)
+    assert all(len(set(map(tuple, r.tolist()))) == 30 for r in big.random_obstacles)

@@ -59,7 +59,7 @@ from uavnav.agents.networks import (
     QNetwork,
 )
 from uavnav.agents.noisy import freeze_sigmas, signed_sqrt
-from uavnav.agents.optim import fused_adam_update
+from uavnav.agents.optim import fused_adam_update, set_grads_to_none
 from uavnav.agents.schedules import (
     adaptive_alpha,
     constant_scheduler,
@@ -701,6 +701,7 @@ class EnsembleAdam(torch.optim.Optimizer):
         self, params, lr: float = 1e-3, betas: tuple[float, float] = (0.9, 0.999), eps: float = 1e-8
     ) -> None:
         super().__init__(params, dict(lr=lr, betas=betas, eps=eps))
+        self._lists: tuple[list, ...] | None = None  # update()'s tensors, built by its first call
 
     def _state(self, p: torch.Tensor) -> dict[str, torch.Tensor]:
         state = self.state[p]
@@ -712,40 +713,67 @@ class EnsembleAdam(torch.optim.Optimizer):
             state["exp_avg_sq"] = torch.zeros_like(p, memory_format=torch.preserve_format)
         return state
 
+    def _group_lists(self, group: dict) -> tuple[list, ...]:
+        """The fused kernel's tensors for ``group``'s parameters that have a gradient, and
+        ``(parameter, member or None)`` to fetch each one's gradient."""
+        params, exp_avgs, exp_avg_sqs, steps, grad_of = [], [], [], [], []
+        for p in group["params"]:
+            if p.grad is None:
+                continue
+            state = self._state(p)
+            if state["step"].dim() == 0:
+                params.append(p)
+                exp_avgs.append(state["exp_avg"])
+                exp_avg_sqs.append(state["exp_avg_sq"])
+                steps.append(state["step"])
+                grad_of.append((p, None))
+            else:
+                for i in range(p.shape[0]):
+                    params.append(p[i])
+                    exp_avgs.append(state["exp_avg"][i])
+                    exp_avg_sqs.append(state["exp_avg_sq"][i])
+                    steps.append(state["step"][i])
+                    grad_of.append((p, i))
+        return params, exp_avgs, exp_avg_sqs, steps, grad_of
+
+    @staticmethod
+    def _apply(group: dict, lists: tuple[list, ...]) -> None:
+        params, exp_avgs, exp_avg_sqs, steps, grad_of = lists
+        grads = [p.grad if i is None else p.grad[i] for p, i in grad_of]
+        fused_adam_update(
+            params, grads, exp_avgs, exp_avg_sqs, steps, group["lr"], group["betas"], group["eps"]
+        )
+
     @torch.no_grad()
     def step(self, closure=None):
         if closure is not None:
             raise ValueError("EnsembleAdam.step: closures are not supported")
         for group in self.param_groups:
-            params, grads, exp_avgs, exp_avg_sqs, steps = [], [], [], [], []
-            for p in group["params"]:
-                if p.grad is None:
-                    continue
-                state = self._state(p)
-                if state["step"].dim() == 0:
-                    params.append(p)
-                    grads.append(p.grad)
-                    exp_avgs.append(state["exp_avg"])
-                    exp_avg_sqs.append(state["exp_avg_sq"])
-                    steps.append(state["step"])
-                else:
-                    for i in range(p.shape[0]):
-                        params.append(p[i])
-                        grads.append(p.grad[i])
-                        exp_avgs.append(state["exp_avg"][i])
-                        exp_avg_sqs.append(state["exp_avg_sq"][i])
-                        steps.append(state["step"][i])
-            fused_adam_update(
-                params,
-                grads,
-                exp_avgs,
-                exp_avg_sqs,
-                steps,
-                group["lr"],
-                group["betas"],
-                group["eps"],
-            )
+            self._apply(group, self._group_lists(group))
         return None
+
+    @torch.no_grad()
+    def update(self) -> None:
+        """:meth:`step`, bit for bit, without its per-call wrappers (the lr scheduler's and the
+        optimiser hooks') and without rebuilding its tensor lists: they are built by the first
+        call (a plain :meth:`step`) and kept while every parameter gets a gradient."""
+        group = self.param_groups[0]
+        if len(self.param_groups) != 1 or any(p.grad is None for p in group["params"]):
+            self._lists = None
+            self.step()
+            return
+        if self._lists is None:
+            self.step()
+            self._lists = self._group_lists(group)
+            return
+        self._apply(group, self._lists)
+
+    def zero_grad(self, set_to_none: bool = True) -> None:
+        set_grads_to_none(self, set_to_none)
+
+    def load_state_dict(self, state_dict) -> None:
+        super().load_state_dict(state_dict)
+        self._lists = None
 
     def member_state(self, i: int) -> dict[int, dict[str, torch.Tensor]]:
         """Member ``i``'s state in ``torch.optim.Adam(fused=True).state_dict()["state"]`` form."""
@@ -767,6 +795,7 @@ class EnsembleAdam(torch.optim.Optimizer):
     def select_members(self, index: Sequence[int]) -> None:
         """Keep the members ``index`` (call after the parameters' ``select_members``)."""
         idx = list(index)
+        self._lists = None  # the state tensors are replaced
         for state in self.state.values():
             for key in ("exp_avg", "exp_avg_sq"):
                 state[key] = state[key][idx].clone()
@@ -989,7 +1018,7 @@ class EnsembleAgent:
         objective.sum().backward()  # member i's gradient is that of its own objective
         if cfg.grad_clip > 0:
             clip_grad_norm_per_member_(list(self.online.parameters()), cfg.grad_clip)
-        self.optimizer.step()
+        self.optimizer.update()
         self.scheduler.step()
         self.updates += 1
         if cfg.target_update == "soft":

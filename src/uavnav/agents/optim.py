@@ -48,6 +48,17 @@ def fused_adam_update(
     )
 
 
+def set_grads_to_none(optimizer: torch.optim.Optimizer, set_to_none: bool = True) -> None:
+    """``optimizer.zero_grad(set_to_none)``: the same effect, without ``Optimizer.zero_grad``'s
+    profiler scope and hook lookups (~40 us a call, once per gradient step)."""
+    if not set_to_none:
+        torch.optim.Optimizer.zero_grad(optimizer, set_to_none=False)
+        return
+    for group in optimizer.param_groups:
+        for p in group["params"]:
+            p.grad = None
+
+
 class LeanAdam(torch.optim.Adam):
     """``torch.optim.Adam(fused=True)`` with :meth:`update`: the same step, minus the overhead.
 
@@ -76,6 +87,9 @@ class LeanAdam(torch.optim.Adam):
     def load_state_dict(self, state_dict) -> None:
         super().load_state_dict(state_dict)
         self._lists = None  # the state tensors were replaced
+
+    def zero_grad(self, set_to_none: bool = True) -> None:
+        set_grads_to_none(self, set_to_none)
 
     @torch.no_grad()
     def update(self) -> None:

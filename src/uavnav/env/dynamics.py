@@ -211,7 +211,10 @@ class MapTabulator:
         offsets = near_offsets(config.d_min)
         r = max((max(abs(dx), abs(dy)) for dx, dy, _ in offsets), default=0)
         side = a + 2 * r
-        padded = np.zeros((side, side))
+        # float32 where only the pattern's sums of 2**k are computed from it (exact, half the
+        # memory traffic), float64 where the loop accumulates phi6 from it
+        by_table = len(offsets) <= MAX_PATTERN_OFFSETS
+        padded = np.zeros((side, side), dtype=np.float32 if by_table else np.float64)
         padded[r : r + a, r : r + a] = occ
         x, y = moves.x, moves.y
         neighbours = np.array(
@@ -228,7 +231,7 @@ class MapTabulator:
             near_cells[c, 1 : 1 + len(others)] = others
         weights = [(d2 - config.d_min) / config.d_min for _, _, d2 in offsets]
         by_pattern = None
-        if len(offsets) <= MAX_PATTERN_OFFSETS:
+        if by_table:
             # every pattern of obstacles among the offsets (bit k: offset k), summed as the loop
             patterns = np.arange(1 << len(offsets))
             seen_by_pattern = ((patterns[None, :] >> np.arange(len(offsets))[:, None]) & 1).astype(
@@ -241,7 +244,7 @@ class MapTabulator:
             padded_index=(x + r) * side + (y + r),
             neighbours=neighbours,
             hinge_weights=weights,
-            pattern_bits=2.0 ** np.arange(len(offsets)),
+            pattern_bits=(2.0 ** np.arange(len(offsets))).astype(padded.dtype),
             by_pattern=by_pattern,
             near_cells=near_cells,
             next_flat=moves.next_cell.reshape(-1),
@@ -276,7 +279,7 @@ class _FixedMap:
 
     tables: MapTables
     padded: np.ndarray
-    """the fixed occupancy as float64, zero-padded by the offsets' reach, flattened"""
+    """the fixed occupancy as 0/1 floats, zero-padded by the offsets' reach, flattened"""
     padded_index: np.ndarray
     """``[C]`` each cell's index in ``padded``"""
     neighbours: np.ndarray

@@ -64,6 +64,13 @@ class UAVNavVectorEnv(VectorEnv):
     ``cells``; a list of ``num_envs`` such lists (``None`` for a random draw) pins them per
     sub-env. ``options={"reset_mask": mask}`` resets only the sub-envs where ``mask`` is True.
 
+    With ``draws="shared"`` the random obstacles of every sub-env come from one generator of the
+    vector env (``reset(seed=s)`` seeds it with ``s``), drawn for all resetting sub-envs in a few
+    array operations: the same distribution (uniform over the valid draws, SPEC 2.2), but sub-env
+    ``i`` is no longer the single env of a seed. The default ``draws="per_env"`` keeps that
+    identity at the cost of one ``Generator.choice`` call per sub-env reset (most of a step's
+    time at large ``N``; ``bench/env_throughput.py`` measures both).
+
     ## Rewards
     As the single env.
 
@@ -81,9 +88,9 @@ class UAVNavVectorEnv(VectorEnv):
     ``reward_terms`` ``[N, 7]``, ``shortest_path``.
 
     ## Arguments
-    ``num_envs`` and every field of :class:`uavnav.env.config.EnvConfig` as keyword arguments, or
-    ``config=EnvConfig(...)``. Rendering is not batched: use ``vectorization_mode="sync"`` for
-    frames.
+    ``num_envs``, ``draws`` (``"per_env"`` or ``"shared"``, see Starting State) and every field of
+    :class:`uavnav.env.config.EnvConfig` as keyword arguments, or ``config=EnvConfig(...)``.
+    Rendering is not batched: use ``vectorization_mode="sync"`` for frames.
 
     ## Version History
     * v0: the initial version, SPEC section 2.8.
@@ -96,10 +103,14 @@ class UAVNavVectorEnv(VectorEnv):
         num_envs: int = 1,
         config: EnvConfig | None = None,
         render_mode: str | None = None,
+        draws: str = "per_env",
         **kwargs: Any,
     ) -> None:
         if not isinstance(num_envs, numbers.Integral) or isinstance(num_envs, bool) or num_envs < 1:
             raise ValueError(f"num_envs: must be a positive integer, got {num_envs!r}")
+        if draws not in DRAWS:
+            raise ValueError(f"draws: must be one of {', '.join(DRAWS)}, got {draws!r}")
+        self.draws = draws
         if render_mode is not None:
             raise ValueError(
                 f"render_mode: the vector env does not render, got {render_mode!r}; "
@@ -137,13 +148,19 @@ class UAVNavVectorEnv(VectorEnv):
         self._tabulate = MapTabulator(cfg, moves)
         fixed_tables = self._tabulate.with_obstacles(np.zeros((0, 2), dtype=np.int64))
         self._fixed_signal, self._fixed_hinge = fixed_tables.signal, fixed_tables.hinge
+        # draws="shared" draws with replacement and rejects repeats while most draws are free
+        # of them (P(no repeat) ~ exp(-n^2 / 2K) > 0.6), else random keys per candidate
+        n_rand, n_cand = cfg.n_random, len(self._candidates)
+        self._draw_with_replacement = n_rand * (n_rand - 1) <= n_cand
         self._route_bits, self._on_every_route = shortest_routes(
             self._fixed_occ, cfg.start, cfg.goal
         )
         self._all_routes = np.bitwise_or.reduce(self._route_bits)
 
         # per-sub-env state
-        self._rngs: list[np.random.Generator | None] = [None] * n
+        self._rngs: list[np.random.Generator | None] = [None] * n  # draws="per_env"
+        self._shared_rng: np.random.Generator | None = None  # draws="shared"
+        self._shared_seed: int | None = None
         self._rng_seeds: list[int | None] = [None] * n
         self._cell = np.full(n, self._start_cell, dtype=np.int64)
         self._step = np.zeros(n, dtype=np.int64)
@@ -169,13 +186,20 @@ class UAVNavVectorEnv(VectorEnv):
 
     # ------------------------------------------------------------------ state
     @property
-    def np_random(self) -> tuple[np.random.Generator, ...]:
-        """Each sub-env's generator (created with a random seed where none is set yet)."""
+    def np_random(self) -> tuple[np.random.Generator, ...] | np.random.Generator:
+        """Each sub-env's generator (created with a random seed where none is set yet); with
+        ``draws="shared"`` the one generator."""
+        if self.draws == "shared":
+            return self._shared()
         return tuple(self._rng(i) for i in range(self.num_envs))
 
     @property
-    def np_random_seed(self) -> tuple[int | None, ...]:
-        """Each sub-env's seed, as ``gymnasium.Env.np_random_seed``."""
+    def np_random_seed(self) -> tuple[int | None, ...] | int | None:
+        """Each sub-env's seed, as ``gymnasium.Env.np_random_seed``; with ``draws="shared"`` the
+        shared generator's."""
+        if self.draws == "shared":
+            self._shared()
+            return self._shared_seed
         for i in range(self.num_envs):
             self._rng(i)
         return tuple(self._rng_seeds)
@@ -210,6 +234,11 @@ class UAVNavVectorEnv(VectorEnv):
             self._rngs[i], self._rng_seeds[i] = seeding.np_random()
         return self._rngs[i]
 
+    def _shared(self) -> np.random.Generator:
+        if self._shared_rng is None:
+            self._shared_rng, self._shared_seed = seeding.np_random()
+        return self._shared_rng
+
     # ------------------------------------------------------------------ episode
     def reset(
         self,
@@ -240,9 +269,18 @@ class UAVNavVectorEnv(VectorEnv):
             raise ValueError("options.reset_mask: must select at least one sub-env")
         ids = np.flatnonzero(mask)
 
-        for i in ids:
-            if seeds[i] is not None:  # as gymnasium.Env.reset(seed=...)
-                self._rngs[i], self._rng_seeds[i] = seeding.np_random(seeds[i])
+        if self.draws == "shared":
+            if seed is not None and not isinstance(seed, numbers.Integral):
+                raise ValueError(
+                    "seed: with draws='shared' the sub-envs share one generator; pass one int, "
+                    f"got {seed!r}"
+                )
+            if seed is not None:
+                self._shared_rng, self._shared_seed = seeding.np_random(int(seed))
+        else:
+            for i in ids:
+                if seeds[i] is not None:  # as gymnasium.Env.reset(seed=...)
+                    self._rngs[i], self._rng_seeds[i] = seeding.np_random(seeds[i])
         pinned = self._pinned_cells(options.get("random_obstacles"), ids)
         self._reset_envs(ids, pinned)
         self._autoreset[ids] = False
@@ -388,25 +426,38 @@ class UAVNavVectorEnv(VectorEnv):
         return lengths
 
     def _draw_random(self, env_ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``sample_random_obstacles`` for many sub-envs at once: each draws from its own
-        generator exactly as the single env does, one batched check per round."""
+        """The single env's rejection draw (``RandomObstacleSampler``) for many sub-envs at
+        once, one batched check per round. With ``draws="per_env"`` each sub-env draws from its
+        own generator exactly as the single env does; with ``"shared"`` every row of a round is
+        one uniform random subset, the ``n_random`` smallest of uniform keys per candidate."""
         cfg = self.config
         n_random, n_candidates = cfg.n_random, len(self._candidates)
         cells = np.empty((len(env_ids), n_random, 2), dtype=np.int64)
         lengths = np.empty(len(env_ids), dtype=np.int64)
         pending = np.arange(len(env_ids))
-        rngs = [self._rng(i) for i in env_ids.tolist()]
+        shared = self._shared() if self.draws == "shared" else None
+        rngs = [self._rng(i) for i in env_ids.tolist()] if shared is None else []
         for _ in range(cfg.max_draws):
-            idx = np.empty((len(pending), n_random), dtype=np.int64)
-            for row, j in enumerate(pending.tolist()):
-                idx[row] = rngs[j].choice(n_candidates, size=n_random, replace=False)
+            if shared is None:
+                idx = np.empty((len(pending), n_random), dtype=np.int64)
+                for row, j in enumerate(pending.tolist()):
+                    idx[row] = rngs[j].choice(n_candidates, size=n_random, replace=False)
+            elif self._draw_with_replacement:
+                # uniform n-tuples; one with a repeated cell is rejected below like a blocked
+                # draw, so the accepted ones are uniform subsets (few repeat for small n_random)
+                idx = shared.integers(0, n_candidates, size=(len(pending), n_random))
+            else:
+                keys = shared.random((len(pending), n_candidates))
+                idx = np.argpartition(keys, n_random - 1, axis=1)[:, :n_random]
             idx.sort(axis=1)  # candidates are sorted, so this sorts the cells
             drawn = self._candidates[idx]
             length = np.full(len(pending), UNREACHABLE, dtype=np.int64)
             check = np.ones(len(pending), dtype=bool)
+            if shared is not None and self._draw_with_replacement:
+                check = ~(idx[:, 1:] == idx[:, :-1]).any(axis=1)
             if self._required is not None:  # certainly rejected: no BFS
                 on_every = self._on_every_route[drawn[..., 0] * self.grid_size + drawn[..., 1]]
-                check = ~on_every.any(axis=1)
+                check &= ~on_every.any(axis=1)
             if check.any():
                 length[check] = self._path_lengths(drawn[check])
             ok = length != UNREACHABLE
@@ -479,4 +530,7 @@ def _is_per_env(pinned: Any) -> bool:
     return all(p is None or (_is_sequence(p) and all(_is_sequence(c) for c in p)) for p in pinned)
 
 
-__all__ = ["UAVNavVectorEnv", "shortest_routes"]
+#: the vector env's ways to draw random obstacles (``UAVNavVectorEnv(draws=...)``)
+DRAWS = ("per_env", "shared")
+
+__all__ = ["DRAWS", "UAVNavVectorEnv", "shortest_routes"]
