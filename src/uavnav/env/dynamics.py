@@ -184,21 +184,29 @@ class MapTabulator:
         fixed = self._fixed_map()
         cells = np.asarray(cells, dtype=np.int64)
         k = cells.shape[0]
+        n_cells = self.config.grid_size**2
         flat = cells[..., 0] * self.config.grid_size + cells[..., 1]  # [k, n]
-        side2 = len(fixed.padded)
-        padded = np.repeat(fixed.padded[None], k, axis=0)
-        padded[np.arange(k)[:, None], fixed.padded_index[flat]] = 1.0
-        changed = fixed.near_cells[flat].reshape(k, -1)
-        # near_obstacle_sums at the changed cells: [offsets, k, n * M], offsets in its order
-        rows = (np.arange(k) * side2)[None, :, None]
-        seen = padded.reshape(-1)[fixed.neighbours[:, changed] + rows]
+        near = fixed.near_cells[flat]  # [k, n, M]
+        changed = near.reshape(k, -1)
         if fixed.by_pattern is not None:
-            pattern = (fixed.pattern_bits @ seen.reshape(len(seen), -1)).astype(np.int64)  # exact
-            pattern = pattern.reshape(changed.shape)
-            count, hinge = fixed.by_pattern[:, pattern]
-        else:
+            # each cell's pattern of nearby obstacles (bit j: one at offset j): the fixed
+            # layout's plus each new obstacle's bit at the cells near it (distinct bits, so a
+            # sum; exact in float64), then the table's sums for that pattern
+            at = (np.arange(k) * n_cells)[:, None, None] + near
+            added = np.bincount(
+                at.reshape(-1), weights=fixed.near_bits[flat].reshape(-1), minlength=k * n_cells
+            )
+            pattern = fixed.pattern[changed] + added[(at.reshape(k, -1))].astype(np.int64)
+            hinge = fixed.by_pattern[1].take(pattern)
+            attenuation = fixed.by_pattern[2].take(pattern)
+        else:  # near_obstacle_sums at the changed cells, the offsets in its order
+            padded = np.repeat(fixed.padded[None], k, axis=0)
+            padded[np.arange(k)[:, None], fixed.padded_index[flat]] = 1.0
+            rows = (np.arange(k) * len(fixed.padded))[None, :, None]
+            seen = padded.reshape(-1)[fixed.neighbours[:, changed] + rows]  # [offsets, k, n*M]
             count, hinge = _near_sums(seen, fixed.hinge_weights)
-        signal = self._path_loss.reshape(-1)[changed] * np.power(self.config.kappa, count)
+            attenuation = np.power(self.config.kappa, count)
+        signal = self._path_loss.reshape(-1)[changed] * attenuation
         return changed, signal, hinge
 
     def _fixed_map(self) -> _FixedMap:
@@ -211,10 +219,8 @@ class MapTabulator:
         offsets = near_offsets(config.d_min)
         r = max((max(abs(dx), abs(dy)) for dx, dy, _ in offsets), default=0)
         side = a + 2 * r
-        # float32 where only the pattern's sums of 2**k are computed from it (exact, half the
-        # memory traffic), float64 where the loop accumulates phi6 from it
         by_table = len(offsets) <= MAX_PATTERN_OFFSETS
-        padded = np.zeros((side, side), dtype=np.float32 if by_table else np.float64)
+        padded = np.zeros((side, side))
         padded[r : r + a, r : r + a] = occ
         x, y = moves.x, moves.y
         neighbours = np.array(
@@ -226,9 +232,15 @@ class MapTabulator:
         near[np.arange(a * a), np.arange(a * a)] = False
         width = 1 + int(near.sum(axis=1).max())
         near_cells = np.repeat(np.arange(a * a)[:, None], width, axis=1)
+        # the pattern bit an obstacle at cell c sets at each of those cells (0 for the padding)
+        offset_index = {(dx, dy): j for j, (dx, dy, _) in enumerate(offsets)}
+        near_bits = np.zeros((a * a, width))
+        near_bits[:, 0] = 2.0 ** offset_index.get((0, 0), -np.inf)  # 0 if d_min <= 0
         for c in range(a * a):
             others = np.flatnonzero(near[c])
             near_cells[c, 1 : 1 + len(others)] = others
+            for m, q in enumerate(others.tolist(), start=1):  # the offset from q to c
+                near_bits[c, m] = 2.0 ** offset_index[(x[c] - x[q], y[c] - y[q])]
         weights = [(d2 - config.d_min) / config.d_min for _, _, d2 in offsets]
         by_pattern = None
         if by_table:
@@ -237,14 +249,18 @@ class MapTabulator:
             seen_by_pattern = ((patterns[None, :] >> np.arange(len(offsets))[:, None]) & 1).astype(
                 np.float64
             )
-            by_pattern = np.stack(_near_sums(seen_by_pattern, weights))
+            count, hinge = _near_sums(seen_by_pattern, weights)
+            by_pattern = np.stack((count, hinge, np.power(config.kappa, count)))
         self._fixed = _FixedMap(
             tables=self(occ),
             padded=padded.reshape(-1),
             padded_index=(x + r) * side + (y + r),
             neighbours=neighbours,
             hinge_weights=weights,
-            pattern_bits=(2.0 ** np.arange(len(offsets))).astype(padded.dtype),
+            pattern=(2.0 ** np.arange(len(offsets)) @ padded.reshape(-1)[neighbours]).astype(
+                np.int64
+            ),
+            near_bits=near_bits,
             by_pattern=by_pattern,
             near_cells=near_cells,
             next_flat=moves.next_cell.reshape(-1),
@@ -279,17 +295,20 @@ class _FixedMap:
 
     tables: MapTables
     padded: np.ndarray
-    """the fixed occupancy as 0/1 floats, zero-padded by the offsets' reach, flattened"""
+    """the fixed occupancy as float64 0/1, zero-padded by the offsets' reach, flattened"""
     padded_index: np.ndarray
     """``[C]`` each cell's index in ``padded``"""
     neighbours: np.ndarray
     """``[offsets, C]`` index in ``padded`` of cell + offset, offsets in near_offsets' order"""
     hinge_weights: list[float]
     """``(d2 - d_min) / d_min`` per offset, as near_obstacle_sums computes it"""
-    pattern_bits: np.ndarray
-    """``2**k`` for offset ``k``: a cell's pattern of nearby obstacles as one number"""
+    pattern: np.ndarray
+    """``[C]`` each cell's pattern of nearby fixed obstacles (bit ``j``: one at offset ``j``)"""
+    near_bits: np.ndarray
+    """``[C, M]`` the bit an obstacle at the cell sets in the pattern of each of ``near_cells``"""
     by_pattern: np.ndarray | None
-    """``[2, 2**offsets]`` (count, hinge) of every pattern; None for many offsets"""
+    """``[3, 2**offsets]`` count, hinge and ``kappa**count`` of every pattern; None for many
+    offsets"""
     near_cells: np.ndarray
     """``[C, M]`` each cell, then the cells at squared distance below d_min (padded with it)"""
     next_flat: np.ndarray
