@@ -43,7 +43,9 @@ def test_preset_errors_name_the_problem(tmp_path):
 def test_plan_keeps_workers_busy_and_runs_slow_agents_first(tmp_path):
     preset = load_preset("smoke", seeds=[0, 1, 2, 3])
     jobs = plan_jobs(tmp_path, preset, workers=8)
-    assert jobs[0].agent in ("noisy_dqn", "improved_noisy_dqn")
+    # longest first: Improved, NoisyNet, Double, DQN (each agent's chunks together)
+    order = list(dict.fromkeys(job.agent for job in jobs))
+    assert order == ["improved_noisy_dqn", "noisy_dqn", "double_dqn", "dqn"]
     per_agent = {}
     for job in jobs:
         per_agent.setdefault(job.agent, []).extend(job.seeds)

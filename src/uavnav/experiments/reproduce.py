@@ -313,14 +313,21 @@ def check_run_config(run: Path, expected: dict[str, Any], seed: int) -> None:
                 )
 
 
+#: wall time of an agent's stacked seeds relative to the Improved agent's, measured on the
+#: paper preset (bench/README.md, section 4: 1707, 1505, 919 and 824 s); ``plan_jobs`` starts
+#: the longest, so that on 2 workers the preset ends after Improved + DQN (2,531 s) instead of
+#: Improved + Double (2,626 s) when NoisyNet starts first. Unknown agents count as slowest.
+AGENT_COST = {"improved_noisy_dqn": 1.0, "noisy_dqn": 0.88, "double_dqn": 0.54, "dqn": 0.48}
+
+
 def plan_jobs(
     folder: Path, preset: Preset, workers: int, overrides: Sequence[str] = ()
 ) -> list[Job]:
     """The unfinished (group, seed) runs as jobs: each group's seeds trained together by the
-    batched trainer, split into enough jobs to keep ``workers`` processes busy. Groups of the
-    slowest (noisy) agents first."""
+    batched trainer, split into enough jobs to keep ``workers`` processes busy. The slowest
+    agents' groups first (:data:`AGENT_COST`; longest first, so the last jobs are short)."""
     order = list(preset.groups)
-    slow_first = sorted(order, key=lambda g: ("noisy" not in g.agent, order.index(g)))
+    slow_first = sorted(order, key=lambda g: (-AGENT_COST.get(g.agent, 1.0), order.index(g)))
     jobs: list[Job] = []
     todo: dict[str, list[int]] = {}
     configs = {g.name: preset.config(g.name, overrides).to_dict() for g in slow_first}
