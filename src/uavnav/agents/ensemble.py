@@ -269,6 +269,12 @@ class EnsembleNoisyLinear(nn.Module):
         self.noise_scale.copy_(alpha)
         self.sync_noise_scale()
 
+    def _assign_noise_scale(self, alpha: torch.Tensor, shared: float | None) -> None:
+        """For a caller that sets many layers: ``alpha`` (float32, checked) and ``shared``, its
+        :func:`_shared_scale`, computed once."""
+        self.noise_scale.copy_(alpha)
+        self._shared_alpha = shared
+
     def sync_noise_scale(self) -> None:
         """Re-read ``noise_scale`` (after it was replaced or loaded)."""
         self._shared_alpha = _shared_scale(self.noise_scale)
@@ -367,8 +373,7 @@ class EnsembleQNetwork(nn.Module):
         _check_noise_scale(alpha)
         shared = _shared_scale(alpha)  # once for all layers (after_step calls this every step)
         for layer in self.noisy_layers:
-            layer.noise_scale.copy_(alpha)
-            layer._shared_alpha = shared
+            layer._assign_noise_scale(alpha, shared)
 
     # ------------------------------------------------------------ members
     def single(self) -> QNetwork:

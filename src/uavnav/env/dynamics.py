@@ -196,7 +196,7 @@ class MapTabulator:
             added = np.bincount(
                 at.reshape(-1), weights=fixed.near_bits[flat].reshape(-1), minlength=k * n_cells
             )
-            pattern = fixed.pattern[changed] + added[(at.reshape(k, -1))].astype(np.int64)
+            pattern = fixed.pattern[changed] + added[at.reshape(k, -1)].astype(np.int64)
             hinge = fixed.by_pattern[1].take(pattern)
             attenuation = fixed.by_pattern[2].take(pattern)
         else:  # near_obstacle_sums at the changed cells, the offsets in its order

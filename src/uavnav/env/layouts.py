@@ -224,11 +224,13 @@ class RandomObstacleSampler:
         self.candidates = candidates
         self.n_random, self.required_length, self.max_draws = n_random, required_length, max_draws
         self.fixed_length = shortest_path_length(fixed_occ, start, goal)
-        route_bits, on_every_route = shortest_routes(fixed_occ, start, goal)
+        #: the certificates per flat cell (:func:`~uavnav.env.grid.shortest_routes`); the
+        #: vector env reads them too
+        self.route_bits, self.on_every_route = shortest_routes(fixed_occ, start, goal)
         flat = (candidates[:, 0] * a + candidates[:, 1]).tolist()
-        self._routes = [int(route_bits[c]) for c in flat]
-        self._all_routes = int(np.bitwise_or.reduce(route_bits))
-        self._on_every = [bool(on_every_route[c]) for c in flat]
+        self._routes = [int(self.route_bits[c]) for c in flat]
+        self._all_routes = int(np.bitwise_or.reduce(self.route_bits))
+        self._on_every = [bool(self.on_every_route[c]) for c in flat]
         self._bits = [1 << (x * w + y) for x, y in candidates.tolist()]
         self._free = free_bits(fixed_occ)
         self._source, self._target, self._width = start[0] * w + start[1], goal[0] * w + goal[1], w

@@ -28,7 +28,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from uavnav.env.config import Cell, EnvConfig
-from uavnav.env.dynamics import MapTabulator, grid_moves
+from uavnav.env.dynamics import grid_moves
 from uavnav.env.grid import (
     N_ACTIONS,
     UNREACHABLE,
@@ -145,15 +145,17 @@ class UAVNavVectorEnv(VectorEnv):
         self._off_grid = moves.off_grid.reshape(-1)
         self._moved = moves.moved.reshape(-1)
         self._to_goal = manhattan_to_goal(self._x, self._y, cfg)
-        self._tabulate = MapTabulator(cfg, moves)
+        self._tabulate = single._tabulate  # the same config's tables: built once, shared
         fixed_tables = self._tabulate.with_obstacles(np.zeros((0, 2), dtype=np.int64))
         self._fixed_signal, self._fixed_hinge = fixed_tables.signal, fixed_tables.hinge
         # draws="shared" draws with replacement and rejects repeats while most draws are free
         # of them (P(no repeat) ~ exp(-n^2 / 2K) > 0.6), else random keys per candidate
         n_rand, n_cand = cfg.n_random, len(self._candidates)
         self._draw_with_replacement = n_rand * (n_rand - 1) <= n_cand
-        self._route_bits, self._on_every_route = shortest_routes(
-            self._fixed_occ, cfg.start, cfg.goal
+        # the single env's sampler already holds the layout's route certificates
+        self._route_bits, self._on_every_route = (
+            single._sample.route_bits,
+            single._sample.on_every_route,
         )
         self._all_routes = np.bitwise_or.reduce(self._route_bits)
 
@@ -428,8 +430,10 @@ class UAVNavVectorEnv(VectorEnv):
     def _draw_random(self, env_ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The single env's rejection draw (``RandomObstacleSampler``) for many sub-envs at
         once, one batched check per round. With ``draws="per_env"`` each sub-env draws from its
-        own generator exactly as the single env does; with ``"shared"`` every row of a round is
-        one uniform random subset, the ``n_random`` smallest of uniform keys per candidate."""
+        own generator exactly as the single env does; with ``"shared"`` every row of a round
+        comes from the one generator: ``n_random`` uniform candidates, a row that repeats one
+        rejected (uniform subsets once accepted), or for large ``n_random`` the ``n_random``
+        smallest of uniform keys per candidate."""
         cfg = self.config
         n_random, n_candidates = cfg.n_random, len(self._candidates)
         cells = np.empty((len(env_ids), n_random, 2), dtype=np.int64)
