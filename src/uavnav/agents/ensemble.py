@@ -51,6 +51,7 @@ from torch import nn
 
 from uavnav.agents.buffer import ReplayBufferSamples
 from uavnav.agents.encoders import make_encoder
+from uavnav.agents.handgrad import HandGrad, td_loss_grad
 from uavnav.agents.networks import (
     EncodedQNetwork,
     ImprovedNoisyQNetwork,
@@ -658,6 +659,11 @@ class EnsembleSmoothedLoss:
         self._previous = smoothed.detach()
         return smoothed
 
+    @property
+    def grad_scale(self) -> float:
+        """``dL_hat_n / dL_n`` of every member: ``lam``."""
+        return self.lam
+
     def value(self, i: int) -> float | None:
         """Member ``i``'s last ``L_hat_n`` (``None`` before the first step)."""
         return None if self._previous is None else float(self._previous[i])
@@ -682,8 +688,8 @@ def clip_grad_norm_per_member_(parameters: Sequence[torch.Tensor], max_norm: flo
     total = torch.linalg.vector_norm(norms, dim=1)
     clip_coef = float(max_norm) / (total + 1e-6)
     clamped = torch.clamp(clip_coef, max=1.0)
-    for g in grads:
-        g.mul_(clamped.view(n, *([1] * (g.dim() - 1))))
+    # one fused multiply (a loop of broadcasting mul_ took ~9x longer); products are exact
+    torch._foreach_mul_(grads, [clamped.view(n, *([1] * (g.dim() - 1))) for g in grads])
     return total
 
 
@@ -933,6 +939,9 @@ class EnsembleAgent:
         self.smoothed = (
             EnsembleSmoothedLoss(cfg.loss_smoothing) if cfg.loss_smoothing < 1.0 else None
         )
+        hand = HandGrad.of(self.online), HandGrad.of(self.target)
+        self._hand = hand if None not in hand else None
+        self._use_hand = True
         self.noisy = cfg.exploration == "noise"
         self.updates = 0
         self.alpha = [1.0 if self.noisy else float("nan")] * len(seeds)
@@ -956,7 +965,12 @@ class EnsembleAgent:
             if (actions >= 0).all():
                 return actions
         with torch.no_grad():
-            q = self.online(torch.from_numpy(obs).unsqueeze(1))
+            x = torch.from_numpy(obs).unsqueeze(1)
+            if self.hand_grad:  # the same ops as self.online(x), without the module calls
+                online = self._hand[0]
+                q = online.forward(self.online.encode(x), online.weights())
+            else:
+                q = self.online(x)
         greedy = q.argmax(dim=2).squeeze(1).numpy()
         return np.where(actions >= 0, actions, greedy)
 
@@ -1001,26 +1015,22 @@ class EnsembleAgent:
         (raw loss, smoothed loss)."""
         cfg = self.cfg
         obs, actions, rewards, next_obs, terminated = batch
-        # Agent.learn runs the online net once over [obs; next_obs] for Double DQN; two passes
-        # (the selector's without autograd) give the same numbers, bit for bit (tested), and
-        # spare the backward pass the detached half of the batch
         # [obs; next_obs] encoded once (parameter-free, row-wise), read by both networks
         features = self.online.encode(torch.cat((obs, next_obs), dim=1))
         b = obs.shape[1]
-        q_tm1 = self.online.from_features(features[:, :b])
-        with torch.no_grad():
-            if cfg.double:
-                q_t_selector = self.online.from_features(features[:, b:])
-            q_t_target = self.target.from_features(features[:, b:])
-            discount_t = bootstrap_discount(terminated, cfg.gamma)
-            if cfg.double:
-                target = double_q_target(rewards, discount_t, q_t_target, q_t_selector)
-            else:
-                target = q_learning_target(rewards, discount_t, q_t_target)
-        loss = td_loss_per_member(q_tm1, actions, target, kind=cfg.loss)
-        objective = self.smoothed(loss) if self.smoothed is not None else loss
-        self.optimizer.zero_grad(set_to_none=True)
-        objective.sum().backward()  # member i's gradient is that of its own objective
+        if self.hand_grad:
+            loss, objective = self._hand_gradients(features, b, actions, rewards, terminated)
+        else:
+            # the selector's pass runs without autograd, so the backward skips its rows
+            q_tm1 = self.online.from_features(features[:, :b])
+            with torch.no_grad():
+                q_t_selector = self.online.from_features(features[:, b:]) if cfg.double else None
+                q_t_target = self.target.from_features(features[:, b:])
+                target = self._td_target(rewards, terminated, q_t_target, q_t_selector)
+            loss = td_loss_per_member(q_tm1, actions, target, kind=cfg.loss)
+            objective = self.smoothed(loss) if self.smoothed is not None else loss
+            self.optimizer.zero_grad(set_to_none=True)
+            objective.sum().backward()  # member i's gradient is that of its own objective
         if cfg.grad_clip > 0:
             clip_grad_norm_per_member_(list(self.online.parameters()), cfg.grad_clip)
         self.optimizer.update()
@@ -1032,6 +1042,34 @@ class EnsembleAgent:
         elif self.updates % cfg.target_update_every == 0:
             hard_update(self.target, self.online)
         return loss.tolist(), objective.detach().tolist()
+
+    @torch.no_grad()
+    def _hand_gradients(self, features, b, actions, rewards, terminated):
+        """The autograd branch of :meth:`learn` through :mod:`uavnav.agents.handgrad` (as
+        ``Agent._hand_gradients``): the same losses and gradients, bit for bit."""
+        online, target_net = self._hand
+        weights = online.weights()
+        tape: list = []
+        # two passes: one over [obs; next_obs] can round differently (MKL picks its kernel
+        # by the row count: 16 rows against 8 differ for a 251-wide input)
+        q_tm1 = online.forward(features[:, :b], weights, tape)
+        q_t_selector = online.forward(features[:, b:], weights) if self.cfg.double else None
+        q_t_target = target_net.forward(features[:, b:], target_net.weights())
+        target = self._td_target(rewards, terminated, q_t_target, q_t_selector)
+        scale = 1.0 if self.smoothed is None else self.smoothed.grad_scale
+        ones = torch.ones(self.n_members)
+        loss, grad_q = td_loss_grad(q_tm1, actions, target, ones * scale, self.cfg.loss)
+        objective = self.smoothed(loss) if self.smoothed is not None else loss
+        online.backward(tape, weights, grad_q)
+        return loss, objective
+
+    def _td_target(self, rewards, terminated, q_t_target, q_t_selector) -> torch.Tensor:
+        discount_t = bootstrap_discount(terminated, self.cfg.gamma)
+        if self.cfg.double:
+            return double_q_target(rewards, discount_t, q_t_target, q_t_selector)
+        return q_learning_target(rewards, discount_t, q_t_target)
+
+    hand_grad = Agent.hand_grad
 
     @property
     def lr(self) -> float:

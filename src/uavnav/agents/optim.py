@@ -48,6 +48,18 @@ def fused_adam_update(
     )
 
 
+@torch.no_grad()
+def clip_grad_norm(grads: Sequence[torch.Tensor], max_norm: float) -> torch.Tensor:
+    """``nn.utils.clip_grad_norm_(params, max_norm, foreach=True)`` for the gradients ``grads``
+    of one device and dtype: the same four ops (per-tensor norms, their norm, the clamped
+    coefficient, one fused multiply), without its per-call grouping of the tensors. Returns
+    the total norm."""
+    norms = torch._foreach_norm(grads, 2.0)
+    total = torch.linalg.vector_norm(torch.stack(norms), 2.0)
+    torch._foreach_mul_(grads, torch.clamp(float(max_norm) / (total + 1e-6), max=1.0))
+    return total
+
+
 def set_grads_to_none(optimizer: torch.optim.Optimizer, set_to_none: bool = True) -> None:
     """``optimizer.zero_grad(set_to_none)``: the same effect, without ``Optimizer.zero_grad``'s
     profiler scope and hook lookups (~40 us a call, once per gradient step)."""

@@ -108,6 +108,11 @@ class SmoothedLoss:
         return smoothed
 
     @property
+    def grad_scale(self) -> float:
+        """``dL_hat_n / dL_n`` of the next call: ``lam``, or 1 on an ``init="first"`` first step."""
+        return 1.0 if self._previous is None and self.init == "first" else self.lam
+
+    @property
     def value(self) -> float | None:
         """The last ``L_hat_n`` as a float (``None`` before the first step)."""
         return None if self._previous is None else float(self._previous)

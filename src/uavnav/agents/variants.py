@@ -12,10 +12,10 @@ from typing import Any
 
 import numpy as np
 import torch
-from torch import nn
 
 from uavnav.agents.buffer import ReplayBufferSamples
 from uavnav.agents.encoders import make_encoder
+from uavnav.agents.handgrad import HandGrad, td_loss_grad
 from uavnav.agents.networks import (
     EncodedQNetwork,
     ImprovedNoisyQNetwork,
@@ -24,7 +24,7 @@ from uavnav.agents.networks import (
     QNetwork,
 )
 from uavnav.agents.noisy import NoisyLinear, freeze_sigmas
-from uavnav.agents.optim import LeanAdam
+from uavnav.agents.optim import LeanAdam, clip_grad_norm
 from uavnav.agents.schedules import (
     adaptive_alpha,
     constant_scheduler,
@@ -109,6 +109,9 @@ class Agent:
         else:
             self.scheduler = constant_scheduler(self.optimizer)
         self.smoothed = SmoothedLoss(cfg.loss_smoothing) if cfg.loss_smoothing < 1.0 else None
+        hand = HandGrad.of(self.online), HandGrad.of(self.target)
+        self._hand = hand if None not in hand else None
+        self._use_hand = True
         self.noisy = cfg.exploration == "noise"
         self.updates = 0
         self.alpha = 1.0 if self.noisy else float("nan")
@@ -122,8 +125,15 @@ class Agent:
         if not self.noisy and self.rng.random() < self.epsilon:
             return int(self.rng.integers(self.n_actions))
         with torch.no_grad():
-            q = self.online(torch.from_numpy(obs).unsqueeze(0))
+            q = self._q_online(torch.from_numpy(obs).unsqueeze(0))
         return int(q.argmax(dim=1).item())
+
+    def _q_online(self, obs: torch.Tensor) -> torch.Tensor:
+        """``self.online(obs)`` (no autograd), through the hand-written chain where there is one."""
+        if not self.hand_grad:
+            return self.online(obs)
+        online = self._hand[0]
+        return online.forward(self.online.encode(obs), online.weights())
 
     def greedy(self, obs: np.ndarray) -> int:
         """The evaluation action: mean weights, no noise, no epsilon."""
@@ -174,24 +184,22 @@ class Agent:
         # [obs; next_obs] encoded once (the encoder is parameter-free and row-wise); the online
         # and the target network read the same features
         features = self.online.encode(torch.cat((obs, next_obs)))
-        q_tm1 = self.online.from_features(features[:n])
-        with torch.no_grad():
-            if cfg.double:
+        if self.hand_grad:
+            loss, objective = self._hand_gradients(features, n, actions, rewards, terminated)
+        else:
+            q_tm1 = self.online.from_features(features[:n])
+            with torch.no_grad():
                 # the online net (same noise, same weights) only selects the next actions: a
                 # pass without autograd, so the backward pass skips these rows
-                q_t_selector = self.online.from_features(features[n:])
-            q_t_target = self.target.from_features(features[n:])
-            discount_t = bootstrap_discount(terminated, cfg.gamma)
-            if cfg.double:
-                target = double_q_target(rewards, discount_t, q_t_target, q_t_selector)
-            else:
-                target = q_learning_target(rewards, discount_t, q_t_target)
-        loss = td_loss(q_tm1, actions, target, kind=cfg.loss)
-        objective = self.smoothed(loss) if self.smoothed is not None else loss
-        self.optimizer.zero_grad(set_to_none=True)
-        objective.backward()
+                q_t_selector = self.online.from_features(features[n:]) if cfg.double else None
+                q_t_target = self.target.from_features(features[n:])
+                target = self._td_target(rewards, terminated, q_t_target, q_t_selector)
+            loss = td_loss(q_tm1, actions, target, kind=cfg.loss)
+            objective = self.smoothed(loss) if self.smoothed is not None else loss
+            self.optimizer.zero_grad(set_to_none=True)
+            objective.backward()
         if cfg.grad_clip > 0:
-            nn.utils.clip_grad_norm_(self._trained_params, cfg.grad_clip, foreach=True)
+            clip_grad_norm([p.grad for p in self._trained_params], cfg.grad_clip)
         self.optimizer.update()
         self.scheduler.step()
         self.updates += 1
@@ -200,6 +208,42 @@ class Agent:
         elif self.updates % cfg.target_update_every == 0:
             hard_update(self._target_params, self._online_params)
         return loss.item(), objective.item()
+
+    @torch.no_grad()
+    def _hand_gradients(self, features, n, actions, rewards, terminated):
+        """The autograd branch of :meth:`learn` through :mod:`uavnav.agents.handgrad`: the
+        same losses and the same ``.grad`` of every parameter, bit for bit."""
+        online, target_net = self._hand
+        weights = online.weights()
+        tape: list = []
+        # two passes: one over [obs; next_obs] can round differently (MKL picks its kernel
+        # by the row count: 16 rows against 8 differ for a 251-wide input)
+        q_tm1 = online.forward(features[:n], weights, tape)
+        q_t_selector = online.forward(features[n:], weights) if self.cfg.double else None
+        q_t_target = target_net.forward(features[n:], target_net.weights())
+        target = self._td_target(rewards, terminated, q_t_target, q_t_selector)
+        scale = 1.0 if self.smoothed is None else self.smoothed.grad_scale
+        loss, grad_q = td_loss_grad(q_tm1, actions, target, torch.ones(()) * scale, self.cfg.loss)
+        objective = self.smoothed(loss) if self.smoothed is not None else loss
+        online.backward(tape, weights, grad_q)
+        return loss, objective
+
+    def _td_target(self, rewards, terminated, q_t_target, q_t_selector) -> torch.Tensor:
+        discount_t = bootstrap_discount(terminated, self.cfg.gamma)
+        if self.cfg.double:
+            return double_q_target(rewards, discount_t, q_t_target, q_t_selector)
+        return q_learning_target(rewards, discount_t, q_t_target)
+
+    @property
+    def hand_grad(self) -> bool:
+        """Whether :meth:`learn` computes its gradients with :mod:`uavnav.agents.handgrad`
+        (the default wherever both networks are its affine chains; the same numbers as
+        autograd). Set it to False to run autograd."""
+        return self._hand is not None and self._use_hand
+
+    @hand_grad.setter
+    def hand_grad(self, value: bool) -> None:
+        self._use_hand = bool(value)
 
     @property
     def lr(self) -> float:

@@ -1,0 +1,231 @@
+"""A gradient step's backward pass written out for the SPEC 3 networks: autograd's numbers,
+without autograd's machinery (a training-speed measure; issue 5).
+
+Every Q-network here is a chain of affine layers (``nn.Linear``, ``NoisyLinear`` and their
+member-stacked forms in :mod:`uavnav.agents.ensemble`), each optionally followed by a ReLU and a
+residual add. At batch 64 the arithmetic of such a chain is small, and autograd's per-op work
+(recording the graph, the engine walking it node by node, ``AccumulateGrad``) and the modules'
+Python calls cost more than the GEMMs. :class:`HandGrad` runs the forward pass of such a chain
+keeping only what its backward needs, and the backward pass as the very ops autograd's
+derivative formulas issue for it:
+
+- ``addmm(b, x, W^T)`` (``F.linear``): ``dW = g^T @ x`` (``mm_mat2_backward``'s branch for a
+  transposed weight), ``db = g.sum(0)``, ``dx = g @ W``; the stacked ``baddbmm`` alike with
+  ``bmm`` and ``sum(1)`` (``ensemble._BatchedLinear``'s backward);
+- ``relu``: ``threshold_backward(g, relu_output, 0)``; a residual add passes ``g`` to both sides;
+- a noisy weight ``mu + alpha * sigma * eps`` (``addcmul``): ``dmu = dW``,
+  ``dsigma = dW * (eps * alpha)``;
+- the TD loss: the loss's own backward kernel (``aten::mse_loss_backward`` or
+  ``huber_loss_backward``) and gather's ``scatter_add_`` into zeros.
+
+So each gradient equals autograd's bit for bit (``tests/test_handgrad.py`` checks the
+gradients of every network family, and whole training runs, against the autograd path). A
+network that is not such a chain (:func:`affine_chain` returns None) keeps autograd.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from uavnav.agents.networks import (
+    EncodedQNetwork,
+    ImprovedNoisyQNetwork,
+    MLPQNetwork,
+    NoisyQNetwork,
+    NoisyResidualBlock,
+)
+from uavnav.agents.noisy import NoisyLinear
+
+_MEAN = 1  # torch's Reduction::Mean
+_NONE = 0  # Reduction::None
+
+
+@dataclass
+class Affine:
+    """One affine layer of a chain: ``out = [h +] [relu](layer(h))``."""
+
+    layer: nn.Module
+    relu: bool = False
+    residual: bool = False
+
+    @property
+    def noisy(self) -> bool:
+        return hasattr(self.layer, "weight_mu")
+
+
+def _classes() -> dict[str, tuple[type, ...]]:
+    # imported here: uavnav.agents.ensemble imports the agents that import this module
+    from uavnav.agents import ensemble as E
+
+    return dict(
+        affine=(nn.Linear, NoisyLinear, E.EnsembleLinear, E.EnsembleNoisyLinear),
+        blocks=(NoisyResidualBlock, E.EnsembleNoisyResidualBlock),
+        encoded=(EncodedQNetwork, E.EnsembleEncodedQNetwork),
+        mlp=(MLPQNetwork, NoisyQNetwork, E.EnsembleMLPQNetwork, E.EnsembleNoisyQNetwork),
+        improved=(ImprovedNoisyQNetwork, E.EnsembleImprovedNoisyQNetwork),
+        stacked=(E.EnsembleLinear, E.EnsembleNoisyLinear),
+    )
+
+
+def affine_chain(net: nn.Module) -> list[Affine] | None:
+    """``net``'s body as a list of :class:`Affine` layers in forward order, or None when it is
+    not one of the SPEC 3 networks (exact classes: a subclass may change ``forward``)."""
+    classes = _classes()
+    body = net.body if type(net) in classes["encoded"] else net
+    if type(body) in classes["mlp"]:
+        modules = list(body.net)
+    elif type(body) in classes["improved"]:
+        modules = [*body.features, *body.blocks, body.head]
+    else:
+        return None
+    chain: list[Affine] = []
+    for m in modules:
+        if type(m) in classes["affine"]:
+            chain.append(Affine(m))
+        elif type(m) is nn.ReLU and chain and not chain[-1].relu and not m.inplace:
+            chain[-1].relu = True
+        elif type(m) in classes["blocks"] and type(m.noisy) in classes["affine"]:
+            chain.append(Affine(m.noisy, relu=True, residual=m.residual))
+        else:
+            return None
+    return chain
+
+
+class HandGrad:
+    """Forward and backward passes of one network's :func:`affine_chain`, single or stacked.
+
+    ``weights()`` gives each layer's effective ``(weight, bias)`` (the noisy ones drawn from
+    the current noise and ``alpha``), :meth:`forward` runs the chain on features
+    (``net.encode``'s output), and :meth:`backward` turns the gradient of the Q-values into
+    each parameter's ``.grad``. Everything runs without autograd.
+    """
+
+    def __init__(self, net: nn.Module, chain: list[Affine]) -> None:
+        self.net = net
+        self.chain = chain
+        self.stacked = isinstance(chain[0].layer, _classes()["stacked"])
+
+    @classmethod
+    def of(cls, net: nn.Module) -> HandGrad | None:
+        chain = affine_chain(net)
+        return None if chain is None else cls(net, chain)
+
+    # ---------------------------------------------------------------- forward
+    def weights(self) -> list[tuple[torch.Tensor, torch.Tensor, object]]:
+        """Per layer ``(weight, bias, noise)``: ``noise`` is what the sigma gradients need
+        (``(eps_w, eps_b, alpha)``), or None for a plain or an eval-mode layer."""
+        out = []
+        for a in self.chain:
+            m = a.layer
+            if not a.noisy:
+                out.append((m.weight, m.bias, None))
+            elif not m.training:
+                out.append((m.weight_mu, m.bias_mu, None))
+            else:
+                out.append(_noisy_weights(m, self.stacked))
+        return out
+
+    def forward(
+        self, h: torch.Tensor, weights: Sequence[tuple], tape: list | None = None
+    ) -> torch.Tensor:
+        """Q-values of ``h``; with ``tape`` (a list) it records each layer's input and ReLU
+        output for :meth:`backward`."""
+        stacked = self.stacked
+        for a, (w, b, _) in zip(self.chain, weights, strict=True):
+            if stacked:
+                z = torch.baddbmm(b.unsqueeze(1), h, w.transpose(1, 2))
+            else:
+                z = torch.addmm(b, h, w.t())
+            out = torch.relu(z) if a.relu else z
+            if tape is not None:
+                tape.append((h, out))
+            h = h + out if a.residual else out
+        return h
+
+    # ---------------------------------------------------------------- backward
+    def backward(self, tape: list, weights: Sequence[tuple], grad: torch.Tensor) -> None:
+        """Set ``.grad`` of every parameter of the chain from ``grad`` = dObjective/dQ (the
+        parameters that do not require a gradient, and sigmas unused in eval mode, get None)."""
+        stacked = self.stacked
+        last = len(self.chain) - 1
+        for k in range(last, -1, -1):
+            a = self.chain[k]
+            w, _, noise = weights[k]
+            h, out = tape[k]
+            g = torch.ops.aten.threshold_backward(grad, out, 0) if a.relu else grad
+            if stacked:
+                grad_w = g.transpose(1, 2).bmm(h)
+                grad_b = g.sum(1)
+            else:
+                grad_w = g.t().mm(h)
+                grad_b = g.sum(0)
+            if k > 0:  # the first layer's input (the features) needs no gradient
+                grad_h = g.bmm(w) if stacked else g.mm(w)
+                grad = grad + grad_h if a.residual else grad_h
+            _assign(a, grad_w, grad_b, noise)
+
+
+def _noisy_weights(m: nn.Module, stacked: bool) -> tuple[torch.Tensor, torch.Tensor, tuple]:
+    """A training-mode noisy layer's weights, as its ``forward`` computes them."""
+    if stacked and m._shared_alpha is None:  # per-member alpha: ensemble._NoisyParameter
+        alpha = m.noise_scale.view(-1, 1, 1)
+        w = torch.addcmul(m.weight_mu, m.weight_sigma * alpha, m.weight_epsilon)
+        b = torch.addcmul(m.bias_mu, m.bias_sigma * alpha[:, 0], m.bias_epsilon)
+        return w, b, (m.weight_epsilon, m.bias_epsilon, alpha, alpha[:, 0])
+    value = m._shared_alpha if stacked else m._alpha
+    w = torch.addcmul(m.weight_mu, m.weight_sigma, m.weight_epsilon, value=value)
+    b = torch.addcmul(m.bias_mu, m.bias_sigma, m.bias_epsilon, value=value)
+    return w, b, (m.weight_epsilon, m.bias_epsilon, value, value)
+
+
+def _assign(a: Affine, grad_w: torch.Tensor, grad_b: torch.Tensor, noise: object) -> None:
+    m = a.layer
+    if not a.noisy:
+        m.weight.grad = grad_w if m.weight.requires_grad else None
+        m.bias.grad = grad_b if m.bias.requires_grad else None
+        return
+    m.weight_mu.grad = grad_w if m.weight_mu.requires_grad else None
+    m.bias_mu.grad = grad_b if m.bias_mu.requires_grad else None
+    if noise is None:  # eval mode: sigma took no part
+        m.weight_sigma.grad = m.bias_sigma.grad = None
+        return
+    eps_w, eps_b, alpha_w, alpha_b = noise
+    m.weight_sigma.grad = grad_w * (eps_w * alpha_w) if m.weight_sigma.requires_grad else None
+    m.bias_sigma.grad = grad_b * (eps_b * alpha_b) if m.bias_sigma.requires_grad else None
+
+
+def td_loss_grad(
+    q_tm1: torch.Tensor,
+    a_tm1: torch.Tensor,
+    target: torch.Tensor,
+    scale: torch.Tensor,
+    kind: str,
+    huber_delta: float = 1.0,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(loss, dObjective/dq_tm1)`` for ``targets.td_loss`` (``q_tm1`` ``[B, A]``) or
+    ``ensemble.td_loss_per_member`` (``[S, B, A]``, one loss per member), where
+    ``scale`` is dObjective/dloss (a 0-dim tensor, or ``[S]``): autograd's backward of those
+    functions, op for op."""
+    index = a_tm1.long().unsqueeze(-1)
+    q_sa = q_tm1.gather(-1, index).squeeze(-1)
+    stacked = q_tm1.dim() == 3
+    if stacked:  # per-member mean of the elementwise loss: mean's backward, then reduction none
+        grad_out = scale.unsqueeze(-1).expand(q_sa.shape) / q_sa.shape[-1]
+        reduction = _NONE
+    else:
+        grad_out, reduction = scale, _MEAN
+    if kind == "mse":
+        elementwise = torch.ops.aten.mse_loss(q_sa, target, reduction)
+        grad_sa = torch.ops.aten.mse_loss_backward(grad_out, q_sa, target, reduction)
+    elif kind == "huber":
+        elementwise = torch.ops.aten.huber_loss(q_sa, target, reduction, huber_delta)
+        grad_sa = torch.ops.aten.huber_loss_backward(grad_out, q_sa, target, reduction, huber_delta)
+    else:
+        raise ValueError(f"td_loss_grad: kind must be 'mse' or 'huber', got {kind!r}")
+    loss = elementwise.mean(dim=-1) if stacked else elementwise
+    grad_q = torch.zeros_like(q_tm1).scatter_add_(-1, index, grad_sa.unsqueeze(-1))
+    return loss, grad_q

@@ -1,0 +1,216 @@
+"""uavnav.agents.handgrad: the hand-written backward gives autograd's gradients, bit for bit."""
+
+import numpy as np
+import pytest
+import torch
+from torch import nn
+
+from test_train_batched import NETWORKS, agent_config
+from uavnav.agents.ensemble import (
+    EnsembleAgent,
+    EnsembleReplayBuffer,
+    make_ensemble_network,
+    td_loss_per_member,
+)
+from uavnav.agents.handgrad import HandGrad, affine_chain, td_loss_grad
+from uavnav.agents.networks import MLPQNetwork
+from uavnav.agents.optim import clip_grad_norm
+from uavnav.agents.targets import td_loss
+from uavnav.agents.variants import make_agent, make_network
+
+OBS_DIM, N_ACTIONS, GRID = 97, 5, 15  # 97 = the paper vector with 47 obstacles
+
+
+def _obs(rng, *shape):
+    """Paper vectors: coordinates on the grid (so the encoders read real cells), sigma last."""
+    cells = rng.integers(0, GRID, size=(*shape, OBS_DIM - 1)) / (GRID - 1)
+    return torch.from_numpy(
+        np.concatenate([cells, rng.random((*shape, 1))], axis=-1).astype(np.float32)
+    )
+
+
+def _autograd_grads(net, loss_fn):
+    for p in net.parameters():
+        p.grad = None
+    loss = loss_fn()
+    loss.backward()
+    return loss.detach(), [None if p.grad is None else p.grad.clone() for p in net.parameters()]
+
+
+def _hand_grads(net, hand, features, actions, target, scale, kind):
+    for p in net.parameters():
+        p.grad = None
+    weights = hand.weights()
+    tape: list = []
+    q = hand.forward(features, weights, tape)
+    loss, grad_q = td_loss_grad(q, actions, target, scale, kind)
+    hand.backward(tape, weights, grad_q)
+    return loss, [None if p.grad is None else p.grad.clone() for p in net.parameters()]
+
+
+def _assert_same(got, want):
+    assert len(got) == len(want)
+    for g, w in zip(got, want, strict=True):
+        assert (g is None) == (w is None)
+        if w is not None:
+            assert torch.equal(g, w)
+
+
+def _noisy_state(net, rng_seed, stacked, alphas):
+    """Random sigmas and noise (so every term matters) and the given alpha(s)."""
+    gen = torch.Generator().manual_seed(rng_seed)
+    with torch.no_grad():
+        for name, p in net.named_parameters():
+            if "sigma" in name:
+                p.uniform_(0.01, 0.2, generator=gen)
+    if stacked:
+        for i in range(net.n_members):
+            net.draw_noise(i, gen)
+        net.refresh_noise()
+        net.set_noise_scale(torch.tensor(alphas))
+    else:
+        net.reset_noise(gen)
+        net.set_noise_scale(alphas[0])
+
+
+@pytest.mark.parametrize("kind", list(NETWORKS))
+@pytest.mark.parametrize("loss", ["mse", "huber"])
+@pytest.mark.parametrize("mode", ["train", "eval"])
+def test_single_network_gradients_equal_autograd(kind, loss, mode):
+    agent, extra = NETWORKS[kind]
+    cfg = agent_config(agent, extra)
+    torch.manual_seed(0)
+    net = make_network(cfg, OBS_DIM, N_ACTIONS, GRID)
+    _noisy_state(net, 1, False, [0.7])
+    net.train(mode == "train")
+    hand = HandGrad.of(net)
+    assert hand is not None and not hand.stacked
+    rng = np.random.default_rng(2)
+    obs = _obs(rng, 16)
+    actions = torch.from_numpy(rng.integers(0, N_ACTIONS, 16))
+    target = torch.from_numpy(rng.normal(size=16).astype(np.float32))
+    features = net.encode(obs)
+    with torch.no_grad():
+        assert torch.equal(hand.forward(features, hand.weights()), net(obs))
+    for lam in (1.0, 0.1):  # the smoothed loss scales the gradient by lam
+        want_loss, want = _autograd_grads(
+            net,
+            lambda lam=lam: lam * td_loss(net.from_features(features), actions, target, kind=loss),
+        )
+        with torch.no_grad():
+            scale = torch.ones(()) * lam
+            got_loss, got = _hand_grads(net, hand, features, actions, target, scale, loss)
+        assert torch.equal(got_loss * lam, want_loss)
+        _assert_same(got, want)
+
+
+@pytest.mark.parametrize("kind", ["mlp", "noisy", "improved", "improved_noisy_head_no_skip"])
+@pytest.mark.parametrize("alphas", [[0.7, 0.7, 0.7], [1.2, 0.9, 0.4]])  # shared, per member
+def test_stacked_network_gradients_equal_autograd(kind, alphas):
+    agent, extra = NETWORKS[kind]
+    cfg = agent_config(agent, extra + ["agent.learn_sigma=false"] * (kind == "noisy"))
+    torch.manual_seed(0)
+    net = make_ensemble_network(cfg, 3, OBS_DIM, N_ACTIONS, GRID)
+    _noisy_state(net, 1, True, alphas)
+    hand = HandGrad.of(net)
+    assert hand is not None and hand.stacked
+    rng = np.random.default_rng(2)
+    obs = _obs(rng, 3, 16)
+    actions = torch.from_numpy(rng.integers(0, N_ACTIONS, (3, 16)))
+    target = torch.from_numpy(rng.normal(size=(3, 16)).astype(np.float32))
+    features = net.encode(obs)
+    with torch.no_grad():
+        assert torch.equal(hand.forward(features, hand.weights()), net(obs))
+    lam = 0.1
+    want_loss, want = _autograd_grads(
+        net,
+        lambda: (lam * td_loss_per_member(net.from_features(features), actions, target)).sum(),
+    )
+    with torch.no_grad():
+        got_loss, got = _hand_grads(
+            net, hand, features, actions, target, torch.ones(3) * lam, "mse"
+        )
+    assert torch.equal((lam * got_loss).sum(), want_loss)
+    _assert_same(got, want)
+    if kind == "noisy":  # frozen sigmas get no gradient either way
+        assert all(p.grad is None for n, p in net.named_parameters() if "sigma" in n)
+
+
+def test_other_networks_keep_autograd():
+    class Custom(MLPQNetwork):
+        def forward(self, obs):
+            return 2 * super().forward(obs)
+
+    assert affine_chain(Custom(OBS_DIM, N_ACTIONS)) is None
+    assert affine_chain(nn.Sequential(nn.Linear(3, 4))) is None
+    assert HandGrad.of(Custom(OBS_DIM, N_ACTIONS)) is None
+    net = MLPQNetwork(OBS_DIM, N_ACTIONS)
+    net.net[1] = nn.Tanh()
+    assert affine_chain(net) is None
+
+
+def _transition(rng, shape):
+    return (
+        _obs(rng, *shape).numpy(),
+        rng.normal(size=shape),
+        _obs(rng, *shape).numpy(),
+        rng.random(shape) < 0.1,
+    )
+
+
+@pytest.mark.parametrize(
+    "agent, extra",
+    [
+        ("dqn", []),
+        ("double_dqn", ['agent.encoding="raw"']),
+        ("noisy_dqn", []),
+        ("improved_noisy_dqn", []),
+        ("improved_noisy_dqn", ["agent.noisy_head=true", 'agent.loss="huber"']),
+    ],
+)
+def test_agent_steps_by_hand_equal_autograd_steps(agent, extra):
+    """Whole training steps (act, schedules, learn) with and without the hand-written path:
+    the same actions, losses and parameters after every step, single and stacked."""
+    cfg = agent_config(agent, extra + ["agent.warmup_steps=10", "agent.grad_clip=0.5"])
+    hand, auto = (make_agent(cfg, OBS_DIM, N_ACTIONS, 200, seed=4) for _ in range(2))
+    ens_hand, ens_auto = (EnsembleAgent(cfg, OBS_DIM, N_ACTIONS, 200, [4, 5]) for _ in range(2))
+    assert hand.hand_grad and ens_hand.hand_grad
+    auto.hand_grad = ens_auto.hand_grad = False
+    assert not auto.hand_grad and not ens_auto.hand_grad
+    buffer = EnsembleReplayBuffer(2, (OBS_DIM,), capacity=64)
+    data = np.random.default_rng(5)
+    for step in range(1, 41):
+        obs, rewards, next_obs, terminated = _transition(data, (2,))
+        actions = ens_hand.act(obs)
+        assert actions.tolist() == ens_auto.act(obs).tolist()
+        assert hand.act(obs[0]) == auto.act(obs[0])
+        buffer.add([0, 1], obs, actions, rewards, next_obs, terminated)
+        for a in (hand, auto):
+            a.after_step(step, 0.3)
+        for a in (ens_hand, ens_auto):
+            a.after_step(step, [0.2, 0.8])
+        if step > 8:
+            batch = buffer.sample([0, 1], 8, [np.random.default_rng(step)] * 2)
+            single = type(batch)(*(t[0] for t in batch))
+            assert hand.learn(single) == auto.learn(single)
+            assert ens_hand.learn(batch) == ens_auto.learn(batch)
+            for x, y in ((hand, auto), (ens_hand, ens_auto)):
+                for net in ("online", "target"):
+                    for p, q in zip(
+                        getattr(x, net).parameters(), getattr(y, net).parameters(), strict=True
+                    ):
+                        assert torch.equal(p, q)
+
+
+def test_clip_grad_norm_equals_torch_clip_grad_norm():
+    rng = torch.Generator().manual_seed(0)
+    for scale in (0.01, 100.0):  # below and above the threshold
+        grads = [torch.randn(shape, generator=rng) * scale for shape in ((7, 3), (5,), (2, 2))]
+        params = [nn.Parameter(torch.zeros_like(g)) for g in grads]
+        for p, g in zip(params, grads, strict=True):
+            p.grad = g.clone()
+        want = nn.utils.clip_grad_norm_(params, 1.5, foreach=True)
+        got = clip_grad_norm(grads, 1.5)
+        assert torch.equal(got, want)
+        for p, g in zip(params, grads, strict=True):
+            assert torch.equal(g, p.grad)
