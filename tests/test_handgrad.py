@@ -214,3 +214,33 @@ def test_clip_grad_norm_equals_torch_clip_grad_norm():
         assert torch.equal(got, want)
         for p, g in zip(params, grads, strict=True):
             assert torch.equal(g, p.grad)
+
+
+def test_noisy_weights_are_kept_until_what_they_depend_on_changes():
+    cfg = agent_config("noisy_dqn")
+    torch.manual_seed(0)
+    net = make_network(cfg, OBS_DIM, N_ACTIONS, GRID)
+    hand = HandGrad.of(net)
+    first = hand.weights()
+    assert hand.weights() is first  # nothing changed
+
+    def fresh():
+        hand.clear()
+        return hand.weights()
+
+    for change in (
+        lambda: net.reset_noise(torch.Generator().manual_seed(1)),
+        lambda: net.set_noise_scale(0.3),
+        lambda: net.eval(),
+        lambda: net.train(),
+        lambda: torch._foreach_lerp_(
+            list(net.parameters()), [p + 1 for p in net.parameters()], 0.5
+        ),
+    ):
+        before = hand.weights()
+        with torch.no_grad():
+            change()
+        after = hand.weights()
+        assert after is not before
+        for (w, b, _), (w2, b2, _) in zip(after, fresh(), strict=True):
+            assert torch.equal(w, w2) and torch.equal(b, b2)

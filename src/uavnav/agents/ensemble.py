@@ -1034,6 +1034,8 @@ class EnsembleAgent:
         if cfg.grad_clip > 0:
             clip_grad_norm_per_member_(list(self.online.parameters()), cfg.grad_clip)
         self.optimizer.update()
+        if self._hand is not None:  # the fused Adam kernel leaves the version counters alone
+            self._hand[0].clear()
         self.scheduler.step()
         self.updates += 1
         if cfg.target_update == "soft":
@@ -1081,6 +1083,9 @@ class EnsembleAgent:
         index = list(index)
         self.online.select_members(index)
         self.target.select_members(index)
+        if self._hand is not None:  # new tensors; the kept noisy weights belong to the old
+            for hand in self._hand:
+                hand.clear()
         self.optimizer.select_members(index)
         if self.smoothed is not None:
             self.smoothed.select_members(index)

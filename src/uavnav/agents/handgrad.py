@@ -108,6 +108,8 @@ class HandGrad:
         self.net = net
         self.chain = chain
         self.stacked = isinstance(chain[0].layer, _classes()["stacked"])
+        self._noisy = [a.layer for a in chain if a.noisy]
+        self._cache: tuple | None = None  # (key, weights) of the last weights() call
 
     @classmethod
     def of(cls, net: nn.Module) -> HandGrad | None:
@@ -117,7 +119,42 @@ class HandGrad:
     # ---------------------------------------------------------------- forward
     def weights(self) -> list[tuple[torch.Tensor, torch.Tensor, object]]:
         """Per layer ``(weight, bias, noise)``: ``noise`` is what the sigma gradients need
-        (``(eps_w, eps_b, alpha)``), or None for a plain or an eval-mode layer."""
+        (``(eps_w, eps_b, alpha)``), or None for a plain or an eval-mode layer.
+
+        The noisy weights are kept while nothing they are computed from changes (each
+        tensor's identity, storage and in-place version counter, alpha, the train/eval
+        mode): an act and the learn step after it share them when alpha and the noise held.
+        ``torch._fused_adam_`` does not count as a change of version, so whoever updates the
+        parameters with it calls :meth:`clear` (``Agent.learn`` and ``EnsembleAgent.learn`` do).
+        """
+        key = self._key()
+        if self._cache is not None and self._cache[0] == key:
+            return self._cache[1]
+        out = self._weights()
+        self._cache = (key, out)
+        return out
+
+    def clear(self) -> None:
+        """Forget the kept weights (:meth:`weights` recomputes them)."""
+        self._cache = None
+
+    def _key(self) -> tuple:
+        key: list = []
+        for m in self._noisy:
+            key += (m.training, m._shared_alpha if self.stacked else m._alpha)
+            for t in (
+                m.weight_mu,
+                m.weight_sigma,
+                m.weight_epsilon,
+                m.bias_mu,
+                m.bias_sigma,
+                m.bias_epsilon,
+                m.noise_scale,
+            ):
+                key += (id(t), t.data_ptr(), t._version)
+        return tuple(key)
+
+    def _weights(self) -> list[tuple[torch.Tensor, torch.Tensor, object]]:
         out = []
         for a in self.chain:
             m = a.layer

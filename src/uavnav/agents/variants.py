@@ -201,6 +201,8 @@ class Agent:
         if cfg.grad_clip > 0:
             clip_grad_norm([p.grad for p in self._trained_params], cfg.grad_clip)
         self.optimizer.update()
+        if self._hand is not None:  # the fused Adam kernel leaves the version counters alone
+            self._hand[0].clear()
         self.scheduler.step()
         self.updates += 1
         if cfg.target_update == "soft":
