@@ -8,6 +8,7 @@ import csv
 import math
 import os
 import tempfile
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, BinaryIO
@@ -70,27 +71,41 @@ def load_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
 
 
 class CsvLog:
-    """Append-only CSV whose rows are written whole, flushed and fsynced (header on creation):
-    a kill leaves at most one cut-off last row, which a resume drops."""
+    """Append-only CSV whose rows are written whole and flushed at once (header on creation): a
+    kill leaves at most one cut-off last row, which a resume drops.
 
-    def __init__(self, path: Path, fields: tuple[str, ...]) -> None:
+    Rows reach the disk (``fsync``) at most ``sync_every`` seconds apart, at :meth:`sync` and at
+    :meth:`close`, instead of after every row (an fsync per episode was ~3% of a training run).
+    The trainers call :meth:`sync` before writing a resume checkpoint, so every row up to the
+    checkpoint's episode survives a power cut too; rows after it are recomputed on resume.
+    """
+
+    def __init__(self, path: Path, fields: tuple[str, ...], sync_every: float = 1.0) -> None:
         self.path, self.fields = path, fields
+        self.sync_every = sync_every
         new = not path.exists() or path.stat().st_size == 0
         self._fh = path.open("a", newline="")
         self._writer = csv.writer(self._fh)
+        self._synced = -math.inf
         if new:
             self._writer.writerow(fields)
-            self._sync()
+            self.sync()
 
     def write(self, row: dict[str, Any]) -> None:
         self._writer.writerow([_fmt(row[f]) for f in self.fields])
-        self._sync()
+        self._fh.flush()
+        if time.monotonic() - self._synced >= self.sync_every:
+            self.sync()
 
-    def _sync(self) -> None:
+    def sync(self) -> None:
+        """Flush and fsync now."""
         self._fh.flush()
         os.fsync(self._fh.fileno())
+        self._synced = time.monotonic()
 
     def close(self) -> None:
+        if not self._fh.closed:
+            self.sync()
         self._fh.close()
 
 

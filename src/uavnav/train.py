@@ -205,6 +205,8 @@ def train(
                     out / "checkpoints" / f"episode_{episode:06d}.pt", agent, config, episode, step
                 )
                 if episode < tc.episodes:
+                    metrics.sync()  # every row up to this episode on disk before the checkpoint
+                    evals.sync()
                     save_checkpoint(
                         out / "checkpoints" / RESUME_FILE,
                         resume_state(

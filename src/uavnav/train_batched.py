@@ -301,6 +301,8 @@ def _end_episode(
         )
         if episode < tc.episodes:
             buffer, index, buffer_rng = replay
+            run.metrics.sync()  # every row up to this episode on disk before the checkpoint
+            run.evals.sync()
             save_checkpoint(
                 run.out / "checkpoints" / RESUME_FILE,
                 resume_state(

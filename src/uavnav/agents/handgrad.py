@@ -26,7 +26,7 @@ network that is not such a chain (:func:`affine_chain` returns None) keeps autog
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import torch
 from torch import nn
@@ -51,10 +51,10 @@ class Affine:
     layer: nn.Module
     relu: bool = False
     residual: bool = False
+    noisy: bool = field(init=False)
 
-    @property
-    def noisy(self) -> bool:
-        return hasattr(self.layer, "weight_mu")
+    def __post_init__(self) -> None:
+        self.noisy = hasattr(self.layer, "weight_mu")
 
 
 def _classes() -> dict[str, tuple[type, ...]]:
