@@ -163,14 +163,17 @@ def _transition(rng, shape):
     [
         ("dqn", []),
         ("double_dqn", ['agent.encoding="raw"']),
-        ("noisy_dqn", []),
+        ("noisy_dqn", ["agent.noise_reset_every=4", "agent.target_update_every=5"]),
         ("improved_noisy_dqn", []),
         ("improved_noisy_dqn", ["agent.noisy_head=true", 'agent.loss="huber"']),
     ],
 )
 def test_agent_steps_by_hand_equal_autograd_steps(agent, extra):
     """Whole training steps (act, schedules, learn) with and without the hand-written path:
-    the same actions, losses and parameters after every step, single and stacked."""
+    the same actions, losses and parameters after every step, single and stacked. alpha stops
+    changing after 12 steps and the noise is kept for several, so the kept noisy weights are
+    reused between an act and a learn step, and must be dropped after each update."""
+    extra = extra + ["agent.alpha_decay_steps=12"] * agent.startswith("improved")
     cfg = agent_config(agent, extra + ["agent.warmup_steps=10", "agent.grad_clip=0.5"])
     hand, auto = (make_agent(cfg, OBS_DIM, N_ACTIONS, 200, seed=4) for _ in range(2))
     ens_hand, ens_auto = (EnsembleAgent(cfg, OBS_DIM, N_ACTIONS, 200, [4, 5]) for _ in range(2))

@@ -1034,8 +1034,6 @@ class EnsembleAgent:
         if cfg.grad_clip > 0:
             clip_grad_norm_per_member_(list(self.online.parameters()), cfg.grad_clip)
         self.optimizer.update()
-        if self._hand is not None:  # the fused Adam kernel leaves the version counters alone
-            self._hand[0].clear()
         self.scheduler.step()
         self.updates += 1
         if cfg.target_update == "soft":
@@ -1043,6 +1041,11 @@ class EnsembleAgent:
             soft_update(self._soft_target, self._trained, cfg.tau)
         elif self.updates % cfg.target_update_every == 0:
             hard_update(self.target, self.online)
+        if self._hand is not None:
+            # the Adam kernel and the target updates (on .data) leave the version counters
+            # alone: the kept noisy weights are stale now
+            for hand in self._hand:
+                hand.clear()
         return loss.tolist(), objective.detach().tolist()
 
     @torch.no_grad()

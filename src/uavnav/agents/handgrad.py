@@ -124,8 +124,9 @@ class HandGrad:
         The noisy weights are kept while nothing they are computed from changes (each
         tensor's identity, storage and in-place version counter, alpha, the train/eval
         mode): an act and the learn step after it share them when alpha and the noise held.
-        ``torch._fused_adam_`` does not count as a change of version, so whoever updates the
-        parameters with it calls :meth:`clear` (``Agent.learn`` and ``EnsembleAgent.learn`` do).
+        In-place changes that leave the version counters alone (``torch._fused_adam_``, any op
+        on ``param.data``, as the target updates make) need a :meth:`clear`: ``Agent.learn``
+        and ``EnsembleAgent.learn`` clear both networks' weights after each gradient step.
         """
         key = self._key()
         if self._cache is not None and self._cache[0] == key:

@@ -201,14 +201,17 @@ class Agent:
         if cfg.grad_clip > 0:
             clip_grad_norm([p.grad for p in self._trained_params], cfg.grad_clip)
         self.optimizer.update()
-        if self._hand is not None:  # the fused Adam kernel leaves the version counters alone
-            self._hand[0].clear()
         self.scheduler.step()
         self.updates += 1
         if cfg.target_update == "soft":
             soft_update(self._soft_target, self._trained_params, cfg.tau)
         elif self.updates % cfg.target_update_every == 0:
             hard_update(self._target_params, self._online_params)
+        if self._hand is not None:
+            # the Adam kernel and the target updates (on .data) leave the version counters
+            # alone: the kept noisy weights are stale now
+            for hand in self._hand:
+                hand.clear()
         return loss.item(), objective.item()
 
     @torch.no_grad()
