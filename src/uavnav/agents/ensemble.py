@@ -51,7 +51,7 @@ from torch import nn
 
 from uavnav.agents.buffer import ReplayBufferSamples
 from uavnav.agents.encoders import make_encoder
-from uavnav.agents.handgrad import HandGrad, td_loss_grad
+from uavnav.agents.handgrad import HandGrad, td_gradients
 from uavnav.agents.networks import (
     EncodedQNetwork,
     ImprovedNoisyQNetwork,
@@ -69,9 +69,6 @@ from uavnav.agents.schedules import (
     warmup_cosine_scheduler,
 )
 from uavnav.agents.targets import (
-    bootstrap_discount,
-    double_q_target,
-    q_learning_target,
     q_value_at,
 )
 from uavnav.agents.updates import hard_update, soft_update, trained_pairs
@@ -1019,7 +1016,9 @@ class EnsembleAgent:
         features = self.online.encode(torch.cat((obs, next_obs), dim=1))
         b = obs.shape[1]
         if self.hand_grad:
-            loss, objective = self._hand_gradients(features, b, actions, rewards, terminated)
+            loss, objective = td_gradients(
+                self._hand, features, batch, self._td_target, self.smoothed, cfg
+            )
         else:
             # the selector's pass runs without autograd, so the backward skips its rows
             q_tm1 = self.online.from_features(features[:, :b])
@@ -1048,32 +1047,7 @@ class EnsembleAgent:
                 hand.clear()
         return loss.tolist(), objective.detach().tolist()
 
-    @torch.no_grad()
-    def _hand_gradients(self, features, b, actions, rewards, terminated):
-        """The autograd branch of :meth:`learn` through :mod:`uavnav.agents.handgrad` (as
-        ``Agent._hand_gradients``): the same losses and gradients, bit for bit."""
-        online, target_net = self._hand
-        weights = online.weights()
-        tape: list = []
-        # two passes: one over [obs; next_obs] can round differently (MKL picks its kernel
-        # by the row count: 16 rows against 8 differ for a 251-wide input)
-        q_tm1 = online.forward(features[:, :b], weights, tape)
-        q_t_selector = online.forward(features[:, b:], weights) if self.cfg.double else None
-        q_t_target = target_net.forward(features[:, b:], target_net.weights())
-        target = self._td_target(rewards, terminated, q_t_target, q_t_selector)
-        scale = 1.0 if self.smoothed is None else self.smoothed.grad_scale
-        ones = torch.ones(self.n_members)
-        loss, grad_q = td_loss_grad(q_tm1, actions, target, ones * scale, self.cfg.loss)
-        objective = self.smoothed(loss) if self.smoothed is not None else loss
-        online.backward(tape, weights, grad_q)
-        return loss, objective
-
-    def _td_target(self, rewards, terminated, q_t_target, q_t_selector) -> torch.Tensor:
-        discount_t = bootstrap_discount(terminated, self.cfg.gamma)
-        if self.cfg.double:
-            return double_q_target(rewards, discount_t, q_t_target, q_t_selector)
-        return q_learning_target(rewards, discount_t, q_t_target)
-
+    _td_target = Agent._td_target
     hand_grad = Agent.hand_grad
 
     @property

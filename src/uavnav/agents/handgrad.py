@@ -25,7 +25,7 @@ network that is not such a chain (:func:`affine_chain` returns None) keeps autog
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import torch
@@ -39,6 +39,7 @@ from uavnav.agents.networks import (
     NoisyResidualBlock,
 )
 from uavnav.agents.noisy import NoisyLinear
+from uavnav.config import AgentConfig
 
 _MEAN = 1  # torch's Reduction::Mean
 _NONE = 0  # Reduction::None
@@ -267,3 +268,39 @@ def td_loss_grad(
     loss = elementwise.mean(dim=-1) if stacked else elementwise
     grad_q = torch.zeros_like(q_tm1).scatter_add_(-1, index, grad_sa.unsqueeze(-1))
     return loss, grad_q
+
+
+@torch.no_grad()
+def td_gradients(
+    nets: tuple[HandGrad, HandGrad],
+    features: torch.Tensor,
+    batch: Sequence[torch.Tensor],
+    td_target: Callable[..., torch.Tensor],
+    smoothed: Callable[[torch.Tensor], torch.Tensor] | None,
+    cfg: AgentConfig,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The autograd branch of ``Agent.learn`` / ``EnsembleAgent.learn`` by hand: ``(loss,
+    objective)``, and every online parameter's ``.grad`` set, bit for bit as autograd's.
+
+    ``features`` holds ``[obs; next_obs]`` of the replay ``batch`` along its batch axis;
+    ``td_target(rewards, terminated, q_t_target, q_t_selector)`` is the agent's target,
+    ``smoothed`` its smoothed loss (or None), ``cfg`` its config (``loss``, ``double``)."""
+    obs, actions, rewards, _, terminated = batch
+    online, target_net = nets
+    dim = 1 if online.stacked else 0
+    n = obs.shape[dim]
+    now, nxt = features.narrow(dim, 0, n), features.narrow(dim, n, features.shape[dim] - n)
+    weights = online.weights()
+    tape: list = []
+    # two passes: one over [obs; next_obs] can round differently (MKL picks its kernel by the
+    # row count: 16 rows against 8 differ for a 251-wide input)
+    q_tm1 = online.forward(now, weights, tape)
+    q_t_selector = online.forward(nxt, weights) if cfg.double else None
+    q_t_target = target_net.forward(nxt, target_net.weights())
+    target = td_target(rewards, terminated, q_t_target, q_t_selector)
+    scale = 1.0 if smoothed is None else smoothed.grad_scale
+    scale = torch.ones(q_tm1.shape[:-2]) * scale
+    loss, grad_q = td_loss_grad(q_tm1, actions, target, scale, cfg.loss)
+    objective = smoothed(loss) if smoothed is not None else loss
+    online.backward(tape, weights, grad_q)
+    return loss, objective

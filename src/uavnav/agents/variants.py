@@ -15,7 +15,7 @@ import torch
 
 from uavnav.agents.buffer import ReplayBufferSamples
 from uavnav.agents.encoders import make_encoder
-from uavnav.agents.handgrad import HandGrad, td_loss_grad
+from uavnav.agents.handgrad import HandGrad, td_gradients
 from uavnav.agents.networks import (
     EncodedQNetwork,
     ImprovedNoisyQNetwork,
@@ -185,7 +185,9 @@ class Agent:
         # and the target network read the same features
         features = self.online.encode(torch.cat((obs, next_obs)))
         if self.hand_grad:
-            loss, objective = self._hand_gradients(features, n, actions, rewards, terminated)
+            loss, objective = td_gradients(
+                self._hand, features, batch, self._td_target, self.smoothed, cfg
+            )
         else:
             q_tm1 = self.online.from_features(features[:n])
             with torch.no_grad():
@@ -213,25 +215,6 @@ class Agent:
             for hand in self._hand:
                 hand.clear()
         return loss.item(), objective.item()
-
-    @torch.no_grad()
-    def _hand_gradients(self, features, n, actions, rewards, terminated):
-        """The autograd branch of :meth:`learn` through :mod:`uavnav.agents.handgrad`: the
-        same losses and the same ``.grad`` of every parameter, bit for bit."""
-        online, target_net = self._hand
-        weights = online.weights()
-        tape: list = []
-        # two passes: one over [obs; next_obs] can round differently (MKL picks its kernel
-        # by the row count: 16 rows against 8 differ for a 251-wide input)
-        q_tm1 = online.forward(features[:n], weights, tape)
-        q_t_selector = online.forward(features[n:], weights) if self.cfg.double else None
-        q_t_target = target_net.forward(features[n:], target_net.weights())
-        target = self._td_target(rewards, terminated, q_t_target, q_t_selector)
-        scale = 1.0 if self.smoothed is None else self.smoothed.grad_scale
-        loss, grad_q = td_loss_grad(q_tm1, actions, target, torch.ones(()) * scale, self.cfg.loss)
-        objective = self.smoothed(loss) if self.smoothed is not None else loss
-        online.backward(tape, weights, grad_q)
-        return loss, objective
 
     def _td_target(self, rewards, terminated, q_t_target, q_t_selector) -> torch.Tensor:
         discount_t = bootstrap_discount(terminated, self.cfg.gamma)
