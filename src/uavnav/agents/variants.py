@@ -260,6 +260,9 @@ class Agent:
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.online.load_state_dict(state["online"])
         self.target.load_state_dict(state["target"])
+        if self._hand is not None:  # new weights, whatever their version counters say
+            for hand in self._hand:
+                hand.clear()
         self.optimizer.load_state_dict(state["optimizer"])
         self.scheduler.load_state_dict(state["scheduler"])
         if self.smoothed is not None and state["smoothed_loss"] is not None:
