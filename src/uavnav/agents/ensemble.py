@@ -936,8 +936,7 @@ class EnsembleAgent:
         self.smoothed = (
             EnsembleSmoothedLoss(cfg.loss_smoothing) if cfg.loss_smoothing < 1.0 else None
         )
-        hand = HandGrad.of(self.online), HandGrad.of(self.target)
-        self._hand = hand if None not in hand else None
+        self._hand = HandGrad.pair(self.online, self.target)
         self._use_hand = True
         self.noisy = cfg.exploration == "noise"
         self.updates = 0
@@ -962,12 +961,7 @@ class EnsembleAgent:
             if (actions >= 0).all():
                 return actions
         with torch.no_grad():
-            x = torch.from_numpy(obs).unsqueeze(1)
-            if self.hand_grad:  # the same ops as self.online(x), without the module calls
-                online = self._hand[0]
-                q = online.forward(self.online.encode(x), online.weights())
-            else:
-                q = self.online(x)
+            q = self._q_online(torch.from_numpy(obs).unsqueeze(1))
         greedy = q.argmax(dim=2).squeeze(1).numpy()
         return np.where(actions >= 0, actions, greedy)
 
@@ -1040,14 +1034,13 @@ class EnsembleAgent:
             soft_update(self._soft_target, self._trained, cfg.tau)
         elif self.updates % cfg.target_update_every == 0:
             hard_update(self.target, self.online)
-        if self._hand is not None:
-            # the Adam kernel and the target updates (on .data) leave the version counters
-            # alone: the kept noisy weights are stale now
-            for hand in self._hand:
-                hand.clear()
+        # the Adam kernel and the target updates (on .data) leave the version counters alone
+        self._drop_kept_weights()
         return loss.tolist(), objective.detach().tolist()
 
+    _q_online = Agent._q_online
     _td_target = Agent._td_target
+    _drop_kept_weights = Agent._drop_kept_weights
     hand_grad = Agent.hand_grad
 
     @property
@@ -1060,9 +1053,7 @@ class EnsembleAgent:
         index = list(index)
         self.online.select_members(index)
         self.target.select_members(index)
-        if self._hand is not None:  # new tensors; the kept noisy weights belong to the old
-            for hand in self._hand:
-                hand.clear()
+        self._drop_kept_weights()  # new tensors; the kept noisy weights belong to the old
         self.optimizer.select_members(index)
         if self.smoothed is not None:
             self.smoothed.select_members(index)

@@ -105,8 +105,7 @@ class HandGrad:
     each parameter's ``.grad``. Everything runs without autograd.
     """
 
-    def __init__(self, net: nn.Module, chain: list[Affine]) -> None:
-        self.net = net
+    def __init__(self, chain: list[Affine]) -> None:
         self.chain = chain
         self.stacked = isinstance(chain[0].layer, _classes()["stacked"])
         self._noisy = [a.layer for a in chain if a.noisy]
@@ -115,7 +114,13 @@ class HandGrad:
     @classmethod
     def of(cls, net: nn.Module) -> HandGrad | None:
         chain = affine_chain(net)
-        return None if chain is None else cls(net, chain)
+        return None if chain is None else cls(chain)
+
+    @classmethod
+    def pair(cls, online: nn.Module, target: nn.Module) -> tuple[HandGrad, HandGrad] | None:
+        """``(HandGrad.of(online), HandGrad.of(target))``, or None unless both are chains."""
+        pair = cls.of(online), cls.of(target)
+        return None if None in pair else pair
 
     # ---------------------------------------------------------------- forward
     def weights(self) -> list[tuple[torch.Tensor, torch.Tensor, object]]:
@@ -132,7 +137,7 @@ class HandGrad:
         key = self._key()
         if self._cache is not None and self._cache[0] == key:
             return self._cache[1]
-        out = self._weights()
+        out = self.compute_weights()
         self._cache = (key, out)
         return out
 
@@ -156,7 +161,9 @@ class HandGrad:
                 key += (id(t), t.data_ptr(), t._version)
         return tuple(key)
 
-    def _weights(self) -> list[tuple[torch.Tensor, torch.Tensor, object]]:
+    def compute_weights(self) -> list[tuple[torch.Tensor, torch.Tensor, object]]:
+        """:meth:`weights`, computed now and not kept (for a network whose weights change
+        between any two uses, as the target's do)."""
         out = []
         for a in self.chain:
             m = a.layer
@@ -296,7 +303,7 @@ def td_gradients(
     # row count: 16 rows against 8 differ for a 251-wide input)
     q_tm1 = online.forward(now, weights, tape)
     q_t_selector = online.forward(nxt, weights) if cfg.double else None
-    q_t_target = target_net.forward(nxt, target_net.weights())
+    q_t_target = target_net.forward(nxt, target_net.compute_weights())
     target = td_target(rewards, terminated, q_t_target, q_t_selector)
     scale = 1.0 if smoothed is None else smoothed.grad_scale
     scale = torch.ones(q_tm1.shape[:-2]) * scale

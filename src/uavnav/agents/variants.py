@@ -109,8 +109,7 @@ class Agent:
         else:
             self.scheduler = constant_scheduler(self.optimizer)
         self.smoothed = SmoothedLoss(cfg.loss_smoothing) if cfg.loss_smoothing < 1.0 else None
-        hand = HandGrad.of(self.online), HandGrad.of(self.target)
-        self._hand = hand if None not in hand else None
+        self._hand = HandGrad.pair(self.online, self.target)
         self._use_hand = True
         self.noisy = cfg.exploration == "noise"
         self.updates = 0
@@ -209,11 +208,8 @@ class Agent:
             soft_update(self._soft_target, self._trained_params, cfg.tau)
         elif self.updates % cfg.target_update_every == 0:
             hard_update(self._target_params, self._online_params)
-        if self._hand is not None:
-            # the Adam kernel and the target updates (on .data) leave the version counters
-            # alone: the kept noisy weights are stale now
-            for hand in self._hand:
-                hand.clear()
+        # the Adam kernel and the target updates (on .data) leave the version counters alone
+        self._drop_kept_weights()
         return loss.item(), objective.item()
 
     def _td_target(self, rewards, terminated, q_t_target, q_t_selector) -> torch.Tensor:
@@ -221,6 +217,12 @@ class Agent:
         if self.cfg.double:
             return double_q_target(rewards, discount_t, q_t_target, q_t_selector)
         return q_learning_target(rewards, discount_t, q_t_target)
+
+    def _drop_kept_weights(self) -> None:
+        """Forget the noisy weights :meth:`HandGrad.weights` keeps (they may be stale now)."""
+        if self._hand is not None:
+            for hand in self._hand:
+                hand.clear()
 
     @property
     def hand_grad(self) -> bool:
@@ -260,9 +262,7 @@ class Agent:
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.online.load_state_dict(state["online"])
         self.target.load_state_dict(state["target"])
-        if self._hand is not None:  # new weights, whatever their version counters say
-            for hand in self._hand:
-                hand.clear()
+        self._drop_kept_weights()  # new weights, whatever their version counters say
         self.optimizer.load_state_dict(state["optimizer"])
         self.scheduler.load_state_dict(state["scheduler"])
         if self.smoothed is not None and state["smoothed_loss"] is not None:
