@@ -12,7 +12,7 @@ from uavnav.agents.ensemble import (
     make_ensemble_network,
     td_loss_per_member,
 )
-from uavnav.agents.handgrad import HandGrad, affine_chain, td_loss_grad
+from uavnav.agents.handgrad import HandGrad, affine_chain, encode_pair, td_loss_grad
 from uavnav.agents.networks import MLPQNetwork
 from uavnav.agents.optim import clip_grad_norm
 from uavnav.agents.targets import td_loss
@@ -247,3 +247,21 @@ def test_noisy_weights_are_kept_until_what_they_depend_on_changes():
         assert after is not before
         for (w, b, _), (w2, b2, _) in zip(after, fresh(), strict=True):
             assert torch.equal(w, w2) and torch.equal(b, b2)
+
+
+@pytest.mark.parametrize("encoding", ["raw", "local"])
+@pytest.mark.parametrize("stacked", [False, True])
+def test_encode_pair_is_each_batch_encoded(encoding, stacked):
+    cfg = agent_config("dqn", [f"agent.encoding={encoding}"])
+    net = (
+        make_ensemble_network(cfg, 2, OBS_DIM, N_ACTIONS)
+        if stacked
+        else make_network(cfg, OBS_DIM, N_ACTIONS, GRID)
+    )
+    rng = np.random.default_rng(0)
+    shape = (2, 6) if stacked else (6,)
+    obs, next_obs = _obs(rng, *shape), _obs(rng, *shape)
+    now, nxt = encode_pair(net, obs, next_obs, dim=len(shape) - 1)
+    assert torch.equal(now, net.encode(obs)) and torch.equal(nxt, net.encode(next_obs))
+    if encoding == "raw":  # no encoder: the batches themselves, no copy
+        assert now is obs and nxt is next_obs

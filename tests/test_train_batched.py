@@ -147,6 +147,11 @@ def test_per_member_grad_clipping_equals_clipping_each_member():
     )
     assert clipped == pytest.approx(10.0, rel=1e-5)
     assert all(torch.equal(p.grad[0], g[0]) for p, g in zip(params, grads, strict=True))
+    for p in params:  # no member above max_norm: the gradients are left as they are
+        p.grad = torch.randn(p.shape, generator=gen) * 1e-4
+    grads = [p.grad.clone() for p in params]
+    clip_grad_norm_per_member_(params, 10.0)
+    assert all(torch.equal(p.grad, g) for p, g in zip(params, grads, strict=True))
 
 
 # ---------------------------------------------------------------- ensemble agent

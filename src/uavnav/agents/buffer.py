@@ -114,9 +114,16 @@ class ReplayBuffer:
         if batch_size < 1:
             raise ValueError(f"ReplayBuffer.sample: batch_size must be >= 1, got {batch_size}")
         idx = rng.integers(0, self.size, size=batch_size)
-        return ReplayBufferSamples(
-            *(torch.from_numpy(getattr(self, name)[idx]).to(self.device) for name in _FIELDS)
+        batch = ReplayBufferSamples(
+            torch.from_numpy(self.observations.take(idx, axis=0)),
+            torch.from_numpy(self.actions.take(idx)),
+            torch.from_numpy(self.rewards.take(idx)),
+            torch.from_numpy(self.next_observations.take(idx, axis=0)),
+            torch.from_numpy(self.terminated.take(idx)),
         )
+        if self.device.type == "cpu":
+            return batch
+        return ReplayBufferSamples(*(t.to(self.device) for t in batch))
 
     def state_dict(self) -> dict[str, Any]:
         """Plain numpy arrays and ints (no pickle of objects), for checkpoints."""

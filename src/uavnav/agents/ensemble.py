@@ -51,7 +51,7 @@ from torch import nn
 
 from uavnav.agents.buffer import ReplayBufferSamples
 from uavnav.agents.encoders import make_encoder
-from uavnav.agents.handgrad import HandGrad, td_gradients
+from uavnav.agents.handgrad import HandGrad, encode_pair, td_gradients
 from uavnav.agents.networks import (
     EncodedQNetwork,
     ImprovedNoisyQNetwork,
@@ -685,6 +685,8 @@ def clip_grad_norm_per_member_(parameters: Sequence[torch.Tensor], max_norm: flo
     total = torch.linalg.vector_norm(norms, dim=1)
     clip_coef = float(max_norm) / (total + 1e-6)
     clamped = torch.clamp(clip_coef, max=1.0)
+    if bool((clamped == 1.0).all()):  # x * 1.0 is x, bit for bit: no member is clipped
+        return total
     # one fused multiply (a loop of broadcasting mul_ took ~9x longer); products are exact
     torch._foreach_mul_(grads, [clamped.view(n, *([1] * (g.dim() - 1))) for g in grads])
     return total
@@ -928,6 +930,7 @@ class EnsembleAgent:
         self.noise_generators = [torch.Generator().manual_seed(s + 1) for s in seeds]
         self.rngs = [np.random.default_rng(s + 2) for s in seeds]
         self._soft_target, self._trained = trained_pairs(self.target, self.online)
+        self._online_params = list(self.online.parameters())  # the same objects for the run
         self.optimizer = EnsembleAdam(self._trained, lr=cfg.lr)
         if cfg.lr_schedule == "warmup_cosine":
             self.scheduler = warmup_cosine_scheduler(self.optimizer, cfg.warmup_steps, total_steps)
@@ -1007,25 +1010,24 @@ class EnsembleAgent:
         cfg = self.cfg
         obs, actions, rewards, next_obs, terminated = batch
         # [obs; next_obs] encoded once (parameter-free, row-wise), read by both networks
-        features = self.online.encode(torch.cat((obs, next_obs), dim=1))
-        b = obs.shape[1]
+        now, nxt = encode_pair(self.online, obs, next_obs, dim=1)
         if self.hand_grad:
             loss, objective = td_gradients(
-                self._hand, features, batch, self._td_target, self.smoothed, cfg
+                self._hand, now, nxt, batch, self._td_target, self.smoothed, cfg
             )
         else:
             # the selector's pass runs without autograd, so the backward skips its rows
-            q_tm1 = self.online.from_features(features[:, :b])
+            q_tm1 = self.online.from_features(now)
             with torch.no_grad():
-                q_t_selector = self.online.from_features(features[:, b:]) if cfg.double else None
-                q_t_target = self.target.from_features(features[:, b:])
+                q_t_selector = self.online.from_features(nxt) if cfg.double else None
+                q_t_target = self.target.from_features(nxt)
                 target = self._td_target(rewards, terminated, q_t_target, q_t_selector)
             loss = td_loss_per_member(q_tm1, actions, target, kind=cfg.loss)
             objective = self.smoothed(loss) if self.smoothed is not None else loss
             self.optimizer.zero_grad(set_to_none=True)
             objective.sum().backward()  # member i's gradient is that of its own objective
         if cfg.grad_clip > 0:
-            clip_grad_norm_per_member_(list(self.online.parameters()), cfg.grad_clip)
+            clip_grad_norm_per_member_(self._online_params, cfg.grad_clip)
         self.optimizer.update()
         self.scheduler.step()
         self.updates += 1

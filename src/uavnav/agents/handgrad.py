@@ -277,10 +277,27 @@ def td_loss_grad(
     return loss, grad_q
 
 
+def encode_pair(
+    net: nn.Module, obs: torch.Tensor, next_obs: torch.Tensor, dim: int = 0
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(net.encode(obs), net.encode(next_obs))`` from one encoder call over both, joined
+    along the batch axis ``dim`` (the encoders are parameter-free and row-wise); a network
+    whose ``encode`` is the base classes' identity gets the two batches back as they are."""
+    from uavnav.agents.ensemble import EnsembleQNetwork
+    from uavnav.agents.networks import QNetwork
+
+    if type(net).encode in (QNetwork.encode, EnsembleQNetwork.encode):
+        return obs, next_obs
+    features = net.encode(torch.cat((obs, next_obs), dim=dim))
+    n = obs.shape[dim]
+    return features.narrow(dim, 0, n), features.narrow(dim, n, features.shape[dim] - n)
+
+
 @torch.no_grad()
 def td_gradients(
     nets: tuple[HandGrad, HandGrad],
-    features: torch.Tensor,
+    now: torch.Tensor,
+    nxt: torch.Tensor,
     batch: Sequence[torch.Tensor],
     td_target: Callable[..., torch.Tensor],
     smoothed: Callable[[torch.Tensor], torch.Tensor] | None,
@@ -289,14 +306,12 @@ def td_gradients(
     """The autograd branch of ``Agent.learn`` / ``EnsembleAgent.learn`` by hand: ``(loss,
     objective)``, and every online parameter's ``.grad`` set, bit for bit as autograd's.
 
-    ``features`` holds ``[obs; next_obs]`` of the replay ``batch`` along its batch axis;
-    ``td_target(rewards, terminated, q_t_target, q_t_selector)`` is the agent's target,
-    ``smoothed`` its smoothed loss (or None), ``cfg`` its config (``loss``, ``double``)."""
-    obs, actions, rewards, _, terminated = batch
+    ``now`` and ``nxt`` are the features of the replay ``batch``'s ``obs`` and ``next_obs``
+    (:func:`encode_pair`); ``td_target(rewards, terminated, q_t_target, q_t_selector)`` is
+    the agent's target, ``smoothed`` its smoothed loss (or None), ``cfg`` its config (``loss``,
+    ``double``)."""
+    _, actions, rewards, _, terminated = batch
     online, target_net = nets
-    dim = 1 if online.stacked else 0
-    n = obs.shape[dim]
-    now, nxt = features.narrow(dim, 0, n), features.narrow(dim, n, features.shape[dim] - n)
     weights = online.weights()
     tape: list = []
     # two passes: one over [obs; next_obs] can round differently (MKL picks its kernel by the
@@ -305,8 +320,7 @@ def td_gradients(
     q_t_selector = online.forward(nxt, weights) if cfg.double else None
     q_t_target = target_net.forward(nxt, target_net.compute_weights())
     target = td_target(rewards, terminated, q_t_target, q_t_selector)
-    scale = 1.0 if smoothed is None else smoothed.grad_scale
-    scale = torch.ones(q_tm1.shape[:-2]) * scale
+    scale = torch.full(q_tm1.shape[:-2], 1.0 if smoothed is None else smoothed.grad_scale)
     loss, grad_q = td_loss_grad(q_tm1, actions, target, scale, cfg.loss)
     objective = smoothed(loss) if smoothed is not None else loss
     online.backward(tape, weights, grad_q)

@@ -17,7 +17,7 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
-from uavnav.agents.noisy import NoisyLinear, noisy_layers
+from uavnav.agents.noisy import NoisyLinear, noisy_layers, redraw_noise
 
 
 class QNetwork(nn.Module):
@@ -25,8 +25,7 @@ class QNetwork(nn.Module):
 
     def reset_noise(self, generator: torch.Generator | None = None) -> None:
         """Resample the noise of every NoisyLinear layer, in module order."""
-        for layer in self.noisy_layers:
-            layer.reset_noise(generator)
+        redraw_noise(self.noisy_layers, generator)
 
     def set_noise_scale(self, alpha: float) -> None:
         """Set the noise scale ``alpha`` of every NoisyLinear layer (SPEC 3, adaptive noise)."""

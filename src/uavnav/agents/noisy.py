@@ -11,6 +11,7 @@ carries it, and new noise is drawn only by :meth:`NoisyLinear.reset_noise`, from
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import torch
 import torch.nn.functional as F
@@ -158,8 +159,37 @@ def freeze_sigmas(module: nn.Module) -> None:
 
 def reset_noise(module: nn.Module, generator: torch.Generator | None = None) -> None:
     """Resample the noise of every NoisyLinear in ``module``, in a fixed order (a no-op if none)."""
-    for layer in noisy_layers(module):
-        layer.reset_noise(generator)
+    redraw_noise(noisy_layers(module), generator)
+
+
+@torch.no_grad()
+def redraw_noise(layers: Sequence[NoisyLinear], generator: torch.Generator | None = None) -> None:
+    """``layer.reset_noise(generator)`` for each of ``layers`` in order, bit for bit, in fewer ops.
+
+    The draws go in the same order and sizes straight into the ``eps`` buffers, and ``f`` runs
+    once over all of them (the NoisyNet agent redraws six layers after every env step). Layers
+    that are not plain CPU float32 ``NoisyLinear`` (a subclass, another device) take their own
+    ``reset_noise``.
+    """
+    layers = list(layers)
+    if not layers:
+        return
+    fast = (generator is None or generator.device.type == "cpu") and all(
+        type(m) is NoisyLinear and m.eps_in.device.type == "cpu" and m.eps_in.dtype == torch.float32
+        for m in layers
+    )
+    if not fast:
+        for m in layers:
+            m.reset_noise(generator)
+        return
+    raw = [t for m in layers for t in (m.eps_in, m.eps_out)]
+    for t in raw:  # randn(n) is empty(n).normal_(): the same stream as reset_noise's
+        t.normal_(generator=generator)
+    f = signed_sqrt(torch.cat(raw)).split([len(t) for t in raw])
+    for k, m in enumerate(layers):
+        f_in, f_out = f[2 * k], f[2 * k + 1]
+        torch.mul(f_out.unsqueeze(1), f_in, out=m.weight_epsilon)  # torch.outer's one op
+        m.bias_epsilon.copy_(f_out)
 
 
 def set_noise_scale(module: nn.Module, alpha: float) -> None:

@@ -52,11 +52,13 @@ def fused_adam_update(
 def clip_grad_norm(grads: Sequence[torch.Tensor], max_norm: float) -> torch.Tensor:
     """``nn.utils.clip_grad_norm_(params, max_norm, foreach=True)`` for the gradients ``grads``
     of one device and dtype: the same four ops (per-tensor norms, their norm, the clamped
-    coefficient, one fused multiply), without its per-call grouping of the tensors. Returns
-    the total norm."""
+    coefficient, one fused multiply), without its per-call grouping of the tensors, and
+    without the multiply when the coefficient is 1. Returns the total norm."""
     norms = torch._foreach_norm(grads, 2.0)
     total = torch.linalg.vector_norm(torch.stack(norms), 2.0)
-    torch._foreach_mul_(grads, torch.clamp(float(max_norm) / (total + 1e-6), max=1.0))
+    coef = torch.clamp(float(max_norm) / (total + 1e-6), max=1.0)
+    if coef.item() != 1.0:  # x * 1.0 is x, bit for bit: an unclipped step skips the pass
+        torch._foreach_mul_(grads, coef)
     return total
 
 

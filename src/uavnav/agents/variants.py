@@ -15,7 +15,7 @@ import torch
 
 from uavnav.agents.buffer import ReplayBufferSamples
 from uavnav.agents.encoders import make_encoder
-from uavnav.agents.handgrad import HandGrad, td_gradients
+from uavnav.agents.handgrad import HandGrad, encode_pair, td_gradients
 from uavnav.agents.networks import (
     EncodedQNetwork,
     ImprovedNoisyQNetwork,
@@ -23,7 +23,7 @@ from uavnav.agents.networks import (
     NoisyQNetwork,
     QNetwork,
 )
-from uavnav.agents.noisy import NoisyLinear, freeze_sigmas
+from uavnav.agents.noisy import NoisyLinear, freeze_sigmas, redraw_noise
 from uavnav.agents.optim import LeanAdam, clip_grad_norm
 from uavnav.agents.schedules import (
     adaptive_alpha,
@@ -171,29 +171,26 @@ class Agent:
 
     def _resample_noise(self) -> None:
         # SPEC 3: the target network's noise is resampled whenever the online network's is
-        self.online.reset_noise(self.noise_generator)
-        self.target.reset_noise(self.noise_generator)
+        redraw_noise(self.online.noisy_layers + self.target.noisy_layers, self.noise_generator)
 
     # ---------------------------------------------------------------- learning
     def learn(self, batch: ReplayBufferSamples) -> tuple[float, float]:
         """One gradient step on a replay batch; returns (raw loss, smoothed loss)."""
         cfg = self.cfg
         obs, actions, rewards, next_obs, terminated = batch
-        n = len(obs)
-        # [obs; next_obs] encoded once (the encoder is parameter-free and row-wise); the online
-        # and the target network read the same features
-        features = self.online.encode(torch.cat((obs, next_obs)))
+        # [obs; next_obs] encoded once; the online and the target network read the same features
+        now, nxt = encode_pair(self.online, obs, next_obs)
         if self.hand_grad:
             loss, objective = td_gradients(
-                self._hand, features, batch, self._td_target, self.smoothed, cfg
+                self._hand, now, nxt, batch, self._td_target, self.smoothed, cfg
             )
         else:
-            q_tm1 = self.online.from_features(features[:n])
+            q_tm1 = self.online.from_features(now)
             with torch.no_grad():
                 # the online net (same noise, same weights) only selects the next actions: a
                 # pass without autograd, so the backward pass skips these rows
-                q_t_selector = self.online.from_features(features[n:]) if cfg.double else None
-                q_t_target = self.target.from_features(features[n:])
+                q_t_selector = self.online.from_features(nxt) if cfg.double else None
+                q_t_target = self.target.from_features(nxt)
                 target = self._td_target(rewards, terminated, q_t_target, q_t_selector)
             loss = td_loss(q_tm1, actions, target, kind=cfg.loss)
             objective = self.smoothed(loss) if self.smoothed is not None else loss
