@@ -354,3 +354,20 @@ def test_local_view_numpy_path_equals_the_torch_ops(mode):
     assert torch.equal(enc(batch[:1]), slow[:1])  # one row: the acting path
     assert fast[:, :225].sum(1).eq(1).all()
     assert fast[-1, :225].argmax() == 14 * 15 + 14
+
+
+@pytest.mark.parametrize(("grid", "patch"), [(15, 5), (9, 3), (40, 5), (12, 7)])
+def test_local_view_numpy_path_equals_the_torch_ops_on_other_grids(grid, patch):
+    """The NumPy path's window bits (patch <= 5) and its general path (a 7 x 7 window) against
+    the torch ops, on random UAV and obstacle cells of other grid sizes."""
+    from uavnav.agents.encoders import LocalView
+
+    rng = np.random.default_rng(grid)
+    n_obstacles = 30
+    cells = rng.integers(0, grid, size=(400, 2 + 2 * n_obstacles))
+    cells[:50, :2] = rng.choice([0, grid - 1], size=(50, 2))  # UAVs at the edges and corners
+    obs = np.concatenate([cells / (grid - 1), rng.random((400, 1))], axis=1).astype(np.float32)
+    enc = LocalView(grid, n_obstacles, patch=patch)
+    via_numpy = enc(torch.from_numpy(obs))
+    via_torch = enc(torch.from_numpy(obs).requires_grad_()).detach()
+    assert torch.equal(via_numpy, via_torch)

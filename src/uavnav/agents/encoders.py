@@ -73,6 +73,20 @@ class LocalView(nn.Module):
         off_grid = (wx < 0) | (wx >= grid_size) | (wy < 0) | (wy >= grid_size)
         self._off_grid_window = np.zeros((grid_size**2, patch * patch + 1), dtype=np.float32)
         self._off_grid_window[:, :-1] = off_grid
+        # the paper observation's window as bits (patch <= 5: 25 bits of an int32): per UAV cell
+        # its off-grid cells, and per offset (ox - x, oy - y), coded (dx + A-1) * (2A-1) +
+        # (dy + A-1), the bit of an obstacle there (0 outside the window)
+        self._bits = patch * patch <= 31
+        if self._bits:
+            side = 2 * grid_size - 1
+            self._code_dtype = np.int16 if side * side < 2**15 else np.int32
+            self._bit_shifts = np.arange(patch * patch, dtype=np.int32)
+            self._off_grid_bits = (off_grid.astype(np.int32) << self._bit_shifts).sum(1)
+            ox, oy = np.divmod(np.arange(side * side), side)
+            ox, oy = ox - (grid_size - 1) + r, oy - (grid_size - 1) + r
+            inside = (ox >= 0) & (ox < patch) & (oy >= 0) & (oy < patch)
+            at = np.where(inside, ox * patch + oy, 0).astype(np.int32)
+            self._obstacle_bit = np.where(inside, 1 << at, 0).astype(np.int32)
 
     @property
     def out_features(self) -> int:
@@ -102,8 +116,9 @@ class LocalView(nn.Module):
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         if obs.device.type == "cpu" and not obs.requires_grad:
-            # the same features from a few NumPy ops: 48 us instead of 124 us for the acting
-            # path's single row (microbenchmark), where per-op dispatch is the whole cost
+            # the same features from a few NumPy ops, where per-op dispatch is most of the
+            # cost: the acting path's single row, and a stacked replay batch (640 rows: 170 us,
+            # 491 us with the window set by fancy indexing, microbenchmark)
             return torch.from_numpy(self.features_numpy(obs.numpy()))
         cell, window = self.window(obs)
         position = torch.zeros(obs.shape[0], self.grid_size**2, dtype=obs.dtype, device=obs.device)
@@ -125,6 +140,20 @@ class LocalView(nn.Module):
             cell = x * a + y
             window_at = (x + r)[:, None] * side + (y + r)[:, None] + self._window_offsets
             window = padded.reshape(batch, -1)[rows[:, None], window_at]
+        elif self._bits:
+            # each obstacle's offset from the UAV as one code, its window bit looked up, the
+            # bits or-ed with the UAV cell's off-grid bits, then unpacked into the 25 columns
+            n = 2 + 2 * self.n_obstacles
+            side = 2 * a - 1
+            cells = np.rint(obs[:, :n] * (a - 1))
+            np.clip(cells, 0, a - 1, out=cells)
+            cells = cells.astype(self._code_dtype)
+            code = cells[:, 0::2] * side + cells[:, 1::2]  # [B, 1 + I]: the UAV, the obstacles
+            offset = code[:, 1:] - (code[:, :1] - ((a - 1) * side + (a - 1)))
+            cell = cells[:, 0].astype(np.intp) * a + cells[:, 1]
+            bits = np.bitwise_or.reduce(self._obstacle_bit.take(offset), axis=1)
+            bits |= self._off_grid_bits[cell]
+            window = (bits[:, None] >> self._bit_shifts) & 1
         else:
             # the obstacles' offsets from the UAV: those inside the window mark their cell,
             # the others the spare column; the off-grid cells come from the UAV's cell

@@ -149,14 +149,17 @@ class HandGrad:
         key: list = []
         for m in self._noisy:
             key += (m.training, m._shared_alpha if self.stacked else m._alpha)
+            # the modules' own dicts: what attribute access would return, without
+            # nn.Module.__getattr__ (this runs twice per env step)
+            params, buffers = m._parameters, m._buffers
             for t in (
-                m.weight_mu,
-                m.weight_sigma,
-                m.weight_epsilon,
-                m.bias_mu,
-                m.bias_sigma,
-                m.bias_epsilon,
-                m.noise_scale,
+                params["weight_mu"],
+                params["weight_sigma"],
+                buffers["weight_epsilon"],
+                params["bias_mu"],
+                params["bias_sigma"],
+                buffers["bias_epsilon"],
+                buffers["noise_scale"],
             ):
                 key += (id(t), t.data_ptr(), t._version)
         return tuple(key)
@@ -186,7 +189,7 @@ class HandGrad:
                 z = torch.baddbmm(b.unsqueeze(1), h, w.transpose(1, 2))
             else:
                 z = torch.addmm(b, h, w.t())
-            out = torch.relu(z) if a.relu else z
+            out = torch.relu_(z) if a.relu else z  # z itself is not needed again
             if tape is not None:
                 tape.append((h, out))
             h = h + out if a.residual else out
@@ -240,8 +243,14 @@ def _assign(a: Affine, grad_w: torch.Tensor, grad_b: torch.Tensor, noise: object
         m.weight_sigma.grad = m.bias_sigma.grad = None
         return
     eps_w, eps_b, alpha_w, alpha_b = noise
-    m.weight_sigma.grad = grad_w * (eps_w * alpha_w) if m.weight_sigma.requires_grad else None
-    m.bias_sigma.grad = grad_b * (eps_b * alpha_b) if m.bias_sigma.requires_grad else None
+    m.weight_sigma.grad = grad_w * _scaled(eps_w, alpha_w) if m.weight_sigma.requires_grad else None
+    m.bias_sigma.grad = grad_b * _scaled(eps_b, alpha_b) if m.bias_sigma.requires_grad else None
+
+
+def _scaled(eps: torch.Tensor, alpha: float | torch.Tensor) -> torch.Tensor:
+    """``eps * alpha`` (the addcmul derivative's factor); ``eps`` itself for alpha 1.0, which
+    is the same product bit for bit, without a pass over the noise (NoisyNet's alpha is 1)."""
+    return eps if isinstance(alpha, float) and alpha == 1.0 else eps * alpha
 
 
 def td_loss_grad(
