@@ -207,16 +207,29 @@ def test_agent_steps_by_hand_equal_autograd_steps(agent, extra):
 
 def test_clip_grad_norm_equals_torch_clip_grad_norm():
     rng = torch.Generator().manual_seed(0)
-    for scale in (0.01, 100.0):  # below and above the threshold
-        grads = [torch.randn(shape, generator=rng) * scale for shape in ((7, 3), (5,), (2, 2))]
+    unit = [torch.randn(shape, generator=rng) for shape in ((7, 3), (5,), (2, 2))]
+    norm = float(torch.linalg.vector_norm(torch.stack([torch.linalg.vector_norm(g) for g in unit])))
+    # below, above and at the threshold (where the coefficient rounds to 1 or just under),
+    # across magnitudes, and a NaN gradient
+    scales = [0.01, 100.0, float("nan")] + [10.0**k for k in range(-4, 5)]
+    scales += [1.5 / norm * (1 + d) for d in (-1e-6, -1e-7, 0.0, 1e-7, 1e-6)]
+    for scale in scales:
+        grads = [g * scale for g in unit]
         params = [nn.Parameter(torch.zeros_like(g)) for g in grads]
         for p, g in zip(params, grads, strict=True):
             p.grad = g.clone()
         want = nn.utils.clip_grad_norm_(params, 1.5, foreach=True)
         got = clip_grad_norm(grads, 1.5)
-        assert torch.equal(got, want)
+        assert _same(got, want)
         for p, g in zip(params, grads, strict=True):
-            assert torch.equal(g, p.grad)
+            assert _same(g, p.grad)
+
+
+def _same(a, b):
+    """Equal, bit for bit, NaNs in the same places."""
+    return torch.equal(torch.nan_to_num(a, nan=7.0), torch.nan_to_num(b, nan=7.0)) and bool(
+        (a.isnan() == b.isnan()).all()
+    )
 
 
 def test_noisy_weights_are_kept_until_what_they_depend_on_changes():

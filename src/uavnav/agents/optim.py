@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+import numpy as np
 import torch
 
 
@@ -56,9 +57,17 @@ def clip_grad_norm(grads: Sequence[torch.Tensor], max_norm: float) -> torch.Tens
     without the multiply when the coefficient is 1. Returns the total norm."""
     norms = torch._foreach_norm(grads, 2.0)
     total = torch.linalg.vector_norm(torch.stack(norms), 2.0)
-    coef = torch.clamp(float(max_norm) / (total + 1e-6), max=1.0)
-    if coef.item() != 1.0:  # x * 1.0 is x, bit for bit: an unclipped step skips the pass
-        torch._foreach_mul_(grads, coef)
+    if total.dtype != torch.float32 or total.device.type != "cpu":  # torch's ops, no sync
+        torch._foreach_mul_(grads, torch.clamp(float(max_norm) / (total + 1e-6), max=1.0))
+        return total
+    # torch's float32 scalar ops as NumPy float32 scalars, without four dispatches:
+    # (total + 1e-6).reciprocal() * max_norm (Tensor.__rtruediv__), clamped (NaN stays NaN)
+    one = np.float32(1.0)
+    coef = np.minimum(
+        one / (np.float32(total.item()) + np.float32(1e-6)) * np.float32(max_norm), one
+    )
+    if coef != 1.0:  # x * 1.0 is x, bit for bit: an unclipped step skips the pass
+        torch._foreach_mul_(grads, float(coef))
     return total
 
 
