@@ -879,13 +879,21 @@ class EnsembleReplayBuffer:
                 for m, rng in zip(rows.tolist(), rngs, strict=True)
             ]
         )
-        r = rows[:, None]
+        # row m, slot k is flat row m * capacity + k: one take per array (2-D fancy indexing
+        # of the same rows costs ~2x)
+        flat = rows[:, None] * self.capacity + idx
+        n = self.observations.shape[0] * self.capacity
+
+        def take(array: np.ndarray) -> torch.Tensor:
+            rows_of = array.reshape(n, *array.shape[2:]).take(flat, axis=0)
+            return torch.from_numpy(rows_of)
+
         return ReplayBufferSamples(
-            torch.from_numpy(self.observations[r, idx]),
-            torch.from_numpy(self.actions[r, idx]),
-            torch.from_numpy(self.rewards[r, idx]),
-            torch.from_numpy(self.next_observations[r, idx]),
-            torch.from_numpy(self.terminated[r, idx]),
+            take(self.observations),
+            take(self.actions),
+            take(self.rewards),
+            take(self.next_observations),
+            take(self.terminated),
         )
 
 
