@@ -154,6 +154,8 @@ def train(
             ep_return, min_signal, losses, smoothed = 0.0, info["signal"], [], []
             max_progress = 0
             done = False
+            # P_n for g(P): the success rate over the last episodes, fixed within an episode
+            p_success = sum(successes) / len(successes) if successes else 0.0
             while not done:
                 action = agent.act(obs)
                 next_obs, reward, terminated, truncated, info = env.step(action)
@@ -164,7 +166,6 @@ def train(
                 min_signal = min(min_signal, info["signal"])
                 max_progress = max(max_progress, progress_of(info["position"], config.env))
                 done = terminated or truncated
-                p_success = sum(successes) / len(successes) if successes else 0.0
                 agent.after_step(step, p_success)
                 if len(buffer) > ac.learning_starts and step % ac.train_every == 0:
                     for _ in range(ac.gradient_steps):
