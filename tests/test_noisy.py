@@ -162,7 +162,11 @@ class _OwnNoise(NoisyLinear):
             self.bias_epsilon.mul_(2.0)
 
 
-@pytest.mark.parametrize("cls", [NoisyLinear, _OwnNoise])
+def _float64(i: int, o: int) -> NoisyLinear:
+    return NoisyLinear(i, o).double()  # another dtype: its own reset_noise too
+
+
+@pytest.mark.parametrize("cls", [NoisyLinear, _OwnNoise, _float64])
 def test_redraw_noise_equals_each_layers_reset_noise(cls) -> None:
     sizes = [(7, 16), (16, 16), (16, 5), (3, 1)]  # long and short (< 16) draws alike
     a = [cls(i, o) for i, o in sizes] + [NoisyLinear(5, 2)]

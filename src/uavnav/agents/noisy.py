@@ -168,21 +168,20 @@ def redraw_noise(layers: Sequence[NoisyLinear], generator: torch.Generator | Non
 
     The draws go in the same order and sizes straight into the ``eps`` buffers, and ``f`` runs
     once over all of them (the NoisyNet agent redraws six layers after every env step). Layers
-    that are not plain CPU float32 ``NoisyLinear`` (a subclass, another device) take their own
-    ``reset_noise``.
+    that are not plain float32 ``NoisyLinear`` on the generator's device (a subclass, another
+    dtype or device) take their own ``reset_noise``.
     """
     layers = list(layers)
     if not layers:
         return
-    fast = (generator is None or generator.device.type == "cpu") and all(
-        type(m) is NoisyLinear and m.eps_in.device.type == "cpu" and m.eps_in.dtype == torch.float32
-        for m in layers
-    )
-    if not fast:
+    raw = [m._buffers[name] for m in layers for name in ("eps_in", "eps_out")]
+    device = raw[0].device if generator is None else generator.device
+    if any(type(m) is not NoisyLinear for m in layers) or any(
+        t.dtype != torch.float32 or t.device != device for t in raw
+    ):
         for m in layers:
             m.reset_noise(generator)
         return
-    raw = [t for m in layers for t in (m.eps_in, m.eps_out)]
     for t in raw:  # randn(n) is empty(n).normal_(): the same stream as reset_noise's
         t.normal_(generator=generator)
     f = signed_sqrt(torch.cat(raw)).split([len(t) for t in raw])
