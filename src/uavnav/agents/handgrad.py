@@ -37,6 +37,7 @@ from uavnav.agents.networks import (
     MLPQNetwork,
     NoisyQNetwork,
     NoisyResidualBlock,
+    QNetwork,
 )
 from uavnav.agents.noisy import NoisyLinear
 from uavnav.config import AgentConfig
@@ -292,8 +293,7 @@ def encode_pair(
     """``(net.encode(obs), net.encode(next_obs))`` from one encoder call over both, joined
     along the batch axis ``dim`` (the encoders are parameter-free and row-wise); a network
     whose ``encode`` is the base classes' identity gets the two batches back as they are."""
-    from uavnav.agents.ensemble import EnsembleQNetwork
-    from uavnav.agents.networks import QNetwork
+    from uavnav.agents.ensemble import EnsembleQNetwork  # here: see _classes
 
     if type(net).encode in (QNetwork.encode, EnsembleQNetwork.encode):
         return obs, next_obs

@@ -174,14 +174,12 @@ def redraw_noise(layers: Sequence[NoisyLinear], generator: torch.Generator | Non
     layers = list(layers)
     if not layers:
         return
+    if any(type(m) is not NoisyLinear for m in layers):
+        return _reset_each(layers, generator)
     raw = [m._buffers[name] for m in layers for name in ("eps_in", "eps_out")]
     device = raw[0].device if generator is None else generator.device
-    if any(type(m) is not NoisyLinear for m in layers) or any(
-        t.dtype != torch.float32 or t.device != device for t in raw
-    ):
-        for m in layers:
-            m.reset_noise(generator)
-        return
+    if any(t.dtype != torch.float32 or t.device != device for t in raw):
+        return _reset_each(layers, generator)
     for t in raw:  # randn(n) is empty(n).normal_(): the same stream as reset_noise's
         t.normal_(generator=generator)
     f = signed_sqrt(torch.cat(raw)).split([len(t) for t in raw])
@@ -189,6 +187,11 @@ def redraw_noise(layers: Sequence[NoisyLinear], generator: torch.Generator | Non
         f_in, f_out = f[2 * k], f[2 * k + 1]
         torch.mul(f_out.unsqueeze(1), f_in, out=m.weight_epsilon)  # torch.outer's one op
         m.bias_epsilon.copy_(f_out)
+
+
+def _reset_each(layers: Sequence[NoisyLinear], generator: torch.Generator | None) -> None:
+    for m in layers:
+        m.reset_noise(generator)
 
 
 def set_noise_scale(module: nn.Module, alpha: float) -> None:
