@@ -358,8 +358,9 @@ def test_local_view_numpy_path_equals_the_torch_ops(mode):
 
 @pytest.mark.parametrize(("grid", "patch"), [(15, 5), (9, 3), (40, 5), (12, 7)])
 def test_local_view_numpy_path_equals_the_torch_ops_on_other_grids(grid, patch):
-    """The NumPy path's window bits (patch <= 5) and its general path (a 7 x 7 window) against
-    the torch ops, on random UAV and obstacle cells of other grid sizes."""
+    """The NumPy path's window bits (patch <= 5) against the torch ops, on random UAV and
+    obstacle cells of other grid sizes; a 7 x 7 window does not fit the bits and takes the
+    torch ops on CPU too."""
     from uavnav.agents.encoders import LocalView
 
     rng = np.random.default_rng(grid)
@@ -371,3 +372,6 @@ def test_local_view_numpy_path_equals_the_torch_ops_on_other_grids(grid, patch):
     via_numpy = enc(torch.from_numpy(obs))
     via_torch = enc(torch.from_numpy(obs).requires_grad_()).detach()
     assert torch.equal(via_numpy, via_torch)
+    if patch * patch > 31:
+        with pytest.raises(ValueError, match="torch ops"):
+            enc.features_numpy(obs)

@@ -115,11 +115,7 @@ class ReplayBuffer:
             raise ValueError(f"ReplayBuffer.sample: batch_size must be >= 1, got {batch_size}")
         idx = rng.integers(0, self.size, size=batch_size)
         batch = ReplayBufferSamples(
-            torch.from_numpy(self.observations.take(idx, axis=0)),
-            torch.from_numpy(self.actions.take(idx)),
-            torch.from_numpy(self.rewards.take(idx)),
-            torch.from_numpy(self.next_observations.take(idx, axis=0)),
-            torch.from_numpy(self.terminated.take(idx)),
+            *(torch.from_numpy(getattr(self, name).take(idx, axis=0)) for name in _FIELDS)
         )
         if self.device.type == "cpu":
             return batch

@@ -64,20 +64,18 @@ class LocalView(nn.Module):
         dx, dy = torch.meshgrid(torch.arange(-r, r + 1), torch.arange(-r, r + 1), indexing="ij")
         self.register_buffer("dx", dx.reshape(-1), persistent=False)
         self.register_buffer("dy", dy.reshape(-1), persistent=False)
-        # the NumPy path: the window's cells as offsets into the padded grid, flattened (grid
-        # observation), and per UAV cell the window's off-grid cells (1.0) plus a spare column
-        # for obstacles outside the window (paper observation)
+        # the NumPy path. The grid observation: the window's cells as offsets into the padded
+        # grid, flattened. The paper observation: the window as the bits of an int32 (so up to
+        # 5 x 5; a larger window takes the torch ops), per UAV cell its off-grid cells, and per
+        # offset (ox - x, oy - y), coded (dx + A-1) * (2A-1) + (dy + A-1), the bit of an
+        # obstacle there (0 outside the window)
         self._window_offsets = (dx * (grid_size + 2 * r) + dy).reshape(-1).numpy()
-        cx, cy = np.divmod(np.arange(grid_size**2), grid_size)
-        wx, wy = cx[:, None] + dx.reshape(1, -1).numpy(), cy[:, None] + dy.reshape(1, -1).numpy()
-        off_grid = (wx < 0) | (wx >= grid_size) | (wy < 0) | (wy >= grid_size)
-        self._off_grid_window = np.zeros((grid_size**2, patch * patch + 1), dtype=np.float32)
-        self._off_grid_window[:, :-1] = off_grid
-        # the paper observation's window as bits (patch <= 5: 25 bits of an int32): per UAV cell
-        # its off-grid cells, and per offset (ox - x, oy - y), coded (dx + A-1) * (2A-1) +
-        # (dy + A-1), the bit of an obstacle there (0 outside the window)
-        self._bits = patch * patch <= 31
-        if self._bits:
+        self._numpy_path = n_obstacles is None or patch * patch <= 31
+        if n_obstacles is not None and self._numpy_path:
+            cx, cy = np.divmod(np.arange(grid_size**2), grid_size)
+            wx = cx[:, None] + dx.reshape(1, -1).numpy()
+            wy = cy[:, None] + dy.reshape(1, -1).numpy()
+            off_grid = (wx < 0) | (wx >= grid_size) | (wy < 0) | (wy >= grid_size)
             side = 2 * grid_size - 1
             self._code_dtype = np.int16 if side * side < 2**15 else np.int32
             self._bit_shifts = np.arange(patch * patch, dtype=np.int32)
@@ -115,7 +113,7 @@ class LocalView(nn.Module):
         return x * a + y, padded.view(batch, -1).gather(1, wx * side + wy)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        if obs.device.type == "cpu" and not obs.requires_grad:
+        if obs.device.type == "cpu" and not obs.requires_grad and self._numpy_path:
             # the same features from a few NumPy ops, where per-op dispatch is most of the
             # cost: the acting path's single row, and a stacked replay batch (640 rows: 170 us,
             # 491 us with the window set by fancy indexing, microbenchmark)
@@ -127,7 +125,13 @@ class LocalView(nn.Module):
 
     def features_numpy(self, obs: np.ndarray) -> np.ndarray:
         """:meth:`forward` of a NumPy batch, value for value (0/1 indicators and a copy of
-        sigma: no arithmetic that could round differently)."""
+        sigma: no arithmetic that could round differently); for the paper observation, windows
+        up to 5 x 5."""
+        if not self._numpy_path:
+            raise ValueError(
+                f"LocalView.features_numpy: a {self.patch} x {self.patch} window of the paper "
+                "observation takes the torch ops (forward)"
+            )
         a, r, p = self.grid_size, self.patch // 2, self.patch
         batch = obs.shape[0]
         rows = np.arange(batch)
@@ -140,7 +144,7 @@ class LocalView(nn.Module):
             cell = x * a + y
             window_at = (x + r)[:, None] * side + (y + r)[:, None] + self._window_offsets
             window = padded.reshape(batch, -1)[rows[:, None], window_at]
-        elif self._bits:
+        else:
             # each obstacle's offset from the UAV as one code, its window bit looked up, the
             # bits or-ed with the UAV cell's off-grid bits, then unpacked into the 25 columns
             n = 2 + 2 * self.n_obstacles
@@ -154,21 +158,6 @@ class LocalView(nn.Module):
             bits = np.bitwise_or.reduce(self._obstacle_bit.take(offset), axis=1)
             bits |= self._off_grid_bits[cell]
             window = (bits[:, None] >> self._bit_shifts) & 1
-        else:
-            # the obstacles' offsets from the UAV: those inside the window mark their cell,
-            # the others the spare column; the off-grid cells come from the UAV's cell
-            n = 2 + 2 * self.n_obstacles
-            cells = np.rint(obs[:, :n] * (a - 1))
-            np.clip(cells, 0, a - 1, out=cells)
-            cells = cells.astype(np.int32)  # small temporaries: int64 ones cost 3x at B = 640
-            x, y = cells[:, :1], cells[:, 1:2]
-            dx, dy = cells[:, 2::2] - x + r, cells[:, 3::2] - y + r
-            at = dx * p + dy
-            at[(dx < 0) | (dx >= p) | (dy < 0) | (dy >= p)] = p * p
-            cell = (x * a + y)[:, 0]
-            window = self._off_grid_window[cell]
-            window[rows[:, None], at] = 1.0
-            window = window[:, : p * p]
         out = np.zeros((batch, self.out_features), dtype=obs.dtype)
         out[rows, cell] = 1.0
         out[:, a * a : a * a + p * p] = window

@@ -884,16 +884,11 @@ class EnsembleReplayBuffer:
         flat = rows[:, None] * self.capacity + idx
         n = self.observations.shape[0] * self.capacity
 
-        def take(array: np.ndarray) -> torch.Tensor:
-            rows_of = array.reshape(n, *array.shape[2:]).take(flat, axis=0)
-            return torch.from_numpy(rows_of)
-
         return ReplayBufferSamples(
-            take(self.observations),
-            take(self.actions),
-            take(self.rewards),
-            take(self.next_observations),
-            take(self.terminated),
+            *(
+                torch.from_numpy(array.reshape(n, *array.shape[2:]).take(flat, axis=0))
+                for array in (getattr(self, name) for name in ReplayBufferSamples._fields)
+            )
         )
 
 
@@ -936,7 +931,6 @@ class EnsembleAgent:
         hard_update(self.target, self.online)
         self.target.train()
         self.noise_generators = [torch.Generator().manual_seed(s + 1) for s in seeds]
-        self._slices: tuple | None = None  # _draw_slices's (buffer ids, member slices)
         self.rngs = [np.random.default_rng(s + 2) for s in seeds]
         self._soft_target, self._trained = trained_pairs(self.target, self.online)
         self._online_params = list(self.online.parameters())  # the same objects for the run
@@ -1006,29 +1000,11 @@ class EnsembleAgent:
 
     def _resample_noise(self) -> None:
         # per member, as Agent: the online network's draws, then the target's, from its generator
-        # (each layer's draw_noise, straight into the member slices kept by _draw_slices)
-        layers = self.online.noisy_layers + self.target.noisy_layers
-        if any(type(m) is not EnsembleNoisyLinear for m in layers):  # their own draw_noise
-            for i, generator in enumerate(self.noise_generators):
-                self.online.draw_noise(i, generator)
-                self.target.draw_noise(i, generator)
-        else:
-            slices_of = self._draw_slices(layers)
-            for generator, slices in zip(self.noise_generators, slices_of, strict=True):
-                for t in slices:
-                    torch.randn(t.shape, generator=generator, out=t)
+        for i, generator in enumerate(self.noise_generators):
+            self.online.draw_noise(i, generator)
+            self.target.draw_noise(i, generator)
         self.online.refresh_noise()
         self.target.refresh_noise()
-
-    def _draw_slices(self, layers: list[EnsembleNoisyLinear]) -> list[list[torch.Tensor]]:
-        """Per member, the ``eps_in``/``eps_out`` slices that ``draw_noise`` of ``layers`` fills,
-        in draw order; kept while the buffers are the same tensors (``select_members`` and
-        loading a state dict replace them)."""
-        buffers = [m._buffers[name] for m in layers for name in ("eps_in", "eps_out")]
-        key = [(id(t), t.data_ptr()) for t in buffers]  # the kept slices hold the old storage
-        if self._slices is None or self._slices[0] != key:
-            self._slices = (key, [[t[i] for t in buffers] for i in range(len(buffers[0]))])
-        return self._slices[1]
 
     # ---------------------------------------------------------------- learning
     def learn(self, batch: ReplayBufferSamples) -> tuple[list[float], list[float]]:
