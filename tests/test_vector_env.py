@@ -47,7 +47,7 @@ def assert_row_matches(i, obs, reward, terminated, truncated, info, single):
     """Sub-env ``i`` of a vector step equals the single env's ``(obs, r, te, tr, info)``."""
     s_obs, s_reward, s_terminated, s_truncated, s_info = single
     np.testing.assert_array_equal(obs[i], s_obs)
-    np.testing.assert_allclose(reward[i], s_reward, rtol=0, atol=1e-12)
+    assert reward[i] == s_reward  # to the last bit
     assert terminated[i] == s_terminated and truncated[i] == s_truncated
     assert_info_row(info, i, s_info)
 
@@ -123,7 +123,7 @@ def assert_same_batch(out_a, out_b):
     *arrays_b, info_b = out_b
     np.testing.assert_array_equal(arrays_a[0], arrays_b[0])  # observations
     if len(arrays_a) == 4:  # a step: reward, terminated, truncated too
-        np.testing.assert_allclose(arrays_a[1], arrays_b[1], rtol=0, atol=1e-12)
+        np.testing.assert_array_equal(arrays_a[1], arrays_b[1])
         for a, b in zip(arrays_a[2:], arrays_b[2:], strict=True):
             np.testing.assert_array_equal(a, b)
             assert a.dtype == b.dtype == np.bool_
@@ -436,6 +436,36 @@ def test_large_batch_rows_match_single_envs():
                 single = env.step(actions[t, i])
             assert_row_matches(i, *out, single)
             done[i] = single[2] or single[3]
+
+
+def generator_key(generator):
+    """What decides a generator's future outputs (``uinteger`` only counts while held)."""
+    s = generator.bit_generator.state
+    return s["state"], s["has_uint32"], s["uinteger"] if s["has_uint32"] else None
+
+
+@pytest.mark.parametrize("rejected", [False, True])
+def test_generators_end_where_the_single_envs_do(rejected):
+    """The batched choice calls leave each sub-env's generator where the single env's is; where
+    a 32-bit draw is rejected (forced here for every draw) the sub-env takes its generator's
+    real choice calls, with the same result."""
+    n, seed = 5, 40
+    vec = UAVNavVectorEnv(num_envs=n)
+    if rejected:
+        vec._streams._threshold[:] = 2**32 - 1
+    singles = [UAVNavEnv() for _ in range(n)]
+    vec.reset(seed=seed)
+    for i, env in enumerate(singles):
+        env.reset(seed=seed + i)
+    assert lockstep(vec, singles, np.random.default_rng(2), 120) >= 20
+    for generator, env in zip(vec.np_random, singles, strict=True):
+        assert generator_key(generator) == generator_key(env.np_random)
+    # handed out, drawn from by their owner, they go on from there
+    for generator, env in zip(vec.np_random, singles, strict=True):
+        generator.random(3), env.np_random.random(3)
+    lockstep(vec, singles, np.random.default_rng(3), 60)
+    for generator, env in zip(vec.np_random, singles, strict=True):
+        assert generator_key(generator) == generator_key(env.np_random)
 
 
 @pytest.mark.parametrize("name", list(CONFIGS))

@@ -53,6 +53,16 @@ def reward_terms(x, y, moved, hinge, sigma, config: EnvConfig) -> np.ndarray:
     return np.stack(np.broadcast_arrays(*phi), axis=-1)
 
 
+def weighted_sum(terms: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """``sum_i nu_i phi_i`` over the last axis of ``terms``, added left to right (the order of
+    ``np.sum`` over a short last axis, spelled out: a sum over the first terms, precomputed,
+    continues to the same bits by adding the rest in turn)."""
+    r = terms[..., 0] * weights[0]
+    for i in range(1, terms.shape[-1]):
+        r = r + terms[..., i] * weights[i]
+    return r
+
+
 def manhattan_to_goal(x, y, config: EnvConfig):
     """d(p): Manhattan distance to the goal, the potential of the progress shaping."""
     gx, gy = config.goal
@@ -67,8 +77,7 @@ def step_reward(
     ``R = sum_i nu_i phi_i``; ``R + r_goal`` on reaching the goal; ``-|R| + r_collision`` on a
     collision; then ``+ r_progress (d(p_{n-1}) - d(p_n)) / L - step_cost`` on every step.
     """
-    weights = np.asarray(config.reward_weights, dtype=np.float64)
-    r = np.sum(terms * weights, axis=-1)
+    r = weighted_sum(terms, np.asarray(config.reward_weights, dtype=np.float64))
     r = np.where(
         reached_goal, r + config.r_goal, np.where(collided, -np.abs(r) + config.r_collision, r)
     )

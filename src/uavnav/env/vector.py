@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numbers
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, NoReturn
 
 import numpy as np
 from gymnasium.utils import seeding
@@ -32,12 +32,14 @@ from uavnav.env.dynamics import grid_moves
 from uavnav.env.grid import (
     N_ACTIONS,
     UNREACHABLE,
+    bfs_length_bits,
+    free_bits,
     occupancy,
-    shortest_path_length,
     shortest_routes,
 )
 from uavnav.env.layouts import random_candidates
-from uavnav.env.reward import N_TERMS, manhattan_to_goal, reward_terms, step_reward
+from uavnav.env.reward import N_TERMS, manhattan_to_goal, reward_terms, weighted_sum
+from uavnav.env.streams import MAX_ROUNDS, ChoiceStreams
 from uavnav.env.uavnav_env import UAVNavEnv
 
 
@@ -145,6 +147,21 @@ class UAVNavVectorEnv(VectorEnv):
         self._off_grid = moves.off_grid.reshape(-1)
         self._moved = moves.moved.reshape(-1)
         self._to_goal = manhattan_to_goal(self._x, self._y, cfg)
+        # what a step's reward takes from its (cell, action) pair alone, with step_reward's
+        # expressions: phi1..phi5 (phi6, phi7 are the map's, filled in per step) and the
+        # progress shaping r_progress * (d(p_{n-1}) - d(p_n)) / L
+        nxt = self._next
+        self._pair_terms = reward_terms(
+            self._x[nxt], self._y[nxt], self._moved, 0.0, cfg.sigma_min, cfg
+        )
+        progress = (
+            np.asarray(np.repeat(self._to_goal, N_ACTIONS), dtype=np.float64) - self._to_goal[nxt]
+        ) / cfg.path_bound
+        self._pair_progress = cfg.r_progress * progress
+        self._weights = w = np.asarray(cfg.reward_weights, dtype=np.float64)
+        self._pair_reward = weighted_sum(self._pair_terms[:, :5], w[:5])  # continued per step
+        self._xy = np.stack((self._x, self._y), axis=1)  # info["position"] per cell
+        self._pos_obs = (self._xy * self._scale).astype(np.float32)  # its observation
         self._tabulate = single._tabulate  # the same config's tables: built once, shared
         fixed_tables = self._tabulate.with_obstacles(np.zeros((0, 2), dtype=np.int64))
         self._fixed_signal, self._fixed_hinge = fixed_tables.signal, fixed_tables.hinge
@@ -158,9 +175,11 @@ class UAVNavVectorEnv(VectorEnv):
             single._sample.on_every_route,
         )
         self._all_routes = np.bitwise_or.reduce(self._route_bits)
+        self._free_bits = free_bits(self._fixed_occ)  # the bitboard BFS's grid
 
         # per-sub-env state
-        self._rngs: list[np.random.Generator | None] = [None] * n  # draws="per_env"
+        # draws="per_env": each sub-env's generator, its choice calls computed in batches
+        self._streams = ChoiceStreams(n, len(self._candidates), cfg.n_random)
         self._shared_rng: np.random.Generator | None = None  # draws="shared"
         self._shared_seed: int | None = None
         self._rng_seeds: list[int | None] = [None] * n
@@ -175,16 +194,22 @@ class UAVNavVectorEnv(VectorEnv):
         self._hinge = np.zeros((n, n_cells), dtype=np.float64)
         self._row_cell = np.arange(n, dtype=np.int64) * n_cells  # flat index of row i, cell 0
 
-        obs_len = self.single_observation_space.shape[0]
-        self._obs = np.zeros((n, obs_len), dtype=np.float32)
+        # the observation's columns: the UAV's position and sigma change every step, the map's
+        # (random obstacles, or the occupancy grid) at resets, the fixed obstacles never
+        self._obs_len = self.single_observation_space.shape[0]
         if cfg.obs_mode == "paper":
             self._pos_slot = 0
             n_fixed = 2 * len(self.fixed_obstacles)
-            self._random_slot = 2 + n_fixed
+            self._fixed_slot = slice(2, 2 + n_fixed)
             fixed = np.asarray(self.fixed_obstacles, dtype=np.float64).reshape(-1) * self._scale
-            self._obs[:, 2 : 2 + n_fixed] = fixed
+            self._fixed_obs = fixed.astype(np.float32)
+            self._map_slot = slice(2 + n_fixed, self._obs_len - 1)
         else:
             self._pos_slot = n_cells
+            self._fixed_slot, self._fixed_obs = None, None
+            self._map_slot = slice(0, n_cells)
+        width = self._map_slot.stop - self._map_slot.start
+        self._map_obs = np.zeros((n, width), dtype=np.float32)
 
     # ------------------------------------------------------------------ state
     @property
@@ -232,9 +257,11 @@ class UAVNavVectorEnv(VectorEnv):
         return self._signal.reshape(self.num_envs, self.grid_size, self.grid_size).copy()
 
     def _rng(self, i: int) -> np.random.Generator:
-        if self._rngs[i] is None:
-            self._rngs[i], self._rng_seeds[i] = seeding.np_random()
-        return self._rngs[i]
+        """Sub-env ``i``'s generator, where its draws left it (created if there is none)."""
+        if self._streams.generators[i] is None:
+            generator, self._rng_seeds[i] = seeding.np_random()
+            self._streams.set_generator(i, generator)
+        return self._streams.generator(i)
 
     def _shared(self) -> np.random.Generator:
         if self._shared_rng is None:
@@ -282,11 +309,13 @@ class UAVNavVectorEnv(VectorEnv):
         else:
             for i in ids:
                 if seeds[i] is not None:  # as gymnasium.Env.reset(seed=...)
-                    self._rngs[i], self._rng_seeds[i] = seeding.np_random(seeds[i])
+                    generator, self._rng_seeds[i] = seeding.np_random(seeds[i])
+                    self._streams.set_generator(i, generator)
         pinned = self._pinned_cells(options.get("random_obstacles"), ids)
         self._reset_envs(ids, pinned)
         self._autoreset[ids] = False
-        obs, sigma = self._observe()
+        sigma = self._signal.take(self._row_cell + self._cell)
+        obs = self._observe(sigma)
         false = np.zeros(n, dtype=bool)
         info = self._info(sigma, false, false, false, np.zeros((n, N_TERMS)), mask)
         return obs, info
@@ -296,22 +325,26 @@ class UAVNavVectorEnv(VectorEnv):
             raise RuntimeError("step() called before every sub-env was reset; call reset() first")
         act = self._check_actions(actions)
         cfg = self.config
-        cell = self._cell
-        pair = cell * N_ACTIONS + act
-        nxt = self._next[pair]
+        pair = self._cell * N_ACTIONS + act
+        nxt = self._next.take(pair)
         at_next = self._row_cell + nxt
-        # map_tables' expressions, for the N current pairs instead of every (cell, action)
-        collision = np.take(self._occ, at_next)
+        # map_tables' expressions (reward_terms, step_reward) for the N current pairs instead of
+        # every (cell, action), with the pair's own parts read from the tables built at init
+        collision = self._occ.take(at_next)
         success = (nxt == self._goal_cell) & ~collision
-        off_grid = self._off_grid[pair]
-        hinge_next = np.take(self._hinge, at_next)
-        sigma_next = np.take(self._signal, at_next)
-        terms = reward_terms(
-            self._x[nxt], self._y[nxt], self._moved[pair], hinge_next, sigma_next, cfg
-        )
-        reward = step_reward(
-            terms, success, collision, self._to_goal[cell], self._to_goal[nxt], cfg
-        )
+        off_grid = self._off_grid.take(pair)
+        sigma = self._signal.take(at_next)
+        hinge, phi7 = self._hinge.take(at_next), sigma - cfg.sigma_min
+        terms = self._pair_terms.take(pair, axis=0)
+        terms[:, 5], terms[:, 6] = hinge, phi7
+        w = self._weights
+        reward = self._pair_reward.take(pair) + hinge * w[5] + phi7 * w[6]
+        if success.any():
+            reward[success] += cfg.r_goal
+        if collision.any():
+            reward[collision] = -np.abs(reward[collision]) + cfg.r_collision
+        reward += self._pair_progress.take(pair)
+        reward -= cfg.step_cost
         self._step += 1
         self._cell = nxt
         terminated = collision | success
@@ -319,13 +352,14 @@ class UAVNavVectorEnv(VectorEnv):
 
         if self._autoreset.any():  # next-step autoreset, as SyncVectorEnv
             ids = np.flatnonzero(self._autoreset)
-            self._reset_envs(ids, [None] * len(ids))
+            self._reset_envs(ids)
             reward[ids] = 0.0
             for flag in (terminated, truncated, collision, success, off_grid):
                 flag[ids] = False
             terms[ids] = 0.0
+            sigma[ids] = self._signal.take(self._row_cell[ids] + self._start_cell)
         self._autoreset = terminated | truncated
-        obs, sigma = self._observe()
+        obs = self._observe(sigma)
         info = self._info(sigma, off_grid, collision, success, terms, None)
         return obs, reward, terminated, truncated, info
 
@@ -349,14 +383,16 @@ class UAVNavVectorEnv(VectorEnv):
             act[bad] = 0
         return act
 
-    def _observe(self) -> tuple[np.ndarray, np.ndarray]:
-        cell = self._cell
-        sigma = np.take(self._signal, self._row_cell + cell)
+    def _observe(self, sigma: np.ndarray) -> np.ndarray:
+        """A new ``[N, obs_len]`` array of the observations, the single env's layout."""
+        obs = np.empty((self.num_envs, self._obs_len), dtype=np.float32)
+        if self._fixed_slot is not None:
+            obs[:, self._fixed_slot] = self._fixed_obs
+        obs[:, self._map_slot] = self._map_obs
         i = self._pos_slot
-        self._obs[:, i] = self._x[cell] * self._scale
-        self._obs[:, i + 1] = self._y[cell] * self._scale
-        self._obs[:, -1] = sigma
-        return self._obs.copy(), sigma
+        obs[:, i : i + 2] = self._pos_obs.take(self._cell, axis=0)
+        obs[:, -1] = sigma
+        return obs
 
     def _info(
         self,
@@ -368,7 +404,7 @@ class UAVNavVectorEnv(VectorEnv):
         mask: np.ndarray | None,
     ) -> dict[str, Any]:
         values = {
-            "position": np.stack((self._x[self._cell], self._y[self._cell]), axis=1),
+            "position": self._xy.take(self._cell, axis=0),
             "step": self._step.copy(),
             "signal": sigma,
             "link_ok": sigma > self.config.sigma_min,
@@ -422,18 +458,76 @@ class UAVNavVectorEnv(VectorEnv):
         blocked = self._route_bits[cells[..., 0] * a + cells[..., 1]]
         needs_bfs = np.bitwise_or.reduce(blocked, axis=1) == self._all_routes
         lengths = np.full(len(cells), self.fixed_shortest_path, dtype=np.int64)
-        if needs_bfs.any():
-            occ = self._occupancy(cells[needs_bfs])
-            lengths[needs_bfs] = shortest_path_length(occ, self.config.start, self.config.goal)
+        rows = np.flatnonzero(needs_bfs)
+        if len(rows):  # a bitboard BFS per row, as RandomObstacleSampler
+            w = a + 1
+            start, goal = self.config.start, self.config.goal
+            bits = (cells[rows, :, 0] * w + cells[rows, :, 1]).tolist()
+            for row, row_bits in zip(rows.tolist(), bits, strict=True):
+                free = self._free_bits
+                for bit in row_bits:
+                    free &= ~(1 << bit)
+                lengths[row] = bfs_length_bits(
+                    free, start[0] * w + start[1], goal[0] * w + goal[1], w
+                )
         return lengths
 
     def _draw_random(self, env_ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The single env's rejection draw (``RandomObstacleSampler``) for many sub-envs at
-        once, one batched check per round. With ``draws="per_env"`` each sub-env draws from its
-        own generator exactly as the single env does; with ``"shared"`` every row of a round
-        comes from the one generator: ``n_random`` uniform candidates, a row that repeats one
-        rejected (uniform subsets once accepted), or for large ``n_random`` the ``n_random``
-        smallest of uniform keys per candidate."""
+        once: ``[k, n_random, 2]`` cells and ``[k]`` path lengths.
+
+        With ``draws="per_env"`` each sub-env draws from its own generator exactly what the
+        single env draws, its ``choice`` calls computed together
+        (:class:`~uavnav.env.streams.ChoiceStreams`): 1, 2, 4, ... tries ahead per pass, all
+        checked at once, each sub-env's generator moved on by the tries up to its first
+        accepted one. With ``"shared"`` every row comes from the one generator
+        (:meth:`_draw_rounds`).
+        """
+        if self.draws == "shared" or not self._streams.batched:
+            return self._draw_rounds(env_ids, self.config.max_draws)
+        cfg, streams = self.config, self._streams
+        k, n_random = len(env_ids), cfg.n_random
+        cells = np.empty((k, n_random, 2), dtype=np.int64)
+        lengths = np.empty(k, dtype=np.int64)
+        for i in env_ids[~streams.has_generator[env_ids]].tolist():
+            self._rng(i)
+        pending = np.arange(k)
+        tries = np.zeros(k, dtype=np.int64)
+        ahead = 1
+        while len(pending):
+            ids = env_ids[pending]
+            idx, exact = streams.choices(ids, ahead)
+            if not exact.all():  # a rejected 32-bit draw: those take their real choice calls
+                for row in pending[~exact].tolist():
+                    one = env_ids[row : row + 1]
+                    found = self._draw_rounds(one, cfg.max_draws - int(tries[row]))
+                    cells[row], lengths[row] = found[0][0], found[1][0]
+                pending, ids, idx = pending[exact], ids[exact], idx[exact]
+            drawn = self._candidates[idx]  # [p, ahead, n_random, 2]
+            length, ok = self._accept(drawn.reshape(-1, n_random, 2))
+            ok = ok.reshape(len(pending), ahead)
+            ok &= tries[pending][:, None] + np.arange(ahead) < cfg.max_draws
+            hit = ok.any(axis=1)
+            first = ok.argmax(axis=1)
+            used = np.where(hit, first + 1, ahead)
+            streams.consume(ids, used)
+            tries[pending] += used
+            at = np.flatnonzero(hit), first[hit]
+            cells[pending[hit]] = drawn[at]
+            lengths[pending[hit]] = length.reshape(len(hit), ahead)[at]
+            pending = pending[~hit]
+            if (tries[pending] >= cfg.max_draws).any():
+                self._too_many_draws()
+            ahead = min(2 * ahead, MAX_ROUNDS)
+        return cells, lengths
+
+    def _draw_rounds(self, env_ids: np.ndarray, max_tries: int) -> tuple[np.ndarray, np.ndarray]:
+        """The rejection draw one try per round for all sub-envs still drawing, up to
+        ``max_tries`` rounds. With ``draws="per_env"`` each sub-env calls its own generator's
+        ``choice``; with ``"shared"`` every row of a round comes from the one generator:
+        ``n_random`` uniform candidates, a row that repeats one rejected (uniform subsets once
+        accepted), or for large ``n_random`` the ``n_random`` smallest of uniform keys per
+        candidate."""
         cfg = self.config
         n_random, n_candidates = cfg.n_random, len(self._candidates)
         cells = np.empty((len(env_ids), n_random, 2), dtype=np.int64)
@@ -441,7 +535,8 @@ class UAVNavVectorEnv(VectorEnv):
         pending = np.arange(len(env_ids))
         shared = self._shared() if self.draws == "shared" else None
         rngs = [self._rng(i) for i in env_ids.tolist()] if shared is None else []
-        for _ in range(cfg.max_draws):
+        for _ in range(max_tries):
+            repeats = None
             if shared is None:
                 idx = np.empty((len(pending), n_random), dtype=np.int64)
                 for row, j in enumerate(pending.tolist()):
@@ -454,38 +549,53 @@ class UAVNavVectorEnv(VectorEnv):
                 keys = shared.random((len(pending), n_candidates))
                 idx = np.argpartition(keys, n_random - 1, axis=1)[:, :n_random]
             idx.sort(axis=1)  # candidates are sorted, so this sorts the cells
-            drawn = self._candidates[idx]
-            length = np.full(len(pending), UNREACHABLE, dtype=np.int64)
-            check = np.ones(len(pending), dtype=bool)
             if shared is not None and self._draw_with_replacement:
-                check = ~(idx[:, 1:] == idx[:, :-1]).any(axis=1)
-            if self._required is not None:  # certainly rejected: no BFS
-                on_every = self._on_every_route[drawn[..., 0] * self.grid_size + drawn[..., 1]]
-                check &= ~on_every.any(axis=1)
-            if check.any():
-                length[check] = self._path_lengths(drawn[check])
-            ok = length != UNREACHABLE
-            if self._required is not None:
-                ok &= length == self._required
+                repeats = (idx[:, 1:] == idx[:, :-1]).any(axis=1)
+            drawn = self._candidates[idx]
+            length, ok = self._accept(drawn, repeats)
             cells[pending[ok]] = drawn[ok]
             lengths[pending[ok]] = length[ok]
             pending = pending[~ok]
             if len(pending) == 0:
                 return cells, lengths
+        self._too_many_draws()
+
+    def _accept(
+        self, drawn: np.ndarray, rejected: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """``[K]`` path lengths of the draws ``drawn`` (``[K, n_random, 2]``; ``UNREACHABLE``
+        where not computed) and ``[K]`` whether each is accepted; rows ``rejected`` are not."""
+        length = np.full(len(drawn), UNREACHABLE, dtype=np.int64)
+        check = np.ones(len(drawn), dtype=bool) if rejected is None else ~rejected
+        if self._required is not None:  # certainly rejected: no BFS
+            on_every = self._on_every_route[drawn[..., 0] * self.grid_size + drawn[..., 1]]
+            check &= ~on_every.any(axis=1)
+        if check.any():
+            length[check] = self._path_lengths(drawn[check])
+        ok = length != UNREACHABLE
+        if self._required is not None:
+            ok &= length == self._required
+        return length, ok
+
+    def _too_many_draws(self) -> NoReturn:
+        cfg = self.config
         rule = f"a shortest path of {self._required}" if self._required is not None else "a path"
         raise RuntimeError(
-            f"env.n_random: {cfg.max_draws} draws of {n_random} random obstacles all failed to "
-            f"keep {rule} to the goal; lower n_random, raise max_draws or set "
+            f"env.n_random: {cfg.max_draws} draws of {cfg.n_random} random obstacles all failed "
+            f"to keep {rule} to the goal; lower n_random, raise max_draws or set "
             "require_shortest_path=False"
         )
 
-    def _reset_envs(self, ids: np.ndarray, pinned: list[list[Cell] | None]) -> None:
-        """New maps for the sub-envs ``ids`` (pinned cells or random draws), UAVs at the start."""
+    def _reset_envs(self, ids: np.ndarray, pinned: list[list[Cell] | None] | None = None) -> None:
+        """New maps for the sub-envs ``ids`` (pinned cells or random draws; ``None``: all
+        random), UAVs at the start."""
         cfg = self.config
         k = len(ids)
         cells = np.empty((k, cfg.n_random, 2), dtype=np.int64)
         lengths = np.empty(k, dtype=np.int64)
-        is_pinned = np.array([p is not None for p in pinned], dtype=bool)
+        is_pinned = np.zeros(k, dtype=bool)
+        if pinned is not None:
+            is_pinned = np.array([p is not None for p in pinned], dtype=bool)
         if is_pinned.any():
             rows = np.flatnonzero(is_pinned)
             given = np.array([pinned[j] for j in rows], dtype=np.int64)
@@ -518,9 +628,9 @@ class UAVNavVectorEnv(VectorEnv):
         self._step[ids] = 0
         self._ready[ids] = True
         if cfg.obs_mode == "paper":
-            self._obs[ids, self._random_slot : -1] = cells.reshape(k, -1) * self._scale
+            self._map_obs[ids] = cells.reshape(k, -1) * self._scale
         else:
-            self._obs[ids, : self._pos_slot] = occ.reshape(k, -1)
+            self._map_obs[ids] = occ.reshape(k, -1)
 
 
 def _is_sequence(value: Any) -> bool:
