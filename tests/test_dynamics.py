@@ -10,7 +10,7 @@ import pytest
 
 from uavnav.env.config import EnvConfig
 from uavnav.env.dynamics import MapTabulator, grid_moves, map_tables
-from uavnav.env.reward import manhattan_to_goal, reward_terms, step_reward
+from uavnav.env.reward import manhattan_to_goal, reward_terms, step_reward, weighted_sum
 from uavnav.env.signal import near_obstacle_sums, near_offsets, path_loss
 from uavnav.env.uavnav_env import UAVNavEnv
 
@@ -112,3 +112,17 @@ def test_with_obstacles_equals_the_full_tabulation_bit_for_bit(kwargs):
         assert np.array_equal(hinge[i], full.hinge[changed[i]])
         flat = cells[:, 0] * config.grid_size + cells[:, 1]
         assert set(flat.tolist()) <= set(changed[i].tolist())
+
+
+def test_weighted_sum_adds_as_numpy_sums_and_continues_a_partial_sum():
+    rng = np.random.default_rng(0)
+    terms = rng.standard_normal((20_000, 7)) * 10.0 ** rng.integers(-6, 6, size=(20_000, 7))
+    weights = rng.standard_normal(7)
+    total = weighted_sum(terms, weights)
+    np.testing.assert_array_equal(total, np.sum(terms * weights, axis=-1))
+    partial = weighted_sum(terms[:, :5], weights[:5])  # what the vector env tabulates
+    np.testing.assert_array_equal(
+        partial + terms[:, 5] * weights[5] + terms[:, 6] * weights[6], total
+    )
+    pairwise = (terms[:, :3] * weights[:3]).sum(axis=1) + (terms[:, 3:] * weights[3:]).sum(axis=1)
+    assert (pairwise != total).any()  # the order matters: this test can tell

@@ -40,6 +40,8 @@ CONFIGS = {
         "require_shortest_path": False,
         "kappa": 0.5,
     },
+    # 21 offsets within sqrt(d_min): sigma and phi6 kept per cell instead of by pattern
+    "wide_hinge": {"d_min": 5.5, "require_shortest_path": False},
 }
 
 

@@ -209,6 +209,21 @@ class MapTabulator:
         signal = self._path_loss.reshape(-1)[changed] * attenuation
         return changed, signal, hinge
 
+    def near_patterns(self) -> NearPatterns | None:
+        """sigma and phi6 of any map of this config as functions of each cell's pattern of
+        nearby obstacles (None for more than :data:`MAX_PATTERN_OFFSETS` offsets)."""
+        fixed = self._fixed_map()
+        if fixed.by_pattern is None:
+            return None
+        offsets = tuple((dx, dy) for dx, dy, _ in near_offsets(self.config.d_min))
+        return NearPatterns(
+            fixed=fixed.pattern,
+            offsets=offsets,
+            hinge=fixed.by_pattern[1],
+            attenuation=fixed.by_pattern[2],
+            path_loss=self._path_loss.reshape(-1),
+        )
+
     def _fixed_map(self) -> _FixedMap:
         return self._fixed if self._fixed is not None else self._build_fixed()
 
@@ -289,6 +304,24 @@ def _near_sums(seen: np.ndarray, weights: list[float]) -> tuple[np.ndarray, np.n
 
 
 @dataclass(frozen=True)
+class NearPatterns:
+    """sigma and phi6 at a cell from its pattern of nearby obstacles: bit ``j`` set where an
+    obstacle lies at ``offsets[j]`` from the cell (``near_offsets``' order). At a cell ``c``
+    with pattern ``b``, ``sigma = path_loss[c] * attenuation[b]`` and ``phi6 = hinge[b]``, as
+    :class:`MapTabulator` computes them, bit for bit."""
+
+    fixed: np.ndarray
+    """``[C]`` int64 each cell's pattern on the fixed layout"""
+    offsets: tuple[tuple[int, int], ...]
+    hinge: np.ndarray
+    """``[2**offsets]`` phi6 of every pattern"""
+    attenuation: np.ndarray
+    """``[2**offsets]`` ``kappa**count`` of every pattern"""
+    path_loss: np.ndarray
+    """``[C]`` the obstacle-free signal"""
+
+
+@dataclass(frozen=True)
 class _FixedMap:
     """:meth:`MapTabulator.with_obstacles`' precomputed base: the fixed layout's tables and
     the index arrays that find what a new obstacle changes (flat cells ``c``, pairs ``c*5+a``)."""
@@ -325,4 +358,12 @@ def map_tables(occ: np.ndarray, config: EnvConfig, moves: Moves | None = None) -
     return MapTabulator(config, moves)(occ)
 
 
-__all__ = ["MapTables", "MapTabulator", "Moves", "N_ACTIONS", "grid_moves", "map_tables"]
+__all__ = [
+    "MapTables",
+    "MapTabulator",
+    "Moves",
+    "NearPatterns",
+    "N_ACTIONS",
+    "grid_moves",
+    "map_tables",
+]

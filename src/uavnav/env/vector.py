@@ -163,8 +163,24 @@ class UAVNavVectorEnv(VectorEnv):
         self._xy = np.stack((self._x, self._y), axis=1)  # info["position"] per cell
         self._pos_obs = (self._xy * self._scale).astype(np.float32)  # its observation
         self._tabulate = single._tabulate  # the same config's tables: built once, shared
-        fixed_tables = self._tabulate.with_obstacles(np.zeros((0, 2), dtype=np.int64))
-        self._fixed_signal, self._fixed_hinge = fixed_tables.signal, fixed_tables.hinge
+        # sigma and phi6 of a sub-env's map: by each cell's pattern of nearby obstacles (small
+        # ints, tables by pattern) where there are few offsets, else as float arrays per cell
+        self._patterns = self._tabulate.near_patterns()
+        if self._patterns is None:
+            fixed_tables = self._tabulate.with_obstacles(np.zeros((0, 2), dtype=np.int64))
+            self._fixed_signal, self._fixed_hinge = fixed_tables.signal, fixed_tables.hinge
+        else:
+            # an obstacle at cell q sets bit j at cell q - offsets[j]; the spare cell n_cells
+            # takes the offsets that leave the grid
+            offsets = self._patterns.offsets
+            self._near_cell = np.full((n_cells, len(offsets)), n_cells, dtype=np.int64)
+            self._near_bit = np.zeros((n_cells, len(offsets)), dtype=np.uint16)
+            for j, (dx, dy) in enumerate(offsets):
+                px, py = self._x - dx, self._y - dy
+                inside = (px >= 0) & (px < a) & (py >= 0) & (py < a)
+                self._near_cell[inside, j] = px[inside] * a + py[inside]
+                self._near_bit[inside, j] = 1 << j
+            self._fixed_pattern = np.append(self._patterns.fixed, 0).astype(np.uint16)
         # draws="shared" draws with replacement and rejects repeats while most draws are free
         # of them (P(no repeat) ~ exp(-n^2 / 2K) > 0.6), else random keys per candidate
         n_rand, n_cand = cfg.n_random, len(self._candidates)
@@ -190,9 +206,13 @@ class UAVNavVectorEnv(VectorEnv):
         self._random = np.zeros((n, cfg.n_random, 2), dtype=np.int64)
         self._shortest = np.full(n, self.fixed_shortest_path, dtype=np.int64)
         self._occ = np.zeros((n, n_cells), dtype=bool)
-        self._signal = np.zeros((n, n_cells), dtype=np.float64)
-        self._hinge = np.zeros((n, n_cells), dtype=np.float64)
         self._row_cell = np.arange(n, dtype=np.int64) * n_cells  # flat index of row i, cell 0
+        if self._patterns is None:
+            self._signal = np.zeros((n, n_cells), dtype=np.float64)
+            self._hinge = np.zeros((n, n_cells), dtype=np.float64)
+        else:
+            self._pattern = np.zeros((n, n_cells + 1), dtype=np.uint16)
+            self._row_pattern = np.arange(n, dtype=np.int64) * (n_cells + 1)
 
         # the observation's columns: the UAV's position and sigma change every step, the map's
         # (random obstacles, or the occupancy grid) at resets, the fixed obstacles never
@@ -254,7 +274,23 @@ class UAVNavVectorEnv(VectorEnv):
     @property
     def signal_field(self) -> np.ndarray:
         """``[N, A, A]`` sigma at every cell of each sub-env's map."""
-        return self._signal.reshape(self.num_envs, self.grid_size, self.grid_size).copy()
+        n, a = self.num_envs, self.grid_size
+        if self._patterns is None:
+            return self._signal.reshape(n, a, a).copy()
+        cells = np.broadcast_to(np.arange(a * a), (n, a * a))
+        return self._fields(cells, np.arange(n)[:, None])[0].reshape(n, a, a)
+
+    def _fields(
+        self, cells: np.ndarray, rows: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """sigma and phi6 at ``cells`` (flat), one per sub-env or for the sub-envs ``rows``."""
+        if self._patterns is None:
+            at = (self._row_cell if rows is None else self._row_cell[rows]) + cells
+            return self._signal.take(at), self._hinge.take(at)
+        at = (self._row_pattern if rows is None else self._row_pattern[rows]) + cells
+        pattern = self._pattern.take(at)
+        sigma = self._patterns.path_loss.take(cells) * self._patterns.attenuation.take(pattern)
+        return sigma, self._patterns.hinge.take(pattern)
 
     def _rng(self, i: int) -> np.random.Generator:
         """Sub-env ``i``'s generator, where its draws left it (created if there is none)."""
@@ -314,7 +350,7 @@ class UAVNavVectorEnv(VectorEnv):
         pinned = self._pinned_cells(options.get("random_obstacles"), ids)
         self._reset_envs(ids, pinned)
         self._autoreset[ids] = False
-        sigma = self._signal.take(self._row_cell + self._cell)
+        sigma = self._fields(self._cell)[0]
         obs = self._observe(sigma)
         false = np.zeros(n, dtype=bool)
         info = self._info(sigma, false, false, false, np.zeros((n, N_TERMS)), mask)
@@ -333,8 +369,8 @@ class UAVNavVectorEnv(VectorEnv):
         collision = self._occ.take(at_next)
         success = (nxt == self._goal_cell) & ~collision
         off_grid = self._off_grid.take(pair)
-        sigma = self._signal.take(at_next)
-        hinge, phi7 = self._hinge.take(at_next), sigma - cfg.sigma_min
+        sigma, hinge = self._fields(nxt)
+        phi7 = sigma - cfg.sigma_min
         terms = self._pair_terms.take(pair, axis=0)
         terms[:, 5], terms[:, 6] = hinge, phi7
         w = self._weights
@@ -357,7 +393,7 @@ class UAVNavVectorEnv(VectorEnv):
             for flag in (terminated, truncated, collision, success, off_grid):
                 flag[ids] = False
             terms[ids] = 0.0
-            sigma[ids] = self._signal.take(self._row_cell[ids] + self._start_cell)
+            sigma[ids] = self._fields(self._cell[ids], ids)[0]
         self._autoreset = terminated | truncated
         obs = self._observe(sigma)
         info = self._info(sigma, off_grid, collision, success, terms, None)
@@ -613,15 +649,25 @@ class UAVNavVectorEnv(VectorEnv):
             cells[rows], lengths[rows] = self._draw_random(ids[rows])
 
         occ = self._occupancy(cells)
-        # sigma and phi6 per cell, as map_tables computes them: the fixed layout's, then the
-        # cells near a random obstacle
-        changed, signal, hinge = self._tabulate.near_fields(cells)
-        rows = ids[:, None]
         self._occ[ids] = occ.reshape(k, -1)
-        self._signal[ids] = self._fixed_signal
-        self._signal[rows, changed] = signal
-        self._hinge[ids] = self._fixed_hinge
-        self._hinge[rows, changed] = hinge
+        if self._patterns is not None:
+            # the fixed layout's patterns, then each random obstacle's bits near it (one
+            # obstacle at a time: its cells are distinct, so a fancy |= sets every bit)
+            pattern = np.repeat(self._fixed_pattern[None], k, axis=0)
+            flat, row = pattern.reshape(-1), (np.arange(k) * pattern.shape[1])[:, None]
+            at = cells[..., 0] * self.grid_size + cells[..., 1]
+            for t in range(cfg.n_random):
+                flat[row + self._near_cell[at[:, t]]] |= self._near_bit[at[:, t]]
+            self._pattern[ids] = pattern
+        else:
+            # sigma and phi6 per cell, as map_tables computes them: the fixed layout's, then
+            # the cells near a random obstacle
+            changed, signal, hinge = self._tabulate.near_fields(cells)
+            rows = ids[:, None]
+            self._signal[ids] = self._fixed_signal
+            self._signal[rows, changed] = signal
+            self._hinge[ids] = self._fixed_hinge
+            self._hinge[rows, changed] = hinge
         self._random[ids] = cells
         self._shortest[ids] = lengths
         self._cell[ids] = self._start_cell
