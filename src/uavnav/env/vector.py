@@ -577,21 +577,30 @@ class UAVNavVectorEnv(VectorEnv):
                 idx = np.empty((len(pending), n_random), dtype=np.int64)
                 for row, j in enumerate(pending.tolist()):
                     idx[row] = rngs[j].choice(n_candidates, size=n_random, replace=False)
-            elif self._draw_with_replacement:
-                # uniform n-tuples; one with a repeated cell is rejected below like a blocked
-                # draw, so the accepted ones are uniform subsets (few repeat for small n_random)
-                idx = shared.integers(0, n_candidates, size=(len(pending), n_random))
             else:
-                keys = shared.random((len(pending), n_candidates))
-                idx = np.argpartition(keys, n_random - 1, axis=1)[:, :n_random]
+                # half as many rows again as sub-envs waiting: most get a map in one round
+                rows = len(pending) + len(pending) // 2 + 1
+                if self._draw_with_replacement:
+                    # uniform n-tuples; one with a repeated cell is rejected below like a
+                    # blocked draw, so the accepted ones are uniform subsets
+                    idx = shared.integers(0, n_candidates, size=(rows, n_random))
+                else:
+                    keys = shared.random((rows, n_candidates))
+                    idx = np.argpartition(keys, n_random - 1, axis=1)[:, :n_random]
             idx.sort(axis=1)  # candidates are sorted, so this sorts the cells
             if shared is not None and self._draw_with_replacement:
                 repeats = (idx[:, 1:] == idx[:, :-1]).any(axis=1)
             drawn = self._candidates[idx]
             length, ok = self._accept(drawn, repeats)
-            cells[pending[ok]] = drawn[ok]
-            lengths[pending[ok]] = length[ok]
-            pending = pending[~ok]
+            if shared is None:
+                cells[pending[ok]] = drawn[ok]
+                lengths[pending[ok]] = length[ok]
+                pending = pending[~ok]
+            else:  # the accepted rows in order, to the sub-envs in order
+                good = np.flatnonzero(ok)[: len(pending)]
+                cells[pending[: len(good)]] = drawn[good]
+                lengths[pending[: len(good)]] = length[good]
+                pending = pending[len(good) :]
             if len(pending) == 0:
                 return cells, lengths
         self._too_many_draws()
@@ -651,13 +660,12 @@ class UAVNavVectorEnv(VectorEnv):
         occ = self._occupancy(cells)
         self._occ[ids] = occ.reshape(k, -1)
         if self._patterns is not None:
-            # the fixed layout's patterns, then each random obstacle's bits near it (one
-            # obstacle at a time: its cells are distinct, so a fancy |= sets every bit)
+            # the fixed layout's patterns plus each random obstacle's bits near it: a sum, as
+            # no two obstacles (fixed or random) share a cell, so none sets a bit twice
             pattern = np.repeat(self._fixed_pattern[None], k, axis=0)
-            flat, row = pattern.reshape(-1), (np.arange(k) * pattern.shape[1])[:, None]
             at = cells[..., 0] * self.grid_size + cells[..., 1]
-            for t in range(cfg.n_random):
-                flat[row + self._near_cell[at[:, t]]] |= self._near_bit[at[:, t]]
+            near = (np.arange(k) * pattern.shape[1])[:, None, None] + self._near_cell[at]
+            np.add.at(pattern.reshape(-1), near.reshape(-1), self._near_bit[at].reshape(-1))
             self._pattern[ids] = pattern
         else:
             # sigma and phi6 per cell, as map_tables computes them: the fixed layout's, then
