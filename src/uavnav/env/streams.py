@@ -28,8 +28,8 @@ import numpy as np
 
 #: NumPy's ``choice(replace=False)`` uses Floyd's algorithm up to this population
 MAX_POPULATION = 10_000
-#: the most choices :meth:`ChoiceStreams.choices` computes ahead per generator
-MAX_ROUNDS = 16
+#: the most choices :meth:`ChoiceStreams.choices` reads ahead of a generator
+MAX_ROUNDS = 32
 _LOW = np.uint64(0xFFFFFFFF)
 _HALF = np.uint64(32)
 
@@ -91,16 +91,24 @@ class ChoiceStreams:
             self._ahead[i] = False
         return gen
 
-    def choices(self, ids: np.ndarray, rounds: int) -> tuple[np.ndarray, np.ndarray]:
+    def choices(
+        self, ids: np.ndarray, rounds: int, skip: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """The next ``rounds`` ``choice(population, size, replace=False)`` results of each
-        generator in ``ids``: ``[k, rounds, size]``, each sorted, and ``[k]`` bool, False where
-        a draw among them is rejected (those rows are not the generator's; take its real
-        ``choice`` calls, through :meth:`generator`). Reads nothing: :meth:`consume` does."""
+        generator in ``ids`` (after the first ``skip[row]`` of them): ``[k, rounds, size]``,
+        each sorted, and ``[k]`` bool, False where a draw among them is rejected (those rows
+        are not the generator's; take its real ``choice`` calls, through :meth:`generator`).
+        Moves no generator on: :meth:`consume` does."""
         k, size, c = len(ids), self.size, self.per_choice
         if not 1 <= rounds <= MAX_ROUNDS:
             raise ValueError(f"rounds: must lie in 1..{MAX_ROUNDS}, got {rounds}")
-        self._reserve(ids, rounds * c)
-        at = (ids * self._capacity + self._pos[ids])[:, None] + np.arange(rounds * c)
+        if skip is None:
+            skip = np.zeros(k, dtype=np.int64)
+        elif len(skip) and (skip + rounds > MAX_ROUNDS).any():
+            raise ValueError(f"skip: at most {MAX_ROUNDS} choices ahead, got {skip.max() + rounds}")
+        self._reserve(ids, (skip + rounds) * c)
+        start = self._pos[ids] + skip * c
+        at = (ids * self._capacity + start)[:, None] + np.arange(rounds * c)
         raw = self._buffer.reshape(-1).take(at).reshape(k * rounds, c).astype(np.uint64)
         scaled = raw * self._excl  # Lemire: the value is the high half, the leftover the low
         rejected = (scaled.astype(np.uint32) < self._threshold).any(axis=1)
@@ -129,7 +137,7 @@ class ChoiceStreams:
         """Mark ``n_choices`` (per row of ``ids``) of :meth:`choices`' results as drawn."""
         self._pos[ids] += np.asarray(n_choices, dtype=np.int64) * self.per_choice
 
-    def _reserve(self, ids: np.ndarray, need: int) -> None:
+    def _reserve(self, ids: np.ndarray, need: np.ndarray | int) -> None:
         """Read ahead so that every generator in ``ids`` has ``need`` outputs buffered."""
         short = ids[self._end[ids] - self._pos[ids] < need]
         for i in short.tolist():

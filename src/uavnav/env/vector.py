@@ -196,6 +196,12 @@ class UAVNavVectorEnv(VectorEnv):
         # per-sub-env state
         # draws="per_env": each sub-env's generator, its choice calls computed in batches
         self._streams = ChoiceStreams(n, len(self._candidates), cfg.n_random)
+        # and each sub-env's next draw, prepared ahead for many at once (_prepare)
+        self._prepared = np.zeros(n, dtype=bool)
+        self._next_cells = np.zeros((n, cfg.n_random, 2), dtype=np.int64)
+        self._next_lengths = np.zeros(n, dtype=np.int64)
+        self._next_tries = np.zeros(n, dtype=np.int64)
+        self._prepare_at = max(1, n // 4)  # sub-envs without a prepared draw
         self._shared_rng: np.random.Generator | None = None  # draws="shared"
         self._shared_seed: int | None = None
         self._rng_seeds: list[int | None] = [None] * n
@@ -297,6 +303,7 @@ class UAVNavVectorEnv(VectorEnv):
         if self._streams.generators[i] is None:
             generator, self._rng_seeds[i] = seeding.np_random()
             self._streams.set_generator(i, generator)
+        self._prepared[i] = False  # its owner may draw from it: prepare again
         return self._streams.generator(i)
 
     def _shared(self) -> np.random.Generator:
@@ -347,6 +354,7 @@ class UAVNavVectorEnv(VectorEnv):
                 if seeds[i] is not None:  # as gymnasium.Env.reset(seed=...)
                     generator, self._rng_seeds[i] = seeding.np_random(seeds[i])
                     self._streams.set_generator(i, generator)
+                    self._prepared[i] = False
         pinned = self._pinned_cells(options.get("random_obstacles"), ids)
         self._reset_envs(ids, pinned)
         self._autoreset[ids] = False
@@ -508,54 +516,111 @@ class UAVNavVectorEnv(VectorEnv):
                 )
         return lengths
 
+    def _random_maps(self, env_ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Random obstacles and path lengths for the sub-envs ``env_ids``, as
+        :meth:`_draw_random`. With ``draws="per_env"`` most sub-envs take the draw prepared
+        for them ahead (:meth:`_prepare`, computed for many sub-envs at once); their
+        generators move on only now."""
+        if self.draws == "shared" or not self._streams.batched:
+            return self._draw_random(env_ids)
+        cfg = self.config
+        cells = np.empty((len(env_ids), cfg.n_random, 2), dtype=np.int64)
+        lengths = np.empty(len(env_ids), dtype=np.int64)
+        ready = self._prepared[env_ids]
+        take = env_ids[ready]
+        cells[ready], lengths[ready] = self._next_cells[take], self._next_lengths[take]
+        self._streams.consume(take, self._next_tries[take])
+        self._prepared[take] = False
+        if not ready.all():
+            cells[~ready], lengths[~ready] = self._draw_random(env_ids[~ready])
+        if (~self._prepared).sum() >= self._prepare_at:
+            self._prepare(np.flatnonzero(~self._prepared))
+        return cells, lengths
+
+    def _prepare(self, env_ids: np.ndarray) -> None:
+        """Compute the next draw of each sub-env in ``env_ids`` ahead of its reset (where a
+        32-bit draw is rejected, it draws at its reset instead)."""
+        drawn, length, used, found, exact = self._draw_ahead(env_ids, np.zeros_like(env_ids))
+        ok = found & exact
+        ids = env_ids[ok]
+        self._next_cells[ids], self._next_lengths[ids] = drawn[ok], length[ok]
+        self._next_tries[ids] = used[ok]
+        self._prepared[ids] = True
+
     def _draw_random(self, env_ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The single env's rejection draw (``RandomObstacleSampler``) for many sub-envs at
         once: ``[k, n_random, 2]`` cells and ``[k]`` path lengths.
 
         With ``draws="per_env"`` each sub-env draws from its own generator exactly what the
-        single env draws, its ``choice`` calls computed together
-        (:class:`~uavnav.env.streams.ChoiceStreams`): 1, 2, 4, ... tries ahead per pass, all
-        checked at once, each sub-env's generator moved on by the tries up to its first
-        accepted one. With ``"shared"`` every row comes from the one generator
+        single env draws (:meth:`_draw_ahead`), its generator then moved on past the tries
+        its draw took. With ``"shared"`` every row comes from the one generator
         (:meth:`_draw_rounds`).
         """
         if self.draws == "shared" or not self._streams.batched:
             return self._draw_rounds(env_ids, self.config.max_draws)
         cfg, streams = self.config, self._streams
-        k, n_random = len(env_ids), cfg.n_random
-        cells = np.empty((k, n_random, 2), dtype=np.int64)
+        k = len(env_ids)
+        cells = np.empty((k, cfg.n_random, 2), dtype=np.int64)
         lengths = np.empty(k, dtype=np.int64)
-        for i in env_ids[~streams.has_generator[env_ids]].tolist():
-            self._rng(i)
         pending = np.arange(k)
         tries = np.zeros(k, dtype=np.int64)
-        ahead = 1
         while len(pending):
             ids = env_ids[pending]
-            idx, exact = streams.choices(ids, ahead)
-            if not exact.all():  # a rejected 32-bit draw: those take their real choice calls
-                for row in pending[~exact].tolist():
-                    one = env_ids[row : row + 1]
-                    found = self._draw_rounds(one, cfg.max_draws - int(tries[row]))
-                    cells[row], lengths[row] = found[0][0], found[1][0]
-                pending, ids, idx = pending[exact], ids[exact], idx[exact]
+            drawn, length, used, found, exact = self._draw_ahead(ids, tries[pending])
+            streams.consume(ids[exact], used[exact])
+            tries[pending[exact]] += used[exact]
+            cells[pending[found]], lengths[pending[found]] = drawn[found], length[found]
+            for row in pending[~exact].tolist():  # a rejected 32-bit draw: the real calls
+                found_one = self._draw_rounds(env_ids[row : row + 1], cfg.max_draws - tries[row])
+                cells[row], lengths[row] = found_one[0][0], found_one[1][0]
+            pending = pending[exact & ~found]  # all MAX_ROUNDS tries ahead rejected: more
+        return cells, lengths
+
+    def _draw_ahead(
+        self, env_ids: np.ndarray, tries: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``draws="per_env"``: each sub-env's next draw, computed from its generator's
+        outputs without moving the generator on
+        (:class:`~uavnav.env.streams.ChoiceStreams`): 1, 2, 4, ... tries ahead per pass, all
+        checked at once. ``tries`` counts the sub-envs' tries so far (``max_draws`` bounds
+        them). Returns the cells ``[k, n_random, 2]``, path lengths ``[k]``, the tries each
+        read ``[k]``, and ``[k]`` bool: found (the draw is the cells and lengths; else every
+        try up to ``MAX_ROUNDS`` was rejected) and exact (False: a 32-bit draw was rejected,
+        nothing of that row is the generator's).
+        """
+        cfg, streams = self.config, self._streams
+        k, n_random = len(env_ids), cfg.n_random
+        for i in env_ids[~streams.has_generator[env_ids]].tolist():
+            self._rng(i)
+        cells = np.empty((k, n_random, 2), dtype=np.int64)
+        lengths = np.empty(k, dtype=np.int64)
+        used = np.zeros(k, dtype=np.int64)
+        found = np.zeros(k, dtype=bool)
+        exact = np.ones(k, dtype=bool)
+        pending = np.arange(k)
+        ahead = 1
+        while len(pending):
+            ahead = min(ahead, MAX_ROUNDS - int(used[pending].max()))
+            idx, ok_bits = streams.choices(env_ids[pending], ahead, skip=used[pending])
+            exact[pending[~ok_bits]] = False
+            pending, idx = pending[ok_bits], idx[ok_bits]
             drawn = self._candidates[idx]  # [p, ahead, n_random, 2]
             length, ok = self._accept(drawn.reshape(-1, n_random, 2))
             ok = ok.reshape(len(pending), ahead)
-            ok &= tries[pending][:, None] + np.arange(ahead) < cfg.max_draws
+            ok &= (tries[pending] + used[pending])[:, None] + np.arange(ahead) < cfg.max_draws
             hit = ok.any(axis=1)
             first = ok.argmax(axis=1)
-            used = np.where(hit, first + 1, ahead)
-            streams.consume(ids, used)
-            tries[pending] += used
             at = np.flatnonzero(hit), first[hit]
             cells[pending[hit]] = drawn[at]
             lengths[pending[hit]] = length.reshape(len(hit), ahead)[at]
+            used[pending] += np.where(hit, first + 1, ahead)
+            found[pending[hit]] = True
             pending = pending[~hit]
-            if (tries[pending] >= cfg.max_draws).any():
+            if (tries[pending] + used[pending] >= cfg.max_draws).any():
                 self._too_many_draws()
-            ahead = min(2 * ahead, MAX_ROUNDS)
-        return cells, lengths
+            pending = pending[used[pending] < MAX_ROUNDS]
+            ahead *= 2
+        return cells, lengths, used, found, exact
 
     def _draw_rounds(self, env_ids: np.ndarray, max_tries: int) -> tuple[np.ndarray, np.ndarray]:
         """The rejection draw one try per round for all sub-envs still drawing, up to
@@ -655,7 +720,7 @@ class UAVNavVectorEnv(VectorEnv):
             cells[rows], lengths[rows] = given, length
         if not is_pinned.all():
             rows = np.flatnonzero(~is_pinned)
-            cells[rows], lengths[rows] = self._draw_random(ids[rows])
+            cells[rows], lengths[rows] = self._random_maps(ids[rows])
 
         occ = self._occupancy(cells)
         self._occ[ids] = occ.reshape(k, -1)
