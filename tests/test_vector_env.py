@@ -459,7 +459,9 @@ def test_generators_end_where_the_single_envs_do(rejected):
     vec.reset(seed=seed)
     for i, env in enumerate(singles):
         env.reset(seed=seed + i)
-    assert lockstep(vec, singles, np.random.default_rng(2), 120) >= 20
+    assert lockstep(vec, singles, np.random.default_rng(2), 60) >= 5
+    assert vec.np_random_seed == tuple(seed + i for i in range(n))  # reading it changes nothing
+    lockstep(vec, singles, np.random.default_rng(4), 60)
     for generator, env in zip(vec.np_random, singles, strict=True):
         assert generator_key(generator) == generator_key(env.np_random)
     # handed out, drawn from by their owner, they go on from there

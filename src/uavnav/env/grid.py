@@ -106,14 +106,15 @@ def bfs_length_bits(free: int, source: int, target: int, width: int) -> int:
     source, target = 1 << source, 1 << target
     if not free & source or not free & target:
         return UNREACHABLE
-    frontier = reached = source
+    frontier = source
+    unseen = free & ~source  # free cells not reached yet
     d = 0
     while frontier:
         if frontier & target:
             return d
         grown = (frontier << 1) | (frontier >> 1) | (frontier << width) | (frontier >> width)
-        frontier = grown & free & ~reached
-        reached |= frontier
+        frontier = grown & unseen
+        unseen ^= frontier
         d += 1
     return UNREACHABLE
 

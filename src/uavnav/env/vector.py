@@ -2,18 +2,20 @@
 
 ``N`` independent copies of :class:`~uavnav.env.uavnav_env.UAVNavEnv` held as arrays: the
 UAV cell and step count of every sub-env, and per sub-env its map as per-cell arrays (occupancy,
-signal sigma, C4 hinge phi6). A step gathers the ``N`` current ``(cell, action)`` outcomes and
-evaluates them with the same pure functions that :func:`uavnav.env.dynamics.map_tables` uses to
-tabulate the single env's MDP (:func:`~uavnav.env.reward.reward_terms`,
-:func:`~uavnav.env.reward.step_reward`), so the rewards are the single env's to the last bit
-without ``[N, C, 5]`` tables to build at every reset. Resets are batched: one rejection-sampling
-round for all sub-envs that need a map, where exact certificates
-(:func:`~uavnav.env.grid.shortest_routes`) decide most draws and a BFS the rest, then sigma and
-phi6 of the cells near the new obstacles for all of them at once
-(:meth:`~uavnav.env.dynamics.MapTabulator.near_fields`; the rest are the fixed layout's). Every
-sub-env keeps its own
-``np.random.Generator`` and draws from it exactly what the single env draws: sub-env ``i`` reset
-with seed ``s`` is the single env reset with seed ``s``, step for step.
+and each cell's pattern of nearby obstacles, from which tables give sigma and the C4 hinge
+phi6: :meth:`~uavnav.env.dynamics.MapTabulator.near_patterns`). A step gathers the ``N``
+current ``(cell, action)`` outcomes and evaluates them with the expressions that
+:func:`uavnav.env.dynamics.map_tables` uses to tabulate the single env's MDP
+(:func:`~uavnav.env.reward.reward_terms`, :func:`~uavnav.env.reward.step_reward`; what depends
+on the pair alone is tabulated once), so the rewards are the single env's to the last bit
+without ``[N, C, 5]`` tables to build at every reset. Resets are batched: rejection sampling
+for all sub-envs that need a map at once, where exact certificates
+(:func:`~uavnav.env.grid.shortest_routes`) decide most draws and a BFS the rest. Every sub-env
+keeps its own ``np.random.Generator`` and draws from it exactly what the single env draws:
+sub-env ``i`` reset with seed ``s`` is the single env reset with seed ``s``, step for step. Its
+``choice`` calls are computed in batches from the generator's outputs
+(:class:`~uavnav.env.streams.ChoiceStreams`), each sub-env's next draw prepared ahead for many
+sub-envs at once.
 """
 
 from __future__ import annotations
@@ -70,8 +72,9 @@ class UAVNavVectorEnv(VectorEnv):
     vector env (``reset(seed=s)`` seeds it with ``s``), drawn for all resetting sub-envs in a few
     array operations: the same distribution (uniform over the valid draws, SPEC 2.2), but sub-env
     ``i`` is no longer the single env of a seed. The default ``draws="per_env"`` keeps that
-    identity at the cost of one ``Generator.choice`` call per sub-env reset (most of a step's
-    time at large ``N``; ``bench/env_throughput.py`` measures both).
+    identity; it reads each sub-env's generator ahead and prepares its next draw, so it costs
+    about a quarter more per step at large ``N`` (``bench/env_throughput.py`` measures both).
+    ``np_random`` hands the generators out where their draws left them.
 
     ## Rewards
     As the single env.
@@ -253,8 +256,8 @@ class UAVNavVectorEnv(VectorEnv):
         if self.draws == "shared":
             self._shared()
             return self._shared_seed
-        for i in range(self.num_envs):
-            self._rng(i)
+        for i in np.flatnonzero(~self._streams.has_generator).tolist():
+            self._new_rng(i)
         return tuple(self._rng_seeds)
 
     @property
@@ -299,12 +302,18 @@ class UAVNavVectorEnv(VectorEnv):
         return sigma, self._patterns.hinge.take(pattern)
 
     def _rng(self, i: int) -> np.random.Generator:
-        """Sub-env ``i``'s generator, where its draws left it (created if there is none)."""
+        """Sub-env ``i``'s generator, where its draws left it (created if there is none), to
+        hand out or draw from directly."""
         if self._streams.generators[i] is None:
-            generator, self._rng_seeds[i] = seeding.np_random()
-            self._streams.set_generator(i, generator)
-        self._prepared[i] = False  # its owner may draw from it: prepare again
+            self._new_rng(i)
+        self._prepared[i] = False  # it may be drawn from: its prepared draw is void
         return self._streams.generator(i)
+
+    def _new_rng(self, i: int, seed: int | None = None) -> None:
+        """Seed sub-env ``i``'s generator (a random seed for None), as ``gymnasium.Env``."""
+        generator, self._rng_seeds[i] = seeding.np_random(seed)
+        self._streams.set_generator(i, generator)
+        self._prepared[i] = False
 
     def _shared(self) -> np.random.Generator:
         if self._shared_rng is None:
@@ -352,9 +361,7 @@ class UAVNavVectorEnv(VectorEnv):
         else:
             for i in ids:
                 if seeds[i] is not None:  # as gymnasium.Env.reset(seed=...)
-                    generator, self._rng_seeds[i] = seeding.np_random(seeds[i])
-                    self._streams.set_generator(i, generator)
-                    self._prepared[i] = False
+                    self._new_rng(i, seeds[i])
         pinned = self._pinned_cells(options.get("random_obstacles"), ids)
         self._reset_envs(ids, pinned)
         self._autoreset[ids] = False
@@ -414,9 +421,10 @@ class UAVNavVectorEnv(VectorEnv):
         if act.dtype.kind not in "iu":
             if act.dtype.kind != "f" or not np.all(np.floor(act) == act):
                 raise ValueError(f"actions: must be integers in 0..{N_ACTIONS - 1}, got {act!r}")
-        act = act.astype(np.int64)
+        act = act.astype(np.int64, copy=False)
         bad = (act < 0) | (act >= N_ACTIONS)
         if bad.any():
+            act = act.copy()  # the caller's array stays as it was
             wrong = bad & ~self._autoreset  # a sub-env about to autoreset ignores its action
             if wrong.any():
                 i = int(np.flatnonzero(wrong)[0])
@@ -483,13 +491,6 @@ class UAVNavVectorEnv(VectorEnv):
             ]
         cells = self._single.validate_pinned(pinned)
         return [cells] * len(ids)
-
-    def _occupancy(self, cells: np.ndarray) -> np.ndarray:
-        """``[K, A, A]``: the fixed layout plus each row of ``cells`` (``[K, n, 2]``)."""
-        k = len(cells)
-        occ = np.repeat(self._fixed_occ[None], k, axis=0)
-        occ[np.arange(k)[:, None], cells[..., 0], cells[..., 1]] = True
-        return occ
 
     def _path_lengths(self, cells: np.ndarray) -> np.ndarray:
         """``[K]`` BFS start-goal length of the fixed layout plus each row of ``cells``.
@@ -581,24 +582,24 @@ class UAVNavVectorEnv(VectorEnv):
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """``draws="per_env"``: each sub-env's next draw, computed from its generator's
         outputs without moving the generator on
-        (:class:`~uavnav.env.streams.ChoiceStreams`): 1, 2, 4, ... tries ahead per pass, all
-        checked at once. ``tries`` counts the sub-envs' tries so far (``max_draws`` bounds
-        them). Returns the cells ``[k, n_random, 2]``, path lengths ``[k]``, the tries each
-        read ``[k]``, and ``[k]`` bool: found (the draw is the cells and lengths; else every
-        try up to ``MAX_ROUNDS`` was rejected) and exact (False: a 32-bit draw was rejected,
-        nothing of that row is the generator's).
+        (:class:`~uavnav.env.streams.ChoiceStreams`): 1, 2, 4, ... tries ahead per pass (4,
+        8, ... for a few sub-envs), all checked at once. ``tries`` counts the sub-envs' tries
+        so far (``max_draws`` bounds them). Returns the cells ``[k, n_random, 2]``, path
+        lengths ``[k]``, the tries each read ``[k]``, and ``[k]`` bool: found (the draw is the
+        cells and lengths; else every try up to ``MAX_ROUNDS`` was rejected) and exact (False:
+        a 32-bit draw was rejected, nothing of that row is the generator's).
         """
         cfg, streams = self.config, self._streams
         k, n_random = len(env_ids), cfg.n_random
         for i in env_ids[~streams.has_generator[env_ids]].tolist():
-            self._rng(i)
+            self._new_rng(i)
         cells = np.empty((k, n_random, 2), dtype=np.int64)
         lengths = np.empty(k, dtype=np.int64)
         used = np.zeros(k, dtype=np.int64)
         found = np.zeros(k, dtype=bool)
         exact = np.ones(k, dtype=bool)
         pending = np.arange(k)
-        ahead = 1
+        ahead = 1 if k > 64 else 4  # a few sub-envs: check more tries in one pass
         while len(pending):
             ahead = min(ahead, MAX_ROUNDS - int(used[pending].max()))
             idx, ok_bits = streams.choices(env_ids[pending], ahead, skip=used[pending])
@@ -722,16 +723,16 @@ class UAVNavVectorEnv(VectorEnv):
             rows = np.flatnonzero(~is_pinned)
             cells[rows], lengths[rows] = self._random_maps(ids[rows])
 
-        occ = self._occupancy(cells)
-        self._occ[ids] = occ.reshape(k, -1)
+        at = cells[..., 0] * self.grid_size + cells[..., 1]  # [k, n_random] flat cells
+        self._occ[ids] = self._fixed_occ.reshape(-1)
+        self._occ.reshape(-1)[(self._row_cell[ids][:, None] + at).reshape(-1)] = True
         if self._patterns is not None:
             # the fixed layout's patterns plus each random obstacle's bits near it: a sum, as
             # no two obstacles (fixed or random) share a cell, so none sets a bit twice
-            pattern = np.repeat(self._fixed_pattern[None], k, axis=0)
-            at = cells[..., 0] * self.grid_size + cells[..., 1]
-            near = (np.arange(k) * pattern.shape[1])[:, None, None] + self._near_cell[at]
-            np.add.at(pattern.reshape(-1), near.reshape(-1), self._near_bit[at].reshape(-1))
-            self._pattern[ids] = pattern
+            self._pattern[ids] = self._fixed_pattern
+            near = self._row_pattern[ids][:, None, None] + self._near_cell[at]
+            bits = self._near_bit[at]
+            np.add.at(self._pattern.reshape(-1), near.reshape(-1), bits.reshape(-1))
         else:
             # sigma and phi6 per cell, as map_tables computes them: the fixed layout's, then
             # the cells near a random obstacle
@@ -749,7 +750,7 @@ class UAVNavVectorEnv(VectorEnv):
         if cfg.obs_mode == "paper":
             self._map_obs[ids] = cells.reshape(k, -1) * self._scale
         else:
-            self._map_obs[ids] = occ.reshape(k, -1)
+            self._map_obs[ids] = self._occ[ids]
 
 
 def _is_sequence(value: Any) -> bool:
