@@ -44,6 +44,9 @@ from uavnav.env.reward import N_TERMS, manhattan_to_goal, reward_terms, weighted
 from uavnav.env.streams import MAX_ROUNDS, ChoiceStreams
 from uavnav.env.uavnav_env import UAVNavEnv
 
+#: draws="per_env": the draws prepared ahead per sub-env
+QUEUE = 2
+
 
 class UAVNavVectorEnv(VectorEnv):
     """``num_envs`` copies of UAVNav-v0 stepped together as numpy arrays.
@@ -138,6 +141,7 @@ class UAVNavVectorEnv(VectorEnv):
         self.fixed_shortest_path = single.fixed_shortest_path
         self._fixed_occ = occupancy(self.fixed_obstacles, a)
         self._candidates = random_candidates(self._fixed_occ, cfg.start, cfg.goal, cfg.safe_radius)
+        self._candidate_cells = self._candidates[:, 0] * a + self._candidates[:, 1]  # flat
         self._required = self.fixed_shortest_path if cfg.require_shortest_path else None
         self._start_cell = cfg.start[0] * a + cfg.start[1]
         self._goal_cell = cfg.goal[0] * a + cfg.goal[1]
@@ -200,11 +204,11 @@ class UAVNavVectorEnv(VectorEnv):
         # draws="per_env": each sub-env's generator, its choice calls computed in batches
         self._streams = ChoiceStreams(n, len(self._candidates), cfg.n_random)
         # and each sub-env's next draw, prepared ahead for many at once (_prepare)
-        self._prepared = np.zeros(n, dtype=bool)
-        self._next_cells = np.zeros((n, cfg.n_random, 2), dtype=np.int64)
-        self._next_lengths = np.zeros(n, dtype=np.int64)
-        self._next_tries = np.zeros(n, dtype=np.int64)
-        self._prepare_at = max(1, n // 4)  # sub-envs without a prepared draw
+        self._queued = np.zeros(n, dtype=np.int64)  # draws prepared, up to QUEUE
+        self._next_cells = np.zeros((n, QUEUE, cfg.n_random, 2), dtype=np.int64)
+        self._next_lengths = np.zeros((n, QUEUE), dtype=np.int64)
+        self._next_tries = np.zeros((n, QUEUE), dtype=np.int64)
+        self._prepare_at = max(1, n // 4)  # draws missing from the queues
         self._shared_rng: np.random.Generator | None = None  # draws="shared"
         self._shared_seed: int | None = None
         self._rng_seeds: list[int | None] = [None] * n
@@ -306,14 +310,14 @@ class UAVNavVectorEnv(VectorEnv):
         hand out or draw from directly."""
         if self._streams.generators[i] is None:
             self._new_rng(i)
-        self._prepared[i] = False  # it may be drawn from: its prepared draw is void
+        self._queued[i] = 0  # it may be drawn from: its prepared draws are void
         return self._streams.generator(i)
 
     def _new_rng(self, i: int, seed: int | None = None) -> None:
         """Seed sub-env ``i``'s generator (a random seed for None), as ``gymnasium.Env``."""
         generator, self._rng_seeds[i] = seeding.np_random(seed)
         self._streams.set_generator(i, generator)
-        self._prepared[i] = False
+        self._queued[i] = 0
 
     def _shared(self) -> np.random.Generator:
         if self._shared_rng is None:
@@ -390,9 +394,9 @@ class UAVNavVectorEnv(VectorEnv):
         terms[:, 5], terms[:, 6] = hinge, phi7
         w = self._weights
         reward = self._pair_reward.take(pair) + hinge * w[5] + phi7 * w[6]
-        if success.any():
+        if np.count_nonzero(success):
             reward[success] += cfg.r_goal
-        if collision.any():
+        if np.count_nonzero(collision):
             reward[collision] = -np.abs(reward[collision]) + cfg.r_collision
         reward += self._pair_progress.take(pair)
         reward -= cfg.step_cost
@@ -401,7 +405,7 @@ class UAVNavVectorEnv(VectorEnv):
         terminated = collision | success
         truncated = ~terminated & (self._step >= cfg.max_steps)
 
-        if self._autoreset.any():  # next-step autoreset, as SyncVectorEnv
+        if np.count_nonzero(self._autoreset):  # next-step autoreset, as SyncVectorEnv
             ids = np.flatnonzero(self._autoreset)
             self._reset_envs(ids)
             reward[ids] = 0.0
@@ -422,8 +426,8 @@ class UAVNavVectorEnv(VectorEnv):
             if act.dtype.kind != "f" or not np.all(np.floor(act) == act):
                 raise ValueError(f"actions: must be integers in 0..{N_ACTIONS - 1}, got {act!r}")
         act = act.astype(np.int64, copy=False)
-        bad = (act < 0) | (act >= N_ACTIONS)
-        if bad.any():
+        bad = act.view(np.uint64) >= N_ACTIONS  # negative ones too
+        if np.count_nonzero(bad):
             act = act.copy()  # the caller's array stays as it was
             wrong = bad & ~self._autoreset  # a sub-env about to autoreset ignores its action
             if wrong.any():
@@ -467,12 +471,14 @@ class UAVNavVectorEnv(VectorEnv):
             "shortest_path": self._shortest.copy(),
         }
         everyone = mask is None or mask.all()
+        # each key's mask of the sub-envs that report it: rows of one array, one per key
+        masks = np.ones((len(values), self.num_envs), dtype=bool) if everyone else None
         info: dict[str, Any] = {}
-        for key, value in values.items():
+        for j, (key, value) in enumerate(values.items()):
             if not everyone:  # as VectorEnv._add_info: zeros where a sub-env did not report
                 value[~mask] = 0
             info[key] = value
-            info[f"_{key}"] = np.ones(self.num_envs, dtype=bool) if everyone else mask.copy()
+            info[f"_{key}"] = masks[j] if everyone else mask.copy()
         return info
 
     # ------------------------------------------------------------------ maps
@@ -492,22 +498,22 @@ class UAVNavVectorEnv(VectorEnv):
         cells = self._single.validate_pinned(pinned)
         return [cells] * len(ids)
 
-    def _path_lengths(self, cells: np.ndarray) -> np.ndarray:
-        """``[K]`` BFS start-goal length of the fixed layout plus each row of ``cells``.
+    def _path_lengths(self, flat: np.ndarray) -> np.ndarray:
+        """``[K]`` BFS start-goal length of the fixed layout plus obstacles at each row of the
+        flat cells ``flat`` (``[K, n]``, ``x * A + y``).
 
         Obstacles only lengthen paths, so where one of the fixed layout's shortest routes avoids
         every cell of a row, the length is the fixed layout's: exact, and no BFS for that row
         (about 99% of the accepted draws on the default map).
         """
         a = self.grid_size
-        blocked = self._route_bits[cells[..., 0] * a + cells[..., 1]]
-        needs_bfs = np.bitwise_or.reduce(blocked, axis=1) == self._all_routes
-        lengths = np.full(len(cells), self.fixed_shortest_path, dtype=np.int64)
+        needs_bfs = np.bitwise_or.reduce(self._route_bits[flat], axis=1) == self._all_routes
+        lengths = np.full(len(flat), self.fixed_shortest_path, dtype=np.int64)
         rows = np.flatnonzero(needs_bfs)
         if len(rows):  # a bitboard BFS per row, as RandomObstacleSampler
             w = a + 1
             start, goal = self.config.start, self.config.goal
-            bits = (cells[rows, :, 0] * w + cells[rows, :, 1]).tolist()
+            bits = (flat[rows] + flat[rows] // a).tolist()  # x * (A + 1) + y
             for row, row_bits in zip(rows.tolist(), bits, strict=True):
                 free = self._free_bits
                 for bit in row_bits:
@@ -527,26 +533,35 @@ class UAVNavVectorEnv(VectorEnv):
         cfg = self.config
         cells = np.empty((len(env_ids), cfg.n_random, 2), dtype=np.int64)
         lengths = np.empty(len(env_ids), dtype=np.int64)
-        ready = self._prepared[env_ids]
+        ready = self._queued[env_ids] > 0
         take = env_ids[ready]
-        cells[ready], lengths[ready] = self._next_cells[take], self._next_lengths[take]
-        self._streams.consume(take, self._next_tries[take])
-        self._prepared[take] = False
+        cells[ready], lengths[ready] = self._next_cells[take, 0], self._next_lengths[take, 0]
+        self._streams.consume(take, self._next_tries[take, 0])
+        for queue in (self._next_cells, self._next_lengths, self._next_tries):
+            queue[take, :-1] = queue[take, 1:]
+        self._queued[take] -= 1
         if not ready.all():
             cells[~ready], lengths[~ready] = self._draw_random(env_ids[~ready])
-        if (~self._prepared).sum() >= self._prepare_at:
-            self._prepare(np.flatnonzero(~self._prepared))
+        if QUEUE * self.num_envs - self._queued.sum() >= self._prepare_at:
+            self._prepare(np.flatnonzero(self._queued < QUEUE))
         return cells, lengths
 
     def _prepare(self, env_ids: np.ndarray) -> None:
-        """Compute the next draw of each sub-env in ``env_ids`` ahead of its reset (where a
-        32-bit draw is rejected, it draws at its reset instead)."""
-        drawn, length, used, found, exact = self._draw_ahead(env_ids, np.zeros_like(env_ids))
-        ok = found & exact
-        ids = env_ids[ok]
-        self._next_cells[ids], self._next_lengths[ids] = drawn[ok], length[ok]
-        self._next_tries[ids] = used[ok]
-        self._prepared[ids] = True
+        """Fill the queues of the sub-envs ``env_ids`` with their next draws, ahead of their
+        resets (where a 32-bit draw is rejected, the queue stops: the reset draws itself)."""
+        while len(env_ids):
+            queued = self._queued[env_ids]
+            ahead = self._next_tries[env_ids].cumsum(axis=1)  # tries the queue already read
+            skip = np.where(queued > 0, ahead[np.arange(len(env_ids)), queued - 1], 0)
+            drawn, length, used, found, exact = self._draw_ahead(
+                env_ids, np.zeros_like(env_ids), skip
+            )
+            ok = found & exact
+            ids, slot = env_ids[ok], queued[ok]
+            self._next_cells[ids, slot], self._next_lengths[ids, slot] = drawn[ok], length[ok]
+            self._next_tries[ids, slot] = used[ok]
+            self._queued[ids] += 1
+            env_ids = ids[self._queued[ids] < QUEUE]
 
     def _draw_random(self, env_ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The single env's rejection draw (``RandomObstacleSampler``) for many sub-envs at
@@ -578,13 +593,14 @@ class UAVNavVectorEnv(VectorEnv):
         return cells, lengths
 
     def _draw_ahead(
-        self, env_ids: np.ndarray, tries: np.ndarray
+        self, env_ids: np.ndarray, tries: np.ndarray, skip: np.ndarray | None = None
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """``draws="per_env"``: each sub-env's next draw, computed from its generator's
         outputs without moving the generator on
         (:class:`~uavnav.env.streams.ChoiceStreams`): 1, 2, 4, ... tries ahead per pass (4,
         8, ... for a few sub-envs), all checked at once. ``tries`` counts the sub-envs' tries
-        so far (``max_draws`` bounds them). Returns the cells ``[k, n_random, 2]``, path
+        so far (``max_draws`` bounds them); the draw starts ``skip`` tries on (those of the
+        draws queued before it). Returns the cells ``[k, n_random, 2]``, path
         lengths ``[k]``, the tries each read ``[k]``, and ``[k]`` bool: found (the draw is the
         cells and lengths; else every try up to ``MAX_ROUNDS`` was rejected) and exact (False:
         a 32-bit draw was rejected, nothing of that row is the generator's).
@@ -598,28 +614,29 @@ class UAVNavVectorEnv(VectorEnv):
         used = np.zeros(k, dtype=np.int64)
         found = np.zeros(k, dtype=bool)
         exact = np.ones(k, dtype=bool)
-        pending = np.arange(k)
+        offset = np.zeros(k, dtype=np.int64) if skip is None else skip
+        pending = np.arange(k)[offset < MAX_ROUNDS]
         ahead = 1 if k > 64 else 4  # a few sub-envs: check more tries in one pass
         while len(pending):
-            ahead = min(ahead, MAX_ROUNDS - int(used[pending].max()))
-            idx, ok_bits = streams.choices(env_ids[pending], ahead, skip=used[pending])
+            read = offset[pending] + used[pending]
+            ahead = min(ahead, MAX_ROUNDS - int(read.max()))
+            idx, ok_bits = streams.choices(env_ids[pending], ahead, skip=read)
             exact[pending[~ok_bits]] = False
             pending, idx = pending[ok_bits], idx[ok_bits]
-            drawn = self._candidates[idx]  # [p, ahead, n_random, 2]
-            length, ok = self._accept(drawn.reshape(-1, n_random, 2))
+            length, ok = self._accept(self._candidate_cells[idx].reshape(-1, n_random))
             ok = ok.reshape(len(pending), ahead)
             ok &= (tries[pending] + used[pending])[:, None] + np.arange(ahead) < cfg.max_draws
             hit = ok.any(axis=1)
             first = ok.argmax(axis=1)
             at = np.flatnonzero(hit), first[hit]
-            cells[pending[hit]] = drawn[at]
+            cells[pending[hit]] = self._candidates[idx[at]]
             lengths[pending[hit]] = length.reshape(len(hit), ahead)[at]
             used[pending] += np.where(hit, first + 1, ahead)
             found[pending[hit]] = True
             pending = pending[~hit]
             if (tries[pending] + used[pending] >= cfg.max_draws).any():
                 self._too_many_draws()
-            pending = pending[used[pending] < MAX_ROUNDS]
+            pending = pending[offset[pending] + used[pending] < MAX_ROUNDS]
             ahead *= 2
         return cells, lengths, used, found, exact
 
@@ -656,8 +673,8 @@ class UAVNavVectorEnv(VectorEnv):
             idx.sort(axis=1)  # candidates are sorted, so this sorts the cells
             if shared is not None and self._draw_with_replacement:
                 repeats = (idx[:, 1:] == idx[:, :-1]).any(axis=1)
+            length, ok = self._accept(self._candidate_cells[idx], repeats)
             drawn = self._candidates[idx]
-            length, ok = self._accept(drawn, repeats)
             if shared is None:
                 cells[pending[ok]] = drawn[ok]
                 lengths[pending[ok]] = length[ok]
@@ -672,17 +689,17 @@ class UAVNavVectorEnv(VectorEnv):
         self._too_many_draws()
 
     def _accept(
-        self, drawn: np.ndarray, rejected: np.ndarray | None = None
+        self, flat: np.ndarray, rejected: np.ndarray | None = None
     ) -> tuple[np.ndarray, np.ndarray]:
-        """``[K]`` path lengths of the draws ``drawn`` (``[K, n_random, 2]``; ``UNREACHABLE``
-        where not computed) and ``[K]`` whether each is accepted; rows ``rejected`` are not."""
-        length = np.full(len(drawn), UNREACHABLE, dtype=np.int64)
-        check = np.ones(len(drawn), dtype=bool) if rejected is None else ~rejected
+        """``[K]`` path lengths of the draws ``flat`` (``[K, n_random]`` flat cells;
+        ``UNREACHABLE`` where not computed) and ``[K]`` whether each is accepted; rows
+        ``rejected`` are not."""
+        length = np.full(len(flat), UNREACHABLE, dtype=np.int64)
+        check = np.ones(len(flat), dtype=bool) if rejected is None else ~rejected
         if self._required is not None:  # certainly rejected: no BFS
-            on_every = self._on_every_route[drawn[..., 0] * self.grid_size + drawn[..., 1]]
-            check &= ~on_every.any(axis=1)
+            check &= ~self._on_every_route[flat].any(axis=1)
         if check.any():
-            length[check] = self._path_lengths(drawn[check])
+            length[check] = self._path_lengths(flat[check])
         ok = length != UNREACHABLE
         if self._required is not None:
             ok &= length == self._required
@@ -711,7 +728,7 @@ class UAVNavVectorEnv(VectorEnv):
             rows = np.flatnonzero(is_pinned)
             given = np.array([pinned[j] for j in rows], dtype=np.int64)
             given = given.reshape(len(rows), cfg.n_random, 2)
-            length = self._path_lengths(given)
+            length = self._path_lengths(given[..., 0] * self.grid_size + given[..., 1])
             if (length == UNREACHABLE).any():
                 i = int(ids[rows[np.flatnonzero(length == UNREACHABLE)[0]]])
                 raise ValueError(
