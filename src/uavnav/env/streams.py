@@ -34,6 +34,17 @@ _LOW = np.uint64(0xFFFFFFFF)
 _HALF = np.uint64(32)
 
 
+def rows_any(b: np.ndarray) -> np.ndarray:
+    """``b.any(axis=1)`` of a 2-D bool array, with rows of up to 8 read as one ``uint64`` each
+    (a reduction over short rows costs some 15 ns a row; this, a few ns)."""
+    rows, width = b.shape
+    if width > 8:
+        return b.any(axis=1)
+    padded = np.zeros((rows, 8), dtype=bool)
+    padded[:, :width] = b
+    return padded.view(np.uint64)[:, 0] != 0
+
+
 class ChoiceStreams:
     """The generators of ``n`` sub-envs and their 32-bit outputs read ahead.
 
@@ -111,8 +122,10 @@ class ChoiceStreams:
         at = (ids * self._capacity + start)[:, None] + np.arange(rounds * c)
         raw = self._buffer.reshape(-1).take(at).reshape(k * rounds, c).astype(np.uint64)
         scaled = raw * self._excl  # Lemire: the value is the high half, the leftover the low
-        rejected = (scaled.astype(np.uint32) < self._threshold).any(axis=1)
-        exact = ~rejected.reshape(k, rounds).any(axis=1)
+        rejected = scaled.astype(np.uint32) < self._threshold
+        exact = np.ones(k, dtype=bool)
+        if np.count_nonzero(rejected):  # about once in 400,000 draws
+            exact = ~rejected.reshape(k, rounds * c).any(axis=1)
         value = (scaled >> _HALF).astype(np.int64)
         # Floyd's steps: a draw already taken is replaced by that step's j. With no two draws
         # equal nothing is replaced and the sample is the draws themselves; the rest take the
@@ -121,7 +134,7 @@ class ChoiceStreams:
         if first == 0:  # the first bound is 0: that draw is 0 and reads nothing
             value = np.concatenate((np.zeros((len(value), 1), np.int64), value), axis=1)
         idx = np.sort(value[:, :size], axis=1)
-        repeated = np.flatnonzero((idx[:, 1:] == idx[:, :-1]).any(axis=1))
+        repeated = np.flatnonzero(rows_any(idx[:, 1:] == idx[:, :-1]))
         if len(repeated):
             drawn = value[repeated, :size]
             taken = drawn.copy()
@@ -159,4 +172,4 @@ class ChoiceStreams:
             self._ahead[i] = True
 
 
-__all__ = ["MAX_POPULATION", "MAX_ROUNDS", "ChoiceStreams"]
+__all__ = ["MAX_POPULATION", "MAX_ROUNDS", "ChoiceStreams", "rows_any"]

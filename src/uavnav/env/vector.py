@@ -41,7 +41,7 @@ from uavnav.env.grid import (
 )
 from uavnav.env.layouts import random_candidates
 from uavnav.env.reward import N_TERMS, manhattan_to_goal, reward_terms, weighted_sum
-from uavnav.env.streams import MAX_ROUNDS, ChoiceStreams
+from uavnav.env.streams import MAX_ROUNDS, ChoiceStreams, rows_any
 from uavnav.env.uavnav_env import UAVNavEnv
 
 #: draws="per_env": the draws prepared ahead per sub-env
@@ -205,6 +205,7 @@ class UAVNavVectorEnv(VectorEnv):
         self._streams = ChoiceStreams(n, len(self._candidates), cfg.n_random)
         # and each sub-env's next draw, prepared ahead for many at once (_prepare)
         self._queued = np.zeros(n, dtype=np.int64)  # draws prepared, up to QUEUE
+        self._head = np.zeros(n, dtype=np.int64)  # the slot of the next one (a ring)
         self._next_cells = np.zeros((n, QUEUE, cfg.n_random, 2), dtype=np.int64)
         self._next_lengths = np.zeros((n, QUEUE), dtype=np.int64)
         self._next_tries = np.zeros((n, QUEUE), dtype=np.int64)
@@ -233,13 +234,15 @@ class UAVNavVectorEnv(VectorEnv):
         if cfg.obs_mode == "paper":
             self._pos_slot = 0
             n_fixed = 2 * len(self.fixed_obstacles)
-            self._fixed_slot = slice(2, 2 + n_fixed)
+            fixed_slot = slice(2, 2 + n_fixed)
             fixed = np.asarray(self.fixed_obstacles, dtype=np.float64).reshape(-1) * self._scale
-            self._fixed_obs = fixed.astype(np.float32)
+            # a whole row with the fixed obstacles in place: one contiguous write per step
+            self._fixed_obs = np.zeros(self._obs_len, dtype=np.float32)
+            self._fixed_obs[fixed_slot] = fixed
             self._map_slot = slice(2 + n_fixed, self._obs_len - 1)
         else:
             self._pos_slot = n_cells
-            self._fixed_slot, self._fixed_obs = None, None
+            self._fixed_obs = None
             self._map_slot = slice(0, n_cells)
         width = self._map_slot.stop - self._map_slot.start
         self._map_obs = np.zeros((n, width), dtype=np.float32)
@@ -442,8 +445,8 @@ class UAVNavVectorEnv(VectorEnv):
     def _observe(self, sigma: np.ndarray) -> np.ndarray:
         """A new ``[N, obs_len]`` array of the observations, the single env's layout."""
         obs = np.empty((self.num_envs, self._obs_len), dtype=np.float32)
-        if self._fixed_slot is not None:
-            obs[:, self._fixed_slot] = self._fixed_obs
+        if self._fixed_obs is not None:
+            obs[...] = self._fixed_obs
         obs[:, self._map_slot] = self._map_obs
         i = self._pos_slot
         obs[:, i : i + 2] = self._pos_obs.take(self._cell, axis=0)
@@ -507,7 +510,11 @@ class UAVNavVectorEnv(VectorEnv):
         (about 99% of the accepted draws on the default map).
         """
         a = self.grid_size
-        needs_bfs = np.bitwise_or.reduce(self._route_bits[flat], axis=1) == self._all_routes
+        routes = self._route_bits[flat]
+        blocked = np.zeros(len(flat), dtype=np.uint64)  # the rows' unions, column by column
+        for j in range(routes.shape[1]):
+            np.bitwise_or(blocked, routes[:, j], out=blocked)
+        needs_bfs = blocked == self._all_routes
         lengths = np.full(len(flat), self.fixed_shortest_path, dtype=np.int64)
         rows = np.flatnonzero(needs_bfs)
         if len(rows):  # a bitboard BFS per row, as RandomObstacleSampler
@@ -535,10 +542,11 @@ class UAVNavVectorEnv(VectorEnv):
         lengths = np.empty(len(env_ids), dtype=np.int64)
         ready = self._queued[env_ids] > 0
         take = env_ids[ready]
-        cells[ready], lengths[ready] = self._next_cells[take, 0], self._next_lengths[take, 0]
-        self._streams.consume(take, self._next_tries[take, 0])
-        for queue in (self._next_cells, self._next_lengths, self._next_tries):
-            queue[take, :-1] = queue[take, 1:]
+        slot = self._head[take]
+        cells[ready] = self._next_cells[take, slot]
+        lengths[ready] = self._next_lengths[take, slot]
+        self._streams.consume(take, self._next_tries[take, slot])
+        self._head[take] = (slot + 1) % QUEUE
         self._queued[take] -= 1
         if not ready.all():
             cells[~ready], lengths[~ready] = self._draw_random(env_ids[~ready])
@@ -550,14 +558,16 @@ class UAVNavVectorEnv(VectorEnv):
         """Fill the queues of the sub-envs ``env_ids`` with their next draws, ahead of their
         resets (where a 32-bit draw is rejected, the queue stops: the reset draws itself)."""
         while len(env_ids):
-            queued = self._queued[env_ids]
-            ahead = self._next_tries[env_ids].cumsum(axis=1)  # tries the queue already read
-            skip = np.where(queued > 0, ahead[np.arange(len(env_ids)), queued - 1], 0)
+            queued, head = self._queued[env_ids], self._head[env_ids]
+            skip = np.zeros(len(env_ids), dtype=np.int64)  # tries the queue already read
+            for j in range(QUEUE - 1):
+                tries = self._next_tries[env_ids, (head + j) % QUEUE]
+                skip += np.where(j < queued, tries, 0)
             drawn, length, used, found, exact = self._draw_ahead(
                 env_ids, np.zeros_like(env_ids), skip
             )
             ok = found & exact
-            ids, slot = env_ids[ok], queued[ok]
+            ids, slot = env_ids[ok], (head[ok] + queued[ok]) % QUEUE
             self._next_cells[ids, slot], self._next_lengths[ids, slot] = drawn[ok], length[ok]
             self._next_tries[ids, slot] = used[ok]
             self._queued[ids] += 1
@@ -626,7 +636,7 @@ class UAVNavVectorEnv(VectorEnv):
             length, ok = self._accept(self._candidate_cells[idx].reshape(-1, n_random))
             ok = ok.reshape(len(pending), ahead)
             ok &= (tries[pending] + used[pending])[:, None] + np.arange(ahead) < cfg.max_draws
-            hit = ok.any(axis=1)
+            hit = rows_any(ok)
             first = ok.argmax(axis=1)
             at = np.flatnonzero(hit), first[hit]
             cells[pending[hit]] = self._candidates[idx[at]]
@@ -697,7 +707,7 @@ class UAVNavVectorEnv(VectorEnv):
         length = np.full(len(flat), UNREACHABLE, dtype=np.int64)
         check = np.ones(len(flat), dtype=bool) if rejected is None else ~rejected
         if self._required is not None:  # certainly rejected: no BFS
-            check &= ~self._on_every_route[flat].any(axis=1)
+            check &= ~rows_any(self._on_every_route[flat])
         if check.any():
             length[check] = self._path_lengths(flat[check])
         ok = length != UNREACHABLE
