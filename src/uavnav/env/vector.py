@@ -209,7 +209,7 @@ class UAVNavVectorEnv(VectorEnv):
         self._next_cells = np.zeros((n, QUEUE, cfg.n_random, 2), dtype=np.int64)
         self._next_lengths = np.zeros((n, QUEUE), dtype=np.int64)
         self._next_tries = np.zeros((n, QUEUE), dtype=np.int64)
-        self._prepare_at = max(1, n // 4)  # draws missing from the queues
+        self._prepare_at = max(1, n // 2)  # draws missing from the queues
         self._shared_rng: np.random.Generator | None = None  # draws="shared"
         self._shared_seed: int | None = None
         self._rng_seeds: list[int | None] = [None] * n
