@@ -65,7 +65,10 @@ class ChoiceStreams:
         #: 32-bit outputs one choice reads when no draw is rejected
         self.per_choice = len(bounds)
         self._excl = np.array(bounds, dtype=np.uint64) + np.uint64(1)
-        self._threshold = np.uint64(2**32) % self._excl  # Lemire rejects a leftover below this
+        self._excl32 = self._excl.astype(np.uint32)
+        # Lemire rejects a leftover below this
+        self._threshold = (np.uint64(2**32) % self._excl).astype(np.uint32)
+        self._floyd_reads = sum(1 for j in range(self.population - self.size, self.population) if j)
         self._capacity = max(int(capacity), MAX_ROUNDS * self.per_choice + 1)
         self._buffer = np.zeros((n, self._capacity), dtype=np.uint32)
         self._pos = np.zeros(n, dtype=np.int64)
@@ -120,13 +123,15 @@ class ChoiceStreams:
         self._reserve(ids, (skip + rounds) * c)
         start = self._pos[ids] + skip * c
         at = (ids * self._capacity + start)[:, None] + np.arange(rounds * c)
-        raw = self._buffer.reshape(-1).take(at).reshape(k * rounds, c).astype(np.uint64)
-        scaled = raw * self._excl  # Lemire: the value is the high half, the leftover the low
-        rejected = scaled.astype(np.uint32) < self._threshold
+        raw = self._buffer.reshape(-1).take(at).reshape(k * rounds, c)
+        # Lemire: the draw times (bound + 1); the leftover is its low half (a wrapping uint32
+        # product), the value its high half (needed for Floyd's steps only)
+        rejected = raw * self._excl32 < self._threshold
         exact = np.ones(k, dtype=bool)
         if np.count_nonzero(rejected):  # about once in 400,000 draws
             exact = ~rejected.reshape(k, rounds * c).any(axis=1)
-        value = (scaled >> _HALF).astype(np.int64)
+        floyd = self._floyd_reads
+        value = ((raw[:, :floyd].astype(np.uint64) * self._excl[:floyd]) >> _HALF).astype(np.int64)
         # Floyd's steps: a draw already taken is replaced by that step's j. With no two draws
         # equal nothing is replaced and the sample is the draws themselves; the rest take the
         # steps one by one.

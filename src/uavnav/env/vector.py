@@ -501,9 +501,10 @@ class UAVNavVectorEnv(VectorEnv):
         cells = self._single.validate_pinned(pinned)
         return [cells] * len(ids)
 
-    def _path_lengths(self, flat: np.ndarray) -> np.ndarray:
+    def _path_lengths(self, flat: np.ndarray, skip: np.ndarray | None = None) -> np.ndarray:
         """``[K]`` BFS start-goal length of the fixed layout plus obstacles at each row of the
-        flat cells ``flat`` (``[K, n]``, ``x * A + y``).
+        flat cells ``flat`` (``[K, n]``, ``x * A + y``); rows ``skip`` get the fixed layout's
+        length, not computed.
 
         Obstacles only lengthen paths, so where one of the fixed layout's shortest routes avoids
         every cell of a row, the length is the fixed layout's: exact, and no BFS for that row
@@ -515,6 +516,8 @@ class UAVNavVectorEnv(VectorEnv):
         for j in range(routes.shape[1]):
             np.bitwise_or(blocked, routes[:, j], out=blocked)
         needs_bfs = blocked == self._all_routes
+        if skip is not None:
+            needs_bfs &= ~skip
         lengths = np.full(len(flat), self.fixed_shortest_path, dtype=np.int64)
         rows = np.flatnonzero(needs_bfs)
         if len(rows):  # a bitboard BFS per row, as RandomObstacleSampler
@@ -701,16 +704,14 @@ class UAVNavVectorEnv(VectorEnv):
     def _accept(
         self, flat: np.ndarray, rejected: np.ndarray | None = None
     ) -> tuple[np.ndarray, np.ndarray]:
-        """``[K]`` path lengths of the draws ``flat`` (``[K, n_random]`` flat cells;
-        ``UNREACHABLE`` where not computed) and ``[K]`` whether each is accepted; rows
+        """``[K]`` path lengths of the draws ``flat`` (``[K, n_random]`` flat cells; not
+        computed for the rows certainly rejected) and ``[K]`` whether each is accepted; rows
         ``rejected`` are not."""
-        length = np.full(len(flat), UNREACHABLE, dtype=np.int64)
-        check = np.ones(len(flat), dtype=bool) if rejected is None else ~rejected
+        rejected = np.zeros(len(flat), dtype=bool) if rejected is None else rejected
         if self._required is not None:  # certainly rejected: no BFS
-            check &= ~rows_any(self._on_every_route[flat])
-        if check.any():
-            length[check] = self._path_lengths(flat[check])
-        ok = length != UNREACHABLE
+            rejected = rejected | rows_any(self._on_every_route[flat])
+        length = self._path_lengths(flat, skip=rejected)
+        ok = ~rejected & (length != UNREACHABLE)
         if self._required is not None:
             ok &= length == self._required
         return length, ok
