@@ -42,6 +42,8 @@ CONFIGS = {
     },
     # 21 offsets within sqrt(d_min): sigma and phi6 kept per cell instead of by pattern
     "wide_hinge": {"d_min": 5.5, "require_shortest_path": False},
+    # nothing to draw: each sub-env's choice calls are real ones (ChoiceStreams not batched)
+    "no_random": {"n_random": 0},
 }
 
 
