@@ -126,3 +126,13 @@ def test_weighted_sum_adds_as_numpy_sums_and_continues_a_partial_sum():
     )
     pairwise = (terms[:, :3] * weights[:3]).sum(axis=1) + (terms[:, 3:] * weights[3:]).sum(axis=1)
     assert (pairwise != total).any()  # the order matters: this test can tell
+
+
+def test_envs_of_one_config_share_their_tabulator_and_routes():
+    first, second, other = UAVNavEnv(), UAVNavEnv(), UAVNavEnv(kappa=0.5)
+    assert first._tabulate is second._tabulate and first._tabulate is not other._tabulate
+    routes = first._sample.route_bits
+    assert routes is second._sample.route_bits and not routes.flags.writeable
+    first.reset(seed=0), other.reset(seed=0)  # both build and use their own tables
+    np.testing.assert_array_equal(first.tables.occupancy, other.tables.occupancy)
+    assert not np.array_equal(first.tables.signal, other.tables.signal)

@@ -10,6 +10,7 @@ Cells are flat indices ``c = x * A + y``.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -352,6 +353,13 @@ class _FixedMap:
     d_new: np.ndarray
 
 
+@functools.lru_cache(maxsize=32)
+def tabulator(config: EnvConfig) -> MapTabulator:
+    """The :class:`MapTabulator` of ``config``, one per config and shared: everything it keeps
+    is built once and only read after (environments of one config build it once)."""
+    return MapTabulator(config)
+
+
 def map_tables(occ: np.ndarray, config: EnvConfig, moves: Moves | None = None) -> MapTables:
     """Tabulate the MDP of the map(s) ``occ`` (``[..., A, A]`` bool); for many maps of one
     config, a :class:`MapTabulator` does the map-independent work once."""
@@ -366,4 +374,5 @@ __all__ = [
     "N_ACTIONS",
     "grid_moves",
     "map_tables",
+    "tabulator",
 ]

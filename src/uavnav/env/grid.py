@@ -7,6 +7,7 @@ so that the single env, the vector env and the oracle share one implementation.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Iterable
 
 import numpy as np
@@ -134,6 +135,17 @@ def shortest_routes(
     """
     if not 1 <= n_routes <= 64:
         raise ValueError(f"n_routes: must lie in 1..64, got {n_routes}")
+    occ = np.ascontiguousarray(fixed_occ, dtype=bool)
+    key = (occ.tobytes(), occ.shape, tuple(start), tuple(goal), n_routes)
+    return _routes(key)
+
+
+@functools.lru_cache(maxsize=32)
+def _routes(key: tuple) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`shortest_routes`, once per map (~10 ms each; every env of a config shares the
+    result, read-only)."""
+    data, shape, start, goal, n_routes = key
+    fixed_occ = np.frombuffer(data, dtype=bool).reshape(shape)
     a = fixed_occ.shape[0]
     from_start, to_goal = bfs_distances(fixed_occ, start), bfs_distances(fixed_occ, goal)
     length = int(from_start[goal])
@@ -166,7 +178,9 @@ def shortest_routes(
             if c == goal:
                 break
             c = min(successors[c], key=cost.__getitem__)  # ties: action order
-    return bits.reshape(-1), on_every_route.reshape(-1)
+    bits, on_every_route = bits.reshape(-1), on_every_route.reshape(-1)
+    bits.flags.writeable = on_every_route.flags.writeable = False
+    return bits, on_every_route
 
 
 def shortest_path(occ: np.ndarray, start: Cell, goal: Cell) -> list[Cell] | None:

@@ -10,7 +10,7 @@ import numpy as np
 from gymnasium import spaces
 
 from uavnav.env.config import Cell, EnvConfig
-from uavnav.env.dynamics import MapTables, MapTabulator, grid_moves
+from uavnav.env.dynamics import MapTables, tabulator
 from uavnav.env.grid import N_ACTIONS, UNREACHABLE, chebyshev_mask, occupancy, shortest_path_length
 from uavnav.env.layouts import RandomObstacleSampler, random_candidates
 from uavnav.env.reward import N_TERMS
@@ -93,8 +93,8 @@ class UAVNavEnv(gym.Env):
         self._safe = chebyshev_mask(a, cfg.start, max(cfg.safe_radius, 1)) | chebyshev_mask(
             a, cfg.goal, max(cfg.safe_radius, 1)
         )
-        self._moves = grid_moves(a)
-        self._tabulate = MapTabulator(cfg, self._moves)
+        self._tabulate = tabulator(cfg)  # shared by the envs of this config
+        self._moves = self._tabulate.moves
         self._sample = RandomObstacleSampler(
             self._fixed_occ,
             self._candidates,
