@@ -474,6 +474,60 @@ def test_generators_end_where_the_single_envs_do(rejected):
         assert generator_key(generator) == generator_key(env.np_random)
 
 
+def test_interleaved_resets_and_draws_keep_every_sub_env_single():
+    """Random interleavings of partial reseeds, pinned resets and owners drawing from handed-out
+    generators, between lockstep runs: each sub-env stays its single env (prepared draws are
+    dropped whenever the generator may have moved)."""
+    n, rng = 6, np.random.default_rng(7)
+    cells = [[13, 4], [4, 6], [9, 9], [6, 12], [9, 1], [10, 13]]
+    vec = UAVNavVectorEnv(num_envs=n)
+    singles = [UAVNavEnv() for _ in range(n)]
+    vec.reset(seed=50)
+    for i, env in enumerate(singles):
+        env.reset(seed=50 + i)
+    done = np.zeros(n, dtype=bool)  # sub-envs whose episode ended: the next step resets them
+    for round_ in range(30):
+        for _ in range(int(rng.integers(1, 30))):
+            actions = rng.integers(0, N_ACTIONS, size=n)
+            out = vec.step(actions)
+            for i, env in enumerate(singles):
+                if done[i]:
+                    s_obs, s_info = env.reset()
+                    single = (s_obs, 0.0, False, False, s_info)
+                else:
+                    single = env.step(actions[i])
+                assert_row_matches(i, *out, single)
+                done[i] = single[2] or single[3]
+        mask = rng.random(n) < 0.5
+        mask[rng.integers(n)] = True
+        what = round_ % 3
+        if what == 0:  # reseed some of the masked sub-envs, redraw the others
+            seeds = [int(s) if rng.random() < 0.5 else None for s in rng.integers(0, 999, n)]
+            obs, info = vec.reset(seed=seeds, options={"reset_mask": mask})
+            expected = {i: singles[i].reset(seed=seeds[i]) for i in np.flatnonzero(mask)}
+        elif what == 1:  # pinned obstacles for some, a draw for the others
+            pinned = [cells if rng.random() < 0.5 else None for _ in range(n)]
+            obs, info = vec.reset(options={"reset_mask": mask, "random_obstacles": pinned})
+            expected = {
+                i: singles[i].reset(options={"random_obstacles": pinned[i]})
+                if pinned[i] is not None
+                else singles[i].reset()
+                for i in np.flatnonzero(mask)
+            }
+        else:  # owners draw from some generators, then those sub-envs reset
+            for i in np.flatnonzero(mask):
+                k = int(rng.integers(1, 5))
+                vec.np_random[i].random(k), singles[i].np_random.random(k)
+            obs, info = vec.reset(options={"reset_mask": mask})
+            expected = {i: singles[i].reset() for i in np.flatnonzero(mask)}
+        for i, (s_obs, s_info) in expected.items():
+            np.testing.assert_array_equal(obs[i], s_obs)
+            assert_info_row(info, i, s_info)
+        done[mask] = False
+    for generator, env in zip(vec.np_random, singles, strict=True):
+        assert generator_key(generator) == generator_key(env.np_random)
+
+
 @pytest.mark.parametrize("name", list(CONFIGS))
 def test_shared_draws_step_as_single_envs_on_their_maps(name):
     """draws="shared": each sub-env's map is a valid draw (SPEC 2.2 rules, its BFS length, its
