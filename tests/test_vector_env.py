@@ -64,11 +64,13 @@ def assert_info_row(info, i, s_info):
         np.testing.assert_array_equal(info[key][i], np.asarray(value), err_msg=key)
 
 
-def lockstep(vec, singles, rng, n_steps):
+def lockstep(vec, singles, rng, n_steps, done=None):
     """Step ``vec`` and the single envs on the same random actions, the singles autoreset by
-    hand as NEXT_STEP mode prescribes; assert every step equal. Returns the episodes ended."""
+    hand as NEXT_STEP mode prescribes; assert every step equal. Returns the episodes ended.
+    ``done`` (updated in place) carries the sub-envs due to autoreset from one call to the
+    next; without it, none is."""
     n = len(singles)
-    done = np.zeros(n, dtype=bool)
+    done = np.zeros(n, dtype=bool) if done is None else done
     episodes = 0
     for _ in range(n_steps):
         actions = rng.integers(0, N_ACTIONS, size=n)
@@ -487,17 +489,7 @@ def test_interleaved_resets_and_draws_keep_every_sub_env_single():
         env.reset(seed=50 + i)
     done = np.zeros(n, dtype=bool)  # sub-envs whose episode ended: the next step resets them
     for round_ in range(30):
-        for _ in range(int(rng.integers(1, 30))):
-            actions = rng.integers(0, N_ACTIONS, size=n)
-            out = vec.step(actions)
-            for i, env in enumerate(singles):
-                if done[i]:
-                    s_obs, s_info = env.reset()
-                    single = (s_obs, 0.0, False, False, s_info)
-                else:
-                    single = env.step(actions[i])
-                assert_row_matches(i, *out, single)
-                done[i] = single[2] or single[3]
+        lockstep(vec, singles, rng, int(rng.integers(1, 30)), done)
         mask = rng.random(n) < 0.5
         mask[rng.integers(n)] = True
         what = round_ % 3
