@@ -83,3 +83,5 @@ def test_where_numpy_draws_otherwise():
     with pytest.raises(ValueError, match="rounds"):
         streams.choices(np.array([0]), MAX_ROUNDS + 1)
     assert streams.has_generator.tolist() == [True, False]
+    with pytest.raises(ValueError, match="PCG64"):
+        streams.set_generator(1, np.random.Generator(np.random.MT19937(0)))

@@ -79,7 +79,14 @@ class ChoiceStreams:
         self.has_generator = np.zeros(n, dtype=bool)
 
     def set_generator(self, i: int, generator: np.random.Generator) -> None:
-        """Give sub-env ``i`` a new generator (nothing read ahead yet)."""
+        """Give sub-env ``i`` a new generator (nothing read ahead yet); a ``PCG64`` one, whose
+        32-bit outputs are its 64-bit ones split in halves (``gymnasium``'s seeding makes
+        those)."""
+        if not isinstance(generator.bit_generator, np.random.PCG64):
+            raise ValueError(
+                f"generator: ChoiceStreams reads PCG64 generators, got "
+                f"{type(generator.bit_generator).__name__}"
+            )
         self.generators[i] = generator
         self.has_generator[i] = True
         self._pos[i] = self._end[i] = 0
