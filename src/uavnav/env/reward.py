@@ -81,5 +81,9 @@ def step_reward(
     r = np.where(
         reached_goal, r + config.r_goal, np.where(collided, -np.abs(r) + config.r_collision, r)
     )
-    progress = (np.asarray(d_prev, dtype=np.float64) - d_new) / config.path_bound
-    return r + config.r_progress * progress - config.step_cost
+    return r + progress_reward(d_prev, d_new, config) - config.step_cost
+
+
+def progress_reward(d_prev, d_new, config: EnvConfig) -> np.ndarray:
+    """The progress shaping ``r_progress (d(p_{n-1}) - d(p_n)) / L`` of :func:`step_reward`."""
+    return config.r_progress * ((np.asarray(d_prev, dtype=np.float64) - d_new) / config.path_bound)

@@ -30,7 +30,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from uavnav.env.config import Cell, EnvConfig
-from uavnav.env.dynamics import grid_moves
+from uavnav.env.dynamics import tabulator
 from uavnav.env.grid import (
     N_ACTIONS,
     UNREACHABLE,
@@ -40,7 +40,13 @@ from uavnav.env.grid import (
     shortest_routes,
 )
 from uavnav.env.layouts import random_candidates
-from uavnav.env.reward import N_TERMS, manhattan_to_goal, reward_terms, weighted_sum
+from uavnav.env.reward import (
+    N_TERMS,
+    manhattan_to_goal,
+    progress_reward,
+    reward_terms,
+    weighted_sum,
+)
 from uavnav.env.streams import MAX_ROUNDS, ChoiceStreams, rows_any
 from uavnav.env.uavnav_env import UAVNavEnv
 
@@ -147,29 +153,24 @@ class UAVNavVectorEnv(VectorEnv):
         self._goal_cell = cfg.goal[0] * a + cfg.goal[1]
         self._scale = 1.0 / (a - 1)
 
+        self._tabulate = tabulator(cfg)  # the config's tables, shared with its single envs
         # map-independent parts of the transition, flat over (cell, action): index c * 5 + a
-        moves = grid_moves(a)
+        moves = self._tabulate.moves
         self._x, self._y = moves.x, moves.y
-        self._next = moves.next_cell.reshape(-1)
+        self._next = nxt = moves.next_cell.reshape(-1)
         self._off_grid = moves.off_grid.reshape(-1)
-        self._moved = moves.moved.reshape(-1)
-        self._to_goal = manhattan_to_goal(self._x, self._y, cfg)
         # what a step's reward takes from its (cell, action) pair alone, with step_reward's
-        # expressions: phi1..phi5 (phi6, phi7 are the map's, filled in per step) and the
-        # progress shaping r_progress * (d(p_{n-1}) - d(p_n)) / L
-        nxt = self._next
+        # functions: phi1..phi5 (phi6, phi7 are the map's, filled in per step) and the
+        # progress shaping
         self._pair_terms = reward_terms(
-            self._x[nxt], self._y[nxt], self._moved, 0.0, cfg.sigma_min, cfg
+            self._x[nxt], self._y[nxt], moves.moved.reshape(-1), 0.0, cfg.sigma_min, cfg
         )
-        progress = (
-            np.asarray(np.repeat(self._to_goal, N_ACTIONS), dtype=np.float64) - self._to_goal[nxt]
-        ) / cfg.path_bound
-        self._pair_progress = cfg.r_progress * progress
+        to_goal = manhattan_to_goal(self._x, self._y, cfg)
+        self._pair_progress = progress_reward(np.repeat(to_goal, N_ACTIONS), to_goal[nxt], cfg)
         self._weights = w = np.asarray(cfg.reward_weights, dtype=np.float64)
         self._pair_reward = weighted_sum(self._pair_terms[:, :5], w[:5])  # continued per step
         self._xy = np.stack((self._x, self._y), axis=1)  # info["position"] per cell
         self._pos_obs = (self._xy * self._scale).astype(np.float32)  # its observation
-        self._tabulate = single._tabulate  # the same config's tables: built once, shared
         # sigma and phi6 of a sub-env's map: by each cell's pattern of nearby obstacles (small
         # ints, tables by pattern) where there are few offsets, else as float arrays per cell
         self._patterns = self._tabulate.near_patterns()
@@ -192,10 +193,9 @@ class UAVNavVectorEnv(VectorEnv):
         # of them (P(no repeat) ~ exp(-n^2 / 2K) > 0.6), else random keys per candidate
         n_rand, n_cand = cfg.n_random, len(self._candidates)
         self._draw_with_replacement = n_rand * (n_rand - 1) <= n_cand
-        # the single env's sampler already holds the layout's route certificates
-        self._route_bits, self._on_every_route = (
-            single._sample.route_bits,
-            single._sample.on_every_route,
+        # the layout's route certificates (computed once per map, as for the single env)
+        self._route_bits, self._on_every_route = shortest_routes(
+            self._fixed_occ, cfg.start, cfg.goal
         )
         self._all_routes = np.bitwise_or.reduce(self._route_bits)
         self._free_bits = free_bits(self._fixed_occ)  # the bitboard BFS's grid
@@ -534,12 +534,13 @@ class UAVNavVectorEnv(VectorEnv):
         return lengths
 
     def _random_maps(self, env_ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Random obstacles and path lengths for the sub-envs ``env_ids``, as
-        :meth:`_draw_random`. With ``draws="per_env"`` most sub-envs take the draw prepared
+        """Random obstacles and path lengths for the sub-envs ``env_ids``: the single env's
+        rejection draw (:meth:`_draw_rounds`, :meth:`_draw_random`). With ``draws="per_env"``
+        most sub-envs take the draw prepared
         for them ahead (:meth:`_prepare`, computed for many sub-envs at once); their
         generators move on only now."""
         if self.draws == "shared" or not self._streams.batched:
-            return self._draw_random(env_ids)
+            return self._draw_rounds(env_ids, self.config.max_draws)
         cfg = self.config
         cells = np.empty((len(env_ids), cfg.n_random, 2), dtype=np.int64)
         lengths = np.empty(len(env_ids), dtype=np.int64)
@@ -577,16 +578,11 @@ class UAVNavVectorEnv(VectorEnv):
             env_ids = ids[self._queued[ids] < QUEUE]
 
     def _draw_random(self, env_ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The single env's rejection draw (``RandomObstacleSampler``) for many sub-envs at
-        once: ``[k, n_random, 2]`` cells and ``[k]`` path lengths.
-
-        With ``draws="per_env"`` each sub-env draws from its own generator exactly what the
-        single env draws (:meth:`_draw_ahead`), its generator then moved on past the tries
-        its draw took. With ``"shared"`` every row comes from the one generator
-        (:meth:`_draw_rounds`).
+        """``draws="per_env"``: the single env's rejection draw (``RandomObstacleSampler``)
+        for many sub-envs at once, ``[k, n_random, 2]`` cells and ``[k]`` path lengths. Each
+        sub-env draws from its own generator exactly what the single env draws
+        (:meth:`_draw_ahead`), its generator then moved on past the tries its draw took.
         """
-        if self.draws == "shared" or not self._streams.batched:
-            return self._draw_rounds(env_ids, self.config.max_draws)
         cfg, streams = self.config, self._streams
         k = len(env_ids)
         cells = np.empty((k, cfg.n_random, 2), dtype=np.int64)
