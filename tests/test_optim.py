@@ -59,6 +59,25 @@ def test_update_after_load_state_dict_uses_the_loaded_state():
         assert torch.equal(a, b)
 
 
+def test_step_counts_share_one_tensor_and_survive_a_checkpoint(tmp_path):
+    params, opt = _run(LeanAdam, 4)
+    steps = [opt.state[p]["step"] for p in params]
+    assert len({t.untyped_storage().data_ptr() for t in steps}) == 1  # one add_ counts all
+    assert [float(t) for t in steps] == [4.0] * len(params)
+    torch.save(opt.state_dict(), tmp_path / "adam.pt")
+    fresh_params = [torch.nn.Parameter(p.detach().clone()) for p in params]
+    fresh = LeanAdam(fresh_params, lr=3e-3)
+    fresh.load_state_dict(torch.load(tmp_path / "adam.pt", weights_only=True))
+    for step in (4, 5):
+        for a, b, grad in zip(fresh_params, params, _grads(step, params), strict=True):
+            a.grad, b.grad = grad, grad.clone()
+        fresh.update()
+        opt.update()
+    for a, b in zip(fresh_params, params, strict=True):
+        assert torch.equal(a, b)
+    assert [float(fresh.state[p]["step"]) for p in fresh_params] == [6.0] * len(params)
+
+
 def test_a_parameter_without_gradient_is_skipped_as_adam_skips_it():
     params = _params(0)
     opt = LeanAdam(params, lr=1e-2)

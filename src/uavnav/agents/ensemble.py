@@ -60,7 +60,7 @@ from uavnav.agents.networks import (
     QNetwork,
 )
 from uavnav.agents.noisy import freeze_sigmas, signed_sqrt
-from uavnav.agents.optim import fused_adam_update, set_grads_to_none
+from uavnav.agents.optim import fused_adam_update, set_grads_to_none, share_steps
 from uavnav.agents.schedules import (
     adaptive_alpha,
     constant_scheduler,
@@ -712,6 +712,7 @@ class EnsembleAdam(torch.optim.Optimizer):
     ) -> None:
         super().__init__(params, dict(lr=lr, betas=betas, eps=eps))
         self._lists: tuple[list, ...] | None = None  # update()'s tensors, built by its first call
+        self._counter: torch.Tensor | None = None  # every step count's base (share_steps)
 
     def _state(self, p: torch.Tensor) -> dict[str, torch.Tensor]:
         state = self.state[p]
@@ -747,11 +748,19 @@ class EnsembleAdam(torch.optim.Optimizer):
         return params, exp_avgs, exp_avg_sqs, steps, grad_of
 
     @staticmethod
-    def _apply(group: dict, lists: tuple[list, ...]) -> None:
+    def _apply(group: dict, lists: tuple[list, ...], counter: torch.Tensor | None = None) -> None:
         params, exp_avgs, exp_avg_sqs, steps, grad_of = lists
         grads = [p.grad if i is None else p.grad[i] for p, i in grad_of]
         fused_adam_update(
-            params, grads, exp_avgs, exp_avg_sqs, steps, group["lr"], group["betas"], group["eps"]
+            params,
+            grads,
+            exp_avgs,
+            exp_avg_sqs,
+            steps,
+            group["lr"],
+            group["betas"],
+            group["eps"],
+            counter,
         )
 
     @torch.no_grad()
@@ -774,9 +783,10 @@ class EnsembleAdam(torch.optim.Optimizer):
             return
         if self._lists is None:
             self.step()
+            self._counter = share_steps([self.state[p] for p in group["params"]])
             self._lists = self._group_lists(group)
             return
-        self._apply(group, self._lists)
+        self._apply(group, self._lists, self._counter)
 
     def zero_grad(self, set_to_none: bool = True) -> None:
         set_grads_to_none(self, set_to_none)

@@ -111,6 +111,9 @@ class HandGrad:
         self.stacked = isinstance(chain[0].layer, _classes()["stacked"])
         self._noisy = [a.layer for a in chain if a.noisy]
         self._cache: tuple | None = None  # (key, weights) of the last weights() call
+        # per layer (parameter, its data_ptr, its transposed view): a plain weight's view is
+        # made once, not at every forward (aten::t is ~2 us a call, 9 calls an env step)
+        self._transposed: list[tuple | None] = [None] * len(chain)
 
     @classmethod
     def of(cls, net: nn.Module) -> HandGrad | None:
@@ -185,16 +188,31 @@ class HandGrad:
         """Q-values of ``h``; with ``tape`` (a list) it records each layer's input and ReLU
         output for :meth:`backward`."""
         stacked = self.stacked
-        for a, (w, b, _) in zip(self.chain, weights, strict=True):
+        for k, (a, (w, b, _)) in enumerate(zip(self.chain, weights, strict=True)):
             if stacked:
-                z = torch.baddbmm(b.unsqueeze(1), h, w.transpose(1, 2))
+                z = torch.baddbmm(b.unsqueeze(1), h, self._transpose(k, w))
             else:
-                z = torch.addmm(b, h, w.t())
+                z = torch.addmm(b, h, self._transpose(k, w))
             out = torch.relu_(z) if a.relu else z  # z itself is not needed again
             if tape is not None:
                 tape.append((h, out))
             h = h + out if a.residual else out
         return h
+
+    def _transpose(self, k: int, w: torch.Tensor) -> torch.Tensor:
+        """``w``'s last two axes swapped (a view): kept for a parameter while its storage holds
+        (the optimiser and the target updates write in place; ``select_members`` replaces
+        ``.data``, which moves ``data_ptr``); a computed noisy weight gets a new view, and so
+        does any weight under autograd (a view kept from a no-grad pass would not track it)."""
+        if torch.is_grad_enabled():
+            return w.transpose(-2, -1)
+        kept = self._transposed[k]
+        if kept is not None and kept[0] is w and kept[1] == w.data_ptr():
+            return kept[2]
+        wt = w.transpose(-2, -1)
+        if isinstance(w, nn.Parameter):
+            self._transposed[k] = (w, w.data_ptr(), wt)
+        return wt
 
     # ---------------------------------------------------------------- backward
     def backward(self, tape: list, weights: Sequence[tuple], grad: torch.Tensor) -> None:

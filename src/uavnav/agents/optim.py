@@ -27,9 +27,17 @@ def fused_adam_update(
     lr: float,
     betas: tuple[float, float],
     eps: float,
+    counter: torch.Tensor | None = None,
 ) -> None:
-    """One Adam step (no weight decay, no amsgrad) on tensors of one device and dtype."""
-    torch._foreach_add_(steps, 1)
+    """One Adam step (no weight decay, no amsgrad) on tensors of one device and dtype.
+
+    ``counter``, if given, is the tensor every one of ``steps`` is a view of
+    (:func:`share_steps`): one ``add_`` counts them all (``_foreach_add_`` takes one op per
+    tensor on CPU, ~3.5 us each)."""
+    if counter is None:
+        torch._foreach_add_(steps, 1)
+    else:
+        counter.add_(1)
     torch._fused_adam_(
         params,
         grads,
@@ -47,6 +55,22 @@ def fused_adam_update(
         grad_scale=None,
         found_inf=None,
     )
+
+
+def share_steps(states: Sequence[dict[str, torch.Tensor]]) -> torch.Tensor | None:
+    """Move the ``"step"`` tensors of Adam ``states`` into one tensor and make each state's
+    step a view of it (same shape, same values); returns that tensor, the ``counter`` of
+    :func:`fused_adam_update`, or None (nothing changed) unless every step is a float32
+    tensor on one device. The counts are exact float32 integers either way."""
+    steps = [state["step"] for state in states]
+    if not steps or any(t.dtype != torch.float32 or t.device != steps[0].device for t in steps):
+        return None
+    flat = torch.cat([t.reshape(-1) for t in steps])
+    offset = 0
+    for state, t in zip(states, steps, strict=True):
+        state["step"] = flat[offset : offset + t.numel()].view(t.shape)
+        offset += t.numel()
+    return flat
 
 
 @torch.no_grad()
@@ -106,6 +130,7 @@ class LeanAdam(torch.optim.Adam):
         if len(self.param_groups) != 1:
             raise ValueError("LeanAdam: takes one parameter group")
         self._lists: tuple[list[torch.Tensor], ...] | None = None
+        self._counter: torch.Tensor | None = None  # every step count's base (share_steps)
 
     def load_state_dict(self, state_dict) -> None:
         super().load_state_dict(state_dict)
@@ -124,11 +149,20 @@ class LeanAdam(torch.optim.Adam):
             self.step()
             if all(p in self.state for p in params):
                 states = [self.state[p] for p in params]
+                self._counter = share_steps(states)
                 self._lists = tuple(
                     [s[key] for s in states] for key in ("exp_avg", "exp_avg_sq", "step")
                 )
             return
         exp_avgs, exp_avg_sqs, steps = self._lists
         fused_adam_update(
-            params, grads, exp_avgs, exp_avg_sqs, steps, group["lr"], group["betas"], group["eps"]
+            params,
+            grads,
+            exp_avgs,
+            exp_avg_sqs,
+            steps,
+            group["lr"],
+            group["betas"],
+            group["eps"],
+            self._counter,
         )

@@ -22,6 +22,10 @@ def bootstrap_discount(terminated: torch.Tensor, gamma: float) -> torch.Tensor:
     """``discount_t = gamma * (1 - terminated)``; truncation does not enter (SPEC 2.7)."""
     if not 0.0 <= gamma <= 1.0:
         raise ValueError(f"gamma must lie in [0, 1], got {gamma}")
+    if terminated.dtype == torch.bool:
+        # the two values ``gamma * (1.0 - terminated.float())`` takes (float32 gamma, +0.0),
+        # picked in one op instead of three
+        return torch.where(terminated, 0.0, gamma).to(torch.float32)
     return gamma * (1.0 - terminated.float())
 
 
@@ -29,7 +33,7 @@ def q_learning_target(
     r_t: torch.Tensor, discount_t: torch.Tensor, q_t_target: torch.Tensor
 ) -> torch.Tensor:
     """DQN target ``y = r_t + discount_t * max_a Q_target(s_t, a)`` (paper Eq. for ``y``)."""
-    return r_t + discount_t * q_t_target.max(dim=-1).values
+    return r_t + discount_t * q_t_target.amax(dim=-1)
 
 
 def double_q_target(
