@@ -9,6 +9,10 @@ Shared settings: MLP 2 x 128 on the raw paper vector (``agent.encoding=raw``, as
 starts after 64 transitions, hard target copy every 1000 steps (SB3), one torch thread, no
 evaluation, checkpoints or TensorBoard. Our agents run ``--episodes`` episodes; SB3 runs as many
 env steps as our DQN took. Goals: our ``dqn`` >= 3x SB3's env-steps/s, the others >= 2.5x.
+
+Then (unless ``--no-compiled``) the same runs with ``agent.compile = true``, the opt-in compiled
+gradient step (other float rounding than the default eager step): each agent's step is compiled
+once in this process before its run, and the time that took is printed beside the rate.
 """
 
 from __future__ import annotations
@@ -17,29 +21,53 @@ import argparse
 import tempfile
 import time
 
+import numpy as np
 import torch
 
 from uavnav import config as C
-from uavnav.env import ENV_ID
+from uavnav.agents import make_agent
+from uavnav.agents.buffer import ReplayBuffer
+from uavnav.env import ENV_ID, UAVNavEnv
 from uavnav.train import train
 
 GOALS = {"dqn": 3.0, "double_dqn": 2.5, "noisy_dqn": 2.5, "improved_noisy_dqn": 2.5}
 
 
-def ours(agent: str, episodes: int) -> tuple[float, int]:
-    """(env-steps/s, env steps) of one run of our ``agent``."""
-    cfg = C.build(
-        {},
-        [
-            f"train.episodes={episodes}",
-            "train.eval_every=0",
-            "train.eval_maps=1",
-            "train.checkpoint_every=0",
-            "agent.encoding=raw",
-            "agent.learning_starts=64",
-        ],
-        agent=agent,
-    )
+def bench_config(agent: str, episodes: int, compiled: bool = False) -> C.RunConfig:
+    """Benchmark 2's settings for our ``agent`` (``compiled``: with ``agent.compile``)."""
+    sets = [
+        f"train.episodes={episodes}",
+        "train.eval_every=0",
+        "train.eval_maps=1",
+        "train.checkpoint_every=0",
+        "agent.encoding=raw",
+        "agent.learning_starts=64",
+    ]
+    return C.build({}, sets + ["agent.compile=true"] * compiled, agent=agent)
+
+
+def compile_once(cfg: C.RunConfig) -> float:
+    """Compile ``cfg``'s gradient step in this process (a throwaway agent's first step on
+    random transitions; ``train()``'s agent then finds the compiled code); seconds it took."""
+    env = UAVNavEnv(config=cfg.env)
+    dim = env.observation_space.shape[0]
+    agent = make_agent(cfg.agent, dim, env.action_space.n, cfg.total_steps, 0, cfg.env.grid_size)
+    buffer = ReplayBuffer((dim,), capacity=cfg.agent.batch_size)
+    rng = np.random.default_rng(0)
+    obs, _ = env.reset(seed=0)
+    while len(buffer) < cfg.agent.batch_size:
+        nxt, reward, terminated, truncated, _ = env.step(int(rng.integers(env.action_space.n)))
+        buffer.add(obs, 0, reward, nxt, terminated)
+        obs = env.reset()[0] if terminated or truncated else nxt
+    start = time.perf_counter()
+    agent.learn(buffer.sample(cfg.agent.batch_size, rng))
+    return time.perf_counter() - start
+
+
+def ours(agent: str, episodes: int, compiled: bool = False) -> tuple[float, int]:
+    """(env-steps/s, env steps) of one run of our ``agent`` (``compiled``: ``agent.compile``,
+    compiled before the run by :func:`compile_once`)."""
+    cfg = bench_config(agent, episodes, compiled)
     with tempfile.TemporaryDirectory() as out:
         result = train(cfg, out, progress=False, tensorboard=False)
     return result.env_steps / result.wall_time, result.env_steps
@@ -76,19 +104,38 @@ def sb3(steps: int, seed: int = 0) -> float:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=300, help="episodes of each of our runs")
+    parser.add_argument(
+        "--no-compiled",
+        action="store_true",
+        help="skip the runs with agent.compile (the opt-in compiled gradient step)",
+    )
     args = parser.parse_args()
     torch.set_num_threads(1)
-    rates = {}
+    rates, compiled = {}, {}
     steps = 0
     for agent in GOALS:
         rates[agent], n = ours(agent, args.episodes)
         steps = steps or n
         print(f"{agent:>20}: {rates[agent]:8,.0f} env-steps/s ({n:,} steps)", flush=True)
+    if not args.no_compiled:
+        for agent in GOALS:
+            seconds = compile_once(bench_config(agent, args.episodes, compiled=True))
+            compiled[agent], n = ours(agent, args.episodes, compiled=True)
+            print(
+                f"{agent + ' compiled':>29}: {compiled[agent]:8,.0f} env-steps/s ({n:,} steps;"
+                f" compiling took {seconds:.1f} s before the run)",
+                flush=True,
+            )
     peer = sb3(steps)
     print(f"{'SB3 DQN':>20}: {peer:8,.0f} env-steps/s ({steps:,} steps)")
-    print(
-        "ratio: " + "; ".join(f"{a} {rates[a] / peer:.2f}x (goal {g}x)" for a, g in GOALS.items())
+    line = "ratio: " + "; ".join(
+        f"{a} {rates[a] / peer:.2f}x (goal {g}x)" for a, g in GOALS.items()
     )
+    if compiled:
+        line += "; with agent.compile: " + "; ".join(
+            f"{a} {compiled[a] / peer:.2f}x" for a in GOALS
+        )
+    print(line)
 
 
 if __name__ == "__main__":

@@ -153,6 +153,10 @@ class AgentConfig:
     """Gradient steps per update."""
     grad_clip: float = 10.0
     """Gradient-norm clip (0: off)."""
+    compile: bool = False
+    """Run each gradient step as one torch.compile'd function (uavnav.agents.compiled):
+    faster on CPU, the same algorithm in other float rounding, so runs differ from the eager
+    runs of their seeds. Single-seed training only; needs a C++ compiler."""
 
     def __post_init__(self) -> None:
         _check_fields(
@@ -195,6 +199,7 @@ class AgentConfig:
                 "train_every": (int, 1, None),
                 "gradient_steps": (int, 1, None),
                 "grad_clip": (float, 0.0, None),
+                "compile": (bool, None, None),
             },
         )
         if self.alpha_min > self.alpha_max:

@@ -698,6 +698,12 @@ def _member_aligned(p: torch.Tensor) -> bool:
     return p[0].numel() % 64 == 0
 
 
+COMPILE_UNSUPPORTED = (
+    "agent.compile: only single-seed training compiles its step; the stacked trainer (several "
+    "seeds in one process, as --seeds and reproduce run them) is eager"
+)
+
+
 class EnsembleAdam(torch.optim.Optimizer):
     """Adam over member-stacked parameters: per member, ``torch.optim.Adam(fused=True)``.
 
@@ -927,6 +933,8 @@ class EnsembleAgent:
     ) -> None:
         seeds = [int(s) for s in seeds]
         _check_members(len(seeds))
+        if cfg.compile:
+            raise ValueError(COMPILE_UNSUPPORTED)
         self.cfg = cfg
         self.obs_dim, self.n_actions, self.total_steps = obs_dim, n_actions, total_steps
         self.grid_size = grid_size

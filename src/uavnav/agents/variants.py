@@ -112,6 +112,11 @@ class Agent:
         self._hand = HandGrad.pair(self.online, self.target)
         self._use_hand = True
         self.noisy = cfg.exploration == "noise"
+        self._compiled = None
+        if cfg.compile:
+            from uavnav.agents.compiled import CompiledLearn  # imports torch's compiler stack
+
+            self._compiled = CompiledLearn(self)
         self.updates = 0
         self.alpha = 1.0 if self.noisy else float("nan")
         self.epsilon = cfg.eps_start if not self.noisy else 0.0
@@ -180,6 +185,8 @@ class Agent:
         obs, actions, rewards, next_obs, terminated = batch
         # [obs; next_obs] encoded once; the online and the target network read the same features
         now, nxt = encode_pair(self.online, obs, next_obs)
+        if self._compiled is not None:
+            return self._learn_compiled(now, nxt, batch)
         if self.hand_grad:
             loss, objective = td_gradients(
                 self._hand, now, nxt, batch, self._td_target, self.smoothed, cfg
@@ -206,6 +213,18 @@ class Agent:
         elif self.updates % cfg.target_update_every == 0:
             hard_update(self._target_params, self._online_params)
         # the Adam kernel and the target updates (on .data) leave the version counters alone
+        self._drop_kept_weights()
+        return loss.item(), objective.item()
+
+    def _learn_compiled(self, now, nxt, batch) -> tuple[float, float]:
+        """:meth:`learn` through :class:`~uavnav.agents.compiled.CompiledLearn` (its update,
+        clipping, Adam and soft update in one call); the schedule and hard copies as eager."""
+        loss = self._compiled(now, nxt, batch)
+        objective = self.smoothed(loss) if self.smoothed is not None else loss
+        self.scheduler.step()
+        self.updates += 1
+        if self.cfg.target_update == "hard" and self.updates % self.cfg.target_update_every == 0:
+            hard_update(self._target_params, self._online_params)
         self._drop_kept_weights()
         return loss.item(), objective.item()
 
@@ -261,6 +280,8 @@ class Agent:
         self.target.load_state_dict(state["target"])
         self._drop_kept_weights()  # new weights, whatever their version counters say
         self.optimizer.load_state_dict(state["optimizer"])
+        if self._compiled is not None:
+            self._compiled.reset()  # the optimiser's state tensors were replaced
         self.scheduler.load_state_dict(state["scheduler"])
         if self.smoothed is not None and state["smoothed_loss"] is not None:
             self.smoothed.load_state_dict(
