@@ -9,8 +9,10 @@ one torch thread): ``dqn`` (MLP 2 x 128, max target, MSE) and ``improved`` (2 x 
 two residual noisy blocks at a noise scale, linear head, Double target, Huber, soft update),
 each with its hand-written backward, gradient clipping and Adam, and times it eager and under
 ``torch.compile(fullgraph=True)`` (Inductor's C++ kernels for the elementwise work, the GEMMs
-left to MKL). It is a measurement, not the agents' code path: the compiled step rounds
-differently (fused elementwise kernels, its own reduction order), so the agents do not use it.
+left to MKL). It is a measurement of the plain function, not the agents' code path; their
+opt-in ``agent.compile`` compiles their own step (``uavnav.agents.compiled``), which rounds
+differently from the eager default in the same way (fused elementwise kernels, their own
+reduction order).
 Prints the compile time, then eager and compiled us per step (median of 3 rounds each, after
 warm-up), and the ratios last.
 """
