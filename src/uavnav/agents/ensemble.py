@@ -60,7 +60,7 @@ from uavnav.agents.networks import (
     QNetwork,
 )
 from uavnav.agents.noisy import freeze_sigmas, signed_sqrt
-from uavnav.agents.optim import fused_adam_update, set_grads_to_none, share_steps
+from uavnav.agents.optim import group_update, set_grads_to_none, share_steps
 from uavnav.agents.schedules import (
     adaptive_alpha,
     constant_scheduler,
@@ -757,17 +757,7 @@ class EnsembleAdam(torch.optim.Optimizer):
     def _apply(group: dict, lists: tuple[list, ...], counter: torch.Tensor | None = None) -> None:
         params, exp_avgs, exp_avg_sqs, steps, grad_of = lists
         grads = [p.grad if i is None else p.grad[i] for p, i in grad_of]
-        fused_adam_update(
-            params,
-            grads,
-            exp_avgs,
-            exp_avg_sqs,
-            steps,
-            group["lr"],
-            group["betas"],
-            group["eps"],
-            counter,
-        )
+        group_update(group, params, grads, exp_avgs, exp_avg_sqs, steps, counter)
 
     @torch.no_grad()
     def step(self, closure=None):

@@ -57,6 +57,21 @@ def fused_adam_update(
     )
 
 
+def group_update(group: dict, params, grads, exp_avgs, exp_avg_sqs, steps, counter=None) -> None:
+    """:func:`fused_adam_update` with the parameter group's ``lr``, ``betas`` and ``eps``."""
+    fused_adam_update(
+        params,
+        grads,
+        exp_avgs,
+        exp_avg_sqs,
+        steps,
+        group["lr"],
+        group["betas"],
+        group["eps"],
+        counter,
+    )
+
+
 def share_steps(states: Sequence[dict[str, torch.Tensor]]) -> torch.Tensor | None:
     """Move the ``"step"`` tensors of Adam ``states`` into one tensor and make each state's
     step a view of it (same shape, same values); returns that tensor, the ``counter`` of
@@ -154,15 +169,4 @@ class LeanAdam(torch.optim.Adam):
                     [s[key] for s in states] for key in ("exp_avg", "exp_avg_sq", "step")
                 )
             return
-        exp_avgs, exp_avg_sqs, steps = self._lists
-        fused_adam_update(
-            params,
-            grads,
-            exp_avgs,
-            exp_avg_sqs,
-            steps,
-            group["lr"],
-            group["betas"],
-            group["eps"],
-            self._counter,
-        )
+        group_update(group, params, grads, *self._lists, self._counter)
