@@ -6,10 +6,11 @@ An eager step is a few hundred small PyTorch ops, and on CPU their dispatch cost
 their arithmetic (``bench/train_floor.py``); compiled, the elementwise work runs as a few fused
 C++ kernels (Inductor) and the matrix products stay MKL's. The numbers are the same algorithm's
 but not the same floats: the fused kernels round in their own order (Adam's update, the loss's
-reductions, the noisy weights), so a compiled run drifts from the eager run of its seed within
-a few hundred steps, as any two float orders do; ``tests/test_compiled.py`` checks one step
-against the eager one to float tolerance and a run's learning. The default stays eager, whose
-runs are the recorded ones.
+reductions, the noisy weights), so a compiled run drifts from the eager run of its seed, as any
+two float orders do (the shipped Improved agent, seed 0: losses differ in the 7th digit from
+episode 10, the trajectories from episode 44, ~1,100 env steps in). ``tests/test_compiled.py``
+checks 12 steps against the eager ones to float tolerance, resuming from a checkpoint, and
+``train()``. The default stays eager, whose runs are the recorded ones.
 
 What it covers: single-seed :class:`~uavnav.agents.variants.Agent` networks that are
 ``HandGrad`` chains (all SPEC 3 networks), MSE or Huber, with or without the Double target,
