@@ -26,7 +26,7 @@ from collections.abc import Callable
 import torch
 
 from uavnav.agents.handgrad import HandGrad
-from uavnav.agents.optim import share_steps
+from uavnav.agents.optim import init_adam_state, share_steps
 
 BETAS = (0.9, 0.999)  # LeanAdam's defaults, as Agent builds it
 ADAM_EPS = 1e-8
@@ -63,7 +63,6 @@ class CompiledLearn:
     def __init__(self, agent) -> None:
         if agent._hand is None:
             raise ValueError("agent.compile: the network is not an affine chain (HandGrad)")
-        cfg = agent.cfg
         self.agent = agent
         online, target = agent._hand
         self._structure = [(a.relu, a.residual, a.noisy) for a in online.chain]
@@ -79,7 +78,6 @@ class CompiledLearn:
             names = tensors[:4] if noisy else tensors[:2]
             self._slots.append(tuple(index.get(id(t)) for t in names))
         self._trained = trained
-        self._soft = cfg.target_update == "soft"
         self._soft_target = agent._soft_target
         self._lr = torch.zeros(())
         self._alpha = torch.ones(())
@@ -101,13 +99,7 @@ class CompiledLearn:
         (created as Adam creates them), and the counter their steps share."""
         if self._kept is None:
             opt = self.agent.optimizer
-            for p in self._trained:
-                state = opt.state[p]
-                if not state:
-                    state["step"] = torch.zeros((), dtype=torch.float32)
-                    state["exp_avg"] = torch.zeros_like(p, memory_format=torch.preserve_format)
-                    state["exp_avg_sq"] = torch.zeros_like(p, memory_format=torch.preserve_format)
-            states = [opt.state[p] for p in self._trained]
+            states = [init_adam_state(opt.state[p], p) for p in self._trained]
             counter = share_steps(states)
             self._kept = (
                 [s["exp_avg"] for s in states],
@@ -117,46 +109,40 @@ class CompiledLearn:
             )
         return self._kept
 
+    @torch.no_grad()
     def __call__(self, now, nxt, batch) -> torch.Tensor:
         """One update; returns the raw loss (a 0-dim tensor)."""
-        agent, cfg = self.agent, self.agent.cfg
+        agent = self.agent
         _, actions, rewards, _, terminated = batch
         avgs, sqs, steps, counter = self._states()
-        with torch.no_grad():
-            if counter is not None:
-                counter.add_(1)
-            else:
-                torch._foreach_add_(steps, 1)
+        if counter is not None:
+            counter.add_(1)
+        else:
+            torch._foreach_add_(steps, 1)
         step = float(steps[0])
         self._lr.fill_(agent.optimizer.param_groups[0]["lr"])
         self._alpha.fill_(agent.alpha if agent.noisy else 1.0)
         self._scale.fill_(1.0 if agent.smoothed is None else agent.smoothed.grad_scale)
         self._bc1.fill_(1.0 - BETAS[0] ** step)
         self._bc2_sqrt.fill_((1.0 - BETAS[1] ** step) ** 0.5)
-        with torch.no_grad():
-            return self._fn(
-                self._online,
-                self._target,
-                self._trained,
-                avgs,
-                sqs,
-                self._soft_target,
-                now,
-                nxt,
-                actions,
-                rewards,
-                terminated,
-                self._lr,
-                self._alpha,
-                self._scale,
-                self._bc1,
-                self._bc2_sqrt,
-                cfg.double,
-                cfg.loss,
-                cfg.gamma,
-                cfg.grad_clip,
-                cfg.tau,
-            )
+        return self._fn(
+            self._online,
+            self._target,
+            self._trained,
+            avgs,
+            sqs,
+            self._soft_target,
+            now,
+            nxt,
+            actions,
+            rewards,
+            terminated,
+            self._lr,
+            self._alpha,
+            self._scale,
+            self._bc1,
+            self._bc2_sqrt,
+        )
 
     def _weights(self, layers, alpha):
         out = []
@@ -195,26 +181,22 @@ class CompiledLearn:
         scale,
         bc1,
         bc2_sqrt,
-        double: bool,
-        loss_kind: str,
-        gamma: float,
-        clip: float,
-        tau: float,
     ):
+        cfg = self.agent.cfg  # its fields are constants of the compiled graph
         weights = self._weights(online, alpha)
         tape: list = []
         q = self._forward(weights, now, tape)
         q_next = self._forward(self._weights(target, alpha), nxt)
-        if double:
+        if cfg.double:
             best = self._forward(weights, nxt).argmax(-1, keepdim=True)
             bootstrap = q_next.gather(-1, best).squeeze(-1)
         else:
             bootstrap = q_next.amax(-1)
-        y = rewards + gamma * (1.0 - terminated) * bootstrap
+        y = rewards + cfg.gamma * (1.0 - terminated) * bootstrap
         index = actions.long().unsqueeze(-1)
         diff = q.gather(-1, index).squeeze(-1) - y
         n = diff.shape[0]
-        if loss_kind == "mse":
+        if cfg.loss == "mse":
             loss = (diff * diff).mean()
             grad_sa = diff * (2.0 / n)
         else:  # huber, delta 1
@@ -239,16 +221,16 @@ class CompiledLearn:
             for slot, value in zip(slots, found, strict=True):
                 if slot is not None:
                     grads[slot] = value
-        if clip > 0:
+        if cfg.grad_clip > 0:
             total = torch.stack([torch.linalg.vector_norm(g) for g in grads]).norm()
-            coef = (clip / (total + 1e-6)).clamp(max=1.0)
+            coef = (cfg.grad_clip / (total + 1e-6)).clamp(max=1.0)
             grads = [g * coef for g in grads]
         for p, g, m, v in zip(params, grads, avgs, sqs, strict=True):
             m.lerp_(g, 1.0 - BETAS[0])
             v.mul_(BETAS[1]).addcmul_(g, g, value=1.0 - BETAS[1])
             denom = v.sqrt() / bc2_sqrt + ADAM_EPS
             p.sub_((lr / bc1) * m / denom)
-        if self._soft:
+        if cfg.target_update == "soft":
             for t, p in zip(soft_target, params, strict=True):
-                t.lerp_(p, tau)
+                t.lerp_(p, cfg.tau)
         return loss

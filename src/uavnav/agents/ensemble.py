@@ -60,7 +60,7 @@ from uavnav.agents.networks import (
     QNetwork,
 )
 from uavnav.agents.noisy import freeze_sigmas, signed_sqrt
-from uavnav.agents.optim import group_update, set_grads_to_none, share_steps
+from uavnav.agents.optim import group_update, init_adam_state, set_grads_to_none, share_steps
 from uavnav.agents.schedules import (
     adaptive_alpha,
     constant_scheduler,
@@ -721,14 +721,8 @@ class EnsembleAdam(torch.optim.Optimizer):
         self._counter: torch.Tensor | None = None  # every step count's base (share_steps)
 
     def _state(self, p: torch.Tensor) -> dict[str, torch.Tensor]:
-        state = self.state[p]
-        if not state:
-            # fused Adam keeps a float32 step; unaligned parameters get one step per member slice
-            shape = () if _member_aligned(p) else (p.shape[0],)
-            state["step"] = torch.zeros(shape, dtype=torch.float32)
-            state["exp_avg"] = torch.zeros_like(p, memory_format=torch.preserve_format)
-            state["exp_avg_sq"] = torch.zeros_like(p, memory_format=torch.preserve_format)
-        return state
+        # unaligned parameters get one step count per member slice
+        return init_adam_state(self.state[p], p, () if _member_aligned(p) else (p.shape[0],))
 
     def _group_lists(self, group: dict) -> tuple[list, ...]:
         """The fused kernel's tensors for ``group``'s parameters that have a gradient, and

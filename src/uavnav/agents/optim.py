@@ -72,6 +72,18 @@ def group_update(group: dict, params, grads, exp_avgs, exp_avg_sqs, steps, count
     )
 
 
+def init_adam_state(
+    state: dict[str, torch.Tensor], p: torch.Tensor, step_shape: tuple[int, ...] = ()
+) -> dict[str, torch.Tensor]:
+    """Fill an empty Adam ``state`` of ``p`` as ``Adam(fused=True)`` creates it (a float32
+    ``step`` of ``step_shape``, zero moments); a filled one is left alone. Returns it."""
+    if not state:
+        state["step"] = torch.zeros(step_shape, dtype=torch.float32)
+        state["exp_avg"] = torch.zeros_like(p, memory_format=torch.preserve_format)
+        state["exp_avg_sq"] = torch.zeros_like(p, memory_format=torch.preserve_format)
+    return state
+
+
 def share_steps(states: Sequence[dict[str, torch.Tensor]]) -> torch.Tensor | None:
     """Move the ``"step"`` tensors of Adam ``states`` into one tensor and make each state's
     step a view of it (same shape, same values); returns that tensor, the ``counter`` of

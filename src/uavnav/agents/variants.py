@@ -185,9 +185,12 @@ class Agent:
         obs, actions, rewards, next_obs, terminated = batch
         # [obs; next_obs] encoded once; the online and the target network read the same features
         now, nxt = encode_pair(self.online, obs, next_obs)
-        if self._compiled is not None:
-            return self._learn_compiled(now, nxt, batch)
-        if self.hand_grad:
+        eager = self._compiled is None
+        if not eager:
+            # one compiled call: the gradients, clipping, Adam and the soft update
+            loss = self._compiled(now, nxt, batch)
+            objective = self.smoothed(loss) if self.smoothed is not None else loss
+        elif self.hand_grad:
             loss, objective = td_gradients(
                 self._hand, now, nxt, batch, self._td_target, self.smoothed, cfg
             )
@@ -203,28 +206,18 @@ class Agent:
             objective = self.smoothed(loss) if self.smoothed is not None else loss
             self.optimizer.zero_grad(set_to_none=True)
             objective.backward()
-        if cfg.grad_clip > 0:
-            clip_grad_norm([p.grad for p in self._trained_params], cfg.grad_clip)
-        self.optimizer.update()
+        if eager:
+            if cfg.grad_clip > 0:
+                clip_grad_norm([p.grad for p in self._trained_params], cfg.grad_clip)
+            self.optimizer.update()
         self.scheduler.step()
         self.updates += 1
         if cfg.target_update == "soft":
-            soft_update(self._soft_target, self._trained_params, cfg.tau)
+            if eager:
+                soft_update(self._soft_target, self._trained_params, cfg.tau)
         elif self.updates % cfg.target_update_every == 0:
             hard_update(self._target_params, self._online_params)
         # the Adam kernel and the target updates (on .data) leave the version counters alone
-        self._drop_kept_weights()
-        return loss.item(), objective.item()
-
-    def _learn_compiled(self, now, nxt, batch) -> tuple[float, float]:
-        """:meth:`learn` through :class:`~uavnav.agents.compiled.CompiledLearn` (its update,
-        clipping, Adam and soft update in one call); the schedule and hard copies as eager."""
-        loss = self._compiled(now, nxt, batch)
-        objective = self.smoothed(loss) if self.smoothed is not None else loss
-        self.scheduler.step()
-        self.updates += 1
-        if self.cfg.target_update == "hard" and self.updates % self.cfg.target_update_every == 0:
-            hard_update(self._target_params, self._online_params)
         self._drop_kept_weights()
         return loss.item(), objective.item()
 
