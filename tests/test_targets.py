@@ -61,15 +61,6 @@ def test_bootstrap_discount_hand_values() -> None:
     )
 
 
-@pytest.mark.parametrize("gamma", [0.0, 0.5, 0.9, 0.99, 0.997, 1.0, 0.123456789])
-def test_bootstrap_discount_of_bools_is_the_float_formula_bit_for_bit(gamma: float) -> None:
-    terminated = torch.rand(257, generator=torch.Generator().manual_seed(0)) < 0.3
-    got = bootstrap_discount(terminated, gamma)
-    want = gamma * (1.0 - terminated.float())
-    assert got.dtype == want.dtype == torch.float32
-    assert torch.equal(got.view(torch.int32), want.view(torch.int32))  # +0.0 where terminated
-
-
 def test_q_learning_target_takes_the_max_value_bit_for_bit() -> None:
     g = torch.Generator().manual_seed(1)
     q_t = torch.randn(64, 5, generator=g)

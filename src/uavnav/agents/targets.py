@@ -22,10 +22,6 @@ def bootstrap_discount(terminated: torch.Tensor, gamma: float) -> torch.Tensor:
     """``discount_t = gamma * (1 - terminated)``; truncation does not enter (SPEC 2.7)."""
     if not 0.0 <= gamma <= 1.0:
         raise ValueError(f"gamma must lie in [0, 1], got {gamma}")
-    if terminated.dtype == torch.bool:
-        # the two values ``gamma * (1.0 - terminated.float())`` takes (float32 gamma, +0.0),
-        # picked in one op instead of three
-        return torch.where(terminated, 0.0, gamma).to(torch.float32)
     return gamma * (1.0 - terminated.float())
 
 
