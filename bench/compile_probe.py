@@ -20,26 +20,9 @@ import time
 
 import numpy as np
 
-from train_throughput import GOALS, bench_config
+from train_throughput import GOALS, bench_config, random_batches
 from uavnav.agents import make_agent
-from uavnav.agents.buffer import ReplayBuffer
-from uavnav.env import UAVNavEnv
 from uavnav.train import configure_torch
-
-
-def replay_batches(cfg, n: int) -> tuple[list, int]:
-    """(``n`` replay batches from 5,000 random-action transitions of ``cfg``'s env, its number
-    of actions)."""
-    env = UAVNavEnv(config=cfg.env)
-    buffer = ReplayBuffer(env.observation_space.shape, capacity=5000)
-    rng = np.random.default_rng(0)
-    obs, _ = env.reset(seed=0)
-    while len(buffer) < 5000:
-        action = int(rng.integers(env.action_space.n))
-        nxt, reward, terminated, truncated, _ = env.step(action)
-        buffer.add(obs, action, reward, nxt, terminated)
-        obs = env.reset()[0] if terminated or truncated else nxt
-    return [buffer.sample(cfg.agent.batch_size, rng) for _ in range(n)], int(env.action_space.n)
 
 
 def time_learn(configs: list, batches: list, n_actions: int, steps: int) -> list[tuple]:
@@ -74,7 +57,7 @@ def main() -> None:
     ratios = []
     for name in GOALS:
         cfg = bench_config(name, episodes=300)
-        batches, n_actions = replay_batches(cfg, 64)
+        batches, n_actions = random_batches(cfg, 64)
         compiled_cfg = bench_config(name, 300, compiled=True)
         (_, eager), (first, compiled) = time_learn(
             [cfg, compiled_cfg], batches, n_actions, args.steps

@@ -46,21 +46,29 @@ def bench_config(agent: str, episodes: int, compiled: bool = False) -> C.RunConf
     return C.build({}, sets + ["agent.compile=true"] * compiled, agent=agent)
 
 
+def random_batches(cfg: C.RunConfig, n: int, transitions: int = 5000) -> tuple[list, int]:
+    """(``n`` replay batches drawn from ``transitions`` random-action transitions of ``cfg``'s
+    env, its number of actions)."""
+    env = UAVNavEnv(config=cfg.env)
+    buffer = ReplayBuffer(env.observation_space.shape, capacity=transitions)
+    rng = np.random.default_rng(0)
+    obs, _ = env.reset(seed=0)
+    while len(buffer) < transitions:
+        action = int(rng.integers(env.action_space.n))
+        nxt, reward, terminated, truncated, _ = env.step(action)
+        buffer.add(obs, action, reward, nxt, terminated)
+        obs = env.reset()[0] if terminated or truncated else nxt
+    return [buffer.sample(cfg.agent.batch_size, rng) for _ in range(n)], int(env.action_space.n)
+
+
 def compile_once(cfg: C.RunConfig) -> float:
     """Compile ``cfg``'s gradient step in this process (a throwaway agent's first step on
     random transitions; ``train()``'s agent then finds the compiled code); seconds it took."""
-    env = UAVNavEnv(config=cfg.env)
-    dim = env.observation_space.shape[0]
-    agent = make_agent(cfg.agent, dim, env.action_space.n, cfg.total_steps, 0, cfg.env.grid_size)
-    buffer = ReplayBuffer((dim,), capacity=cfg.agent.batch_size)
-    rng = np.random.default_rng(0)
-    obs, _ = env.reset(seed=0)
-    while len(buffer) < cfg.agent.batch_size:
-        nxt, reward, terminated, truncated, _ = env.step(int(rng.integers(env.action_space.n)))
-        buffer.add(obs, 0, reward, nxt, terminated)
-        obs = env.reset()[0] if terminated or truncated else nxt
+    (batch,), n_actions = random_batches(cfg, 1, transitions=cfg.agent.batch_size)
+    dim = batch.observations.shape[-1]
+    agent = make_agent(cfg.agent, dim, n_actions, cfg.total_steps, 0, cfg.env.grid_size)
     start = time.perf_counter()
-    agent.learn(buffer.sample(cfg.agent.batch_size, rng))
+    agent.learn(batch)
     return time.perf_counter() - start
 
 
