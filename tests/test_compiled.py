@@ -1,6 +1,6 @@
 """uavnav.agents.compiled (``agent.compile = true``): the compiled gradient step is the eager
-one's algorithm (to float tolerance: it rounds in its own order), keeps Adam's state where
-checkpoints find it, and the stacked trainer refuses it clearly."""
+one's algorithm (to float tolerance: it rounds in its own order), single-seed and stacked
+(members dropped on the way included), and keeps Adam's state where checkpoints find it."""
 
 import numpy as np
 import pytest
@@ -8,6 +8,8 @@ import torch
 
 from uavnav import config as C
 from uavnav.agents.buffer import ReplayBuffer, ReplayBufferSamples
+from uavnav.agents.encoders import LocalView
+from uavnav.agents.ensemble import EnsembleAgent, EnsembleReplayBuffer
 from uavnav.agents.variants import make_agent
 from uavnav.train import train
 from uavnav.train_batched import train_seeds
@@ -126,9 +128,115 @@ def test_train_runs_with_compile(tmp_path) -> None:
     assert C.load_toml(tmp_path / "config.toml")["agent"]["compile"] is True
 
 
-def test_stacked_trainer_refuses_compile_before_writing(tmp_path) -> None:
-    cfg = C.build({}, ["train.episodes=4", "agent.compile=true"], agent="dqn")
+def _stacked_batches(n: int, members: list[int], seed: int = 0) -> list[ReplayBufferSamples]:
+    rng = np.random.default_rng(seed)
+    s = len(members)
+    buffer = EnsembleReplayBuffer(max(members) + 1, (OBS_DIM,), capacity=256)
+
+    def obs() -> np.ndarray:
+        cells = rng.integers(0, GRID, size=(s, OBS_DIM - 1)) / (GRID - 1)
+        return np.concatenate((cells, rng.random((s, 1))), axis=1).astype(np.float32)
+
+    for _ in range(256):
+        buffer.add(
+            members,
+            obs(),
+            rng.integers(N_ACTIONS, size=s),
+            (rng.normal(size=s) * 5).astype(np.float32),
+            obs(),
+            (rng.random(s) < 0.1).astype(np.float32),
+        )
+    rngs = [np.random.default_rng(seed + m) for m in members]
+    return [buffer.sample(members, 64, rngs) for _ in range(n)]
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_stacked_compiled_step_is_the_eager_step_to_float_tolerance(case: str) -> None:
+    name, sets = CASES[case]
+    seeds = [0, 1, 2]
+    agents = []
+    for extra in ([], ["agent.compile=true"]):
+        cfg = C.build({}, ["train.episodes=100", *extra, *sets], agent=name)
+        agents.append(EnsembleAgent(cfg.agent, OBS_DIM, N_ACTIONS, cfg.total_steps, seeds, GRID))
+    eager, compiled = agents
+    assert compiled._compiled is not None and compiled._compiled._one_hot == GRID * GRID
+    rates = [0.1, 0.5, 0.9]  # a different alpha per member for the Improved agent
+    losses: list[list] = [[], []]
+    # 8 steps of 3 members, then member 1 is dropped and the 2 others take 4 more
+    phases = (
+        ([0, 1, 2], _stacked_batches(8, [0, 1, 2]), 0),
+        ([0, 2], _stacked_batches(4, [0, 2], seed=1), 8),
+    )
+    for members, batches, start in phases:
+        if members != seeds:
+            for agent in agents:
+                agent.select_members(members)
+            rates = [rates[0], rates[2]]
+        for k, batch in enumerate(batches, start):
+            for agent, out in zip(agents, losses, strict=True):
+                agent.after_step(k + 1, rates)
+                out.append(agent.learn(batch))
+    np.testing.assert_allclose(
+        np.concatenate([np.ravel(x) for x in losses[1]]),
+        np.concatenate([np.ravel(x) for x in losses[0]]),
+        rtol=1e-4,
+        atol=1e-6,
+    )
+    for net in ("online", "target"):
+        for a, b in zip(
+            getattr(eager, net).parameters(), getattr(compiled, net).parameters(), strict=True
+        ):
+            assert a.shape[0] == 2
+            # 12 Adam steps move a parameter by up to ~12 lr (~4e-3 here): an element whose
+            # second moment is tiny turns the gradients' rounding into ~1e-6 of drift
+            torch.testing.assert_close(b.detach(), a.detach(), rtol=1e-4, atol=1e-5)
+    for i in range(2):
+        state_e, state_c = eager.optimizer.member_state(i), compiled.optimizer.member_state(i)
+        for key, state in state_e.items():
+            assert float(state_c[key]["step"]) == float(state["step"]) == 12
+            for field in ("exp_avg", "exp_avg_sq"):
+                torch.testing.assert_close(state_c[key][field], state[field], rtol=1e-3, atol=1e-9)
+    assert compiled.lr == eager.lr and compiled.updates == eager.updates == 12
+
+
+def test_one_hot_cell_is_the_local_encoders_one_hot_block() -> None:
+    # the compiled first layer reads the cell off the observation instead of the features
+    rng = np.random.default_rng(0)
+    paper = LocalView(GRID, (OBS_DIM - 3) // 2)
+    cells = rng.integers(0, GRID, size=(2, 32, OBS_DIM - 1)) / (GRID - 1)
+    obs = torch.from_numpy(np.concatenate((cells, rng.random((2, 32, 1))), -1).astype(np.float32))
+    features = paper(obs.reshape(64, -1)).reshape(2, 32, -1)
+    assert torch.equal(paper.cell(obs), features[..., : GRID * GRID].argmax(-1))
+    assert torch.equal(features[..., : GRID * GRID].sum(-1), torch.ones(2, 32))
+    grid = LocalView(GRID, None)
+    occupancy = rng.random((32, GRID * GRID)) < 0.2
+    xy = rng.integers(0, GRID, size=(32, 2)) / (GRID - 1)
+    grid_obs = np.concatenate((occupancy, xy, rng.random((32, 1))), 1).astype(np.float32)
+    grid_obs = torch.from_numpy(grid_obs)
+    assert torch.equal(grid.cell(grid_obs), grid(grid_obs)[:, : GRID * GRID].argmax(-1))
+
+
+def test_stacked_trainer_runs_with_compile(tmp_path) -> None:
+    cfg = C.build(
+        {},
+        [
+            "train.episodes=3",
+            "train.eval_every=0",
+            "train.eval_maps=1",
+            "train.checkpoint_every=2",
+            "agent.learning_starts=16",
+            "agent.warmup_steps=10",
+            "agent.compile=true",
+        ],
+        agent="improved_noisy_dqn",
+    )
     outs = [tmp_path / "a", tmp_path / "b"]
-    with pytest.raises(ValueError, match="agent.compile"):
-        train_seeds(cfg, [0, 1], outs, progress=False, tensorboard=False)
-    assert not any(p.exists() for p in outs)
+    results = train_seeds(cfg, [0, 1], outs, progress=False, tensorboard=False)
+    assert all(r.env_steps > 16 for r in results)
+    for out in outs:
+        assert C.load_toml(out / "config.toml")["agent"]["compile"] is True
+        checkpoints = sorted((out / "checkpoints").glob("*.pt"))
+        state = torch.load(checkpoints[-1], weights_only=True)
+        agent = make_agent(cfg.agent, OBS_DIM, N_ACTIONS, cfg.total_steps, 0, GRID)
+        agent.load_state_dict(state["agent"])
+        assert agent.updates > 0

@@ -43,7 +43,7 @@ from typing import Any
 
 import numpy as np
 
-from uavnav.agents.ensemble import COMPILE_UNSUPPORTED, EnsembleAgent, EnsembleReplayBuffer
+from uavnav.agents.ensemble import EnsembleAgent, EnsembleReplayBuffer
 from uavnav.config import RunConfig, to_toml
 from uavnav.env.uavnav_env import UAVNavEnv
 from uavnav.evaluate import Evaluation, evaluate, held_out_maps
@@ -119,8 +119,6 @@ def train_seeds(
         raise ValueError(f"train_seeds: got {len(seeds)} seeds but {len(outs)} out_dirs")
     if len({p.resolve() for p in outs}) != len(outs):
         raise ValueError("train_seeds: out_dirs must be distinct")
-    if config.agent.compile:
-        raise ValueError(COMPILE_UNSUPPORTED)
     configs = [seed_config(config, s) for s in seeds]
     tc, ac = config.train, config.agent
     for out, cfg in zip(outs, configs, strict=True):

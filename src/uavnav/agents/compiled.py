@@ -1,23 +1,32 @@
-"""An opt-in compiled gradient step (``agent.compile = true``): ``Agent.learn``'s whole update,
-hand-written backward, gradient clipping, Adam and the soft target update, as one function under
-``torch.compile``.
+"""An opt-in compiled gradient step (``agent.compile = true``): ``Agent.learn``'s (and
+``EnsembleAgent.learn``'s) whole update, hand-written backward, gradient clipping, Adam and the
+soft target update, under ``torch.compile``.
 
 An eager step is a few hundred small PyTorch ops, and on CPU their dispatch costs more than
 their arithmetic (``bench/train_floor.py``); compiled, the elementwise work runs as a few fused
-C++ kernels (Inductor) and the matrix products stay MKL's. The numbers are the same algorithm's
-but not the same floats: the fused kernels round in their own order (Adam's update, the loss's
-reductions, the noisy weights), so a compiled run drifts from the eager run of its seed, as any
+C++ kernels (Inductor) and the matrix products stay MKL's. In a stacked step, where the
+features start with the ``local`` encoder's one-hot cell block (all shipped agents: 225 of the
+first layer's 251 inputs), the first layer reads that block as a row lookup, ``W[:, cell]``,
+and its weight gradient as a scatter-add, instead of multiplying by the 224 zeros.
+
+The numbers are the same algorithm's but not the same floats: the fused kernels and the
+lookup add in their own order, so a compiled run drifts from the eager run of its seed, as any
 two float orders do (the shipped Improved agent, seed 0: losses differ in the 7th digit from
 episode 10, the trajectories from episode 44, ~1,100 env steps in). ``tests/test_compiled.py``
-checks 12 steps against the eager ones to float tolerance, resuming from a checkpoint, and
-``train()``. The default stays eager, whose runs are the recorded ones.
+checks 12 steps against the eager ones to float tolerance, single-seed and stacked (with
+members dropped on the way), resuming from a checkpoint, ``train()`` and ``train_seeds()``.
+The default stays eager, whose runs are the recorded ones.
 
-What it covers: single-seed :class:`~uavnav.agents.variants.Agent` networks that are
-``HandGrad`` chains (all SPEC 3 networks), MSE or Huber, with or without the Double target,
-smoothed loss, clipping, soft or hard target updates (the hard copy stays eager, every C
-steps). The encoder runs eagerly before it (it is NumPy for ``local``). Needs a C++ compiler at
-run time (Inductor's); the first step compiles for a few seconds (Inductor caches it on disk).
+What it covers: single-seed :class:`~uavnav.agents.variants.Agent` and stacked
+:class:`~uavnav.agents.ensemble.EnsembleAgent` networks that are ``HandGrad`` chains (all
+SPEC 3 networks), MSE or Huber, with or without the Double target, smoothed loss, clipping
+(per member when stacked), soft or hard target updates (the hard copy stays eager, every C
+steps). The encoder runs eagerly before it (it is NumPy for ``local``); so do acting, the noise
+and the schedules. Needs a C++ compiler at run time (Inductor's). The first step compiles for a
+few seconds (Inductor caches it on disk); a stacked run compiles twice more as seeds finish
+(the second member count gets a graph for any count, and one member its own).
 """
+
 
 from __future__ import annotations
 
@@ -25,16 +34,25 @@ from collections.abc import Callable
 
 import torch
 
+from uavnav.agents.encoders import LocalView
 from uavnav.agents.handgrad import HandGrad
-from uavnav.agents.optim import init_adam_state, share_steps
+from uavnav.agents.optim import share_steps
 
 BETAS = (0.9, 0.999)  # LeanAdam's defaults, as Agent builds it
 ADAM_EPS = 1e-8
 
 
+def _one_hot_encoder(net: torch.nn.Module) -> LocalView | None:
+    """``net``'s encoder where its features start with a one-hot block (the UAV cell of the
+    ``local`` encoder), else None."""
+    encoder = getattr(net, "encoder", None)
+    return encoder if type(encoder) is LocalView else None
+
+
 def _layer_tensors(hand: HandGrad) -> list[tuple[torch.Tensor, ...]]:
     """Per layer: ``(w, b)`` for a plain layer, ``(mu_w, mu_b, sigma_w, sigma_b, eps_w, eps_b)``
-    for a noisy one (its buffers: the current noise, read at each call)."""
+    for a noisy one (its buffers: the current noise, read at each call). The parameters as
+    they are: the first call hands the graphs detached views."""
     out = []
     for a in hand.chain:
         m = a.layer
@@ -55,51 +73,75 @@ def _layer_tensors(hand: HandGrad) -> list[tuple[torch.Tensor, ...]]:
 
 
 class CompiledLearn:
-    """``Agent.learn``'s update as one compiled call. Build it from an agent; call it with the
-    encoded features and the batch. It reads and writes the agent's own tensors (parameters,
-    Adam's moments and step counts, the target network, the noise buffers), so checkpoints,
-    ``state_dict`` and the eager path see the same state."""
+    """``Agent.learn``'s (or ``EnsembleAgent.learn``'s) update as one compiled call. Build it
+    from an agent; call it with the encoded features and the batch. It reads and writes the
+    agent's own tensors (parameters, Adam's moments and step counts, the target network, the
+    noise buffers), so checkpoints, ``state_dict`` and the eager path see the same state.
+
+    A stacked agent's tensors carry a leading member axis ``S``: the chain runs as ``baddbmm``,
+    each member has its own loss, ``alpha`` and gradient clipping, and a change of ``S``
+    (members dropped) compiles the step for the new size once."""
 
     def __init__(self, agent) -> None:
         if agent._hand is None:
             raise ValueError("agent.compile: the network is not an affine chain (HandGrad)")
         self.agent = agent
         online, target = agent._hand
+        self.stacked = online.stacked
+        # a stacked first layer reads a one-hot block as a row lookup (its product with the
+        # block). Measured (learn, S = 5, best of 6 rounds): dqn 2.40 -> 2.13 ms, Improved
+        # 4.26 -> 3.92 ms; for one seed the lookup lost to MKL's [64, 251] product (dqn 491 ->
+        # 552 us)
+        self._encoder = _one_hot_encoder(agent.online) if self.stacked else None
+        self._one_hot = 0 if self._encoder is None else self._encoder.grid_size**2
         self._structure = [(a.relu, a.residual, a.noisy) for a in online.chain]
-        self._online = _layer_tensors(online)
-        self._target = _layer_tensors(target)
         if any(a.noisy and not a.layer.training for a in online.chain):
             raise ValueError("agent.compile: noisy layers must be in training mode")
         trained = agent._trained_params
         index = {id(p): i for i, p in enumerate(trained)}
         # where each layer's gradients go in the trained-parameter list (None: frozen)
         self._slots = []
-        for tensors, (_, _, noisy) in zip(self._online, self._structure, strict=True):
+        for tensors, (_, _, noisy) in zip(_layer_tensors(online), self._structure, strict=True):
             names = tensors[:4] if noisy else tensors[:2]
             self._slots.append(tuple(index.get(id(t)) for t in names))
         self._trained = trained
         self._soft_target = agent._soft_target
         self._lr = torch.zeros(())
-        self._alpha = torch.ones(())
         self._scale = torch.ones(())
         self._bc1 = torch.ones(())
         self._bc2_sqrt = torch.ones(())
+        # the graphs' inputs, built by the first call: the layers' tensors and the trained and
+        # soft-target parameters as detached views (the same storage; Dynamo keeps the shapes
+        # of nn.Parameters static, which would recompile at every change of member count)
+        self._online: list | None = None
+        self._target: list | None = None
+        self._params: list | None = None
+        self._soft: list | None = None
         self._kept: tuple | None = None
         # the update replaces optimizer.step(); mark it as the step wrapper does, or the lr
         # scheduler warns that it runs before any optimizer step
         agent.optimizer._opt_called = True
-        self._fn: Callable = torch.compile(self._step, fullgraph=True, dynamic=False)
+        # one compiled entry per network structure and member count: more than Dynamo's
+        # default of 8 in a process that trains several agents, each dropping members
+        torch._dynamo.config.recompile_limit = max(torch._dynamo.config.recompile_limit, 64)
+        # two graphs: fused into one, Inductor's C++ backend fails on some configs (a KeyError
+        # in its outer-loop fusion, torch 2.13: stacked NoisyNet with clipping and hard copies).
+        # A stacked agent's member count falls as seeds finish: the second count compiles a
+        # graph for any count (automatic dynamic shapes), so S = 5 to 1 takes 3 compiles, not 5
+        dynamic = None if self.stacked else False
+        self._grad_fn: Callable = torch.compile(self._gradients, fullgraph=True, dynamic=dynamic)
+        self._update_fn: Callable = torch.compile(self._update, fullgraph=True, dynamic=dynamic)
 
     def reset(self) -> None:
-        """Forget the optimiser-state lists (after ``optimizer.load_state_dict`` replaced them)."""
-        self._kept = None
+        """Forget the tensors read from the agent (after ``load_state_dict`` replaced the
+        optimiser's state, or ``select_members`` the members' tensors)."""
+        self._online = self._target = self._params = self._soft = self._kept = None
 
     def _states(self) -> tuple[list, list, list, torch.Tensor | None]:
         """Adam's ``exp_avg``, ``exp_avg_sq`` and ``step`` lists for the trained parameters
-        (created as Adam creates them), and the counter their steps share."""
+        (created as the optimiser creates them), and the counter their steps share."""
         if self._kept is None:
-            opt = self.agent.optimizer
-            states = [init_adam_state(opt.state[p], p) for p in self._trained]
+            states = [self.agent.optimizer.state_of(p) for p in self._trained]
             counter = share_steps(states)
             self._kept = (
                 [s["exp_avg"] for s in states],
@@ -109,84 +151,136 @@ class CompiledLearn:
             )
         return self._kept
 
+    def _alpha(self) -> torch.Tensor:
+        """The noise scale: a 0-dim tensor, or ``[S]`` for a stacked agent (1 without noise)."""
+        agent = self.agent
+        if not self.stacked:
+            return torch.tensor(agent.alpha if agent.noisy else 1.0)
+        return torch.tensor(agent.alpha if agent.noisy else [1.0] * agent.n_members)
+
     @torch.no_grad()
     def __call__(self, now, nxt, batch) -> torch.Tensor:
-        """One update; returns the raw loss (a 0-dim tensor)."""
+        """One update; returns the raw loss (0-dim, or ``[S]`` for a stacked agent)."""
         agent = self.agent
-        _, actions, rewards, _, terminated = batch
+        obs, actions, rewards, next_obs, terminated = batch
+        if self._online is None:
+            self._online, self._target = (
+                [tuple(t.detach() for t in layer) for layer in _layer_tensors(h)]
+                for h in agent._hand
+            )
+            self._params = [p.detach() for p in self._trained]
+            self._soft = [t.detach() for t in self._soft_target]
         avgs, sqs, steps, counter = self._states()
         if counter is not None:
             counter.add_(1)
         else:
             torch._foreach_add_(steps, 1)
-        step = float(steps[0])
+        step = float(steps[0].reshape(-1)[0])  # every parameter (and member) takes every step
         self._lr.fill_(agent.optimizer.param_groups[0]["lr"])
-        self._alpha.fill_(agent.alpha if agent.noisy else 1.0)
         self._scale.fill_(1.0 if agent.smoothed is None else agent.smoothed.grad_scale)
         self._bc1.fill_(1.0 - BETAS[0] ** step)
         self._bc2_sqrt.fill_((1.0 - BETAS[1] ** step) ** 0.5)
-        return self._fn(
+        loss, grads, coef = self._grad_fn(
             self._online,
             self._target,
-            self._trained,
-            avgs,
-            sqs,
-            self._soft_target,
             now,
             nxt,
+            obs,
+            next_obs,
             actions,
             rewards,
             terminated,
-            self._lr,
-            self._alpha,
+            self._alpha(),
             self._scale,
+        )
+        self._update_fn(
+            self._params,
+            grads,
+            coef,
+            avgs,
+            sqs,
+            self._soft,
+            self._lr,
             self._bc1,
             self._bc2_sqrt,
         )
+        return loss
 
     def _weights(self, layers, alpha):
+        if self.stacked:  # each member's alpha on its weight [S, out, in] and bias [S, out]
+            alpha_w, alpha_b = alpha.view(-1, 1, 1), alpha.view(-1, 1)
+        else:
+            alpha_w = alpha_b = alpha
         out = []
         for tensors, (_, _, noisy) in zip(layers, self._structure, strict=True):
             if noisy:
                 mu_w, mu_b, s_w, s_b, e_w, e_b = tensors
-                out.append((mu_w + alpha * s_w * e_w, mu_b + alpha * s_b * e_b))
+                out.append((mu_w + alpha_w * s_w * e_w, mu_b + alpha_b * s_b * e_b))
             else:
                 out.append(tensors)
-        return out
+        return out, alpha_w, alpha_b
+
+    def _affine(self, w, b, h):
+        if self.stacked:
+            return torch.baddbmm(b.unsqueeze(1), h, w.transpose(-2, -1))
+        return torch.addmm(b, h, w.t())
+
+    def _inputs(self, features, obs):
+        """The first layer's input: the features, or ``(cell, the other columns)`` where they
+        start with the one-hot block (``cell``: the index of its 1, read off the observation
+        as the encoder does; an argmax over the block would be recomputed by every element of
+        the fused kernels that read it)."""
+        if not self._one_hot:
+            return features
+        return self._encoder.cell(obs), features[..., self._one_hot :]
 
     def _forward(self, weights, h, tape=None):
-        for (w, b), (relu, residual, _) in zip(weights, self._structure, strict=True):
-            z = torch.addmm(b, h, w.t())
+        layers = zip(weights, self._structure, strict=True)
+        for k, ((w, b), (relu, residual, _)) in enumerate(layers):
+            if k == 0 and self._one_hot:
+                # W x = W[:, cell] + W[:, rest] x_rest: the same sum without the zero terms
+                cell, rest = h
+                wt = w.transpose(-2, -1)
+                rows = wt.gather(-2, cell.unsqueeze(-1).expand(*cell.shape, wt.shape[-1]))
+                z = self._affine(w[..., self._one_hot :], b, rest) + rows
+            else:
+                z = self._affine(w, b, h)
             out = torch.relu(z) if relu else z
             if tape is not None:
                 tape.append((h, out))
             h = h + out if residual else out
         return h
 
-    def _step(
+    def _clip_coef(self, grads, max_norm):
+        """``clip_grad_norm``'s factor for ``grads`` (0-dim), or each member's (``[S]``)."""
+        if not self.stacked:
+            total = torch.stack([torch.linalg.vector_norm(g) for g in grads]).norm()
+        else:
+            norms = [torch.linalg.vector_norm(g.flatten(1), dim=1) for g in grads]
+            total = torch.linalg.vector_norm(torch.stack(norms, 1), dim=1)
+        return (max_norm / (total + 1e-6)).clamp(max=1.0)
+
+    def _gradients(
         self,
         online,
         target,
-        params,
-        avgs,
-        sqs,
-        soft_target,
         now,
         nxt,
+        obs,
+        next_obs,
         actions,
         rewards,
         terminated,
-        lr,
         alpha,
         scale,
-        bc1,
-        bc2_sqrt,
     ):
+        """``(loss, each trained parameter's gradient, the clipping factor)``."""
         cfg = self.agent.cfg  # its fields are constants of the compiled graph
-        weights = self._weights(online, alpha)
+        now, nxt = self._inputs(now, obs), self._inputs(nxt, next_obs)
+        weights, alpha_w, alpha_b = self._weights(online, alpha)
         tape: list = []
         q = self._forward(weights, now, tape)
-        q_next = self._forward(self._weights(target, alpha), nxt)
+        q_next = self._forward(self._weights(target, alpha)[0], nxt)
         if cfg.double:
             best = self._forward(weights, nxt).argmax(-1, keepdim=True)
             bootstrap = q_next.gather(-1, best).squeeze(-1)
@@ -194,38 +288,51 @@ class CompiledLearn:
             bootstrap = q_next.amax(-1)
         y = rewards + cfg.gamma * (1.0 - terminated) * bootstrap
         index = actions.long().unsqueeze(-1)
-        diff = q.gather(-1, index).squeeze(-1) - y
-        n = diff.shape[0]
+        diff = q.gather(-1, index).squeeze(-1) - y  # [B], or [S, B]
+        n = diff.shape[-1]
         if cfg.loss == "mse":
-            loss = (diff * diff).mean()
+            loss = (diff * diff).mean(-1)
             grad_sa = diff * (2.0 / n)
         else:  # huber, delta 1
             small = diff.abs() < 1.0
-            loss = torch.where(small, 0.5 * diff * diff, diff.abs() - 0.5).mean()
+            loss = torch.where(small, 0.5 * diff * diff, diff.abs() - 0.5).mean(-1)
             grad_sa = diff.clamp(-1.0, 1.0) * (1.0 / n)
         grad = torch.zeros_like(q).scatter_add(-1, index, (grad_sa * scale).unsqueeze(-1))
-        grads: list = [None] * len(params)
+        grads: list = [None] * len(self._trained)
         for k in range(len(self._structure) - 1, -1, -1):
             relu, residual, noisy = self._structure[k]
             h, out = tape[k]
             g = grad * (out > 0) if relu else grad
-            grad_w, grad_b = g.t().mm(h), g.sum(0)
+            if k == 0 and self._one_hot:
+                cell, rest = h
+                # the one-hot block's columns: each row's gradient added at its cell
+                lookup = g.new_zeros(*g.shape[:-2], self._one_hot, g.shape[-1]).scatter_add(
+                    -2, cell.unsqueeze(-1).expand_as(g), g
+                )
+                grad_w = torch.cat((lookup.transpose(-2, -1), g.transpose(-2, -1) @ rest), -1)
+            else:
+                grad_w = g.transpose(-2, -1) @ h
+            grad_b = g.sum(-2)
             if k > 0:
-                grad_h = g.mm(weights[k][0])
+                grad_h = g @ weights[k][0]
                 grad = grad + grad_h if residual else grad_h
-            slots = self._slots[k]
             found = [grad_w, grad_b]
             if noisy:
                 e_w, e_b = online[k][4], online[k][5]
-                found += [grad_w * (e_w * alpha), grad_b * (e_b * alpha)]
-            for slot, value in zip(slots, found, strict=True):
+                found += [grad_w * (e_w * alpha_w), grad_b * (e_b * alpha_b)]
+            for slot, value in zip(self._slots[k], found, strict=True):
                 if slot is not None:
                     grads[slot] = value
         if cfg.grad_clip > 0:
-            total = torch.stack([torch.linalg.vector_norm(g) for g in grads]).norm()
-            coef = (cfg.grad_clip / (total + 1e-6)).clamp(max=1.0)
-            grads = [g * coef for g in grads]
+            return loss, grads, self._clip_coef(grads, cfg.grad_clip)
+        return loss, grads, None
+
+    def _update(self, params, grads, coef, avgs, sqs, soft_target, lr, bc1, bc2_sqrt):
+        """Adam on the (clipped) gradients, then the soft target update, in place."""
+        cfg = self.agent.cfg
         for p, g, m, v in zip(params, grads, avgs, sqs, strict=True):
+            if coef is not None:
+                g = g * (coef.view(-1, *([1] * (g.dim() - 1))) if self.stacked else coef)
             m.lerp_(g, 1.0 - BETAS[0])
             v.mul_(BETAS[1]).addcmul_(g, g, value=1.0 - BETAS[1])
             denom = v.sqrt() / bc2_sqrt + ADAM_EPS
@@ -233,4 +340,3 @@ class CompiledLearn:
         if cfg.target_update == "soft":
             for t, p in zip(soft_target, params, strict=True):
                 t.lerp_(p, cfg.tau)
-        return loss

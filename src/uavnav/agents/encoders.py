@@ -90,6 +90,14 @@ class LocalView(nn.Module):
     def out_features(self) -> int:
         return self.grid_size**2 + self.patch**2 + 1
 
+    def cell(self, obs: torch.Tensor) -> torch.Tensor:
+        """The UAV's cell index ``x*A+y`` of a batch (``[..., obs_dim]``): where the one-hot
+        block of :meth:`forward`'s features has its 1."""
+        a = self.grid_size
+        at = a * a if self.n_obstacles is None else 0  # the grid observation: after the grid
+        xy = torch.round(obs[..., at : at + 2] * (a - 1)).long().clamp_(0, a - 1)
+        return xy[..., 0] * a + xy[..., 1]
+
     def window(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(UAV cell index x*A+y, the 5x5 obstacle window around it)`` of a batch."""
         a, r = self.grid_size, self.patch // 2

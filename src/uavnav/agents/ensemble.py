@@ -698,12 +698,6 @@ def _member_aligned(p: torch.Tensor) -> bool:
     return p[0].numel() % 64 == 0
 
 
-COMPILE_UNSUPPORTED = (
-    "agent.compile: only single-seed training compiles its step; the stacked trainer (several "
-    "seeds in one process, as --seeds and reproduce run them) is eager"
-)
-
-
 class EnsembleAdam(torch.optim.Optimizer):
     """Adam over member-stacked parameters: per member, ``torch.optim.Adam(fused=True)``.
 
@@ -720,8 +714,9 @@ class EnsembleAdam(torch.optim.Optimizer):
         self._lists: tuple[list, ...] | None = None  # update()'s tensors, built by its first call
         self._counter: torch.Tensor | None = None  # every step count's base (share_steps)
 
-    def _state(self, p: torch.Tensor) -> dict[str, torch.Tensor]:
-        # unaligned parameters get one step count per member slice
+    def state_of(self, p: torch.Tensor) -> dict[str, torch.Tensor]:
+        """``p``'s state, created (as :meth:`step` creates it) if it has none yet; unaligned
+        parameters get one step count per member slice."""
         return init_adam_state(self.state[p], p, () if _member_aligned(p) else (p.shape[0],))
 
     def _group_lists(self, group: dict) -> tuple[list, ...]:
@@ -731,7 +726,7 @@ class EnsembleAdam(torch.optim.Optimizer):
         for p in group["params"]:
             if p.grad is None:
                 continue
-            state = self._state(p)
+            state = self.state_of(p)
             if state["step"].dim() == 0:
                 params.append(p)
                 exp_avgs.append(state["exp_avg"])
@@ -917,8 +912,6 @@ class EnsembleAgent:
     ) -> None:
         seeds = [int(s) for s in seeds]
         _check_members(len(seeds))
-        if cfg.compile:
-            raise ValueError(COMPILE_UNSUPPORTED)
         self.cfg = cfg
         self.obs_dim, self.n_actions, self.total_steps = obs_dim, n_actions, total_steps
         self.grid_size = grid_size
@@ -934,9 +927,9 @@ class EnsembleAgent:
         self.target.train()
         self.noise_generators = [torch.Generator().manual_seed(s + 1) for s in seeds]
         self.rngs = [np.random.default_rng(s + 2) for s in seeds]
-        self._soft_target, self._trained = trained_pairs(self.target, self.online)
+        self._soft_target, self._trained_params = trained_pairs(self.target, self.online)
         self._online_params = list(self.online.parameters())  # the same objects for the run
-        self.optimizer = EnsembleAdam(self._trained, lr=cfg.lr)
+        self.optimizer = EnsembleAdam(self._trained_params, lr=cfg.lr)
         if cfg.lr_schedule == "warmup_cosine":
             self.scheduler = warmup_cosine_scheduler(self.optimizer, cfg.warmup_steps, total_steps)
         else:
@@ -947,6 +940,11 @@ class EnsembleAgent:
         self._hand = HandGrad.pair(self.online, self.target)
         self._use_hand = True
         self.noisy = cfg.exploration == "noise"
+        self._compiled = None
+        if cfg.compile:
+            from uavnav.agents.compiled import CompiledLearn  # imports torch's compiler stack
+
+            self._compiled = CompiledLearn(self)
         self.updates = 0
         self.alpha = [1.0 if self.noisy else float("nan")] * len(seeds)
         self.epsilon = cfg.eps_start if not self.noisy else 0.0
@@ -1016,7 +1014,12 @@ class EnsembleAgent:
         obs, actions, rewards, next_obs, terminated = batch
         # [obs; next_obs] encoded once (parameter-free, row-wise), read by both networks
         now, nxt = encode_pair(self.online, obs, next_obs, dim=1)
-        if self.hand_grad:
+        eager = self._compiled is None
+        if not eager:
+            # one compiled call: the gradients, per-member clipping, Adam and the soft update
+            loss = self._compiled(now, nxt, batch)
+            objective = self.smoothed(loss) if self.smoothed is not None else loss
+        elif self.hand_grad:
             loss, objective = td_gradients(
                 self._hand, now, nxt, batch, self._td_target, self.smoothed, cfg
             )
@@ -1031,14 +1034,15 @@ class EnsembleAgent:
             objective = self.smoothed(loss) if self.smoothed is not None else loss
             self.optimizer.zero_grad(set_to_none=True)
             objective.sum().backward()  # member i's gradient is that of its own objective
-        if cfg.grad_clip > 0:
-            clip_grad_norm_per_member_(self._online_params, cfg.grad_clip)
-        self.optimizer.update()
+        if eager:
+            if cfg.grad_clip > 0:
+                clip_grad_norm_per_member_(self._online_params, cfg.grad_clip)
+            self.optimizer.update()
         self.scheduler.step()
         self.updates += 1
         if cfg.target_update == "soft":
-            # trained parameters only (updates.trained_pairs)
-            soft_update(self._soft_target, self._trained, cfg.tau)
+            if eager:  # trained parameters only (updates.trained_pairs)
+                soft_update(self._soft_target, self._trained_params, cfg.tau)
         elif self.updates % cfg.target_update_every == 0:
             hard_update(self.target, self.online)
         # the Adam kernel and the target updates (on .data) leave the version counters alone
@@ -1062,6 +1066,8 @@ class EnsembleAgent:
         self.target.select_members(index)
         self._drop_kept_weights()  # new tensors; the kept noisy weights belong to the old
         self.optimizer.select_members(index)
+        if self._compiled is not None:
+            self._compiled.reset()  # the members' tensors and optimiser state were replaced
         if self.smoothed is not None:
             self.smoothed.select_members(index)
         self.seeds = [self.seeds[i] for i in index]

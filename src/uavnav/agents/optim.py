@@ -166,6 +166,10 @@ class LeanAdam(torch.optim.Adam):
     def zero_grad(self, set_to_none: bool = True) -> None:
         set_grads_to_none(self, set_to_none)
 
+    def state_of(self, p: torch.Tensor) -> dict[str, torch.Tensor]:
+        """``p``'s state, created (as :meth:`step` creates it) if it has none yet."""
+        return init_adam_state(self.state[p], p)
+
     @torch.no_grad()
     def update(self) -> None:
         """One Adam step on the current gradients (``step()``'s numbers, faster)."""
