@@ -3,7 +3,7 @@
 
     .venv/bin/pip install -e ".[bench]"      # stable-baselines3
     .venv/bin/python bench/train_throughput_batched.py [--agents dqn improved_noisy_dqn]
-        [--seeds 1 4 8 16] [--episodes 50] [--encoding raw] [--compile]
+        [--seeds 1 4 8 16] [--episodes 50] [--encoding raw]
 
 Each run uses the agent's SPEC defaults (one gradient step per env step) with benchmark 2's
 settings: the raw paper vector (``--encoding``, as SB3's ``MlpPolicy`` reads it; ``local`` is
@@ -14,17 +14,12 @@ seeds' steps over the batch's wall time (the time the last seed finished). SB3 (
 configuration) runs ``--sb3-steps`` env steps, about as many as in benchmark 2. Goal (issue
 5): aggregate agent-steps/s at S = 8 >= 6x SB3's env-steps/s. Run it on an otherwise idle
 core: other processes change the numbers.
-
-``--compile`` sets ``agent.compile = true``. Before each timed run, a 2-episode run of the same
-agent and seed count compiles its step (and, as its seeds finish, the graphs for fewer
-members), so the timed loop finds the compiled code in the process; what that took is printed.
 """
 
 from __future__ import annotations
 
 import argparse
 import tempfile
-import time
 from pathlib import Path
 
 import torch
@@ -37,13 +32,10 @@ from uavnav.train_batched import train_seeds
 GOAL = 6.0  # aggregate agent-steps/s at S = 8 over SB3's env-steps/s
 
 
-def run_config(
-    agent: str, episodes: int, threads: int, encoding: str, compile: bool = False
-) -> C.RunConfig:
+def run_config(agent: str, episodes: int, threads: int, encoding: str) -> C.RunConfig:
     return C.build(
         {},
         [
-            f"agent.compile={str(compile).lower()}",
             f"train.episodes={episodes}",
             "train.eval_every=0",
             "train.eval_maps=5",
@@ -90,9 +82,6 @@ def main() -> None:
     parser.add_argument(
         "--encoding", default="raw", help="agent.encoding (raw: as SB3 reads the observation)"
     )
-    parser.add_argument(
-        "--compile", action="store_true", help="agent.compile = true (compiled before timing)"
-    )
     parser.add_argument("--no-sb3", action="store_true", help="skip the SB3 peer")
     parser.add_argument(
         "--sb3-steps", type=int, default=7000, help="SB3's env steps (benchmark 2: ~7,000)"
@@ -105,22 +94,14 @@ def main() -> None:
     aggregates: dict[str, float] = {}
     with tempfile.TemporaryDirectory() as tmp:
         for agent in args.agents:
-            config = run_config(agent, args.episodes, args.threads, args.encoding, args.compile)
-            warm = run_config(agent, 2, args.threads, args.encoding, args.compile)
+            config = run_config(agent, args.episodes, args.threads, args.encoding)
             root = Path(tmp) / agent
-            if args.compile:
-                single_rate(warm, root / "warm")
             single = single_rate(config, root)
             print(f"{agent:<20} {'single':>6} {single:>19,.0f} {single:>18,.0f}", flush=True)
             parts = []
             for n in args.seeds:
-                note = ""
-                if args.compile:
-                    start = time.perf_counter()
-                    batched_rates(warm, n, root / "warm")
-                    note = f" (compiling: a 2-episode run took {time.perf_counter() - start:.1f} s)"
                 member, aggregate = batched_rates(config, n, root)
-                print(f"{agent:<20} {n:>6} {member:>19,.0f} {aggregate:>18,.0f}{note}", flush=True)
+                print(f"{agent:<20} {n:>6} {member:>19,.0f} {aggregate:>18,.0f}", flush=True)
                 parts.append(f"S={n} {aggregate / single:.2f}x")
                 if n == 8:
                     aggregates[agent] = aggregate

@@ -156,7 +156,8 @@ class AgentConfig:
     compile: bool = False
     """Run each gradient step as one torch.compile'd function (uavnav.agents.compiled):
     faster on CPU, the same algorithm in other float rounding, so runs differ from the eager
-    runs of their seeds. Single-seed training only; needs a C++ compiler."""
+    runs of their seeds. Single-seed and stacked (--seeds, reproduce) training; needs a C++
+    compiler."""
 
     def __post_init__(self) -> None:
         _check_fields(

@@ -27,7 +27,6 @@ few seconds (Inductor caches it on disk); a stacked run compiles twice more as s
 (the second member count gets a graph for any count, and one member its own).
 """
 
-
 from __future__ import annotations
 
 from collections.abc import Callable
@@ -111,8 +110,7 @@ class CompiledLearn:
         self._bc1 = torch.ones(())
         self._bc2_sqrt = torch.ones(())
         # the graphs' inputs, built by the first call: the layers' tensors and the trained and
-        # soft-target parameters as detached views (the same storage; Dynamo keeps the shapes
-        # of nn.Parameters static, which would recompile at every change of member count)
+        # soft-target parameters
         self._online: list | None = None
         self._target: list | None = None
         self._params: list | None = None
@@ -124,13 +122,16 @@ class CompiledLearn:
         # one compiled entry per network structure and member count: more than Dynamo's
         # default of 8 in a process that trains several agents, each dropping members
         torch._dynamo.config.recompile_limit = max(torch._dynamo.config.recompile_limit, 64)
-        # two graphs: fused into one, Inductor's C++ backend fails on some configs (a KeyError
-        # in its outer-loop fusion, torch 2.13: stacked NoisyNet with clipping and hard copies).
-        # A stacked agent's member count falls as seeds finish: the second count compiles a
-        # graph for any count (automatic dynamic shapes), so S = 5 to 1 takes 3 compiles, not 5
-        dynamic = None if self.stacked else False
-        self._grad_fn: Callable = torch.compile(self._gradients, fullgraph=True, dynamic=dynamic)
-        self._update_fn: Callable = torch.compile(self._update, fullgraph=True, dynamic=dynamic)
+        if self.stacked:
+            # two graphs: fused into one, Inductor's C++ backend fails on some stacked configs
+            # (a KeyError in its outer-loop fusion, torch 2.13: NoisyNet with clipping and hard
+            # copies). The member count falls as seeds finish: the second count compiles a
+            # graph for any count (automatic dynamic shapes), so S = 5 to 1 takes 3 compiles
+            compile = lambda fn: torch.compile(fn, fullgraph=True, dynamic=None)  # noqa: E731
+            self._grad_fn: Callable = compile(self._gradients)
+            self._update_fn: Callable = compile(self._update)
+        else:  # one graph (one seed's step: learn() 459 against ~500 us in two, dqn)
+            self._fn: Callable = torch.compile(self._step, fullgraph=True, dynamic=False)
 
     def reset(self) -> None:
         """Forget the tensors read from the agent (after ``load_state_dict`` replaced the
@@ -164,12 +165,14 @@ class CompiledLearn:
         agent = self.agent
         obs, actions, rewards, next_obs, terminated = batch
         if self._online is None:
+            # stacked: detached views (the same storage; Dynamo keeps the shapes of
+            # nn.Parameters static, which would recompile at every change of member count)
+            view = (lambda t: t.detach()) if self.stacked else (lambda t: t)  # noqa: E731
             self._online, self._target = (
-                [tuple(t.detach() for t in layer) for layer in _layer_tensors(h)]
-                for h in agent._hand
+                [tuple(view(t) for t in layer) for layer in _layer_tensors(h)] for h in agent._hand
             )
-            self._params = [p.detach() for p in self._trained]
-            self._soft = [t.detach() for t in self._soft_target]
+            self._params = [view(p) for p in self._trained]
+            self._soft = [view(t) for t in self._soft_target]
         avgs, sqs, steps, counter = self._states()
         if counter is not None:
             counter.add_(1)
@@ -180,30 +183,20 @@ class CompiledLearn:
         self._scale.fill_(1.0 if agent.smoothed is None else agent.smoothed.grad_scale)
         self._bc1.fill_(1.0 - BETAS[0] ** step)
         self._bc2_sqrt.fill_((1.0 - BETAS[1] ** step) ** 0.5)
-        loss, grads, coef = self._grad_fn(
-            self._online,
-            self._target,
-            now,
-            nxt,
-            obs,
-            next_obs,
-            actions,
-            rewards,
-            terminated,
-            self._alpha(),
-            self._scale,
-        )
-        self._update_fn(
-            self._params,
-            grads,
-            coef,
-            avgs,
-            sqs,
-            self._soft,
-            self._lr,
-            self._bc1,
-            self._bc2_sqrt,
-        )
+        batch_in = (now, nxt, obs, next_obs, actions, rewards, terminated, self._alpha())
+        update_in = (avgs, sqs, self._soft, self._lr, self._bc1, self._bc2_sqrt)
+        if not self.stacked:
+            return self._fn(
+                self._online, self._target, batch_in, self._scale, self._params, update_in
+            )
+        loss, grads, coef = self._grad_fn(self._online, self._target, *batch_in, self._scale)
+        self._update_fn(self._params, grads, coef, *update_in)
+        return loss
+
+    def _step(self, online, target, batch_in, scale, params, update_in):
+        """:meth:`_gradients`, then :meth:`_update`: one seed's step as one graph."""
+        loss, grads, coef = self._gradients(online, target, *batch_in, scale)
+        self._update(params, grads, coef, *update_in)
         return loss
 
     def _weights(self, layers, alpha):
