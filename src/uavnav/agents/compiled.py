@@ -51,7 +51,7 @@ def _one_hot_encoder(net: torch.nn.Module) -> LocalView | None:
 def _layer_tensors(hand: HandGrad) -> list[tuple[torch.Tensor, ...]]:
     """Per layer: ``(w, b)`` for a plain layer, ``(mu_w, mu_b, sigma_w, sigma_b, eps_w, eps_b)``
     for a noisy one (its buffers: the current noise, read at each call). The parameters as
-    they are: the first call hands the graphs detached views."""
+    they are: a stacked step's first call makes detached views of them."""
     out = []
     for a in hand.chain:
         m = a.layer
@@ -127,10 +127,11 @@ class CompiledLearn:
             # (a KeyError in its outer-loop fusion, torch 2.13: NoisyNet with clipping and hard
             # copies). The member count falls as seeds finish: the second count compiles a
             # graph for any count (automatic dynamic shapes), so S = 5 to 1 takes 3 compiles
-            compile = lambda fn: torch.compile(fn, fullgraph=True, dynamic=None)  # noqa: E731
-            self._grad_fn: Callable = compile(self._gradients)
-            self._update_fn: Callable = compile(self._update)
-        else:  # one graph (one seed's step: learn() 459 against ~500 us in two, dqn)
+            graph = lambda fn: torch.compile(fn, fullgraph=True, dynamic=None)  # noqa: E731
+            self._grad_fn: Callable = graph(self._gradients)
+            self._update_fn: Callable = graph(self._update)
+        else:  # one graph: learn(), best of 6 rounds, dqn 444 against 489 us in two graphs,
+            # noisy_dqn 700 against 810 us
             self._fn: Callable = torch.compile(self._step, fullgraph=True, dynamic=False)
 
     def reset(self) -> None:

@@ -1016,7 +1016,7 @@ class EnsembleAgent:
         now, nxt = encode_pair(self.online, obs, next_obs, dim=1)
         eager = self._compiled is None
         if not eager:
-            # one compiled call: the gradients, per-member clipping, Adam and the soft update
+            # the compiled step: the gradients, per-member clipping, Adam and the soft update
             loss = self._compiled(now, nxt, batch)
             objective = self.smoothed(loss) if self.smoothed is not None else loss
         elif self.hand_grad:
