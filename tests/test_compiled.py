@@ -216,6 +216,85 @@ def test_one_hot_cell_is_the_local_encoders_one_hot_block() -> None:
     assert torch.equal(grid.cell(grid_obs), grid(grid_obs)[:, : GRID * GRID].argmax(-1))
 
 
+def test_rest_is_the_local_encoders_columns_after_the_one_hot_block() -> None:
+    # the compiled steps read the window and sigma off the observation too, eager and compiled
+    rng = np.random.default_rng(1)
+    paper = LocalView(GRID, (OBS_DIM - 3) // 2)
+    # obstacles near the UAV, the UAV on the edges: window hits and off-grid cells
+    cells = rng.integers(0, GRID, size=(2, 64, OBS_DIM - 1))
+    cells[..., 2:] = np.clip(
+        cells[..., :2].repeat((OBS_DIM - 3) // 2, -1)
+        + rng.integers(-3, 4, size=cells[..., 2:].shape),
+        0,
+        GRID - 1,
+    )
+    cells[0, :8, :2] = [[0, 0], [0, 14], [14, 0], [14, 14], [1, 7], [7, 1], [13, 7], [7, 13]]
+    sigma = rng.random((2, 64, 1))
+    obs = torch.from_numpy(np.concatenate((cells / (GRID - 1), sigma), -1).astype(np.float32))
+    features = paper(obs.reshape(128, -1)).reshape(2, 64, -1)
+    rest = features[..., GRID * GRID :]
+    assert 0 < float(rest[..., :-1].mean()) < 1
+    assert torch.equal(paper.rest(obs), rest)
+    assert torch.equal(torch.compile(paper.rest, fullgraph=True)(obs), rest)
+    grid = LocalView(GRID, None)
+    occupancy = rng.random((32, GRID * GRID)) < 0.2
+    xy = rng.integers(0, GRID, size=(32, 2)) / (GRID - 1)
+    grid_obs = np.concatenate((occupancy, xy, rng.random((32, 1))), 1).astype(np.float32)
+    grid_obs = torch.from_numpy(grid_obs)
+    assert torch.equal(grid.rest(grid_obs), grid(grid_obs)[:, GRID * GRID :])
+
+
+def _observations(n: int, seed: int = 0) -> torch.Tensor:
+    rng = np.random.default_rng(seed)
+    cells = rng.integers(0, GRID, size=(n, OBS_DIM - 1)) / (GRID - 1)
+    return torch.from_numpy(np.concatenate((cells, rng.random((n, 1))), 1).astype(np.float32))
+
+
+@pytest.mark.parametrize("case", ["dqn", "improved", "noisy"])
+def test_compiled_act_is_the_eager_act_to_float_tolerance(case: str) -> None:
+    # q_values reads the agent's tensors where they are: after learning steps, and after
+    # members are dropped
+    name, sets = CASES[case]
+    seeds = [0, 1, 2]
+    stacked = []
+    for extra in ([], ["agent.compile=true"]):
+        cfg = C.build({}, ["train.episodes=100", *extra, *sets], agent=name)
+        stacked.append(EnsembleAgent(cfg.agent, OBS_DIM, N_ACTIONS, cfg.total_steps, seeds, GRID))
+    eager, compiled = stacked
+    assert compiled._compiled.acts
+    obs = _observations(30).view(10, 3, 1, OBS_DIM)
+
+    def agree(members: int) -> None:
+        with torch.no_grad():
+            for rows in obs[:, :members]:
+                q_e, q_c = eager._q_online(rows), compiled._q_online(rows)
+                assert q_c.shape == (members, 1, N_ACTIONS)
+                torch.testing.assert_close(q_c, q_e, rtol=1e-5, atol=1e-5)
+
+    rates = [0.1, 0.5, 0.9]  # a different alpha per member for the Improved agent
+    for agent in stacked:
+        agent.after_step(1, rates)
+    agree(3)
+    for k, batch in enumerate(_stacked_batches(3, seeds)):
+        for agent in stacked:
+            agent.learn(batch)
+            agent.after_step(k + 2, rates)
+    agree(3)
+    for agent in stacked:
+        agent.select_members([0, 2])
+        agent.after_step(5, [0.1, 0.9])
+    agree(2)
+    # one seed: the noisy networks act compiled; a plain one keeps its eager act
+    single_e, single_c = _agents(case)
+    assert single_c._compiled.acts == (case != "dqn")
+    for agent in (single_e, single_c):
+        agent.after_step(1, 0.3)
+    with torch.no_grad():
+        for row in _observations(10, seed=1):
+            q_e, q_c = single_e._q_online(row[None]), single_c._q_online(row[None])
+            torch.testing.assert_close(q_c, q_e, rtol=1e-5, atol=1e-5)
+
+
 def test_stacked_trainer_runs_with_compile(tmp_path) -> None:
     cfg = C.build(
         {},

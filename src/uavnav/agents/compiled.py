@@ -21,10 +21,14 @@ What it covers: single-seed :class:`~uavnav.agents.variants.Agent` and stacked
 :class:`~uavnav.agents.ensemble.EnsembleAgent` networks that are ``HandGrad`` chains (all
 SPEC 3 networks), MSE or Huber, with or without the Double target, smoothed loss, clipping
 (per member when stacked), soft or hard target updates (the hard copy stays eager, every C
-steps). The encoder runs eagerly before it (it is NumPy for ``local``); so do acting, the noise
-and the schedules. Needs a C++ compiler at run time (Inductor's). The first step compiles for a
-few seconds (Inductor caches it on disk); a stacked run compiles twice more as seeds finish
-(the second member count gets a graph for any count, and one member its own).
+steps). Acting is compiled too (:meth:`CompiledLearn.q_values`: the online network's
+Q-values for one observation per member), except a single seed's plain network, whose eager
+act is as fast. A stacked step with the lookup reads the ``local`` encoder's features off the
+observations inside the graph (``LocalView.cell`` and ``LocalView.rest``); otherwise the encoder
+runs eagerly before it (NumPy for ``local``). The noise draws and the schedules stay eager.
+Needs a C++ compiler at run time (Inductor's). The first step compiles for a few seconds
+(Inductor caches it on disk); a stacked run compiles twice more as seeds finish (the second
+member count gets a graph for any count, and one member its own), and so does its act.
 """
 
 from __future__ import annotations
@@ -93,6 +97,9 @@ class CompiledLearn:
         # 552 us)
         self._encoder = _one_hot_encoder(agent.online) if self.stacked else None
         self._one_hot = 0 if self._encoder is None else self._encoder.grid_size**2
+        # with the lookup, the graph also reads the other features off the observations, so
+        # the caller skips the encoder (True: call with ``now = nxt = None``)
+        self.encodes = bool(self._one_hot)
         self._structure = [(a.relu, a.residual, a.noisy) for a in online.chain]
         if any(a.noisy and not a.layer.training for a in online.chain):
             raise ValueError("agent.compile: noisy layers must be in training mode")
@@ -133,6 +140,16 @@ class CompiledLearn:
         else:  # one graph: learn(), best of 6 rounds, dqn 444 against 489 us in two graphs,
             # noisy_dqn 700 against 810 us
             self._fn: Callable = torch.compile(self._step, fullgraph=True, dynamic=False)
+        # acting: one observation per member, the layers as matrix-vector products (each
+        # noisy weight built inside the product's kernel), the one-hot block as a lookup
+        self._act_encoder = _one_hot_encoder(agent.online)
+        self._act_one_hot = 0 if self._act_encoder is None else self._act_encoder.grid_size**2
+        # the eager act of a single plain network is a few MKL calls on the parameters
+        # (48 against 53 us compiled); the others build their noisy weights at every act
+        self.acts = self.stacked or any(noisy for _, _, noisy in self._structure)
+        self._act_fn: Callable = torch.compile(
+            self._act_q, fullgraph=True, dynamic=None if self.stacked else False
+        )
 
     def reset(self) -> None:
         """Forget the tensors read from the agent (after ``load_state_dict`` replaced the
@@ -160,20 +177,68 @@ class CompiledLearn:
             return torch.tensor(agent.alpha if agent.noisy else 1.0)
         return torch.tensor(agent.alpha if agent.noisy else [1.0] * agent.n_members)
 
+    def _bind(self) -> None:
+        """Read the agent's tensors, once (until :meth:`reset`)."""
+        if self._online is not None:
+            return
+        # stacked: detached views (the same storage; Dynamo keeps the shapes of nn.Parameters
+        # static, which would recompile at every change of member count)
+        view = (lambda t: t.detach()) if self.stacked else (lambda t: t)  # noqa: E731
+        self._online, self._target = (
+            [tuple(view(t) for t in layer) for layer in _layer_tensors(h)] for h in self.agent._hand
+        )
+        self._params = [view(p) for p in self._trained]
+        self._soft = [view(t) for t in self._soft_target]
+
+    @torch.no_grad()
+    def q_values(self, obs: torch.Tensor) -> torch.Tensor:
+        """The online network's Q-values for acting: ``obs`` ``[1, obs_dim]`` (``[S, 1,
+        obs_dim]`` stacked), the raw observations."""
+        self._bind()
+        return self._act_fn(self._online, obs, self._alpha())
+
+    def _act_q(self, online, obs, alpha):
+        alpha_w, alpha_b = self._alphas(alpha)
+        encoder = self._act_encoder
+        layers = zip(online, self._structure, strict=True)
+        h = self.agent.online.encode(obs) if encoder is None else None
+        for k, (tensors, (relu, residual, noisy)) in enumerate(layers):
+            if k == 0 and encoder is not None:
+                z = self._act_lookup(tensors, noisy, alpha_w, alpha_b, obs)
+            else:
+                w, b = self._layer(tensors, noisy, alpha_w, alpha_b)
+                z = self._act_affine(w, b, h, noisy and not (k == 1 and encoder is not None))
+            out = torch.relu(z) if relu else z
+            h = h + out if residual else out
+        return h
+
+    def _act_lookup(self, tensors, noisy, alpha_w, alpha_b, obs):
+        """The first layer of one row per member, its features read off the observation:
+        ``W x = W[:, cell] + W[:, rest] x_rest`` (the parts of a noisy weight built from the
+        same parts of mu, sigma and eps)."""
+        encoder, n = self._act_encoder, self._act_one_hot
+        cell = encoder.cell(obs)
+        at = cell.view(*cell.shape[:-1], 1, 1).expand(*tensors[0].shape[:-1], 1)
+        column, b = self._layer(tensors, noisy, alpha_w, alpha_b, lambda t: t.gather(-1, at))
+        w, _ = self._layer(tensors, noisy, alpha_w, alpha_b, lambda t: t[..., n:])
+        return self._affine(w, b, encoder.rest(obs)) + column.transpose(-2, -1)
+
+    def _act_affine(self, w, b, h, fused):
+        """``_affine`` of one row (``h``: ``[..., 1, in]``), or with ``fused`` as a product
+        and a sum: Inductor then builds a noisy weight inside the sum's kernel, not in a
+        buffer of its own. Not for the layer after a one-hot lookup: Inductor inlines the
+        lookup into the sum and recomputes it for every output (noisy_dqn's act, S = 5: 410
+        against 256 us with the product)."""
+        if not fused:
+            return self._affine(w, b, h)
+        return ((w * h).sum(-1) + b).unsqueeze(-2)
+
     @torch.no_grad()
     def __call__(self, now, nxt, batch) -> torch.Tensor:
         """One update; returns the raw loss (0-dim, or ``[S]`` for a stacked agent)."""
         agent = self.agent
         obs, actions, rewards, next_obs, terminated = batch
-        if self._online is None:
-            # stacked: detached views (the same storage; Dynamo keeps the shapes of
-            # nn.Parameters static, which would recompile at every change of member count)
-            view = (lambda t: t.detach()) if self.stacked else (lambda t: t)  # noqa: E731
-            self._online, self._target = (
-                [tuple(view(t) for t in layer) for layer in _layer_tensors(h)] for h in agent._hand
-            )
-            self._params = [view(p) for p in self._trained]
-            self._soft = [view(t) for t in self._soft_target]
+        self._bind()
         avgs, sqs, steps, counter = self._states()
         if counter is not None:
             counter.add_(1)
@@ -200,23 +265,35 @@ class CompiledLearn:
         self._update(params, grads, coef, *update_in)
         return loss
 
-    def _weights(self, layers, alpha):
+    def _alphas(self, alpha):
+        """``alpha`` shaped for a weight and a bias (each member's, when stacked)."""
         if self.stacked:  # each member's alpha on its weight [S, out, in] and bias [S, out]
-            alpha_w, alpha_b = alpha.view(-1, 1, 1), alpha.view(-1, 1)
-        else:
-            alpha_w = alpha_b = alpha
-        out = []
-        for tensors, (_, _, noisy) in zip(layers, self._structure, strict=True):
-            if noisy:
-                mu_w, mu_b, s_w, s_b, e_w, e_b = tensors
-                out.append((mu_w + alpha_w * s_w * e_w, mu_b + alpha_b * s_b * e_b))
-            else:
-                out.append(tensors)
+            return alpha.view(-1, 1, 1), alpha.view(-1, 1)
+        return alpha, alpha
+
+    @staticmethod
+    def _layer(tensors, noisy, alpha_w, alpha_b, pick=None):
+        """A layer's ``(weight, bias)``: ``mu + alpha sigma eps`` for a noisy one. ``pick``
+        selects part of the weight, from each of mu, sigma and eps (so that only that part is
+        computed)."""
+        pick = pick or (lambda t: t)
+        if not noisy:
+            return pick(tensors[0]), tensors[1]
+        mu_w, mu_b, s_w, s_b, e_w, e_b = tensors
+        return pick(mu_w) + alpha_w * pick(s_w) * pick(e_w), mu_b + alpha_b * s_b * e_b
+
+    def _weights(self, layers, alpha):
+        alpha_w, alpha_b = self._alphas(alpha)
+        out = [
+            self._layer(tensors, noisy, alpha_w, alpha_b)
+            for tensors, (_, _, noisy) in zip(layers, self._structure, strict=True)
+        ]
         return out, alpha_w, alpha_b
 
     def _affine(self, w, b, h):
-        if self.stacked:
-            return torch.baddbmm(b.unsqueeze(1), h, w.transpose(-2, -1))
+        if self.stacked:  # the bias added in the next fused kernel: baddbmm first copies it
+            # into the output (learn(), S = 5: dqn 2,027 -> 1,917 us, Improved 3,779 -> 3,697)
+            return torch.bmm(h, w.transpose(-2, -1)) + b.unsqueeze(1)
         return torch.addmm(b, h, w.t())
 
     def _inputs(self, features, obs):
@@ -226,6 +303,8 @@ class CompiledLearn:
         the fused kernels that read it)."""
         if not self._one_hot:
             return features
+        if self.encodes:
+            return self._encoder.cell(obs), self._encoder.rest(obs)
         return self._encoder.cell(obs), features[..., self._one_hot :]
 
     def _forward(self, weights, h, tape=None):

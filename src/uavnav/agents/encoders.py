@@ -98,6 +98,33 @@ class LocalView(nn.Module):
         xy = torch.round(obs[..., at : at + 2] * (a - 1)).long().clamp_(0, a - 1)
         return xy[..., 0] * a + xy[..., 1]
 
+    def rest(self, obs: torch.Tensor) -> torch.Tensor:
+        """The features after the one-hot block, ``[window, sigma]``, of a batch with any
+        leading axes (``[..., obs_dim]``): :meth:`forward`'s last ``patch**2 + 1`` columns.
+
+        For the paper observation, written for a compiler: each window cell compared with
+        every obstacle's offset from the UAV (one fused kernel under Inductor, where the
+        padded grid's scatter and gather of :meth:`window` ran ~4x slower)."""
+        if self.n_obstacles is None:
+            flat = obs.reshape(-1, obs.shape[-1])
+            rest = torch.cat((self.window(flat)[1], flat[:, -1:]), dim=1)
+            return rest.view(*obs.shape[:-1], rest.shape[-1])
+        a, r, p = self.grid_size, self.patch // 2, self.patch
+        n = 2 + 2 * self.n_obstacles
+        cells = torch.round(obs[..., :n] * (a - 1)).long().clamp(0, a - 1)
+        x, y = cells[..., 0:1], cells[..., 1:2]
+        wx = cells[..., 2::2] - x + r  # [..., I]: where each obstacle falls in the window
+        wy = cells[..., 3::2] - y + r
+        inside = (wx >= 0) & (wx < p) & (wy >= 0) & (wy < p)
+        # a 1 at each obstacle's window cell; the ones outside the window go to a spare column
+        at = torch.where(inside, wx * p + wy, p * p)
+        hit = obs.new_zeros(*at.shape[:-1], p * p + 1).scatter_(-1, at, 1.0)[..., : p * p]
+        # off the grid: the UAV's x + dx or y + dy outside [0, A)
+        ox = x + self.dx
+        oy = y + self.dy
+        off = (ox < 0) | (ox >= a) | (oy < 0) | (oy >= a)
+        return torch.cat((torch.where(off, 1.0, hit), obs[..., -1:]), dim=-1)
+
     def window(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(UAV cell index x*A+y, the 5x5 obstacle window around it)`` of a batch."""
         a, r = self.grid_size, self.patch // 2

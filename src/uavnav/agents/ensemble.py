@@ -1012,9 +1012,12 @@ class EnsembleAgent:
         (raw loss, smoothed loss)."""
         cfg = self.cfg
         obs, actions, rewards, next_obs, terminated = batch
-        # [obs; next_obs] encoded once (parameter-free, row-wise), read by both networks
-        now, nxt = encode_pair(self.online, obs, next_obs, dim=1)
         eager = self._compiled is None
+        if eager or not self._compiled.encodes:
+            # [obs; next_obs] encoded once (parameter-free, row-wise), read by both networks
+            now, nxt = encode_pair(self.online, obs, next_obs, dim=1)
+        else:
+            now = nxt = None  # the compiled step reads the features off the observations
         if not eager:
             # the compiled step: the gradients, per-member clipping, Adam and the soft update
             loss = self._compiled(now, nxt, batch)

@@ -136,6 +136,8 @@ class Agent:
         """``self.online(obs)`` (no autograd), through the hand-written chain where there is one."""
         if not self.hand_grad:
             return self.online(obs)
+        if self._compiled is not None and self._compiled.acts:
+            return self._compiled.q_values(obs)
         online = self._hand[0]
         return online.forward(self.online.encode(obs), online.weights())
 
