@@ -62,13 +62,16 @@ def random_batches(cfg: C.RunConfig, n: int, transitions: int = 5000) -> tuple[l
 
 
 def compile_once(cfg: C.RunConfig) -> float:
-    """Compile ``cfg``'s gradient step in this process (a throwaway agent's first step on
-    random transitions; ``train()``'s agent then finds the compiled code); seconds it took."""
+    """Compile ``cfg``'s gradient step and act in this process (a throwaway agent's first step
+    on random transitions and its first act; ``train()``'s agent then finds the compiled code);
+    seconds it took."""
     (batch,), n_actions = random_batches(cfg, 1, transitions=cfg.agent.batch_size)
     dim = batch.observations.shape[-1]
     agent = make_agent(cfg.agent, dim, n_actions, cfg.total_steps, 0, cfg.env.grid_size)
     start = time.perf_counter()
     agent.learn(batch)
+    agent.epsilon = 0.0  # act through the network
+    agent.act(batch.observations[0].numpy())
     return time.perf_counter() - start
 
 

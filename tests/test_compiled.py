@@ -250,11 +250,14 @@ def _observations(n: int, seed: int = 0) -> torch.Tensor:
     return torch.from_numpy(np.concatenate((cells, rng.random((n, 1))), 1).astype(np.float32))
 
 
-@pytest.mark.parametrize("case", ["dqn", "improved", "noisy"])
+@pytest.mark.parametrize("case", ["dqn", "improved", "noisy", "noisy_raw"])
 def test_compiled_act_is_the_eager_act_to_float_tolerance(case: str) -> None:
     # q_values reads the agent's tensors where they are: after learning steps, and after
-    # members are dropped
+    # members are dropped; "noisy_raw": the paper vector as it is, no lookup
+    raw = case == "noisy_raw"
+    case = "noisy" if raw else case
     name, sets = CASES[case]
+    sets = [*sets, "agent.encoding=raw"] if raw else sets
     seeds = [0, 1, 2]
     stacked = []
     for extra in ([], ["agent.compile=true"]):

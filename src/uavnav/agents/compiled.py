@@ -140,8 +140,7 @@ class CompiledLearn:
         else:  # one graph: learn(), best of 6 rounds, dqn 444 against 489 us in two graphs,
             # noisy_dqn 700 against 810 us
             self._fn: Callable = torch.compile(self._step, fullgraph=True, dynamic=False)
-        # acting: one observation per member, the layers as matrix-vector products (each
-        # noisy weight built inside the product's kernel), the one-hot block as a lookup
+        # acting: one observation per member, the one-hot block as a lookup (see _act_q)
         self._act_encoder = _one_hot_encoder(agent.online)
         self._act_one_hot = 0 if self._act_encoder is None else self._act_encoder.grid_size**2
         # the eager act of a single plain network is a few MKL calls on the parameters
