@@ -150,14 +150,20 @@ def _stacked_batches(n: int, members: list[int], seed: int = 0) -> list[ReplayBu
     return [buffer.sample(members, 64, rngs) for _ in range(n)]
 
 
-@pytest.mark.parametrize("case", list(CASES))
-def test_stacked_compiled_step_is_the_eager_step_to_float_tolerance(case: str) -> None:
-    name, sets = CASES[case]
-    seeds = [0, 1, 2]
+def _stacked_agents(name: str, sets: list[str], seeds: list[int]) -> list[EnsembleAgent]:
+    """An eager and a compiled stacked agent, the same networks."""
     agents = []
     for extra in ([], ["agent.compile=true"]):
         cfg = C.build({}, ["train.episodes=100", *extra, *sets], agent=name)
         agents.append(EnsembleAgent(cfg.agent, OBS_DIM, N_ACTIONS, cfg.total_steps, seeds, GRID))
+    return agents
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_stacked_compiled_step_is_the_eager_step_to_float_tolerance(case: str) -> None:
+    name, sets = CASES[case]
+    seeds = [0, 1, 2]
+    agents = _stacked_agents(name, sets, seeds)
     eager, compiled = agents
     assert compiled._compiled is not None and compiled._compiled._one_hot == GRID * GRID
     rates = [0.1, 0.5, 0.9]  # a different alpha per member for the Improved agent
@@ -259,10 +265,7 @@ def test_compiled_act_is_the_eager_act_to_float_tolerance(case: str) -> None:
     name, sets = CASES[case]
     sets = [*sets, "agent.encoding=raw"] if raw else sets
     seeds = [0, 1, 2]
-    stacked = []
-    for extra in ([], ["agent.compile=true"]):
-        cfg = C.build({}, ["train.episodes=100", *extra, *sets], agent=name)
-        stacked.append(EnsembleAgent(cfg.agent, OBS_DIM, N_ACTIONS, cfg.total_steps, seeds, GRID))
+    stacked = _stacked_agents(name, sets, seeds)
     eager, compiled = stacked
     assert compiled._compiled.acts
     obs = _observations(30).view(10, 3, 1, OBS_DIM)
