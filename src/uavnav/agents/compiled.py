@@ -75,6 +75,13 @@ def _layer_tensors(hand: HandGrad) -> list[tuple[torch.Tensor, ...]]:
     return out
 
 
+def _compile(fn: Callable, dynamic: bool | None) -> Callable:
+    """``torch.compile`` of one whole graph, without Inductor's per-call checks of the inputs'
+    sizes and strides (Dynamo's guards already check them before the graph runs; learn(),
+    S = 5, 8 alternating rounds: Improved 3,379 -> 3,301 us, dqn 1,627 -> 1,593 us)."""
+    return torch.compile(fn, fullgraph=True, dynamic=dynamic, options={"size_asserts": False})
+
+
 class CompiledLearn:
     """``Agent.learn``'s (or ``EnsembleAgent.learn``'s) update as one compiled call. Build it
     from an agent; call it with the encoded features and the batch. It reads and writes the
@@ -130,25 +137,23 @@ class CompiledLearn:
         # default of 8 in a process that trains several agents, each dropping members
         torch._dynamo.config.recompile_limit = max(torch._dynamo.config.recompile_limit, 64)
         if self.stacked:
-            # two graphs: fused into one, Inductor's C++ backend fails on some stacked configs
-            # (a KeyError in its outer-loop fusion, torch 2.13: NoisyNet with clipping and hard
-            # copies). The member count falls as seeds finish: the second count compiles a
-            # graph for any count (automatic dynamic shapes), so S = 5 to 1 takes 3 compiles
-            graph = lambda fn: torch.compile(fn, fullgraph=True, dynamic=None)  # noqa: E731
-            self._grad_fn: Callable = graph(self._gradients)
-            self._update_fn: Callable = graph(self._update)
+            # two graphs: fused into one, Inductor's C++ backend fails on the shipped Improved
+            # and NoisyNet configs (a KeyError in its outer-loop fusion, torch 2.13), and dqn,
+            # which compiles, is no faster (1,676 against 1,642 us). The member count falls as
+            # seeds finish: the second count compiles a graph for any count (automatic dynamic
+            # shapes), so S = 5 to 1 takes 3 compiles
+            self._grad_fn = _compile(self._gradients, dynamic=None)
+            self._update_fn = _compile(self._update, dynamic=None)
         else:  # one graph: learn(), best of 6 rounds, dqn 444 against 489 us in two graphs,
             # noisy_dqn 700 against 810 us
-            self._fn: Callable = torch.compile(self._step, fullgraph=True, dynamic=False)
+            self._fn = _compile(self._step, dynamic=False)
         # acting: one observation per member, the one-hot block as a lookup (see _act_q)
         self._act_encoder = _one_hot_encoder(agent.online)
         self._act_one_hot = 0 if self._act_encoder is None else self._act_encoder.grid_size**2
         # the eager act of a single plain network is a few MKL calls on the parameters
         # (48 against 53 us compiled); the others build their noisy weights at every act
         self.acts = self.stacked or any(noisy for _, _, noisy in self._structure)
-        self._act_fn: Callable = torch.compile(
-            self._act_q, fullgraph=True, dynamic=None if self.stacked else False
-        )
+        self._act_fn = _compile(self._act_q, dynamic=None if self.stacked else False)
 
     def reset(self) -> None:
         """Forget the tensors read from the agent (after ``load_state_dict`` replaced the
