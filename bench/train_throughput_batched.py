@@ -56,11 +56,12 @@ def run_config(
     )
 
 
-def warm_up(config: C.RunConfig, n_seeds: int, root: Path) -> float:
+def warm_up(config: C.RunConfig, n_seeds: int | None, root: Path) -> float:
     """Compile ``config``'s graphs in this process before a timed run: a run of
-    ``WARM_UP_EPISODES`` with the same seeds, whose members finish one after another as in the
-    timed run (so the graphs for S members, for any count and for one all compile); seconds it
-    took. The timed run's agent finds the compiled code."""
+    ``WARM_UP_EPISODES`` with the same seeds (None: ``train.train``'s single seed), whose
+    members finish one after another as in the timed run (so the graphs for S members, for any
+    count and for one all compile); seconds it took. The timed run's agent finds the compiled
+    code."""
     train_cfg = dataclasses.replace(config.train, episodes=WARM_UP_EPISODES)
     # the learning rate's warm-up inside the short run's T_total (a value fed to the graphs)
     limit = WARM_UP_EPISODES * config.env.max_steps - 1
@@ -69,8 +70,8 @@ def warm_up(config: C.RunConfig, n_seeds: int, root: Path) -> float:
     )
     short = dataclasses.replace(config, train=train_cfg, agent=agent_cfg)
     start = time.perf_counter()
-    if n_seeds == 0:
-        train(short, root / "warm-up-single", progress=False, tensorboard=False)
+    if n_seeds is None:
+        single_rate(short, root / "warm-up")
     else:
         batched_rates(short, n_seeds, root / "warm-up")
     return time.perf_counter() - start
@@ -129,7 +130,7 @@ def main() -> None:
         for agent in args.agents:
             config = run_config(agent, args.episodes, args.threads, args.encoding, args.compile)
             root = Path(tmp) / agent
-            note = f" (warm-up {warm_up(config, 0, root):.1f} s)" if args.compile else ""
+            note = f" (warm-up {warm_up(config, None, root):.1f} s)" if args.compile else ""
             single = single_rate(config, root)
             print(f"{agent:<20} {'single':>6} {single:>19,.0f} {single:>18,.0f}{note}", flush=True)
             parts = []

@@ -88,7 +88,7 @@ class CompiledLearn:
     agent's own tensors (parameters, Adam's moments and step counts, the target network, the
     noise buffers), so checkpoints, ``state_dict`` and the eager path see the same state.
 
-    A stacked agent's tensors carry a leading member axis ``S``: the chain runs as ``baddbmm``,
+    A stacked agent's tensors carry a leading member axis ``S``: the chain runs as ``bmm``,
     each member has its own loss, ``alpha`` and gradient clipping, and a change of ``S``
     (members dropped) compiles the step for the new size once."""
 
@@ -101,8 +101,9 @@ class CompiledLearn:
         # a stacked first layer reads a one-hot block as a row lookup (its product with the
         # block). Measured (learn, S = 5, best of 6 rounds): dqn 2.40 -> 2.13 ms, Improved
         # 4.26 -> 3.92 ms; for one seed the lookup lost to MKL's [64, 251] product (dqn 491 ->
-        # 552 us)
-        self._encoder = _one_hot_encoder(agent.online) if self.stacked else None
+        # 552 us). Acting reads the block as a lookup for one seed too (_act_q)
+        self._act_encoder = _one_hot_encoder(agent.online)
+        self._encoder = self._act_encoder if self.stacked else None
         self._one_hot = 0 if self._encoder is None else self._encoder.grid_size**2
         # with the lookup, the graph also reads the other features off the observations, so
         # the caller skips the encoder (True: call with ``now = nxt = None``)
@@ -147,9 +148,6 @@ class CompiledLearn:
         else:  # one graph: learn(), best of 6 rounds, dqn 444 against 489 us in two graphs,
             # noisy_dqn 700 against 810 us
             self._fn = _compile(self._step, dynamic=False)
-        # acting: one observation per member, the one-hot block as a lookup (see _act_q)
-        self._act_encoder = _one_hot_encoder(agent.online)
-        self._act_one_hot = 0 if self._act_encoder is None else self._act_encoder.grid_size**2
         # the eager act of a single plain network is a few MKL calls on the parameters
         # (48 against 53 us compiled); the others build their noisy weights at every act
         self.acts = self.stacked or any(noisy for _, _, noisy in self._structure)
@@ -220,7 +218,8 @@ class CompiledLearn:
         """The first layer of one row per member, its features read off the observation:
         ``W x = W[:, cell] + W[:, rest] x_rest`` (the parts of a noisy weight built from the
         same parts of mu, sigma and eps)."""
-        encoder, n = self._act_encoder, self._act_one_hot
+        encoder = self._act_encoder
+        n = encoder.grid_size**2
         cell = encoder.cell(obs)
         at = cell.view(*cell.shape[:-1], 1, 1).expand(*tensors[0].shape[:-1], 1)
         column, b = self._layer(tensors, noisy, alpha_w, alpha_b, lambda t: t.gather(-1, at))
@@ -301,15 +300,13 @@ class CompiledLearn:
         return torch.addmm(b, h, w.t())
 
     def _inputs(self, features, obs):
-        """The first layer's input: the features, or ``(cell, the other columns)`` where they
-        start with the one-hot block (``cell``: the index of its 1, read off the observation
-        as the encoder does; an argmax over the block would be recomputed by every element of
+        """The first layer's input: the features, or ``(cell, the other columns)`` read off the
+        observation where they start with the one-hot block (``cell``: the index of its 1, as
+        the encoder finds it; an argmax over the block would be recomputed by every element of
         the fused kernels that read it)."""
         if not self._one_hot:
             return features
-        if self.encodes:
-            return self._encoder.cell(obs), self._encoder.rest(obs)
-        return self._encoder.cell(obs), features[..., self._one_hot :]
+        return self._encoder.cell(obs), self._encoder.rest(obs)
 
     def _forward(self, weights, h, tape=None):
         layers = zip(weights, self._structure, strict=True)

@@ -102,9 +102,10 @@ class LocalView(nn.Module):
         """The features after the one-hot block, ``[window, sigma]``, of a batch with any
         leading axes (``[..., obs_dim]``): :meth:`forward`'s last ``patch**2 + 1`` columns.
 
-        For the paper observation, written for a compiler: each window cell compared with
-        every obstacle's offset from the UAV (one fused kernel under Inductor, where the
-        padded grid's scatter and gather of :meth:`window` ran ~4x slower)."""
+        For the paper observation, written for a compiler: each obstacle's window cell
+        scattered into a row of the window's cells, then the cells off the grid set (under
+        Inductor ~4x faster than :meth:`window`'s padded grid, and than comparing every window
+        cell with every obstacle)."""
         if self.n_obstacles is None:
             flat = obs.reshape(-1, obs.shape[-1])
             rest = torch.cat((self.window(flat)[1], flat[:, -1:]), dim=1)
