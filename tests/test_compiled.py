@@ -325,3 +325,36 @@ def test_stacked_trainer_runs_with_compile(tmp_path) -> None:
         agent = make_agent(cfg.agent, OBS_DIM, N_ACTIONS, cfg.total_steps, 0, GRID)
         agent.load_state_dict(state["agent"])
         assert agent.updates > 0
+
+
+def test_compile_cost_is_the_first_calls_at_a_new_member_count() -> None:
+    # the stacked trainer keeps finished seeds in a compiled ensemble while this estimate of a
+    # recompile is more than the rest of the run would save (train_batched._drop_pays)
+    seeds = [0, 1, 2, 3]
+    compiled = _stacked_agents("dqn", [], seeds)[1]
+    cost = compiled._compiled
+    compiled.epsilon = 0.0  # greedy: every act runs the network
+    assert cost.compile_cost(4) == cost.compile_cost(3) == 0.0  # nothing compiled yet
+
+    def act_and_learn(members: list[int], seed: int = 0) -> None:
+        rows = _observations(len(members), seed).numpy()
+        compiled.act(rows)
+        compiled.learn(_stacked_batches(1, members, seed=seed)[0])
+
+    act_and_learn(seeds)
+    first = cost.compile_seconds[4]
+    assert set(cost.compile_seconds) == {4} and first > 0.0
+    assert cost.compile_cost(4) == 0.0 and cost.compile_cost(3) == first
+    act_and_learn(seeds, seed=1)
+    assert cost.compile_seconds == {4: first}  # only the calls that compile count
+    compiled.select_members([0, 1, 3])
+    act_and_learn([0, 1, 3])
+    assert cost.compile_cost(3) == 0.0
+    assert cost.compile_cost(1) == max(cost.compile_seconds.values())
+    # two counts of 2 or more compiled: the second compiled graphs for any count (Dynamo's
+    # automatic dynamic shapes), so 2 members compile nothing
+    assert cost.compile_cost(2) == 0.0
+    graphs = torch._dynamo.utils.counters["stats"]["unique_graphs"]
+    compiled.select_members([0, 2])
+    act_and_learn([0, 1])
+    assert torch._dynamo.utils.counters["stats"]["unique_graphs"] == graphs

@@ -2,6 +2,8 @@
 
 import csv
 import json
+import types
+from collections import deque
 
 import numpy as np
 import pytest
@@ -9,6 +11,7 @@ import torch
 
 from test_train import TINY  # the same tiny training config as the single-seed tests
 from uavnav import config as C
+from uavnav import train_batched
 from uavnav.agents import ensemble
 from uavnav.agents.buffer import ReplayBuffer
 from uavnav.agents.encoders import ENCODINGS
@@ -279,10 +282,16 @@ def _compare_checkpoints(a, b):
         assert a == b
 
 
+@pytest.mark.parametrize("keep_finished", [False, True], ids=["dropped", "kept"])
 @pytest.mark.parametrize("agent", ["dqn", "improved_noisy_dqn"])
-def test_batched_seeds_reproduce_single_seed_runs_exactly(agent, tmp_path):
+def test_batched_seeds_reproduce_single_seed_runs_exactly(
+    agent, keep_finished, tmp_path, monkeypatch
+):
     """Member i of a batch is ``train.train`` of its seed, bit for bit (CPU, one thread):
-    metrics, evaluations, checkpoints; run folders laid out alike."""
+    metrics, evaluations, checkpoints; run folders laid out alike. So it is when a finished
+    seed stays in the ensemble (as a compiled agent keeps it while a recompile would not pay)."""
+    if keep_finished:
+        monkeypatch.setattr(train_batched, "_drop_pays", lambda *args: False)
     seeds = [3, 4]
     config = tiny(agent)
     for s in seeds:
@@ -364,3 +373,42 @@ def test_train_seeds_rejects_bad_arguments(tmp_path):
         train_seeds(config, [], [], progress=False)
     with pytest.raises(ValueError, match="train.seed"):
         train_seeds(config, [-1], [tmp_path / "a"], progress=False)
+
+
+def test_finished_seeds_leave_a_compiled_ensemble_when_the_rest_of_the_run_repays_a_compile():
+    def seed(left, steps):
+        config = tiny("dqn", "train.episodes=500")
+        run = dict(out=None, env=None, metrics=None, evals=None, writer=None, successes=None)
+        return train_batched._Seed(
+            config, **run, recent_return=None, recent_steps=deque(steps), episode=500 - left
+        )
+
+    asked = []
+
+    def agent(cost):
+        compiled = types.SimpleNamespace(compile_cost=lambda n: asked.append(n) or cost)
+        return types.SimpleNamespace(_compiled=None if cost is None else compiled)
+
+    remaining = [seed(100, [30, 30]), seed(50, [40])]  # 3,000 and 2,000 steps left
+    # 5 members, 2 left: 3 fifths of the longest 3,000 steps at 5 ms saved, 9 s
+    assert train_batched._drop_pays(agent(8.9), remaining, 5, 0.005)
+    assert not train_batched._drop_pays(agent(9.1), remaining, 5, 0.005)
+    assert asked == [2, 2]
+    assert train_batched._drop_pays(agent(0.0), remaining, 5, 0.0)  # nothing to compile
+    assert train_batched._drop_pays(agent(None), remaining, 5, 0.0)  # eager: always
+    # 4 of 5 left: a fifth of 3,000 steps at 5 ms, 3 s
+    four = remaining + [seed(10, [40]), seed(75, [40])]
+    assert train_batched._drop_pays(agent(2.9), four, 5, 0.005)
+    assert not train_batched._drop_pays(agent(3.1), four, 5, 0.005)
+    assert asked[-2:] == [4, 4]
+
+
+def test_iteration_times_give_the_median_of_the_window():
+    times = train_batched._IterationTimes(window=4)
+    assert times.typical() == 0.0
+    for now in (0.0, 1.0, 3.0, 3.5, 13.5):  # steps of 1, 2, 0.5 and an outlier of 10
+        times.add(now)
+    assert times.typical() == 1.5
+    for now in (14.0, 14.5, 15.0):  # the window now holds 0.5, 10, 0.5, 0.5
+        times.add(now)
+    assert times.typical() == 0.5

@@ -13,7 +13,12 @@ generator, its network initialisation, noise and eps-greedy generators, its succ
 Seeds step together, one env step each per iteration, so every seed that is still running has
 taken the same number of env steps and updates. A seed's episodes end whenever its own do; a
 seed whose run is over (``train.episodes`` episodes) is finalised at once and dropped from the
-batch, the others go on.
+batch, the others go on. With ``agent.compile`` a finished seed may stay in the ensemble a
+while, acting and learning unseen: dropping it changes the member count, which compiles the
+graphs again (tens of seconds with a cold cache), so it leaves only when the rest of the run
+saves more than that (:func:`_drop_pays`). A kept seed changes no other seed's arithmetic
+(each member's is its own; tested bit for bit on the eager step), though a compiled graph for
+another member count may round in its own order.
 
 Where it differs from running ``train.train`` once per seed (the numbers do not):
 
@@ -175,48 +180,56 @@ def _loop(
     for i, run in enumerate(runs):
         obs[i], info = run.env.reset(seed=run.config.train.seed)
         run.min_signal = info["signal"]
-    active = list(range(len(runs)))  # the seeds still running, in the ensemble's member order
+    # the ensemble's members, as run indices in member order, and which of them still run: a
+    # finished seed leaves the ensemble at once unless its compiled graphs would have to be
+    # compiled again for the new member count and the rest of the run would not repay it
+    # (_drop_pays); until then it stays a member, acting and learning unseen
+    members = list(range(len(runs)))
+    running = [True] * len(runs)
     step = 0
     start = time.perf_counter()
     next_postfix = start + 0.5  # the postfix summarises every seed: refresh it twice a second
-    while active:
-        actions = agent.act(obs[active])
-        n = len(active)
+    iteration = _IterationTimes()
+    while any(running):
+        actions = agent.act(obs[members])
+        live = [j for j, r in enumerate(running) if r]
+        active = [members[j] for j in live]
+        n = len(live)
         next_obs = np.empty((n, obs.shape[1]), dtype=np.float32)
         rewards = np.empty(n)
         terminated = np.zeros(n, dtype=bool)
         done = np.zeros(n, dtype=bool)
         infos = []
-        for j, i in enumerate(active):
+        for k, (j, i) in enumerate(zip(live, active, strict=True)):
             o, reward, term, trunc, info = runs[i].env.step(int(actions[j]))
-            next_obs[j], rewards[j], terminated[j], done[j] = o, reward, term, term or trunc
+            next_obs[k], rewards[k], terminated[k], done[k] = o, reward, term, term or trunc
             run = runs[i]
             run.ep_return += reward
             run.min_signal = min(run.min_signal, info["signal"])
             run.max_progress = max(run.max_progress, progress_of(info["position"], config.env))
             infos.append(info)
-        buffer.add(active, obs[active], actions, rewards, next_obs, terminated)
+        buffer.add(active, obs[active], actions[live], rewards, next_obs, terminated)
         obs[active] = next_obs
         step += 1
-        agent.after_step(step, [runs[i].p_success for i in active])
+        agent.after_step(step, [runs[i].p_success for i in members])
         if buffer.size[active[0]] > ac.learning_starts and step % ac.train_every == 0:
             for _ in range(ac.gradient_steps):
-                batch = buffer.sample(active, ac.batch_size, [buffer_rngs[i] for i in active])
+                batch = buffer.sample(members, ac.batch_size, [buffer_rngs[i] for i in members])
                 losses, smoothed = agent.learn(batch)
-                for j, i in enumerate(active):
+                for j, i in zip(live, active, strict=True):
                     runs[i].losses.append(losses[j])
                     runs[i].smoothed.append(smoothed[j])
 
-        finished = []
-        for j, i in enumerate(active):
-            if not done[j]:
+        finished = False
+        for k, (j, i) in enumerate(zip(live, active, strict=True)):
+            if not done[k]:
                 continue
             run = runs[i]
             _end_episode(
                 run,
                 agent,
                 j,
-                infos[j],
+                infos[k],
                 step,
                 time.perf_counter() - start,
                 maps,
@@ -226,23 +239,70 @@ def _loop(
                 bar.update(1)
             if run.episode == tc.episodes:
                 _finish(run, agent, j, step, time.perf_counter() - start)
-                finished.append(j)
+                running[j] = False
+                finished = True
             else:
                 run.episode += 1
                 obs[i], info = run.env.reset()
                 run.ep_return, run.min_signal, run.max_progress = 0.0, info["signal"], 0
                 run.losses, run.smoothed = [], []
-        if finished:
-            keep = [j for j in range(len(active)) if j not in finished]
-            active = [active[j] for j in keep]
-            if active:
+        if finished and any(running):
+            keep = [j for j, r in enumerate(running) if r]
+            remaining = [runs[members[j]] for j in keep]
+            if _drop_pays(agent, remaining, len(members), iteration.typical()):
                 agent.select_members(keep)
+                members = [members[j] for j in keep]
+                running = [True] * len(members)
         now = time.perf_counter()
-        if bar is not None and active and now >= next_postfix:
-            bar.set_postfix_str(
-                _postfix([runs[i] for i in active], agent, step, now - start), refresh=False
-            )
+        iteration.add(now)
+        if bar is not None and any(running) and now >= next_postfix:
+            seeds = [runs[i] for i, r in zip(members, running, strict=True) if r]
+            bar.set_postfix_str(_postfix(seeds, agent, step, now - start), refresh=False)
             next_postfix = now + 0.5
+
+
+class _IterationTimes:
+    """The loop's recent iteration times (one env step of every seed, and its update)."""
+
+    def __init__(self, window: int = 256) -> None:
+        self._times = np.full(window, np.nan)
+        self._count = 0
+        self._last: float | None = None
+
+    def add(self, now: float) -> None:
+        if self._last is not None:
+            self._times[self._count % len(self._times)] = now - self._last
+            self._count += 1
+        self._last = now
+
+    def typical(self) -> float:
+        """The median of the window (the evaluations and compiles are rare outliers), 0 before
+        any iteration."""
+        return float(np.nanmedian(self._times)) if self._count else 0.0
+
+
+def _drop_pays(
+    agent: EnsembleAgent, remaining: list[_Seed], n_members: int, per_step: float
+) -> bool:
+    """Whether to drop the finished members of an ensemble of ``n_members``, leaving the
+    ``remaining`` seeds: always for an eager agent; for a compiled one, when the time saved
+    over the rest of the run, the longest remaining seed's steps (its episodes left times its
+    recent steps per episode) at ``per_step`` less the share of the finished members, exceeds
+    :meth:`~uavnav.agents.compiled.CompiledLearn.compile_cost` for the new count. (The
+    ensemble's work is taken to scale with its members; the envs' does not, so the saving is
+    overestimated and members leave a little early, never late.)"""
+    compiled = agent._compiled
+    if compiled is None:
+        return True
+    cost = compiled.compile_cost(len(remaining))
+    if cost == 0.0:
+        return True
+    steps_left = max(
+        (r.config.train.episodes - r.episode) * float(np.mean(r.recent_steps or [0]))
+        for r in remaining
+    )
+    saved = steps_left * per_step * (n_members - len(remaining)) / n_members
+    return saved > cost
 
 
 def _end_episode(

@@ -26,13 +26,17 @@ Q-values for one observation per member), except a single seed's plain network, 
 act is as fast. A stacked step with the lookup reads the ``local`` encoder's features off the
 observations inside the graph (``LocalView.cell`` and ``LocalView.rest``); otherwise the encoder
 runs eagerly before it (NumPy for ``local``). The noise draws and the schedules stay eager.
-Needs a C++ compiler at run time (Inductor's). The first step compiles for a few seconds
-(Inductor caches it on disk); a stacked run compiles twice more as seeds finish (the second
-member count gets a graph for any count, and one member its own), and so does its act.
+Needs a C++ compiler at run time (Inductor's). The first step compiles: 30-40 s for a stacked
+agent's three graphs (act, gradients, update) with a cold cache on this project's 2-core
+machines, 3-5 s once Inductor has cached them on disk. Each new member count compiles them
+again (the second count gets graphs for any count, one member its own), so the stacked
+trainer keeps a finished seed in the ensemble unless the rest of the run repays the compile
+(:meth:`CompiledLearn.compile_cost`, ``train_batched._drop_pays``).
 """
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 
 import torch
@@ -152,6 +156,33 @@ class CompiledLearn:
         # (48 against 53 us compiled); the others build their noisy weights at every act
         self.acts = self.stacked or any(noisy for _, _, noisy in self._structure)
         self._act_fn = _compile(self._act_q, dynamic=None if self.stacked else False)
+        # seconds spent in the first act and the first update at each member count: their
+        # compiles (see compile_cost)
+        self.compile_seconds: dict[int, float] = {}
+        self._compiled_for: dict[str, set[int]] = {"act": set(), "learn": set()}
+
+    def _first_call(self, kind: str, fn: Callable, *args):
+        """``fn(*args)``, timed into :attr:`compile_seconds` when it is ``kind``'s first call at
+        this member count (the call that compiles)."""
+        n = self.agent.n_members if self.stacked else 1
+        seen = self._compiled_for[kind]
+        if n in seen:
+            return fn(*args)
+        start = time.perf_counter()
+        out = fn(*args)
+        seen.add(n)
+        self.compile_seconds[n] = self.compile_seconds.get(n, 0.0) + time.perf_counter() - start
+        return out
+
+    def compile_cost(self, n_members: int) -> float:
+        """An estimate of the seconds that acting and learning with ``n_members`` members would
+        spend compiling first: 0 for a count already compiled, or any count of 2 or more once
+        two such counts are (Dynamo's automatic dynamic shapes: the second count compiled a
+        graph for any count); otherwise the most a count has taken so far (0 before any)."""
+        done = self._compiled_for["act"] & self._compiled_for["learn"]
+        if n_members in done or (n_members >= 2 and len({n for n in done if n >= 2}) >= 2):
+            return 0.0
+        return max(self.compile_seconds.values(), default=0.0)
 
     def reset(self) -> None:
         """Forget the tensors read from the agent (after ``load_state_dict`` replaced the
@@ -197,7 +228,7 @@ class CompiledLearn:
         """The online network's Q-values for acting: ``obs`` ``[1, obs_dim]`` (``[S, 1,
         obs_dim]`` stacked), the raw observations."""
         self._bind()
-        return self._act_fn(self._online, obs, self._alpha())
+        return self._first_call("act", self._act_fn, self._online, obs, self._alpha())
 
     def _act_q(self, online, obs, alpha):
         alpha_w, alpha_b = self._alphas(alpha)
@@ -255,9 +286,11 @@ class CompiledLearn:
         batch_in = (now, nxt, obs, next_obs, actions, rewards, terminated, self._alpha())
         update_in = (avgs, sqs, self._soft, self._lr, self._bc1, self._bc2_sqrt)
         if not self.stacked:
-            return self._fn(
-                self._online, self._target, batch_in, self._scale, self._params, update_in
-            )
+            args = (self._online, self._target, batch_in, self._scale, self._params, update_in)
+            return self._first_call("learn", self._fn, *args)
+        return self._first_call("learn", self._stacked_step, batch_in, update_in)
+
+    def _stacked_step(self, batch_in, update_in):
         loss, grads, coef = self._grad_fn(self._online, self._target, *batch_in, self._scale)
         self._update_fn(self._params, grads, coef, *update_in)
         return loss
