@@ -1,4 +1,6 @@
-"""uavnav.agents.handgrad: the hand-written backward gives autograd's gradients, bit for bit."""
+"""uavnav.agents.handgrad: the hand-written backward gives autograd's gradients, bit for bit
+(stacked: where this CPU's MKL adds the two forms of a weight gradient alike, else to float
+tolerance; see _products_agree)."""
 
 import numpy as np
 import pytest
@@ -54,6 +56,38 @@ def _assert_same(got, want):
         assert (g is None) == (w is None)
         if w is not None:
             assert torch.equal(g, w)
+
+
+def _products_agree(members, batch, out, inp):
+    """Whether this CPU's MKL gives ``g^T @ h`` (the hand path's stacked weight gradient) and
+    ``(h^T @ g)^T`` (autograd's, ``baddbmm``'s formula) the same bits at these shapes. They do
+    on the Intel cores this project ran on; on an AMD EPYC (Zen 4) they differ for the 5-action
+    head by ~1e-9, while 128-wide layers agree."""
+    gen = torch.Generator().manual_seed(0)
+    g = torch.randn(members, batch, out, generator=gen)
+    h = torch.randn(members, batch, inp, generator=gen)
+    return torch.equal(g.transpose(1, 2).bmm(h), h.transpose(1, 2).bmm(g).transpose(1, 2))
+
+
+def _stacked_exact(net, batch):
+    """Whether every stacked weight's two gradient products agree on this CPU (see above)."""
+    return all(
+        _products_agree(p.shape[0], batch, p.shape[1], p.shape[2])
+        for p in net.parameters()
+        if p.dim() == 3
+    )
+
+
+def _assert_same_stacked(net, got, want, batch):
+    """:func:`_assert_same` for a stacked network, but a weight (or its sigma) whose two
+    products differ on this CPU need only agree to float tolerance."""
+    assert len(got) == len(want)
+    for (name, p), g, w in zip(net.named_parameters(), got, want, strict=True):
+        assert (g is None) == (w is None)
+        if w is None or torch.equal(g, w):
+            continue
+        assert p.dim() == 3 and not _products_agree(*p.shape[:1], batch, *p.shape[1:]), name
+        torch.testing.assert_close(g, w, rtol=1e-5, atol=1e-8)
 
 
 def _noisy_state(net, rng_seed, stacked, alphas):
@@ -131,7 +165,7 @@ def test_stacked_network_gradients_equal_autograd(kind, alphas):
             net, hand, features, actions, target, torch.ones(3) * lam, "mse"
         )
     assert torch.equal((lam * got_loss).sum(), want_loss)
-    _assert_same(got, want)
+    _assert_same_stacked(net, got, want, batch=16)
     if kind == "noisy":  # frozen sigmas get no gradient either way
         assert all(p.grad is None for n, p in net.named_parameters() if "sigma" in n)
 
@@ -180,6 +214,8 @@ def test_agent_steps_by_hand_equal_autograd_steps(agent, extra):
     assert hand.hand_grad and ens_hand.hand_grad
     auto.hand_grad = ens_auto.hand_grad = False
     assert not auto.hand_grad and not ens_auto.hand_grad
+    # stacked: bit for bit where this CPU's two weight-gradient products agree (_products_agree)
+    exact = _stacked_exact(ens_hand.online, batch=8)
     buffer = EnsembleReplayBuffer(2, (OBS_DIM,), capacity=64)
     data = np.random.default_rng(5)
     for step in range(1, 41):
@@ -196,13 +232,20 @@ def test_agent_steps_by_hand_equal_autograd_steps(agent, extra):
             batch = buffer.sample([0, 1], 8, [np.random.default_rng(step)] * 2)
             single = type(batch)(*(t[0] for t in batch))
             assert hand.learn(single) == auto.learn(single)
-            assert ens_hand.learn(batch) == ens_auto.learn(batch)
+            losses_hand, losses_auto = ens_hand.learn(batch), ens_auto.learn(batch)
+            if exact:
+                assert losses_hand == losses_auto
+            else:
+                np.testing.assert_allclose(losses_hand, losses_auto, rtol=1e-4, atol=1e-7)
             for x, y in ((hand, auto), (ens_hand, ens_auto)):
                 for net in ("online", "target"):
                     for p, q in zip(
                         getattr(x, net).parameters(), getattr(y, net).parameters(), strict=True
                     ):
-                        assert torch.equal(p, q)
+                        if exact or x is hand:
+                            assert torch.equal(p, q)
+                        else:
+                            torch.testing.assert_close(p, q, rtol=1e-4, atol=1e-6)
 
 
 def test_clip_grad_norm_equals_torch_clip_grad_norm():

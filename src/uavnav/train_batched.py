@@ -186,14 +186,13 @@ def _loop(
     # (_drop_pays); until then it stays a member, acting and learning unseen
     members = list(range(len(runs)))
     running = [True] * len(runs)
+    live, active = list(range(len(runs))), list(range(len(runs)))  # running members: j, run i
     step = 0
     start = time.perf_counter()
     next_postfix = start + 0.5  # the postfix summarises every seed: refresh it twice a second
     iteration = _IterationTimes()
-    while any(running):
+    while live:
         actions = agent.act(obs[members])
-        live = [j for j, r in enumerate(running) if r]
-        active = [members[j] for j in live]
         n = len(live)
         next_obs = np.empty((n, obs.shape[1]), dtype=np.float32)
         rewards = np.empty(n)
@@ -246,17 +245,18 @@ def _loop(
                 obs[i], info = run.env.reset()
                 run.ep_return, run.min_signal, run.max_progress = 0.0, info["signal"], 0
                 run.losses, run.smoothed = [], []
-        if finished and any(running):
-            keep = [j for j, r in enumerate(running) if r]
-            remaining = [runs[members[j]] for j in keep]
-            if _drop_pays(agent, remaining, len(members), iteration.typical()):
-                agent.select_members(keep)
-                members = [members[j] for j in keep]
-                running = [True] * len(members)
+        if finished:
+            live = [j for j, r in enumerate(running) if r]
+            active = [members[j] for j in live]
+            remaining = [runs[i] for i in active]
+            if live and _drop_pays(agent, remaining, len(members), iteration.typical()):
+                agent.select_members(live)
+                members, running = active, [True] * len(active)
+                live = list(range(len(active)))
         now = time.perf_counter()
         iteration.add(now)
-        if bar is not None and any(running) and now >= next_postfix:
-            seeds = [runs[i] for i, r in zip(members, running, strict=True) if r]
+        if bar is not None and live and now >= next_postfix:
+            seeds = [runs[i] for i in active]
             bar.set_postfix_str(_postfix(seeds, agent, step, now - start), refresh=False)
             next_postfix = now + 0.5
 

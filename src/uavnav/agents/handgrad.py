@@ -19,8 +19,13 @@ derivative formulas issue for it:
   ``huber_loss_backward``) and gather's ``scatter_add_`` into zeros.
 
 So each gradient equals autograd's bit for bit (``tests/test_handgrad.py`` checks the
-gradients of every network family, and whole training runs, against the autograd path). A
-network that is not such a chain (:func:`affine_chain` returns None) keeps autograd.
+gradients of every network family, and whole training runs, against the autograd path). One
+exception, by CPU: for a stacked layer below ``ensemble.BATCHED_LINEAR_MIN_NUMEL`` autograd's
+``baddbmm`` formula is ``(x^T @ g)^T``, and on an AMD EPYC (Zen 4) MKL adds that product in
+another order than ``g^T @ x`` for the 5-action head (~1e-9 apart; they agree on the Intel cores
+of this project's other runs). The hand path keeps ``g^T @ x``, the single-seed path's product,
+so that a stacked member still reproduces its single-seed run bit for bit there (tested).
+A network that is not such a chain (:func:`affine_chain` returns None) keeps autograd.
 """
 
 from __future__ import annotations
