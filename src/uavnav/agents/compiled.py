@@ -26,9 +26,9 @@ Q-values for one observation per member), except a single seed's plain network, 
 act is as fast. A stacked step with the lookup reads the ``local`` encoder's features off the
 observations inside the graph (``LocalView.cell`` and ``LocalView.rest``); otherwise the encoder
 runs eagerly before it (NumPy for ``local``). The noise draws and the schedules stay eager.
-Needs a C++ compiler at run time (Inductor's). The first step compiles: 30-40 s for a stacked
-agent's three graphs (act, gradients, update) with a cold cache on this project's 2-core
-machines, 3-5 s once Inductor has cached them on disk. Each new member count compiles them
+Needs a C++ compiler at run time (Inductor's). The first step compiles: ~35 s for the stacked
+Improved agent's three graphs (act, gradients, update) with a cold cache on a 2-core AMD EPYC,
+~4 s once Inductor has cached them on disk. Each new member count compiles them
 again (the second count gets graphs for any count, one member its own), so the stacked
 trainer keeps a finished seed in the ensemble unless the rest of the run repays the compile
 (:meth:`CompiledLearn.compile_cost`, ``train_batched._drop_pays``).
