@@ -292,7 +292,9 @@ def test_batched_seeds_reproduce_single_seed_runs_exactly(
     seed stays in the ensemble (as a compiled agent keeps it while a recompile would not pay)."""
     if keep_finished:
         monkeypatch.setattr(train_batched, "_drop_pays", lambda *args: False)
-    seeds = [3, 4]
+    # kept: the shorter run first (dqn: seed 4's, improved: seed 3's), so member 0 finishes
+    # first and stays: the running member 1 is the second of the ensemble, the first running
+    seeds = [4, 3] if keep_finished else [3, 4]
     config = tiny(agent)
     for s in seeds:
         train(tiny(agent, f"train.seed={s}"), tmp_path / f"single{s}", progress=False)
@@ -318,9 +320,11 @@ def test_batched_seeds_reproduce_single_seed_runs_exactly(
         assert result.env_steps == got["env_steps"] and result.out == batch
         steps.append(result.env_steps)
     assert steps[0] != steps[1]  # the seeds' runs ended at different steps: one was dropped
+    if keep_finished:
+        assert steps[0] < steps[1]
 
     # a batched run folder is an ordinary run folder
-    cfg, agent_, path = load_run_agent(tmp_path / "batch4")
+    cfg, agent_, path = load_run_agent(tmp_path / f"batch{seeds[1]}")
     maps = held_out_maps(cfg.env, cfg.train.eval_maps, cfg.train.eval_seed, cfg.agent.gamma)
     again = evaluate(agent_.greedy, cfg.env, maps).to_dict()
     assert again == pytest.approx(results[1].final_evaluation.to_dict(), nan_ok=True)
