@@ -292,8 +292,8 @@ def test_batched_seeds_reproduce_single_seed_runs_exactly(
     seed stays in the ensemble (as a compiled agent keeps it while a recompile would not pay)."""
     if keep_finished:
         monkeypatch.setattr(train_batched, "_drop_pays", lambda *args: False)
-    # kept: the shorter run first (dqn: seed 4's, improved: seed 3's), so member 0 finishes
-    # first and stays: the running member 1 is the second of the ensemble, the first running
+    # kept: the shorter run (seed 4's, for both agents) first, so member 0 finishes first and
+    # stays: the running member 1 is the second of the ensemble but the first running
     seeds = [4, 3] if keep_finished else [3, 4]
     config = tiny(agent)
     for s in seeds:
