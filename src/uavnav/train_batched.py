@@ -289,8 +289,8 @@ def _drop_pays(
     over the rest of the run, the longest remaining seed's steps (its episodes left times its
     recent steps per episode) at ``per_step`` less the share of the finished members, exceeds
     :meth:`~uavnav.agents.compiled.CompiledLearn.compile_cost` for the new count. (The
-    ensemble's work is taken to scale with its members; the envs' does not, so the saving is
-    overestimated and members leave a little early, never late.)"""
+    ensemble's work is taken to scale with its members; the envs' does not, which overstates
+    the saving, so members tend to leave early rather than late.)"""
     compiled = agent._compiled
     if compiled is None:
         return True
