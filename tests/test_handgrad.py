@@ -50,12 +50,17 @@ def _hand_grads(net, hand, features, actions, target, scale, kind):
     return loss, [None if p.grad is None else p.grad.clone() for p in net.parameters()]
 
 
-def _assert_same(got, want):
+def _assert_same(got, want, close=None):
+    """Each gradient bit for bit, but those flagged in ``close`` (:func:`_products_differ`)
+    need only agree to float tolerance."""
     assert len(got) == len(want)
-    for g, w in zip(got, want, strict=True):
+    close = close or [False] * len(want)
+    for g, w, tolerant in zip(got, want, close, strict=True):
         assert (g is None) == (w is None)
-        if w is not None:
-            assert torch.equal(g, w)
+        if w is None or torch.equal(g, w):
+            continue
+        assert tolerant
+        torch.testing.assert_close(g, w, rtol=1e-5, atol=1e-8)
 
 
 def _products_agree(members, batch, out, inp):
@@ -69,25 +74,13 @@ def _products_agree(members, batch, out, inp):
     return torch.equal(g.transpose(1, 2).bmm(h), h.transpose(1, 2).bmm(g).transpose(1, 2))
 
 
-def _stacked_exact(net, batch):
-    """Whether every stacked weight's two gradient products agree on this CPU (see above)."""
-    return all(
-        _products_agree(p.shape[0], batch, p.shape[1], p.shape[2])
+def _products_differ(net, batch):
+    """Per parameter of a stacked ``net``: whether it is a weight (or sigma) whose two gradient
+    products differ on this CPU (see above)."""
+    return [
+        p.dim() == 3 and not _products_agree(p.shape[0], batch, p.shape[1], p.shape[2])
         for p in net.parameters()
-        if p.dim() == 3
-    )
-
-
-def _assert_same_stacked(net, got, want, batch):
-    """:func:`_assert_same` for a stacked network, but a weight (or its sigma) whose two
-    products differ on this CPU need only agree to float tolerance."""
-    assert len(got) == len(want)
-    for (name, p), g, w in zip(net.named_parameters(), got, want, strict=True):
-        assert (g is None) == (w is None)
-        if w is None or torch.equal(g, w):
-            continue
-        assert p.dim() == 3 and not _products_agree(*p.shape[:1], batch, *p.shape[1:]), name
-        torch.testing.assert_close(g, w, rtol=1e-5, atol=1e-8)
+    ]
 
 
 def _noisy_state(net, rng_seed, stacked, alphas):
@@ -165,7 +158,7 @@ def test_stacked_network_gradients_equal_autograd(kind, alphas):
             net, hand, features, actions, target, torch.ones(3) * lam, "mse"
         )
     assert torch.equal((lam * got_loss).sum(), want_loss)
-    _assert_same_stacked(net, got, want, batch=16)
+    _assert_same(got, want, close=_products_differ(net, batch=16))
     if kind == "noisy":  # frozen sigmas get no gradient either way
         assert all(p.grad is None for n, p in net.named_parameters() if "sigma" in n)
 
@@ -215,7 +208,7 @@ def test_agent_steps_by_hand_equal_autograd_steps(agent, extra):
     auto.hand_grad = ens_auto.hand_grad = False
     assert not auto.hand_grad and not ens_auto.hand_grad
     # stacked: bit for bit where this CPU's two weight-gradient products agree (_products_agree)
-    exact = _stacked_exact(ens_hand.online, batch=8)
+    exact = not any(_products_differ(ens_hand.online, batch=8))
     buffer = EnsembleReplayBuffer(2, (OBS_DIM,), capacity=64)
     data = np.random.default_rng(5)
     for step in range(1, 41):
