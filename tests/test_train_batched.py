@@ -92,6 +92,40 @@ def test_member_forward_equals_extracted_network(kind):
             close(net.state_dict()[key], value)
 
 
+@pytest.mark.parametrize("kind", ["noisy", "improved", "improved_noisy_head_no_skip"])
+def test_redraw_members_equals_each_members_draws_then_refresh(kind):
+    """``redraw_members`` is, bit for bit, each member's ``draw_noise`` on every layer in order
+    (two networks, one generator per member) and then every layer's ``refresh_noise``; its
+    kept rows follow the buffers that ``select_members`` replaces."""
+    agent, extra = NETWORKS[kind]
+    cfg = agent_config(agent, extra)
+    nets = []
+    for seed in (0, 1, 0, 1):  # online and target, twice: the same parameters
+        torch.manual_seed(seed)
+        nets.append(make_ensemble_network(cfg, 3, OBS_DIM, N_ACTIONS))
+    fast, slow = nets[:2], nets[2:]
+    layers = fast[0].noisy_layers + fast[1].noisy_layers
+    rows = ensemble.NoiseRows()
+    for n_members in (3, 2):
+        gens = [[torch.Generator().manual_seed(20 + i) for i in range(n_members)] for _ in "ab"]
+        for _ in range(2):  # the kept rows are used again
+            ensemble.redraw_members(layers, gens[0], rows)
+            for i, gen in enumerate(gens[1]):
+                for net in slow:
+                    net.draw_noise(i, gen)
+            for net in slow:
+                net.refresh_noise()
+            for a, b in zip(fast, slow, strict=True):
+                got, want = a.state_dict(), b.state_dict()
+                assert all(torch.equal(got[k], want[k]) for k in want), n_members
+            assert all(torch.equal(a.get_state(), b.get_state()) for a, b in zip(*gens))
+        if n_members == 3:  # a seed ends: new buffers
+            for net in nets:
+                net.select_members([0, 2])
+    with pytest.raises(ValueError):  # one generator per member
+        ensemble.redraw_members(layers, gens[0][:1], rows)
+
+
 @pytest.mark.parametrize("kind", ["mlp", "improved_noisy_head_no_skip"])
 def test_load_member_round_trips_a_single_network(kind):
     agent, extra = NETWORKS[kind]

@@ -193,6 +193,47 @@ def _noisy_parameter(
     return torch.addcmul(mu, sigma * alpha, eps)
 
 
+class NoiseRows:
+    """Each member's rows of a list of noisy layers' ``eps_in`` / ``eps_out`` buffers, in the
+    draw order, kept until the buffers are replaced (``select_members``): indexing ``[S, n]``
+    buffers for every draw costs more than the draw."""
+
+    def __init__(self) -> None:
+        self._raw: list[torch.Tensor] = []
+        self._rows: list[list[torch.Tensor]] = []
+
+    def __call__(self, raw: list[torch.Tensor]) -> list[list[torch.Tensor]]:
+        """``rows[i][k]`` is ``raw[k][i]``."""
+        if len(raw) != len(self._raw) or any(a is not b for a, b in zip(raw, self._raw)):
+            self._raw = list(raw)
+            self._rows = [list(rows) for rows in zip(*(t.unbind(0) for t in raw))]
+        return self._rows
+
+
+@torch.no_grad()
+def redraw_members(
+    layers: Sequence[EnsembleNoisyLinear],
+    generators: Sequence[torch.Generator | None],
+    rows: NoiseRows | None = None,
+) -> None:
+    """Member ``i``'s ``draw_noise(i, generators[i])`` on each of ``layers`` in order, then
+    every layer's ``refresh_noise``, bit for bit, in fewer ops (``noisy.redraw_noise``
+    stacked): the draws go straight into each member's rows and ``f`` runs once over all of
+    the layers' draws."""
+    layers = list(layers)
+    if not layers:
+        return
+    raw = [m._buffers[name] for m in layers for name in ("eps_in", "eps_out")]
+    for generator, member_rows in zip(generators, (rows or NoiseRows())(raw), strict=True):
+        for row in member_rows:  # randn(n, out=row) is row.normal_(): the same stream
+            row.normal_(generator=generator)
+    f = signed_sqrt(torch.cat(raw, dim=1)).split([t.shape[1] for t in raw], dim=1)
+    for k, m in enumerate(layers):
+        f_in, f_out = f[2 * k], f[2 * k + 1]
+        torch.mul(f_out.unsqueeze(2), f_in.unsqueeze(1), out=m.weight_epsilon)
+        m.bias_epsilon.copy_(f_out)
+
+
 def _check_noise_scale(alpha: torch.Tensor) -> None:
     if bool((alpha < 0).any()):
         raise ValueError(f"EnsembleNoisyLinear: noise scale alpha must be >= 0, got {alpha}")
@@ -357,9 +398,7 @@ class EnsembleQNetwork(nn.Module):
             raise ValueError(
                 f"reset_noise: need {self.n_members} generators, got {len(generators)}"
             )
-        for i, generator in enumerate(generators):
-            self.draw_noise(i, generator)
-        self.refresh_noise()
+        redraw_members(self.noisy_layers, generators)
 
     def set_noise_scale(self, alpha: torch.Tensor | Sequence[float]) -> None:
         """Member ``i``'s noise scale ``alpha[i]`` on every noisy layer."""
@@ -947,6 +986,7 @@ class EnsembleAgent:
             self._compiled = CompiledLearn(self)
         self.updates = 0
         self.alpha = [1.0 if self.noisy else float("nan")] * len(seeds)
+        self._noise_rows = NoiseRows()
         self.epsilon = cfg.eps_start if not self.noisy else 0.0
         if self.noisy:
             self._resample_noise()
@@ -1000,11 +1040,8 @@ class EnsembleAgent:
 
     def _resample_noise(self) -> None:
         # per member, as Agent: the online network's draws, then the target's, from its generator
-        for i, generator in enumerate(self.noise_generators):
-            self.online.draw_noise(i, generator)
-            self.target.draw_noise(i, generator)
-        self.online.refresh_noise()
-        self.target.refresh_noise()
+        layers = self.online.noisy_layers + self.target.noisy_layers
+        redraw_members(layers, self.noise_generators, self._noise_rows)
 
     # ---------------------------------------------------------------- learning
     def learn(self, batch: ReplayBufferSamples) -> tuple[list[float], list[float]]:
