@@ -25,11 +25,13 @@ import dataclasses
 import tempfile
 import time
 from pathlib import Path
+from unittest import mock
 
 import torch
 
 from train_throughput import sb3  # benchmark 2's SB3 run (this script's folder is on sys.path)
 from uavnav import config as C
+from uavnav import train_batched
 from uavnav.train import train
 from uavnav.train_batched import train_seeds
 
@@ -73,7 +75,11 @@ def warm_up(config: C.RunConfig, n_seeds: int | None, root: Path) -> float:
     if n_seeds is None:
         single_rate(short, root / "warm-up")
     else:
-        batched_rates(short, n_seeds, root / "warm-up")
+        # finished members leave at once: in a run this short the trainer would keep them
+        # (a recompile would not pay, train_batched._drop_pays), and the graphs for fewer
+        # members would then compile inside the timed run
+        with mock.patch.object(train_batched, "_drop_pays", lambda *args: True):
+            batched_rates(short, n_seeds, root / "warm-up")
     return time.perf_counter() - start
 
 
