@@ -118,12 +118,42 @@ def test_redraw_members_equals_each_members_draws_then_refresh(kind):
             for a, b in zip(fast, slow, strict=True):
                 got, want = a.state_dict(), b.state_dict()
                 assert all(torch.equal(got[k], want[k]) for k in want), n_members
-            assert all(torch.equal(a.get_state(), b.get_state()) for a, b in zip(*gens))
+            assert all(
+                torch.equal(a.get_state(), b.get_state()) for a, b in zip(*gens, strict=True)
+            )
         if n_members == 3:  # a seed ends: new buffers
             for net in nets:
                 net.select_members([0, 2])
     with pytest.raises(ValueError):  # one generator per member
         ensemble.redraw_members(layers, gens[0][:1], rows)
+
+
+@pytest.mark.parametrize(
+    "alphas, shared",
+    [
+        ([0.7, 0.7, 0.7], 0.699999988079071),  # the float32 value, as the layer reads it back
+        ([1.0, 1.0 + 1e-9, 1.0], 1.0),  # equal once rounded to float32
+        ([1.2, 0.9, 0.0], None),
+        ([float("nan")] * 3, None),  # nan != nan
+    ],
+)
+def test_set_noise_scale_checks_and_shares_as_each_layer_does(alphas, shared):
+    """The network's Python-side checks give each layer the ``_shared_alpha`` the layer's own
+    ``set_noise_scale`` (tensor ops) computes, and reject a negative alpha alike."""
+    net = make_ensemble_network(agent_config("noisy_dqn"), 3, OBS_DIM, N_ACTIONS)
+    net.set_noise_scale(alphas)
+    for layer in net.noisy_layers:
+        got = layer._shared_alpha
+        assert got == shared or (got is None and shared is None)
+        want = torch.tensor(alphas, dtype=torch.float32)
+        torch.testing.assert_close(layer.noise_scale, want, rtol=0, atol=0, equal_nan=True)
+        layer.set_noise_scale(torch.tensor(alphas, dtype=torch.float32))
+        assert layer._shared_alpha == got or (layer._shared_alpha is None and got is None)
+    for bad in ([0.5, -0.1, 0.5], torch.tensor([0.5, 0.5, -1e-30])):
+        with pytest.raises(ValueError, match="alpha must be >= 0"):
+            net.set_noise_scale(bad)
+    with pytest.raises(ValueError, match="expected 3 alphas"):
+        net.set_noise_scale([0.5, 0.5])
 
 
 @pytest.mark.parametrize("kind", ["mlp", "improved_noisy_head_no_skip"])

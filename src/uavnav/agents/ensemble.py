@@ -204,9 +204,11 @@ class NoiseRows:
 
     def __call__(self, raw: list[torch.Tensor]) -> list[list[torch.Tensor]]:
         """``rows[i][k]`` is ``raw[k][i]``."""
-        if len(raw) != len(self._raw) or any(a is not b for a, b in zip(raw, self._raw)):
+        if len(raw) != len(self._raw) or any(
+            a is not b for a, b in zip(raw, self._raw, strict=True)
+        ):
             self._raw = list(raw)
-            self._rows = [list(rows) for rows in zip(*(t.unbind(0) for t in raw))]
+            self._rows = [list(rows) for rows in zip(*(t.unbind(0) for t in raw), strict=True)]
         return self._rows
 
 
@@ -407,8 +409,13 @@ class EnsembleQNetwork(nn.Module):
             raise ValueError(
                 f"set_noise_scale: expected {self.n_members} alphas, got {tuple(alpha.shape)}"
             )
-        _check_noise_scale(alpha)
-        shared = _shared_scale(alpha)  # once for all layers (after_step calls this every step)
+        # after_step calls this every step: the checks and the shared value in Python, on the
+        # float32 values (the same answers as _check_noise_scale and _shared_scale, without
+        # their half-dozen small tensor ops per network)
+        values = alpha.tolist()
+        if any(a < 0 for a in values):
+            raise ValueError(f"EnsembleNoisyLinear: noise scale alpha must be >= 0, got {alpha}")
+        shared = values[0] if all(a == values[0] for a in values) else None
         for layer in self.noisy_layers:
             layer._assign_noise_scale(alpha, shared)
 
