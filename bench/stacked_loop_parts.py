@@ -1,0 +1,124 @@
+"""Where a stacked training step's time goes (issue 5, "profile first"): ``train_seeds``' own
+loop for S seeds of one agent, with a timer around each call it makes.
+
+    .venv/bin/python bench/stacked_loop_parts.py [--agent improved_noisy_dqn] [--seeds 5]
+        [--episodes 600] [--skip 4000] [--compile]
+
+Runs ``uavnav.train_batched.train_seeds`` unchanged on the agent's shipped config (the
+``local`` encoding, one torch thread, no periodic evaluation: ``train.eval_every=0``) and
+wraps the ensemble agent's ``act``, ``after_step`` and ``learn``, the replay buffer's ``add``
+and ``sample``, the envs' ``step`` and ``reset``, the episode ends and, compiled, the act
+graph. Prints microseconds per loop iteration (one env step of every seed) from iteration
+``--skip`` on, so that the compiles of the first calls stay out (the final evaluations' env
+calls count in their episode ends and in the env rows). Run it on an idle core, or
+beside the run it is compared with: the numbers move by 5-10% between runs here.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from collections import Counter, defaultdict
+from contextlib import ExitStack
+from pathlib import Path
+from unittest import mock
+
+import torch
+
+from uavnav import config as C
+from uavnav import train_batched
+from uavnav.agents.compiled import CompiledLearn
+from uavnav.agents.ensemble import EnsembleAgent, EnsembleReplayBuffer
+from uavnav.env.uavnav_env import UAVNavEnv
+
+#: (owner, attribute, row name): the calls timed
+PARTS = [
+    (EnsembleAgent, "act", "act"),
+    (CompiledLearn, "q_values", "  of which the act graph"),
+    (UAVNavEnv, "step", "env steps"),
+    (EnsembleReplayBuffer, "add", "buffer add"),
+    (EnsembleAgent, "after_step", "after_step (schedules, noise)"),
+    (EnsembleReplayBuffer, "sample", "sample"),
+    (EnsembleAgent, "learn", "learn"),
+    (train_batched, "_end_episode", "episode ends (metrics, final evaluation)"),
+    (UAVNavEnv, "reset", "env resets"),
+]
+
+
+class Timers:
+    """Seconds spent in each wrapped call, counted once ``skip`` iterations have passed (an
+    iteration is one ``EnsembleAgent.act``)."""
+
+    def __init__(self, skip: int) -> None:
+        self.skip = skip
+        self.iterations = 0
+        self.seconds: defaultdict[str, float] = defaultdict(float)
+        self.calls: Counter[str] = Counter()
+
+    def wrap(self, fn, name: str, counts_iterations: bool):
+        def timed(*args, **kwargs):
+            start = time.perf_counter()
+            out = fn(*args, **kwargs)
+            if counts_iterations:
+                self.iterations += 1
+            if self.iterations > self.skip:
+                self.seconds[name] += time.perf_counter() - start
+                self.calls[name] += 1
+            return out
+
+        return timed
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--agent", default="improved_noisy_dqn", help="agent name")
+    parser.add_argument("--seeds", type=int, default=5, help="seeds trained at once (S)")
+    parser.add_argument("--episodes", type=int, default=600, help="episodes of every seed")
+    parser.add_argument(
+        "--skip", type=int, default=4000, help="loop iterations left out first (compiles)"
+    )
+    parser.add_argument("--compile", action="store_true", help="with agent.compile = true")
+    args = parser.parse_args()
+    config = C.build(
+        {},
+        [
+            f"train.episodes={args.episodes}",
+            "train.eval_every=0",
+            "train.checkpoint_every=0",
+            "train.torch_threads=1",
+            *(["agent.compile=true"] if args.compile else []),
+        ],
+        agent=args.agent,
+    )
+    timers = Timers(args.skip)
+    with ExitStack() as stack, tempfile.TemporaryDirectory() as tmp:
+        for owner, attr, name in PARTS:
+            first = owner is EnsembleAgent and attr == "act"  # each iteration's first call
+            wrapped = timers.wrap(getattr(owner, attr), name, counts_iterations=first)
+            stack.enter_context(mock.patch.object(owner, attr, wrapped))
+        seeds = list(range(args.seeds))
+        outs = [Path(tmp) / f"seed{s}" for s in seeds]
+        start = time.perf_counter()
+        train_batched.train_seeds(config, seeds, outs, progress=False, tensorboard=False)
+        wall = time.perf_counter() - start
+    counted = timers.iterations - args.skip
+    if counted <= 0:
+        raise SystemExit(f"error: --skip {args.skip} >= the run's {timers.iterations} iterations")
+    print(
+        f"{args.agent}, S = {args.seeds}, {args.episodes} episodes"
+        f"{', compiled' if args.compile else ''}: {timers.iterations:,} iterations in "
+        f"{wall:.1f} s; per iteration from iteration {args.skip:,} on ({counted:,}):"
+    )
+    total = 0.0
+    for _, _, name in PARTS:
+        us = timers.seconds[name] / counted * 1e6
+        if not name.startswith(" "):
+            total += us
+        print(f"  {name:<42} {us:9.1f} us  ({timers.calls[name]:,} calls)")
+    print(f"  {'sum of the parts':<42} {total:9.1f} us")
+
+
+if __name__ == "__main__":
+    torch.set_num_threads(1)
+    main()
