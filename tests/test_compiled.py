@@ -256,6 +256,25 @@ def _observations(n: int, seed: int = 0) -> torch.Tensor:
     return torch.from_numpy(np.concatenate((cells, rng.random((n, 1))), 1).astype(np.float32))
 
 
+def test_alpha_tensor_follows_the_agents_alphas() -> None:
+    """The graphs' alpha input is made again exactly when the agent's alphas change: kept
+    while they stay, the new values (float32) once they move or a member leaves."""
+    compiled = _stacked_agents("improved_noisy_dqn", [], [0, 1, 2])[1]
+    kept = compiled._compiled
+    seen = []
+    for step, rates in [(1, [0.1, 0.5, 0.9]), (1, [0.1, 0.5, 0.9]), (2, [0.1, 0.5, 0.9])]:
+        compiled.after_step(step, rates)
+        alpha = kept._alpha()
+        assert torch.equal(alpha, torch.tensor(compiled.alpha))
+        seen.append(alpha)
+    assert seen[0] is seen[1]  # the same alphas: the same tensor
+    assert not torch.equal(seen[1], seen[2])  # alpha(n) moved with the step
+    compiled.select_members([0, 2])
+    assert torch.equal(kept._alpha(), torch.tensor(compiled.alpha)) and len(compiled.alpha) == 2
+    plain = _stacked_agents("dqn", [], [0, 1])[1]._compiled
+    assert torch.equal(plain._alpha(), torch.ones(2))
+
+
 @pytest.mark.parametrize("case", ["dqn", "improved", "noisy", "noisy_raw"])
 def test_compiled_act_is_the_eager_act_to_float_tolerance(case: str) -> None:
     # q_values reads the agent's tensors where they are: after learning steps, and after

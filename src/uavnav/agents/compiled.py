@@ -135,6 +135,7 @@ class CompiledLearn:
         self._params: list | None = None
         self._soft: list | None = None
         self._kept: tuple | None = None
+        self._alpha_kept: tuple | None = None  # (the alphas, their tensor)
         # the update replaces optimizer.step(); mark it as the step wrapper does, or the lr
         # scheduler warns that it runs before any optimizer step
         agent.optimizer._opt_called = True
@@ -204,11 +205,17 @@ class CompiledLearn:
         return self._kept
 
     def _alpha(self) -> torch.Tensor:
-        """The noise scale: a 0-dim tensor, or ``[S]`` for a stacked agent (1 without noise)."""
+        """The noise scale: a 0-dim tensor, or ``[S]`` for a stacked agent (1 without noise);
+        made again only when the agent's alphas change (acting and learning read it every
+        step, and alpha stays put for long stretches)."""
         agent = self.agent
         if not self.stacked:
-            return torch.tensor(agent.alpha if agent.noisy else 1.0)
-        return torch.tensor(agent.alpha if agent.noisy else [1.0] * agent.n_members)
+            value = agent.alpha if agent.noisy else 1.0
+        else:
+            value = list(agent.alpha) if agent.noisy else [1.0] * agent.n_members
+        if self._alpha_kept is None or self._alpha_kept[0] != value:
+            self._alpha_kept = (value, torch.tensor(value))
+        return self._alpha_kept[1]
 
     def _bind(self) -> None:
         """Read the agent's tensors, once (until :meth:`reset`)."""

@@ -1005,9 +1005,9 @@ class EnsembleAgent:
     # ---------------------------------------------------------------- acting
     def act(self, obs: np.ndarray) -> np.ndarray:
         """``[S]`` exploring actions for ``obs`` ``[S, obs_dim]`` (member ``i`` sees row ``i``)."""
-        n = self.n_members
-        actions = np.full(n, -1, dtype=np.int64)
+        actions = None
         if not self.noisy:
+            actions = np.full(self.n_members, -1, dtype=np.int64)
             for i, rng in enumerate(self.rngs):  # Agent.act's draws, member by member
                 if rng.random() < self.epsilon:
                     actions[i] = int(rng.integers(self.n_actions))
@@ -1016,7 +1016,7 @@ class EnsembleAgent:
         with torch.no_grad():
             q = self._q_online(torch.from_numpy(obs).unsqueeze(1))
         greedy = q.argmax(dim=2).squeeze(1).numpy()
-        return np.where(actions >= 0, actions, greedy)
+        return greedy if actions is None else np.where(actions >= 0, actions, greedy)
 
     def after_step(self, step: int, success_rates: Sequence[float]) -> None:
         """``Agent.after_step`` for every member; ``success_rates[i]`` is member ``i``'s P_n."""
