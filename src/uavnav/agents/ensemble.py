@@ -236,14 +236,18 @@ def redraw_members(
         m.bias_epsilon.copy_(f_out)
 
 
-def _check_noise_scale(alpha: torch.Tensor) -> None:
-    if bool((alpha < 0).any()):
+def _check_noise_scale(alpha: torch.Tensor) -> list[float]:
+    """``alpha``'s values, checked to be >= 0 (in Python: ``after_step`` sets them every step,
+    and a few small tensor ops per check cost more than the whole list)."""
+    values = alpha.tolist()
+    if any(a < 0 for a in values):
         raise ValueError(f"EnsembleNoisyLinear: noise scale alpha must be >= 0, got {alpha}")
+    return values
 
 
-def _shared_scale(scale: torch.Tensor) -> float | None:
-    """``scale[0]`` as a float when every member has that scale, else None."""
-    return float(scale[0]) if bool((scale == scale[0]).all()) else None
+def _shared_scale(values: list[float]) -> float | None:
+    """``values[0]`` when every member has that scale, else None."""
+    return values[0] if all(a == values[0] for a in values) else None
 
 
 class EnsembleNoisyLinear(nn.Module):
@@ -318,7 +322,7 @@ class EnsembleNoisyLinear(nn.Module):
 
     def sync_noise_scale(self) -> None:
         """Re-read ``noise_scale`` (after it was replaced or loaded)."""
-        self._shared_alpha = _shared_scale(self.noise_scale)
+        self._shared_alpha = _shared_scale(self.noise_scale.tolist())
 
     def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs) -> None:
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
@@ -409,13 +413,8 @@ class EnsembleQNetwork(nn.Module):
             raise ValueError(
                 f"set_noise_scale: expected {self.n_members} alphas, got {tuple(alpha.shape)}"
             )
-        # after_step calls this every step: the checks and the shared value in Python, on the
-        # float32 values (the same answers as _check_noise_scale and _shared_scale, without
-        # their half-dozen small tensor ops per network)
-        values = alpha.tolist()
-        if any(a < 0 for a in values):
-            raise ValueError(f"EnsembleNoisyLinear: noise scale alpha must be >= 0, got {alpha}")
-        shared = values[0] if all(a == values[0] for a in values) else None
+        # once for all layers, on the float32 values (after_step calls this every step)
+        shared = _shared_scale(_check_noise_scale(alpha))
         for layer in self.noisy_layers:
             layer._assign_noise_scale(alpha, shared)
 
