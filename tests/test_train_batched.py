@@ -138,8 +138,9 @@ def test_redraw_members_equals_each_members_draws_then_refresh(kind):
     ],
 )
 def test_set_noise_scale_checks_and_shares_as_each_layer_does(alphas, shared):
-    """The network's Python-side checks give each layer the ``_shared_alpha`` the layer's own
-    ``set_noise_scale`` (tensor ops) computes, and reject a negative alpha alike."""
+    """The network's check, made once for all its layers, gives each layer the float32 shared
+    value above and the ``_shared_alpha`` the layer's own ``set_noise_scale`` computes, and
+    rejects a negative alpha, or a wrong count."""
     net = make_ensemble_network(agent_config("noisy_dqn"), 3, OBS_DIM, N_ACTIONS)
     net.set_noise_scale(alphas)
     for layer in net.noisy_layers:
