@@ -2,10 +2,13 @@
 agent split into its calls, then PyTorch's profiler over the gradient steps.
 
     .venv/bin/python bench/train_step_profile.py [--agent improved_noisy_dqn] [--episodes 300]
+        [--skip 20] [--bench2] [--set agent.compile=true ...]
 
 Runs ``train.py``'s loop body (act, env step, buffer add, schedules, sample, learn) with a
-timer around each call, on the default env and the agent's shipped config, one torch thread.
-Run it on an idle core: the numbers are per env step and move by 10% between runs here.
+timer around each call, on the default env and the agent's shipped config (``--bench2``:
+benchmark 2's settings; ``--set``: any override), one torch thread. The first ``--skip``
+episodes run untimed, so that compiling (``agent.compile``) stays out of the numbers. Run it on
+an idle core: the numbers are per env step and move by 10% or more between runs here.
 """
 
 from __future__ import annotations
@@ -29,10 +32,32 @@ def main() -> None:
     parser.add_argument("--agent", default="improved_noisy_dqn", help="agent name")
     parser.add_argument("--episodes", type=int, default=300, help="episodes to time")
     parser.add_argument("--profile-steps", type=int, default=300, help="learn calls profiled")
+    parser.add_argument(
+        "--skip", type=int, default=20, help="first episodes left out of the timings (compiles)"
+    )
+    parser.add_argument(
+        "--bench2",
+        action="store_true",
+        help="benchmark 2's settings (bench/train_throughput.py: raw encoding, MLP 2 x 128 ...)",
+    )
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a config override, as for uavnav train (repeat it), e.g. agent.compile=true",
+    )
     args = parser.parse_args()
+    if args.episodes < 1 or args.skip < 0:
+        parser.error("--episodes must be >= 1 and --skip >= 0")
 
     configure_torch(1)  # as train(): one thread, subnormals flushed
-    cfg = C.build({}, [], agent=args.agent)
+    if args.bench2:
+        from train_throughput import bench_sets
+
+        cfg = C.build({}, bench_sets(args.episodes) + args.set, agent=args.agent)
+    else:
+        cfg = C.build({}, args.set, agent=args.agent)
     ac = cfg.agent
     env = UAVNavEnv(config=cfg.env)
     obs_dim = env.observation_space.shape[0]
@@ -49,8 +74,12 @@ def main() -> None:
         return out
 
     successes: deque[bool] = deque(maxlen=100)
-    step, start = 0, clock()
-    for episode in range(args.episodes):
+    step = first = 0
+    start = clock()
+    for episode in range(args.skip + args.episodes):
+        if episode == args.skip:  # the timed part starts
+            spent.clear()
+            first, start = step, clock()
         obs, info = env.reset(seed=0 if episode == 0 else None)
         done = False
         while not done:
@@ -64,11 +93,12 @@ def main() -> None:
                 batch = timed("sample", buffer.sample, ac.batch_size, rng)
                 timed("learn", agent.learn, batch)
         successes.append(bool(info["is_success"]))
-    total = clock() - start
-    print(f"{args.agent}: {step:,} env steps, {total / step * 1e6:,.0f} us per step")
+    total, timed_steps = clock() - start, step - first
+    print(f"{args.agent}: {timed_steps:,} env steps, {total / timed_steps * 1e6:,.0f} us per step")
     for name, seconds in spent.items():
-        print(f"  {name:>11}: {seconds / step * 1e6:7.1f} us per step")
-    print(f"  {'the rest':>11}: {(total - sum(spent.values())) / step * 1e6:7.1f} us per step")
+        print(f"  {name:>11}: {seconds / timed_steps * 1e6:7.1f} us per step")
+    rest = total - sum(spent.values())
+    print(f"  {'the rest':>11}: {rest / timed_steps * 1e6:7.1f} us per step")
 
     batches = [buffer.sample(ac.batch_size, rng) for _ in range(50)]
     with torch.profiler.profile(activities=[torch.profiler.ProfilerActivity.CPU]) as prof:

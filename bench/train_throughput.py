@@ -2,13 +2,18 @@
 Stable-Baselines3's ``DQN`` on UAVNav-v0, same settings, measured in the same run.
 
     .venv/bin/pip install -e ".[bench]"      # stable-baselines3
-    .venv/bin/python bench/train_throughput.py [--episodes 300]
+    .venv/bin/python bench/train_throughput.py [--episodes 300] [--rounds 3] [--no-compiled]
 
 Shared settings: MLP 2 x 128 on the raw paper vector (``agent.encoding=raw``, as SB3's
 ``MlpPolicy`` reads it), batch 64, one gradient step per env step, buffer 50,000, learning
 starts after 64 transitions, hard target copy every 1000 steps (SB3), one torch thread, no
 evaluation, checkpoints or TensorBoard. Our agents run ``--episodes`` episodes; SB3 runs as many
 env steps as our DQN took. Goals: our ``dqn`` >= 3x SB3's env-steps/s, the others >= 2.5x.
+
+This machine's speed drifts by 10-30% within minutes, so one run's ratio is a draw: each of
+``--rounds`` rounds runs everything once, SB3 twice (after our eager runs and after the
+compiled ones), and divides each of our rates by the mean of that round's SB3 rates; the last
+line is each ratio's median over the rounds.
 
 Then (unless ``--no-compiled``) the same runs with ``agent.compile = true``, the opt-in compiled
 gradient step (other float rounding than the default eager step): each agent's step is compiled
@@ -33,9 +38,9 @@ from uavnav.train import train
 GOALS = {"dqn": 3.0, "double_dqn": 2.5, "noisy_dqn": 2.5, "improved_noisy_dqn": 2.5}
 
 
-def bench_config(agent: str, episodes: int, compiled: bool = False) -> C.RunConfig:
-    """Benchmark 2's settings for our ``agent`` (``compiled``: with ``agent.compile``)."""
-    sets = [
+def bench_sets(episodes: int) -> list[str]:
+    """Benchmark 2's settings, as ``--set`` overrides of an agent's shipped config."""
+    return [
         f"train.episodes={episodes}",
         "train.eval_every=0",
         "train.eval_maps=1",
@@ -43,7 +48,11 @@ def bench_config(agent: str, episodes: int, compiled: bool = False) -> C.RunConf
         "agent.encoding=raw",
         "agent.learning_starts=64",
     ]
-    return C.build({}, sets + ["agent.compile=true"] * compiled, agent=agent)
+
+
+def bench_config(agent: str, episodes: int, compiled: bool = False) -> C.RunConfig:
+    """Benchmark 2's settings for our ``agent`` (``compiled``: with ``agent.compile``)."""
+    return C.build({}, bench_sets(episodes) + ["agent.compile=true"] * compiled, agent=agent)
 
 
 def random_batches(cfg: C.RunConfig, n: int, transitions: int = 5000) -> tuple[list, int]:
@@ -112,6 +121,33 @@ def sb3(steps: int, seed: int = 0) -> float:
     return steps / (time.perf_counter() - start)
 
 
+def run_round(episodes: int, compiled_too: bool) -> tuple[dict[str, float], float, int]:
+    """One round: each agent eager, SB3, each agent with ``agent.compile``, SB3 again.
+    Returns (env-steps/s of each run, keyed ``agent`` or ``agent compiled``; SB3's rate, the
+    mean of its two runs, which bracket the compiled runs; SB3's env steps)."""
+    rates: dict[str, float] = {}
+    steps = 0
+    for agent in GOALS:
+        rates[agent], n = ours(agent, episodes)
+        steps = steps or n  # SB3 runs as many env steps as our dqn took
+        print(f"{agent:>29}: {rates[agent]:8,.0f} env-steps/s ({n:,} steps)", flush=True)
+    peers = [sb3(steps)]
+    print(f"{'SB3 DQN':>29}: {peers[-1]:8,.0f} env-steps/s ({steps:,} steps)", flush=True)
+    if compiled_too:
+        for agent in GOALS:
+            seconds = compile_once(bench_config(agent, episodes, compiled=True))
+            key = f"{agent} compiled"
+            rates[key], n = ours(agent, episodes, compiled=True)
+            print(
+                f"{key:>29}: {rates[key]:8,.0f} env-steps/s ({n:,} steps;"
+                f" compiling took {seconds:.1f} s before the run)",
+                flush=True,
+            )
+        peers.append(sb3(steps))
+        print(f"{'SB3 DQN':>29}: {peers[-1]:8,.0f} env-steps/s ({steps:,} steps)", flush=True)
+    return rates, float(np.mean(peers)), steps
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=300, help="episodes of each of our runs")
@@ -120,31 +156,35 @@ def main() -> None:
         action="store_true",
         help="skip the runs with agent.compile (the opt-in compiled gradient step)",
     )
-    args = parser.parse_args()
-    torch.set_num_threads(1)
-    rates, compiled = {}, {}
-    steps = 0
-    for agent in GOALS:
-        rates[agent], n = ours(agent, args.episodes)
-        steps = steps or n
-        print(f"{agent:>20}: {rates[agent]:8,.0f} env-steps/s ({n:,} steps)", flush=True)
-    if not args.no_compiled:
-        for agent in GOALS:
-            seconds = compile_once(bench_config(agent, args.episodes, compiled=True))
-            compiled[agent], n = ours(agent, args.episodes, compiled=True)
-            print(
-                f"{agent + ' compiled':>29}: {compiled[agent]:8,.0f} env-steps/s ({n:,} steps;"
-                f" compiling took {seconds:.1f} s before the run)",
-                flush=True,
-            )
-    peer = sb3(steps)
-    print(f"{'SB3 DQN':>20}: {peer:8,.0f} env-steps/s ({steps:,} steps)")
-    line = "ratio: " + "; ".join(
-        f"{a} {rates[a] / peer:.2f}x (goal {g}x)" for a, g in GOALS.items()
+    parser.add_argument(
+        "--rounds",
+        type=int,
+        default=3,
+        help="rounds of all the runs; each ratio is ours over SB3's rate in the same round, and "
+        "the last line gives each ratio's median over the rounds (default 3)",
     )
-    if compiled:
+    args = parser.parse_args()
+    if args.rounds < 1:
+        parser.error(f"--rounds must be >= 1, got {args.rounds}")
+    torch.set_num_threads(1)
+    ratios: dict[str, list[float]] = {}
+    for r in range(1, args.rounds + 1):
+        print(f"round {r} of {args.rounds}", flush=True)
+        rates, peer, _ = run_round(args.episodes, not args.no_compiled)
+        for key, rate in rates.items():
+            ratios.setdefault(key, []).append(rate / peer)
+        print(
+            f"round {r} ratio (SB3 {peer:,.0f} env-steps/s, the mean of its runs): "
+            + "; ".join(f"{key} {rate / peer:.2f}x" for key, rate in rates.items()),
+            flush=True,
+        )
+    median = {key: float(np.median(values)) for key, values in ratios.items()}
+    line = f"ratio, median of {args.rounds} round(s): " + "; ".join(
+        f"{a} {median[a]:.2f}x (goal {g}x)" for a, g in GOALS.items()
+    )
+    if not args.no_compiled:
         line += "; with agent.compile: " + "; ".join(
-            f"{a} {compiled[a] / peer:.2f}x" for a in GOALS
+            f"{a} {median[a + ' compiled']:.2f}x" for a in GOALS
         )
     print(line)
 
