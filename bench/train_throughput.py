@@ -10,7 +10,7 @@ starts after 64 transitions, hard target copy every 1000 steps (SB3), one torch 
 evaluation, checkpoints or TensorBoard. Our agents run ``--episodes`` episodes; SB3 runs as many
 env steps as our DQN took. Goals: our ``dqn`` >= 3x SB3's env-steps/s, the others >= 2.5x.
 
-This machine's speed drifts by 10-30% within minutes, so one run's ratio is a draw: each of
+This machine's speed drifts by 10-50% within minutes, so one run's ratio is a draw: each of
 ``--rounds`` rounds runs everything once, SB3 twice (after our eager runs and after the
 compiled ones), and divides each of our rates by the mean of that round's SB3 rates; the last
 line is each ratio's median over the rounds.
@@ -121,10 +121,10 @@ def sb3(steps: int, seed: int = 0) -> float:
     return steps / (time.perf_counter() - start)
 
 
-def run_round(episodes: int, compiled_too: bool) -> tuple[dict[str, float], float, int]:
+def run_round(episodes: int, compiled_too: bool) -> tuple[dict[str, float], float]:
     """One round: each agent eager, SB3, each agent with ``agent.compile``, SB3 again.
     Returns (env-steps/s of each run, keyed ``agent`` or ``agent compiled``; SB3's rate, the
-    mean of its two runs, which bracket the compiled runs; SB3's env steps)."""
+    mean of its two runs, which bracket the compiled runs)."""
     rates: dict[str, float] = {}
     steps = 0
     for agent in GOALS:
@@ -145,7 +145,7 @@ def run_round(episodes: int, compiled_too: bool) -> tuple[dict[str, float], floa
             )
         peers.append(sb3(steps))
         print(f"{'SB3 DQN':>29}: {peers[-1]:8,.0f} env-steps/s ({steps:,} steps)", flush=True)
-    return rates, float(np.mean(peers)), steps
+    return rates, float(np.mean(peers))
 
 
 def main() -> None:
@@ -170,7 +170,7 @@ def main() -> None:
     ratios: dict[str, list[float]] = {}
     for r in range(1, args.rounds + 1):
         print(f"round {r} of {args.rounds}", flush=True)
-        rates, peer, _ = run_round(args.episodes, not args.no_compiled)
+        rates, peer = run_round(args.episodes, not args.no_compiled)
         for key, rate in rates.items():
             ratios.setdefault(key, []).append(rate / peer)
         print(
