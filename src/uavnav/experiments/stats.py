@@ -7,7 +7,7 @@ from __future__ import annotations
 import csv
 import json
 import os
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -59,40 +59,6 @@ def episodes_to_bound(
     ma = moving_average(steps, window)[window - 1 :]
     hit = np.nonzero(ma <= bound + tolerance)[0]
     return int(hit[0]) + window if hit.size else None
-
-
-@dataclass(frozen=True)
-class RunSummary:
-    run: str
-    episodes: int
-    episodes_to_bound: int | None
-    final_success: float
-    final_steps: float
-    final_return: float
-    heldout_success: float | None
-    heldout_gap: float | None
-
-
-def summarize(
-    run: str | os.PathLike, bound: float = 28, window: int = 100, last: int = 100
-) -> RunSummary:
-    m = read_metrics(run)
-    summary_path = Path(run) / "summary.json"
-    held = json.loads(summary_path.read_text())["final_evaluation"] if summary_path.exists() else {}
-    return RunSummary(
-        run=str(run),
-        episodes=len(m.get("episode", [])),
-        episodes_to_bound=episodes_to_bound(m["steps"], bound, window) if m else None,
-        final_success=float(np.mean(m["success"][-last:])) if m else float("nan"),
-        final_steps=float(np.mean(m["steps"][-last:])) if m else float("nan"),
-        final_return=float(np.mean(m["return"][-last:])) if m else float("nan"),
-        heldout_success=held.get("success_rate"),
-        heldout_gap=held.get("optimality_gap"),
-    )
-
-
-def as_row(s: RunSummary) -> dict:
-    return asdict(s)
 
 
 # ------------------------------------------------------------------ windows of a run's curve

@@ -1,0 +1,494 @@
+"""The sections of report.md, each rendered as lines of Markdown from the report's content."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+from uavnav.experiments.report.architecture import Layer
+from uavnav.experiments.report.claims import Verdict
+from uavnav.experiments.report.figures import FIGURES, GENERALISATION_FIGURE
+from uavnav.experiments.report.load import Reproduction, Run, _seed_differences, label
+from uavnav.experiments.report.metrics import (
+    NEAR_LIMIT_MARGIN,
+    TOLERANCE,
+    AgentStats,
+    OracleReference,
+    _bound_text,
+    _duration,
+    _fmt,
+    _value,
+)
+
+#: the columns shared by the per-agent and the per-seed results tables
+RESULT_COLUMNS = (
+    "final return",
+    "final steps",
+    "episodes to bound",
+    "best moving average",
+    "success",
+    "collision",
+    "return variance",
+    "near limit",
+    "held-out success",
+    "held-out steps",
+    "held-out optimality gap",
+)
+
+
+@dataclass
+class _Context:
+    rep: Reproduction
+    agents: dict[str, AgentStats]
+    oracle: OracleReference | None
+    bound: float
+    max_steps: int
+    verdicts: list[Verdict]
+    layers: list[Layer]
+    total_params: int
+    arch_source: str
+    notes: list[str] = field(default_factory=list)
+    comparisons: list[Any] = field(default_factory=list)
+    """:class:`uavnav.experiments.compare.GroupComparison` per group (ablations, sweeps)."""
+    generalisation: dict[str, list[dict[str, Any]]] = field(default_factory=dict)
+    """Group -> per obstacle count, the seeds' generalisation numbers (see _generalisation)."""
+
+
+def _table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> list[str]:
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
+    return lines
+
+
+def _summary_comparison(ctx: _Context) -> list[str]:
+    """The line under the title: each variant's verdict, or the best point of a sweep."""
+    from uavnav.experiments.compare import ranked
+
+    judged = [c for c in ctx.comparisons if c.verdict is not None]
+    if judged:
+        return [
+            "Against the reference `"
+            + str(ctx.rep.reference)
+            + "`: "
+            + "; ".join(f"`{c.group}` {c.verdict}" for c in judged)
+            + ".",
+            "",
+        ]
+    best = [c for c in ranked(ctx.comparisons) if c.n]
+    if best:
+        return [f"Best by held-out success, then final return: `{best[0].group}`.", ""]
+    return ["No finished runs yet.", ""]
+
+
+def _section_comparison(ctx: _Context) -> list[str]:
+    from uavnav.experiments.compare import BOOTSTRAP_REPS as REPS
+    from uavnav.experiments.compare import COMPARED, fmt, ranked
+
+    rep = ctx.rep
+    comparisons = ctx.comparisons
+    has_reference = any(c.verdict is not None for c in comparisons) or (
+        rep.reference is not None and rep.reference in rep.agents
+    )
+    heading = "## Ablation" if rep.kind == "ablation" else "## Comparison"
+    lines = [heading, ""]
+    lines += [
+        "Per group: mean over its finished seeds [95% percentile-bootstrap CI, seeds "
+        "resampled, seeded]; episodes to the bound as in the results table (fewer is better; "
+        "a seed that never gets there counts as episodes + 1, so such a mean is a lower "
+        "bound); final return and held-out success: more is better.",
+        "",
+    ]
+    if not has_reference:
+        lines += ["Ranked by held-out success, then final return (means):", ""]
+        rows = []
+        for i, c in enumerate(ranked(comparisons), 1):
+            rows.append(
+                [str(i), f"`{c.group}`", str(c.n)]
+                + [fmt(c.metric(m.name).value, m) for m in COMPARED]
+                + [f"{c.reached} of {c.n}"]
+            )
+        lines += _table(
+            ["rank", "group", "seeds", *(m.label for m in COMPARED), "reached the bound"], rows
+        )
+        return lines + [""]
+    lines += [
+        f"Δ: the group minus the reference `{rep.reference}`, with the 95% bootstrap CI of the "
+        f"difference (each group's seeds resampled independently, {REPS} resamples, seeded). "
+        "An effect is called only when that CI excludes 0; the conclusion follows the rules of "
+        "`uavnav.experiments.compare`.",
+        "",
+    ]
+    header = ["group", "removes", "seeds"]
+    for m in COMPARED:
+        header += [m.label, "Δ"]
+    header.append("conclusion")
+    rows = []
+    for c in comparisons:
+        info = rep.groups.get(c.group, {})
+        row = [
+            f"`{c.group}`",
+            info.get("removes") or ("reference" if c.group == rep.reference else ""),
+            str(c.n),
+        ]
+        for mc in c.metrics:
+            value = fmt(mc.value, mc.metric)
+            if mc.metric.name == "episodes_to_bound":
+                value += f" ({c.reached} of {c.n} reached)"
+            row += [value, fmt(mc.difference, mc.metric, signed=True) if mc.difference else ""]
+        row.append(
+            f"**{c.verdict}**" if c.verdict else ("reference" if c.group == rep.reference else "")
+        )
+        rows.append(row)
+    lines += _table(header, rows)
+    lines.append("")
+    judged = [c for c in comparisons if c.conclusion]
+    if judged:
+        lines += ["Conclusions:", ""]
+        lines += [f"- `{c.group}`: {c.conclusion}" for c in judged]
+        lines.append("")
+    return lines
+
+
+def _section_generalisation(ctx: _Context) -> list[str]:
+    if not ctx.generalisation:
+        return []
+    lines = [
+        "## Generalisation to more obstacles",
+        "",
+        f"![Fig. 6: generalisation](figures/{GENERALISATION_FIGURE})",
+        "",
+        "Fig. 6 and the table: the finished runs' `generalisation.json` (written by "
+        "`uavnav evaluate RUN --n-random ...`): greedy success on held-out maps with each "
+        "number of random obstacles (only reachability of the goal required), mean over "
+        "seeds [95% bootstrap CI]; gap to the oracle = agent steps minus the oracle's steps on "
+        "the same map, over the maps both solve; oracle success = share of maps the oracle's "
+        "optimal policy solves within the step limit.",
+        "",
+    ]
+    rows = []
+    for group, per_count in ctx.generalisation.items():
+        for r in per_count:
+            trained = r["trained_n_random"]
+            rows.append(
+                [
+                    label(group),
+                    f"{r['n_random']}" + (" (trained)" if r["n_random"] == trained else ""),
+                    str(r["seeds"]),
+                    str(r["maps"]),
+                    _fmt(r["success"], percent=True),
+                    _fmt(r["gap_to_oracle"], 2),
+                    _value(r["oracle_success"], percent=True),
+                    _value(r["collision"], percent=True),
+                ]
+            )
+    lines += _table(
+        [
+            "group",
+            "random obstacles",
+            "seeds",
+            "maps",
+            "success",
+            "gap to oracle (steps)",
+            "oracle success",
+            "collisions",
+        ],
+        rows,
+    )
+    return lines + [""]
+
+
+def _section_figures(ctx: _Context) -> list[str]:
+    o = ctx.oracle
+    lines = ["## Figures", ""]
+    lines += [
+        f"![Fig. 1: map and signal field](figures/{FIGURES['map']})",
+        "",
+        "Fig. 1: the first held-out map: signal field, fixed and random obstacles, start, "
+        "goal, base station and the oracle's optimal path.",
+        "",
+    ]
+    lines += [
+        f"![Fig. 2: network](figures/{FIGURES['architecture']})",
+        "",
+        f"Fig. 2: the Improved Noisy DQN network ({ctx.arch_source}), "
+        f"{ctx.total_params:,} learnable parameters (B: batch size):",
+        "",
+    ]
+    lines += _table(
+        ["layer", "type", "output shape", "parameters", "note"],
+        [
+            [
+                ("&nbsp;" * 4 * layer.depth) + f"`{layer.name}`",
+                layer.kind,
+                layer.shape,
+                f"{layer.params:,}" if layer.params is not None else "",
+                layer.note,
+            ]
+            for layer in ctx.layers
+        ]
+        + [["**total**", "", "", f"**{ctx.total_params:,}**", "learnable parameters"]],
+    )
+    lines.append("")
+    ref = (
+        f"the oracle's mean optimal return on the {o.maps} held-out maps ({o.optimal_return:.2f})"
+        if o
+        else "no oracle reference"
+    )
+    lines += [
+        f"![Fig. 3: reward per episode](figures/{FIGURES['reward']})",
+        "",
+        f"Fig. 3: reward per episode, moving average (full windows), mean over seeds with "
+        f"a 95% bootstrap band; dashed: {ref}.",
+        "",
+    ]
+    ref = (
+        f"the shortest path ({o.shortest_path:g} steps); dash-dotted: the step limit "
+        f"({o.max_steps})"
+        if o
+        else "no oracle reference"
+    )
+    lines += [
+        f"![Fig. 4: steps per episode](figures/{FIGURES['steps']})",
+        "",
+        f"Fig. 4: steps per episode, as Fig. 3; dashed: {ref}. These are the recorded "
+        f"steps: a crash ends an episode early, so a curve below the shortest path means "
+        f"crashes, not shorter paths (episodes to the bound count every episode that "
+        f"misses the goal as {ctx.max_steps} steps).",
+        "",
+    ]
+    lines += [
+        f"![Fig. 5: held-out success](figures/{FIGURES['heldout']})",
+        "",
+        "Fig. 5: greedy success rate on the held-out maps at each periodic evaluation "
+        "(`evaluations.csv`).",
+        "",
+    ]
+    return lines
+
+
+def _section_results(ctx: _Context) -> list[str]:
+    o = ctx.oracle
+    runs = [r for s in ctx.agents.values() for r in s.runs]
+    lines = ["## Results", ""]
+    if o:
+        lines += [
+            f"Oracle on the {o.maps} held-out maps ({o.source}): shortest path "
+            f"{o.shortest_path:g} steps; the return-optimal policy takes "
+            f"{o.optimal_steps:.2f} steps for a return of {o.optimal_return:.2f} (means).",
+            "",
+        ]
+    if runs:
+        finals = sorted({r.final_window for r in runs})
+        windows = sorted({r.curve_window for r in runs})
+        lines += [
+            f"Per seed: final values over the last {'/'.join(map(str, finals))} episodes; "
+            f"episodes to the bound = first episode at which the "
+            f"{'/'.join(map(str, windows))}-episode moving average of steps is at most "
+            f"{ctx.bound:g} + {TOLERANCE:g} (full windows only; an episode that misses the "
+            f"goal counts as {ctx.max_steps} steps); best moving average = the lowest such "
+            f"moving average (how close a run came); near the limit = share of all "
+            f"episodes with at least {ctx.max_steps - NEAR_LIMIT_MARGIN} steps; held-out = the "
+            f"final greedy evaluation of `summary.json`. Across seeds: interquartile mean "
+            f"[95% stratified bootstrap CI] (rliable).",
+            "",
+        ]
+    rows = []
+    for agent, s in ctx.agents.items():
+        if s.n == 0:
+            rows.append([label(agent), "0"] + ["n/a"] * 11)
+            continue
+        rows.append(
+            [
+                label(agent),
+                str(s.n),
+                _fmt(s.final_return, 2),
+                _fmt(s.final_steps, 1),
+                _bound_text(s),
+                _fmt(s.best_average, 1),
+                _fmt(s.final_success, percent=True),
+                _fmt(s.final_collision, percent=True),
+                _fmt(s.return_variance, 1),
+                _fmt(s.near_limit, percent=True),
+                _fmt(s.heldout_success, percent=True),
+                _fmt(s.heldout_steps, 1),
+                _fmt(s.heldout_gap, 2),
+            ]
+        )
+    lines += _table(
+        ["group" if ctx.rep.variants else "agent", "seeds", *RESULT_COLUMNS],
+        rows,
+    )
+    lines.append("")
+    for agent, s in ctx.agents.items():
+        if not s.runs:
+            continue
+        lines += [f"### {label(agent)}: per seed", ""]
+        lines += _table(
+            ["seed", "episodes", *RESULT_COLUMNS, "wall time (s)"],
+            [
+                [
+                    str(r.seed),
+                    str(r.episodes),
+                    _value(r.final_return),
+                    _value(r.final_steps, 1),
+                    str(r.bound_episode) if r.bound_episode is not None else "never",
+                    _value(r.best_average, 1),
+                    _value(r.final_success, percent=True),
+                    _value(r.final_collision, percent=True),
+                    _value(r.return_variance, 1),
+                    _value(r.near_limit, percent=True),
+                    _value(r.heldout_success, percent=True),
+                    _value(r.heldout_steps, 1),
+                    _value(r.heldout_gap),
+                    _value(r.wall_time, 0),
+                ]
+                for r in s.runs
+            ],
+        )
+        lines.append("")
+    if ctx.notes:
+        lines += ["Notes:", ""] + [f"- {n}" for n in ctx.notes] + [""]
+    return lines
+
+
+def _section_claims(ctx: _Context) -> list[str]:
+    lines = [
+        "## Claims",
+        "",
+        "The paper's four claims (SPEC 6), each checked against the runs with the rules "
+        "of `uavnav.experiments.report` (its docstring): a claim is *reproduced* when every "
+        "comparison it makes holds with disjoint 95% CIs, *not reproduced* when the data "
+        "contradict it, *inconclusive* otherwise (CIs overlap, fewer than 2 seeds, or an "
+        "agent not run).",
+        "",
+    ]
+    lines += _table(
+        ["#", "claim", "verdict"],
+        [[str(v.number), v.claim, f"**{v.label}**"] for v in ctx.verdicts],
+    )
+    lines.append("")
+    for v in ctx.verdicts:
+        lines += [
+            f"### Claim {v.number}: {v.claim}",
+            "",
+            f"- Verdict: **{v.label}**",
+            f"- Measured: {v.evidence or 'no finished runs of the agents it needs'}",
+            f"- Why: {v.reason}",
+            "",
+        ]
+        if v.number == 1:
+            never = [label(a) for a, s in ctx.agents.items() if s.n and s.reached == 0]
+            if never:
+                lines += [f"- Never reach the bound in any seed: {', '.join(never)}.", ""]
+    return lines
+
+
+def _section_unfinished(ctx: _Context) -> list[str]:
+    rep = ctx.rep
+    pending = [r for r in rep.runs if not r.finished]
+    if not pending:
+        return []
+    episodes = rep.meta.get("episodes")
+    lines = [
+        "## Unfinished runs",
+        "",
+        "Left out of every statistic and figure above (no `summary.json`):",
+        "",
+    ]
+    lines += _table(
+        ["group" if rep.variants else "agent", "seed", "state", "episodes recorded"],
+        [
+            [
+                label(r.agent),
+                str(r.seed),
+                "not started" if r.state == "missing" else r.state,
+                f"{r.episodes_done}" + (f" of {episodes}" if episodes is not None else ""),
+            ]
+            for r in pending
+        ],
+    )
+    return lines + [""]
+
+
+def _section_reproduce(ctx: _Context, configs: Mapping[str, tuple[Any, Run]]) -> list[str]:
+    meta = ctx.rep.meta
+    lines = ["## How this was produced", ""]
+    command = meta.get("command") or "(not recorded)"
+    lines += ["Command:", "", "```sh", command, "```", ""]
+    lines += [
+        f"- Preset: `{meta.get('preset', 'unknown')}`; "
+        f"{'groups' if ctx.rep.variants else 'agents'}: "
+        f"{', '.join(ctx.rep.agents) or 'none'}; seeds: "
+        f"{', '.join(map(str, ctx.rep.seeds)) or 'none'}; episodes: "
+        f"{meta.get('episodes', 'unknown')}",
+    ]
+    if meta.get("overrides"):
+        lines.append("- Overrides: " + ", ".join(f"`{o}`" for o in meta["overrides"]))
+    if ctx.rep.variants:
+        lines.append(
+            f"- Kind: {ctx.rep.kind}; reference group: "
+            + (f"`{ctx.rep.reference}`" if ctx.rep.reference else "none")
+            + f"; backend: {meta.get('backend', 'local')}"
+        )
+    run_time = sum(
+        r.wall_time for s in ctx.agents.values() for r in s.runs if math.isfinite(r.wall_time)
+    )
+    lines += [
+        f"- Started: {meta.get('started') or 'unknown'}; finished: "
+        f"{meta.get('finished') or 'not finished'}",
+        f"- Wall time: {_duration(meta.get('wall_time_s'))}; training time summed over the "
+        f"finished runs' `summary.json`: {_duration(run_time)}",
+        "",
+    ]
+    machine = meta.get("machine") or {}
+    if machine:
+        lines += ["Machine:", ""]
+        lines += _table(["field", "value"], [[k, str(v)] for k, v in machine.items()])
+        lines.append("")
+    versions = meta.get("versions") or {}
+    if versions:
+        lines += ["Package versions:", ""]
+        lines += _table(["package", "version"], [[k, str(v)] for k, v in versions.items()])
+        lines.append("")
+    if ctx.rep.variants:
+        lines += ["Groups (each one's own settings are applied after every other):", ""]
+        lines += _table(
+            ["group", "agent", "settings", "removes"],
+            [
+                [
+                    f"`{g}`",
+                    str(info.get("agent") or "unknown"),
+                    ", ".join(f"`{x}`" for x in info.get("set") or []) or "none",
+                    info.get("removes") or "",
+                ]
+                for g, info in ctx.rep.groups.items()
+            ],
+        )
+        lines.append("")
+    lines += [
+        "### Resolved configs",
+        "",
+        f"One per {'group' if ctx.rep.variants else 'agent'}: the `config.toml` of its first "
+        "seed, and how its other seeds' configs differ from it.",
+        "",
+    ]
+    for agent in ctx.rep.agents:
+        if agent not in configs:
+            lines += [f"#### {label(agent)}", "", "No config.toml recorded.", ""]
+            continue
+        _, run = configs[agent]
+        rel = run.path.relative_to(ctx.rep.folder)
+        differ = _seed_differences(ctx.rep, agent)
+        lines += [
+            f"#### {label(agent)} (`{rel}/config.toml`)",
+            "",
+            "Other seeds differ in: " + (", ".join(f"`{k}`" for k in differ) or "nothing") + ".",
+            "",
+            "```toml",
+            (run.path / "config.toml").read_text().rstrip(),
+            "```",
+            "",
+        ]
+    return lines
