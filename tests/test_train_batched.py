@@ -447,7 +447,7 @@ def test_train_seeds_rejects_bad_arguments(tmp_path):
 def test_finished_seeds_leave_a_compiled_ensemble_when_the_rest_of_the_run_repays_a_compile():
     def seed(left, steps):
         config = tiny("dqn", "train.episodes=500")
-        run = dict(out=None, env=None, metrics=None, evals=None, writer=None, successes=None)
+        run = dict(folder=None, env=None, successes=None)
         return train_batched._Seed(
             config, **run, recent_return=None, recent_steps=deque(steps), episode=500 - left
         )

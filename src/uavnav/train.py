@@ -1,71 +1,46 @@
 """The one training loop, shared by all four agents (SPEC 5; Algorithm 1 of the paper).
 
-A run folder holds: ``config.toml`` (the resolved config), ``metrics.csv`` (one row per
-episode), ``evaluations.csv`` (periodic greedy held-out evaluations), ``tb/`` (TensorBoard
-events), ``checkpoints/`` (periodic and final, loadable with ``torch.load(weights_only=True)``)
-and ``summary.json`` (written last: its presence marks a finished run).
+:func:`train` runs the algorithm; every file of the run folder (config.toml, metrics.csv,
+evaluations.csv, tb/, checkpoints/, summary.json) is written by a
+:class:`~uavnav.runfolder.RunFolder`, the same writer the stacked multi-seed loop uses.
 """
 
 from __future__ import annotations
 
-import json
 import os
 import random
 import time
 from collections import deque
-from dataclasses import dataclass
-from pathlib import Path
-from typing import Any
 
 import numpy as np
 import torch
 
 from uavnav.agents.buffer import ReplayBuffer
 from uavnav.agents.variants import Agent, make_agent
-from uavnav.config import RunConfig, build, to_toml
+from uavnav.config import RunConfig
 from uavnav.env.config import EnvConfig
 from uavnav.env.uavnav_env import UAVNavEnv
-from uavnav.evaluate import Evaluation, evaluate, held_out_maps
-from uavnav.files import CsvLog, atomic_write_text, load_checkpoint, save_checkpoint
+from uavnav.evaluate import evaluate, held_out_maps
 
-METRICS = (
-    "episode",
-    "return",
-    "steps",
-    "success",
-    "collision",
-    "min_signal",
-    "max_progress",
-    "alpha",
-    "epsilon",
-    "lr",
-    "loss",
-    "smoothed_loss",
-    "env_steps",
-    "wall_time",
+# the run-folder names other modules have imported from here
+from uavnav.files import atomic_write_text
+from uavnav.runfolder import (
+    EVAL_FIELDS,
+    METRICS,
+    RESUME_FILE,
+    RESUME_FORMAT,
+    TB_SCALARS,
+    RunFolder,
+    RunResult,
+    arrays_to_tensors,
+    keep_rows,
+    load_resume_state,
+    metrics_row,
+    resume_state,
+    summary_writer,
+    tensors_to_arrays,
+    write_checkpoint,
 )
-#: metrics.csv columns logged to TensorBoard under train/ (the counters are the x axis)
-TB_SCALARS = METRICS[1:-2]
-EVAL_FIELDS = (
-    "episode",
-    "env_steps",
-    "maps",
-    "success_rate",
-    "collision_rate",
-    "mean_steps",
-    "mean_return",
-    "optimality_gap",
-    "return_gap",
-)
-
-
-@dataclass
-class RunResult:
-    out: Path
-    episodes: int
-    env_steps: int
-    wall_time: float
-    final_evaluation: Evaluation
 
 
 def progress_of(position: tuple[int, int], env: EnvConfig) -> int:
@@ -106,11 +81,8 @@ def train(
     rows written after that checkpoint are dropped and recomputed, so the final metrics.csv is
     the one an uninterrupted run writes (wall-time columns aside).
     """
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     tc, ac = config.train, config.agent
-    saved = load_resume_state(out, config) if resume else None
-    atomic_write_text(out / "config.toml", to_toml(config))
+    folder = RunFolder(out, config, resume=resume, tensorboard=tensorboard)
     configure_torch(tc.torch_threads)
     seed_everything(tc.seed)
 
@@ -126,7 +98,8 @@ def train(
     successes: deque[bool] = deque(maxlen=tc.success_window)
     recent_return: deque[float] = deque(maxlen=tc.success_window)
     recent_steps: deque[int] = deque(maxlen=tc.success_window)
-    step, first, elapsed = 0, 1, 0.0
+    step, elapsed = 0, 0.0
+    saved = folder.resumed
     if saved is not None:
         agent.load_state_dict(saved["agent"])
         buffer.load_state_dict(tensors_to_arrays(saved["buffer"]))
@@ -136,18 +109,11 @@ def train(
         successes.extend(saved["successes"])
         recent_return.extend(saved["recent_return"])
         recent_steps.extend(saved["recent_steps"])
-        step, first, elapsed = saved["env_steps"], saved["episode"] + 1, saved["elapsed"]
-        keep_rows(out / "metrics.csv", lambda row: int(row["episode"]) < first)
-        keep_rows(out / "evaluations.csv", lambda row: int(row["episode"]) < first)
-    else:
-        for name in ("metrics.csv", "evaluations.csv"):
-            (out / name).unlink(missing_ok=True)
-    metrics = CsvLog(out / "metrics.csv", METRICS)
-    evals = CsvLog(out / "evaluations.csv", EVAL_FIELDS)
-    writer = summary_writer(out / "tb", purge_step=first) if tensorboard else None
+        step, elapsed = saved["env_steps"], saved["elapsed"]
+    first = folder.first_episode
+    folder.open()
     bar = progress_bar(tc.episodes, ac.name, progress, initial=first - 1)
     start = time.perf_counter() - elapsed
-    last_eval: Evaluation | None = None
     try:
         for episode in range(first, tc.episodes + 1):
             obs, info = env.reset(seed=tc.seed if episode == 1 else None)
@@ -175,55 +141,41 @@ def train(
             successes.append(bool(info["is_success"]))
             recent_return.append(ep_return)
             recent_steps.append(info["step"])
-            row = {
-                "episode": episode,
-                "return": ep_return,
-                "steps": info["step"],
-                "success": bool(info["is_success"]),
-                "collision": bool(info["collision"]),
-                "min_signal": float(min_signal),
-                "max_progress": max_progress,
-                "alpha": agent.alpha,
-                "epsilon": agent.epsilon,
-                "lr": agent.lr,
-                "loss": float(np.mean(losses)) if losses else float("nan"),
-                "smoothed_loss": float(np.mean(smoothed)) if smoothed else float("nan"),
-                "env_steps": step,
-                "wall_time": time.perf_counter() - start,
-            }
-            metrics.write(row)
-            if writer is not None:
-                for key in TB_SCALARS:
-                    writer.add_scalar(f"train/{key}", float(row[key]), episode)
-            if (tc.eval_every and episode % tc.eval_every == 0) or episode == tc.episodes:
-                last_eval = evaluate(agent.greedy, config.env, maps)
-                evals.write({"episode": episode, "env_steps": step, **last_eval.to_dict()})
-                if writer is not None:
-                    for key, value in last_eval.to_dict().items():
-                        writer.add_scalar(f"eval/{key}", float(value), episode)
-            if tc.checkpoint_every and episode % tc.checkpoint_every == 0:
-                write_checkpoint(
-                    out / "checkpoints" / f"episode_{episode:06d}.pt", agent, config, episode, step
+            folder.episode(
+                metrics_row(
+                    episode=episode,
+                    ep_return=ep_return,
+                    steps=info["step"],
+                    success=info["is_success"],
+                    collision=info["collision"],
+                    min_signal=min_signal,
+                    max_progress=max_progress,
+                    alpha=agent.alpha,
+                    epsilon=agent.epsilon,
+                    lr=agent.lr,
+                    losses=losses,
+                    smoothed=smoothed,
+                    env_steps=step,
+                    wall_time=time.perf_counter() - start,
                 )
-                if episode < tc.episodes:
-                    metrics.sync()  # every row up to this episode on disk before the checkpoint
-                    evals.sync()
-                    save_checkpoint(
-                        out / "checkpoints" / RESUME_FILE,
-                        resume_state(
-                            agent,
-                            config,
-                            episode,
-                            step,
-                            buffer.state_dict(),
-                            buffer_rng,
-                            env.np_random,
-                            successes,
-                            recent_return,
-                            recent_steps,
-                            time.perf_counter() - start,
-                        ),
-                    )
+            )
+            if folder.evaluation_due(episode):
+                folder.evaluation(episode, step, evaluate(agent.greedy, config.env, maps))
+            if folder.checkpoint_due(episode):
+                folder.checkpoint(agent, episode, step)
+            if folder.resume_due(episode):
+                folder.resume_checkpoint(
+                    agent,
+                    episode,
+                    step,
+                    buffer.state_dict(),
+                    buffer_rng,
+                    env.np_random,
+                    successes,
+                    recent_return,
+                    recent_steps,
+                    time.perf_counter() - start,
+                )
             if bar is not None:
                 bar.update(1)
                 bar.set_postfix_str(
@@ -238,119 +190,10 @@ def train(
                     refresh=False,
                 )
     finally:
-        metrics.close()
-        evals.close()
-        if writer is not None:
-            writer.close()
+        folder.close()
         if bar is not None:
             bar.close()
-    wall = time.perf_counter() - start
-    write_checkpoint(out / "checkpoints" / "final.pt", agent, config, tc.episodes, step)
-    (out / "checkpoints" / RESUME_FILE).unlink(missing_ok=True)  # finished: nothing to resume
-    summary = {
-        "agent": ac.name,
-        "seed": tc.seed,
-        "episodes": tc.episodes,
-        "env_steps": step,
-        "wall_time": wall,
-        "env_steps_per_s": step / wall if wall else float("nan"),
-        "final_evaluation": last_eval.to_dict(),
-    }
-    atomic_write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")
-    return RunResult(out, tc.episodes, step, wall, last_eval)
-
-
-RESUME_FILE = "resume.pt"
-RESUME_FORMAT = "uavnav-resume-1"
-
-
-def resume_state(
-    agent: Agent,
-    config: RunConfig,
-    episode: int,
-    step: int,
-    buffer_state: dict[str, Any],
-    buffer_rng: np.random.Generator,
-    env_rng: np.random.Generator,
-    successes,
-    recent_return,
-    recent_steps,
-    elapsed: float,
-) -> dict[str, Any]:
-    """Everything a run needs to go on exactly after ``episode`` (tensors and plain types
-    only, so it loads with ``torch.load(weights_only=True)``)."""
-    return {
-        "format": RESUME_FORMAT,
-        "config": config.to_dict(),
-        "episode": episode,
-        "env_steps": step,
-        "elapsed": elapsed,
-        "agent": agent.state_dict(),
-        "buffer": arrays_to_tensors(buffer_state),
-        "buffer_rng": buffer_rng.bit_generator.state,
-        "env_rng": env_rng.bit_generator.state,
-        "successes": [bool(v) for v in successes],
-        "recent_return": [float(v) for v in recent_return],
-        "recent_steps": [int(v) for v in recent_steps],
-    }
-
-
-def load_resume_state(out: Path, config: RunConfig) -> dict[str, Any] | None:
-    """The run's resume state, checked against ``config``; None when the run has none yet
-    (killed before its first checkpoint: it starts again from episode 1)."""
-    path = out / "checkpoints" / RESUME_FILE
-    if not path.is_file():
-        return None
-    state = load_checkpoint(path)
-    if not isinstance(state, dict) or state.get("format") != RESUME_FORMAT:
-        raise ValueError(f"checkpoint {path}: not a uavnav resume checkpoint")
-    try:  # rebuilt, so fields added since the checkpoint was written take their defaults
-        saved = build(state["config"]).to_dict()
-    except (TypeError, ValueError):
-        saved = state["config"]
-    if saved != config.to_dict():
-        raise ValueError(
-            f"checkpoint {path}: was written with another config than "
-            f"{out / 'config.toml'}; resume with the run's own config"
-        )
-    return state
-
-
-def arrays_to_tensors(state: dict[str, Any]) -> dict[str, Any]:
-    return {k: torch.from_numpy(v) if isinstance(v, np.ndarray) else v for k, v in state.items()}
-
-
-def tensors_to_arrays(state: dict[str, Any]) -> dict[str, Any]:
-    return {k: v.numpy() if isinstance(v, torch.Tensor) else v for k, v in state.items()}
-
-
-def keep_rows(path: Path, keep) -> None:
-    """Rewrite a CSV log atomically with only the rows ``keep(row)`` accepts."""
-    import csv
-
-    if not path.is_file():
-        return
-    with open(path, newline="") as fh:
-        reader = csv.DictReader(fh)
-        fields = reader.fieldnames or []
-        # a kill can cut the last row short: only whole rows count
-        rows = [r for r in reader if None not in r.values() and None not in r and keep(r)]
-    lines = [",".join(fields)] + [",".join(r[f] for f in fields) for r in rows]
-    atomic_write_text(path, "\n".join(lines) + "\n")
-
-
-def write_checkpoint(path: Path, agent: Agent, config: RunConfig, episode: int, step: int) -> None:
-    save_checkpoint(
-        path,
-        {
-            "format": "uavnav-checkpoint-1",
-            "agent_name": config.agent.name,
-            "episode": episode,
-            "env_steps": step,
-            "config": config.to_dict(),
-            "agent": agent.state_dict(),
-        },
-    )
+    return folder.finish(agent, step, time.perf_counter() - start)
 
 
 def _postfix(agent: Agent, returns, steps, successes, step: int, elapsed: float) -> str:
@@ -372,8 +215,26 @@ def progress_bar(total: int, name: str, enabled: bool, initial: int = 0):
     )
 
 
-def summary_writer(path: Path, purge_step: int | None = None):
-    """TensorBoard writer; ``purge_step`` drops events a resumed run is about to rewrite."""
-    from torch.utils.tensorboard import SummaryWriter
-
-    return SummaryWriter(log_dir=str(path), purge_step=purge_step)
+__all__ = [
+    "EVAL_FIELDS",
+    "METRICS",
+    "RESUME_FILE",
+    "RESUME_FORMAT",
+    "TB_SCALARS",
+    "RunFolder",
+    "RunResult",
+    "arrays_to_tensors",
+    "atomic_write_text",
+    "configure_torch",
+    "keep_rows",
+    "load_resume_state",
+    "metrics_row",
+    "progress_bar",
+    "progress_of",
+    "resume_state",
+    "seed_everything",
+    "summary_writer",
+    "tensors_to_arrays",
+    "train",
+    "write_checkpoint",
+]

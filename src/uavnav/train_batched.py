@@ -5,10 +5,10 @@ with the ``S`` networks stacked (:mod:`uavnav.agents.ensemble`), so each op of a
 runs once for all seeds. Each seed keeps everything that is its own in ``train.train``: its env
 (a :class:`~uavnav.env.uavnav_env.UAVNavEnv` reset with its seed), its replay buffer and buffer
 generator, its network initialisation, noise and eps-greedy generators, its success window and
-``alpha(n)``, its smoothed loss, its gradient clipping, and its run folder, written with
-``train.py``'s own helpers: the same ``config.toml`` (with its seed), ``metrics.csv``,
-``evaluations.csv``, ``tb/``, ``checkpoints/`` (``Agent.state_dict`` of the member) and
-``summary.json``.
+``alpha(n)``, its smoothed loss, its gradient clipping, and its run folder, written by the
+same :class:`~uavnav.runfolder.RunFolder` as ``train.train``'s: the same ``config.toml`` (with
+its seed), ``metrics.csv``, ``evaluations.csv``, ``tb/``, ``checkpoints/`` (``Agent.state_dict``
+of the member) and ``summary.json``.
 
 Seeds step together, one env step each per iteration, so every seed that is still running has
 taken the same number of env steps and updates. A seed's episodes end whenever its own do; a
@@ -37,7 +37,6 @@ Where it differs from running ``train.train`` once per seed (the numbers do not)
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 import time
 from collections import deque
@@ -49,35 +48,20 @@ from typing import Any
 import numpy as np
 
 from uavnav.agents.ensemble import EnsembleAgent, EnsembleReplayBuffer
-from uavnav.config import RunConfig, to_toml
+from uavnav.config import RunConfig
 from uavnav.env.uavnav_env import UAVNavEnv
-from uavnav.evaluate import Evaluation, evaluate, held_out_maps
-from uavnav.files import CsvLog, atomic_write_text, save_checkpoint
-from uavnav.train import (
-    EVAL_FIELDS,
-    METRICS,
-    RESUME_FILE,
-    TB_SCALARS,
-    RunResult,
-    configure_torch,
-    progress_bar,
-    progress_of,
-    resume_state,
-    summary_writer,
-    write_checkpoint,
-)
+from uavnav.evaluate import evaluate, held_out_maps
+from uavnav.runfolder import RunFolder, RunResult, metrics_row
+from uavnav.train import configure_torch, progress_bar, progress_of
 
 
 @dataclass
 class _Seed:
-    """One seed's run: its config, env, logs and per-episode state."""
+    """One seed's run: its config, run folder, env and per-episode state."""
 
     config: RunConfig
-    out: Path
+    folder: RunFolder
     env: UAVNavEnv
-    metrics: CsvLog
-    evals: CsvLog
-    writer: Any
     successes: deque
     recent_return: deque
     recent_steps: deque
@@ -88,15 +72,7 @@ class _Seed:
     losses: list[float] = field(default_factory=list)
     smoothed: list[float] = field(default_factory=list)
     p_success: float = 0.0
-    last_eval: Evaluation | None = None
     result: RunResult | None = None
-
-    def close(self) -> None:
-        self.metrics.close()
-        self.evals.close()
-        if self.writer is not None:
-            self.writer.close()
-            self.writer = None
 
 
 def seed_config(config: RunConfig, seed: int) -> RunConfig:
@@ -114,7 +90,7 @@ def train_seeds(
     """Train ``config`` once per seed in ``seeds``, seed ``seeds[i]`` into ``out_dirs[i]``.
 
     ``config.train.seed`` is ignored; each run folder's ``config.toml`` holds its own seed.
-    Returns one :class:`~uavnav.train.RunResult` per seed, in order.
+    Returns one :class:`~uavnav.runfolder.RunResult` per seed, in order.
     """
     seeds = [int(s) for s in seeds]
     outs = [Path(p) for p in out_dirs]
@@ -126,23 +102,20 @@ def train_seeds(
         raise ValueError("train_seeds: out_dirs must be distinct")
     configs = [seed_config(config, s) for s in seeds]
     tc, ac = config.train, config.agent
-    for out, cfg in zip(outs, configs, strict=True):
-        out.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(out / "config.toml", to_toml(cfg))
+    folders = [
+        RunFolder(out, cfg, tensorboard=tensorboard) for out, cfg in zip(outs, configs, strict=True)
+    ]
     configure_torch(tc.torch_threads)
 
     runs: list[_Seed] = []
     bar = None
     try:
-        for out, cfg in zip(outs, configs, strict=True):
+        for folder, cfg in zip(folders, configs, strict=True):
             runs.append(
                 _Seed(
                     config=cfg,
-                    out=out,
                     env=UAVNavEnv(config=config.env),
-                    metrics=CsvLog(out / "metrics.csv", METRICS),
-                    evals=CsvLog(out / "evaluations.csv", EVAL_FIELDS),
-                    writer=summary_writer(out / "tb") if tensorboard else None,
+                    folder=folder.open(),
                     successes=deque(maxlen=tc.success_window),
                     recent_return=deque(maxlen=tc.success_window),
                     recent_steps=deque(maxlen=tc.success_window),
@@ -159,8 +132,8 @@ def train_seeds(
         bar = progress_bar(tc.episodes * len(seeds), f"{ac.name} x{len(seeds)}", progress)
         _loop(runs, agent, buffer, buffer_rngs, maps, bar)
     finally:
-        for run in runs:
-            run.close()
+        for folder in folders:
+            folder.close()
         if bar is not None:
             bar.close()
     return [run.result for run in runs]
@@ -318,92 +291,56 @@ def _end_episode(
     """``train.train``'s end of an episode, for one seed: metrics row, evaluation, checkpoint
     (and the same resume state ``train.train`` writes, so ``uavnav train --resume`` goes on
     from it exactly)."""
-    tc = run.config.train
-    episode = run.episode
+    folder, episode = run.folder, run.episode
     run.successes.append(bool(info["is_success"]))
     run.recent_return.append(run.ep_return)
     run.recent_steps.append(info["step"])
     run.p_success = sum(run.successes) / len(run.successes)
-    row = {
-        "episode": episode,
-        "return": run.ep_return,
-        "steps": info["step"],
-        "success": bool(info["is_success"]),
-        "collision": bool(info["collision"]),
-        "min_signal": float(run.min_signal),
-        "max_progress": run.max_progress,
-        "alpha": agent.alpha[member],
-        "epsilon": agent.epsilon,
-        "lr": agent.lr,
-        "loss": float(np.mean(run.losses)) if run.losses else float("nan"),
-        "smoothed_loss": float(np.mean(run.smoothed)) if run.smoothed else float("nan"),
-        "env_steps": step,
-        "wall_time": elapsed,
-    }
-    run.metrics.write(row)
-    if run.writer is not None:
-        for key in TB_SCALARS:
-            run.writer.add_scalar(f"train/{key}", float(row[key]), episode)
-    evaluate_now = (tc.eval_every and episode % tc.eval_every == 0) or episode == tc.episodes
-    checkpoint_now = tc.checkpoint_every and episode % tc.checkpoint_every == 0
+    folder.episode(
+        metrics_row(
+            episode=episode,
+            ep_return=run.ep_return,
+            steps=info["step"],
+            success=info["is_success"],
+            collision=info["collision"],
+            min_signal=run.min_signal,
+            max_progress=run.max_progress,
+            alpha=agent.alpha[member],
+            epsilon=agent.epsilon,
+            lr=agent.lr,
+            losses=run.losses,
+            smoothed=run.smoothed,
+            env_steps=step,
+            wall_time=elapsed,
+        )
+    )
+    evaluate_now, checkpoint_now = folder.evaluation_due(episode), folder.checkpoint_due(episode)
     if not (evaluate_now or checkpoint_now):
         return
     single = agent.member_agent(member)
     if evaluate_now:
-        run.last_eval = evaluate(single.greedy, run.config.env, maps)
-        run.evals.write({"episode": episode, "env_steps": step, **run.last_eval.to_dict()})
-        if run.writer is not None:
-            for key, value in run.last_eval.to_dict().items():
-                run.writer.add_scalar(f"eval/{key}", float(value), episode)
+        folder.evaluation(episode, step, evaluate(single.greedy, run.config.env, maps))
     if checkpoint_now:
-        write_checkpoint(
-            run.out / "checkpoints" / f"episode_{episode:06d}.pt", single, run.config, episode, step
+        folder.checkpoint(single, episode, step)
+    if folder.resume_due(episode):
+        buffer, index, buffer_rng = replay
+        folder.resume_checkpoint(
+            single,
+            episode,
+            step,
+            buffer.member_state_dict(index),
+            buffer_rng,
+            run.env.np_random,
+            run.successes,
+            run.recent_return,
+            run.recent_steps,
+            elapsed,
         )
-        if episode < tc.episodes:
-            buffer, index, buffer_rng = replay
-            run.metrics.sync()  # every row up to this episode on disk before the checkpoint
-            run.evals.sync()
-            save_checkpoint(
-                run.out / "checkpoints" / RESUME_FILE,
-                resume_state(
-                    single,
-                    run.config,
-                    episode,
-                    step,
-                    buffer.member_state_dict(index),
-                    buffer_rng,
-                    run.env.np_random,
-                    run.successes,
-                    run.recent_return,
-                    run.recent_steps,
-                    elapsed,
-                ),
-            )
 
 
 def _finish(run: _Seed, agent: EnsembleAgent, member: int, step: int, wall: float) -> None:
     """``train.train``'s end of a run, for one seed: final checkpoint, summary.json."""
-    cfg = run.config
-    run.close()
-    write_checkpoint(
-        run.out / "checkpoints" / "final.pt",
-        agent.member_agent(member),
-        cfg,
-        cfg.train.episodes,
-        step,
-    )
-    (run.out / "checkpoints" / RESUME_FILE).unlink(missing_ok=True)  # finished
-    summary = {
-        "agent": cfg.agent.name,
-        "seed": cfg.train.seed,
-        "episodes": cfg.train.episodes,
-        "env_steps": step,
-        "wall_time": wall,
-        "env_steps_per_s": step / wall if wall else float("nan"),
-        "final_evaluation": run.last_eval.to_dict(),
-    }
-    atomic_write_text(run.out / "summary.json", json.dumps(summary, indent=2) + "\n")
-    run.result = RunResult(run.out, cfg.train.episodes, step, wall, run.last_eval)
+    run.result = run.folder.finish(agent.member_agent(member), step, wall)
 
 
 def _postfix(runs: list[_Seed], agent: EnsembleAgent, step: int, elapsed: float) -> str:
