@@ -1,15 +1,15 @@
-"""What bounds a stacked step (issue 5, benchmark 3's goal): the matrix products that each
-agent's learn step cannot skip, against the budget that the goal leaves, in one run.
+"""What bounds a stacked learn step (benchmark 3's goal): the matrix products each agent's
+learn step cannot skip, against the budget the goal leaves, in one run.
 
     .venv/bin/pip install -e ".[bench]"      # stable-baselines3
     .venv/bin/python bench/stacked_floor.py [--agents dqn improved_noisy_dqn] [--seeds 8]
-        [--encoding raw] [--compile] [--steps 50]
+        [--encoding raw] [--steps 50] [--no-sb3]
 
 Benchmark 3's settings (``train_throughput_batched.run_config``: the raw paper vector by
 default, batch 64, one torch thread). Per agent, an ``EnsembleAgent`` of ``--seeds`` members
 takes ``--steps`` learn steps on random replay batches under PyTorch's profiler, which counts
 each matrix product's floating-point operations and times it (its own time; the profiler adds
-~1 us a call). Printed per agent:
+its own overhead per call). Printed per agent:
 
 - ``MFLOP/member``: the GEMM arithmetic of one member's step (the online network over the
   batch, the Double target's online selector where the agent has one, the target network, and
@@ -21,9 +21,7 @@ each matrix product's floating-point operations and times it (its own time; the 
   (benchmark 2's configuration, ``--sb3-steps`` env steps; ``--no-sb3`` leaves it out).
 
 The last line gives each agent's budget as a share of its floor: over 100% means that no exact
-step can meet the goal on this machine, since the products alone take longer than the goal
-allows; under 100%, the rest of the step (Adam, the noise, the replay sample, the env, acting,
-Python) has the difference to fit in.
+step can meet the goal here, since the products alone take longer than the goal allows.
 """
 
 from __future__ import annotations
@@ -36,7 +34,7 @@ from torch.profiler import ProfilerActivity, profile
 from train_throughput import random_batches, sb3
 from train_throughput_batched import GOAL, run_config
 from uavnav.agents.buffer import ReplayBufferSamples
-from uavnav.agents.ensemble import EnsembleAgent
+from uavnav.agents.variants import EnsembleAgent
 from uavnav.train import configure_torch
 
 GEMM_OPS = ("aten::mm", "aten::addmm", "aten::bmm", "aten::baddbmm")
@@ -53,10 +51,10 @@ def stacked_batches(config, n_members: int, n: int) -> tuple[list[ReplayBufferSa
     return batches, n_actions
 
 
-def gemm_profile(agent_name: str, n_members: int, encoding: str, compiled: bool, steps: int):
+def gemm_profile(agent_name: str, n_members: int, encoding: str, steps: int):
     """(GEMM FLOPs per member-step, GEMM seconds per step) of ``agent_name``'s learn step at
-    ``n_members`` members, after a few untimed steps (the compiles, with ``compiled``)."""
-    config = run_config(agent_name, 50, 1, encoding, compiled)
+    ``n_members`` members, after a few untimed steps."""
+    config = run_config(agent_name, 50, 1, encoding)
     batches, n_actions = stacked_batches(config, n_members, 8)
     dim = batches[0].observations.shape[-1]
     seeds = list(range(n_members))
@@ -88,15 +86,12 @@ def main() -> None:
     parser.add_argument(
         "--encoding", default="raw", help="agent.encoding (raw: as benchmark 3 and SB3)"
     )
-    parser.add_argument("--compile", action="store_true", help="the steps with agent.compile")
     parser.add_argument("--steps", type=int, default=50, help="learn steps profiled per agent")
     parser.add_argument("--no-sb3", action="store_true", help="skip the SB3 peer")
-    parser.add_argument(
-        "--sb3-steps", type=int, default=7000, help="SB3's env steps (benchmark 2: ~7,000)"
-    )
+    parser.add_argument("--sb3-steps", type=int, default=7000, help="SB3's env steps")
     args = parser.parse_args()
-    if args.seeds < 1 or args.steps < 1:
-        parser.error("--seeds and --steps must be >= 1")
+    if min(args.seeds, args.steps, args.sb3_steps) < 1:
+        parser.error("--seeds, --steps and --sb3-steps must be >= 1")
     configure_torch(1)  # as the trainers: one thread, subnormals flushed
 
     peer = None if args.no_sb3 else sb3(args.sb3_steps)
@@ -107,7 +102,7 @@ def main() -> None:
     print(header + ("" if budget is None else f" {'budget':>8}"))
     shares = []
     for name in args.agents:
-        flops, seconds = gemm_profile(name, args.seeds, args.encoding, args.compile, args.steps)
+        flops, seconds = gemm_profile(name, args.seeds, args.encoding, args.steps)
         floor = args.seeds / seconds
         rate = flops * args.seeds / seconds / 1e9
         line = f"{name:>20} {args.seeds:>3} {flops / 1e6:>13.2f} {rate:>13.1f} {floor:>11,.0f}"

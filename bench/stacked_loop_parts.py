@@ -1,17 +1,16 @@
-"""Where a stacked training step's time goes (issue 5, "profile first"): ``train_seeds``' own
-loop for S seeds of one agent, with a timer around each call it makes.
+"""Where a stacked training step's time goes: ``train_seeds``' own loop for S seeds of one
+agent, with a timer around each call it makes.
 
     .venv/bin/python bench/stacked_loop_parts.py [--agent improved_noisy_dqn] [--seeds 5]
-        [--episodes 600] [--skip 4000] [--compile]
+        [--episodes 600] [--skip 4000] [--set agent.fast_path=false ...]
 
 Runs ``uavnav.train_batched.train_seeds`` unchanged on the agent's shipped config (the
-``local`` encoding, one torch thread, no periodic evaluation: ``train.eval_every=0``) and
-wraps the ensemble agent's ``act``, ``after_step`` and ``learn``, the replay buffer's ``add``
-and ``sample``, the envs' ``step`` and ``reset``, the episode ends and, compiled, the act
-graph. Prints microseconds per loop iteration (one env step of every seed) from iteration
-``--skip`` on, so that the compiles of the first calls stay out (the final evaluations' env
-calls count in their episode ends and in the env rows). Run it on an idle core, or
-beside the run it is compared with: the numbers move by 5-10% between runs here.
+``local`` encoding, one torch thread, no periodic evaluation: ``train.eval_every=0``; ``--set``:
+any override) and wraps the ensemble agent's ``act``, ``after_step``, ``learn`` (and, inside
+it, the gradients), the replay buffer's ``add`` and ``sample``, the envs' ``step`` and
+``reset`` and the episode ends. Prints microseconds per loop iteration (one env step of every
+seed) from iteration ``--skip`` on, so that the warm-up stays out (the final evaluations' env
+calls count in their episode ends and in the env rows).
 """
 
 from __future__ import annotations
@@ -28,38 +27,46 @@ import torch
 
 from uavnav import config as C
 from uavnav import train_batched
-from uavnav.agents.compiled import CompiledLearn
-from uavnav.agents.ensemble import EnsembleAgent, EnsembleReplayBuffer
+from uavnav.agents.buffer import EnsembleReplayBuffer
+from uavnav.agents.variants import EnsembleAgent
 from uavnav.env.uavnav_env import UAVNavEnv
 
-#: (owner, attribute, row name): the calls timed
+#: (owner, attribute, row name, the row it is part of): the calls timed
 PARTS = [
-    (EnsembleAgent, "act", "act"),
-    (CompiledLearn, "q_values", "  of which the act graph"),
-    (UAVNavEnv, "step", "env steps"),
-    (EnsembleReplayBuffer, "add", "buffer add"),
-    (EnsembleAgent, "after_step", "after_step (schedules, noise)"),
-    (EnsembleReplayBuffer, "sample", "sample"),
-    (EnsembleAgent, "learn", "learn"),
-    (train_batched, "_end_episode", "episode ends (metrics, final evaluation)"),
-    (UAVNavEnv, "reset", "env resets"),
+    (EnsembleAgent, "act", "act", None),
+    (UAVNavEnv, "step", "env steps", None),
+    (EnsembleReplayBuffer, "add", "buffer add", None),
+    (EnsembleAgent, "after_step", "after_step (schedules, noise)", None),
+    (EnsembleReplayBuffer, "sample", "sample", None),
+    (EnsembleAgent, "learn", "learn", None),
+    (EnsembleAgent, "_gradients", "  of which the gradients", "learn"),
+    (train_batched, "_end_episode", "episode ends (metrics, final evaluation)", None),
+    (UAVNavEnv, "reset", "env resets", None),
 ]
 
 
 class Timers:
     """Seconds spent in each wrapped call, counted once ``skip`` iterations have passed (an
-    iteration is one ``EnsembleAgent.act``)."""
+    iteration is one ``EnsembleAgent.act``); a call that is part of another row's is counted
+    only inside that row's call."""
 
     def __init__(self, skip: int) -> None:
         self.skip = skip
         self.iterations = 0
         self.seconds: defaultdict[str, float] = defaultdict(float)
         self.calls: Counter[str] = Counter()
+        self.running: Counter[str] = Counter()
 
-    def wrap(self, fn, name: str, counts_iterations: bool):
+    def wrap(self, fn, name: str, inside: str | None, counts_iterations: bool):
         def timed(*args, **kwargs):
+            if inside is not None and not self.running[inside]:
+                return fn(*args, **kwargs)
             start = time.perf_counter()
-            out = fn(*args, **kwargs)
+            self.running[name] += 1
+            try:
+                out = fn(*args, **kwargs)
+            finally:
+                self.running[name] -= 1
             if counts_iterations:
                 self.iterations += 1
             if self.iterations > self.skip:
@@ -76,10 +83,18 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=5, help="seeds trained at once (S)")
     parser.add_argument("--episodes", type=int, default=600, help="episodes of every seed")
     parser.add_argument(
-        "--skip", type=int, default=4000, help="loop iterations left out first (compiles)"
+        "--skip", type=int, default=4000, help="loop iterations left out first (warm-up)"
     )
-    parser.add_argument("--compile", action="store_true", help="with agent.compile = true")
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a config override, as for uavnav train (repeat it), e.g. agent.fast_path=false",
+    )
     args = parser.parse_args()
+    if args.seeds < 1 or args.episodes < 1 or args.skip < 0:
+        parser.error("--seeds and --episodes must be >= 1 and --skip >= 0")
     config = C.build(
         {},
         [
@@ -87,15 +102,15 @@ def main() -> None:
             "train.eval_every=0",
             "train.checkpoint_every=0",
             "train.torch_threads=1",
-            *(["agent.compile=true"] if args.compile else []),
+            *args.set,
         ],
         agent=args.agent,
     )
     timers = Timers(args.skip)
     with ExitStack() as stack, tempfile.TemporaryDirectory() as tmp:
-        for owner, attr, name in PARTS:
+        for owner, attr, name, inside in PARTS:
             first = owner is EnsembleAgent and attr == "act"  # each iteration's first call
-            wrapped = timers.wrap(getattr(owner, attr), name, counts_iterations=first)
+            wrapped = timers.wrap(getattr(owner, attr), name, inside, counts_iterations=first)
             stack.enter_context(mock.patch.object(owner, attr, wrapped))
         seeds = list(range(args.seeds))
         outs = [Path(tmp) / f"seed{s}" for s in seeds]
@@ -107,13 +122,13 @@ def main() -> None:
         raise SystemExit(f"error: --skip {args.skip} >= the run's {timers.iterations} iterations")
     print(
         f"{args.agent}, S = {args.seeds}, {args.episodes} episodes"
-        f"{', compiled' if args.compile else ''}: {timers.iterations:,} iterations in "
+        f"{''.join(', ' + o for o in args.set)}: {timers.iterations:,} iterations in "
         f"{wall:.1f} s; per iteration from iteration {args.skip:,} on ({counted:,}):"
     )
     total = 0.0
-    for _, _, name in PARTS:
+    for _, _, name, inside in PARTS:
         us = timers.seconds[name] / counted * 1e6
-        if not name.startswith(" "):
+        if inside is None:
             total += us
         print(f"  {name:<42} {us:9.1f} us  ({timers.calls[name]:,} calls)")
     print(f"  {'sum of the parts':<42} {total:9.1f} us")

@@ -1,5 +1,5 @@
-"""What bounds a training step (issue 5, "what limits the remaining gap"): each agent's env step
-against the arithmetic it cannot skip and against the budget its goal leaves, in one run.
+"""What bounds a training step: each agent's env step against the arithmetic it cannot skip
+and against the budget its goal leaves, in one run.
 
     .venv/bin/pip install -e ".[bench]"      # stable-baselines3
     .venv/bin/python bench/train_floor.py [--episodes 300] [--repeats 2000]
@@ -16,8 +16,8 @@ per env step, one torch thread). Per agent:
   weight gradient, every layer's but the first's input gradient);
 - ``Adam``: the fused Adam kernel alone on the agent's trained parameters;
 - ``env``: the single env's step alone (random actions, resets included);
-- ``floor``: their sum, what the step takes if everything else (about 100-400 small ops, the
-  replay sample, Python) took no time;
+- ``floor``: their sum, what the step takes if everything else (the small ops, the replay
+  sample, Python) took no time;
 - ``budget``: ``1 / (goal x SB3's env-steps/s)``, SB3 ``DQN`` measured in the same run.
 
 It prints each agent's floor as a share of its budget last: a share near or over 100% means
@@ -57,12 +57,12 @@ def per_call_us(fn: Callable[[], object], repeats: int) -> float:
 
 def layer_shapes(agent) -> list[tuple[int, int]]:
     """``(out, in)`` of each affine layer of the agent's online network, input to output."""
-    if agent._hand is None:
+    if agent.core.hand is None:
         raise ValueError(f"{agent.cfg.name}: its network is not an affine chain")
     shapes = []
-    for a in agent._hand[0].chain:
+    for a in agent.core.hand[0].chain:
         w = a.layer.weight_mu if a.noisy else a.layer.weight
-        shapes.append(tuple(w.shape))
+        shapes.append(tuple(w.shape[-2:]))  # [members, out, in]
     return shapes
 
 
@@ -91,7 +91,7 @@ def gemm_step(shapes: list[tuple[int, int]], double: bool, acts: bool) -> Callab
 
 def adam_step(agent) -> Callable[[], None]:
     """The fused Adam kernel on copies of the agent's trained parameters."""
-    params = [p.detach().clone() for p in agent._trained_params]
+    params = [p.detach().clone() for p in agent.core._trained_params]
     grads = [torch.randn_like(p) * 1e-3 for p in params]
     avgs = [torch.zeros_like(p) for p in params]
     sqs = [torch.zeros_like(p) for p in params]
@@ -118,6 +118,8 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=300, help="episodes of each of our runs")
     parser.add_argument("--repeats", type=int, default=2000, help="calls per timing round")
     args = parser.parse_args()
+    if args.episodes < 1 or args.repeats < 1:
+        parser.error("--episodes and --repeats must be >= 1")
     configure_torch(1)
     rows, dqn_steps = {}, 0
     for name in GOALS:

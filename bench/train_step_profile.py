@@ -1,14 +1,13 @@
-"""Where a training step's time goes (issue 5, "profile first"): the single-seed loop of one
-agent split into its calls, then PyTorch's profiler over the gradient steps.
+"""Where a training step's time goes: the single-seed loop of one agent split into its calls,
+then PyTorch's profiler over the gradient steps.
 
     .venv/bin/python bench/train_step_profile.py [--agent improved_noisy_dqn] [--episodes 300]
-        [--skip 20] [--bench2] [--set agent.compile=true ...]
+        [--skip 20] [--bench2] [--set agent.fast_path=false ...]
 
 Runs ``train.py``'s loop body (act, env step, buffer add, schedules, sample, learn) with a
 timer around each call, on the default env and the agent's shipped config (``--bench2``:
 benchmark 2's settings; ``--set``: any override), one torch thread. The first ``--skip``
-episodes run untimed, so that compiling (``agent.compile``) stays out of the numbers. Run it on
-an idle core: the numbers are per env step and move by 10% or more between runs here.
+episodes run untimed (the warm-up).
 """
 
 from __future__ import annotations
@@ -33,7 +32,7 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=300, help="episodes to time")
     parser.add_argument("--profile-steps", type=int, default=300, help="learn calls profiled")
     parser.add_argument(
-        "--skip", type=int, default=20, help="first episodes left out of the timings (compiles)"
+        "--skip", type=int, default=20, help="first episodes left out of the timings (warm-up)"
     )
     parser.add_argument(
         "--bench2",
@@ -45,11 +44,11 @@ def main() -> None:
         action="append",
         default=[],
         metavar="KEY=VALUE",
-        help="a config override, as for uavnav train (repeat it), e.g. agent.compile=true",
+        help="a config override, as for uavnav train (repeat it), e.g. agent.fast_path=false",
     )
     args = parser.parse_args()
-    if args.episodes < 1 or args.skip < 0:
-        parser.error("--episodes must be >= 1 and --skip >= 0")
+    if args.episodes < 1 or args.profile_steps < 1 or args.skip < 0:
+        parser.error("--episodes and --profile-steps must be >= 1 and --skip >= 0")
 
     configure_torch(1)  # as train(): one thread, subnormals flushed
     if args.bench2:

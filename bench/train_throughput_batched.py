@@ -3,7 +3,7 @@
 
     .venv/bin/pip install -e ".[bench]"      # stable-baselines3
     .venv/bin/python bench/train_throughput_batched.py [--agents dqn improved_noisy_dqn]
-        [--seeds 1 4 8 16] [--episodes 50] [--encoding raw] [--compile]
+        [--seeds 1 4 8 16] [--episodes 50] [--encoding raw] [--no-sb3]
 
 Each run uses the agent's SPEC defaults (one gradient step per env step) with benchmark 2's
 settings: the raw paper vector (``--encoding``, as SB3's ``MlpPolicy`` reads it; ``local`` is
@@ -11,37 +11,25 @@ the shipped agents' encoding), learning starts after 64 transitions, no TensorBo
 periodic evaluation or checkpoints (the final evaluation, on a few maps, is part of the timed
 loop). Per-member throughput is a seed's env steps over the loop's wall time; aggregate is all
 seeds' steps over the batch's wall time (the time the last seed finished). SB3 (benchmark 2's
-configuration) runs ``--sb3-steps`` env steps, about as many as in benchmark 2. Goal (issue
-5): aggregate agent-steps/s at S = 8 >= 6x SB3's env-steps/s. Run it on an otherwise idle
-core: other processes change the numbers. ``--compile`` times our runs with ``agent.compile``
-(other float rounding than the eager default), each after an untimed warm-up run that
-compiles its graphs.
+configuration) runs ``--sb3-steps`` env steps. Goal: aggregate agent-steps/s at S = 8 >= 6x
+SB3's env-steps/s.
 """
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import tempfile
-import time
 from pathlib import Path
-from unittest import mock
-
-import torch
 
 from train_throughput import sb3  # benchmark 2's SB3 run (this script's folder is on sys.path)
 from uavnav import config as C
-from uavnav import train_batched
-from uavnav.train import train
+from uavnav.train import configure_torch, train
 from uavnav.train_batched import train_seeds
 
 GOAL = 6.0  # aggregate agent-steps/s at S = 8 over SB3's env-steps/s
-WARM_UP_EPISODES = 10  # a --compile warm-up run: enough transitions to learn (64), drops
 
 
-def run_config(
-    agent: str, episodes: int, threads: int, encoding: str, compiled: bool = False
-) -> C.RunConfig:
+def run_config(agent: str, episodes: int, threads: int, encoding: str) -> C.RunConfig:
     return C.build(
         {},
         [
@@ -52,35 +40,9 @@ def run_config(
             f"train.torch_threads={threads}",
             f"agent.encoding={encoding}",
             "agent.learning_starts=64",
-            *(["agent.compile=true"] if compiled else []),
         ],
         agent=agent,
     )
-
-
-def warm_up(config: C.RunConfig, n_seeds: int | None, root: Path) -> float:
-    """Compile ``config``'s graphs in this process before a timed run: a run of
-    ``WARM_UP_EPISODES`` with the same seeds (None: ``train.train``'s single seed), whose
-    members finish one after another as in the timed run (so the graphs for S members, for any
-    count and for one all compile); seconds it took. The timed run's agent finds the compiled
-    code."""
-    train_cfg = dataclasses.replace(config.train, episodes=WARM_UP_EPISODES)
-    # the learning rate's warm-up inside the short run's T_total (a value fed to the graphs)
-    limit = WARM_UP_EPISODES * config.env.max_steps - 1
-    agent_cfg = dataclasses.replace(
-        config.agent, warmup_steps=min(config.agent.warmup_steps, limit)
-    )
-    short = dataclasses.replace(config, train=train_cfg, agent=agent_cfg)
-    start = time.perf_counter()
-    if n_seeds is None:
-        single_rate(short, root / "warm-up")
-    else:
-        # finished members leave at once: in a run this short the trainer would keep them
-        # (a recompile would not pay, train_batched._drop_pays), and the graphs for fewer
-        # members would then compile inside the timed run
-        with mock.patch.object(train_batched, "_drop_pays", lambda *args: True):
-            batched_rates(short, n_seeds, root / "warm-up")
-    return time.perf_counter() - start
 
 
 def single_rate(config: C.RunConfig, root: Path) -> float:
@@ -117,33 +79,26 @@ def main() -> None:
     parser.add_argument(
         "--encoding", default="raw", help="agent.encoding (raw: as SB3 reads the observation)"
     )
-    parser.add_argument(
-        "--compile",
-        action="store_true",
-        help="our runs with agent.compile = true (each after a warm-up run that compiles)",
-    )
     parser.add_argument("--no-sb3", action="store_true", help="skip the SB3 peer")
-    parser.add_argument(
-        "--sb3-steps", type=int, default=7000, help="SB3's env steps (benchmark 2: ~7,000)"
-    )
+    parser.add_argument("--sb3-steps", type=int, default=7000, help="SB3's env steps")
     args = parser.parse_args()
-    torch.set_num_threads(args.threads)
+    if min(args.seeds) < 1 or min(args.episodes, args.threads, args.sb3_steps) < 1:
+        parser.error("--seeds, --episodes, --threads and --sb3-steps must be >= 1")
+    configure_torch(args.threads)
 
     print(f"{'agent':<20} {'seeds':>6} {'per-member steps/s':>19} {'aggregate steps/s':>18}")
     ratios: list[str] = []
     aggregates: dict[str, float] = {}
     with tempfile.TemporaryDirectory() as tmp:
         for agent in args.agents:
-            config = run_config(agent, args.episodes, args.threads, args.encoding, args.compile)
+            config = run_config(agent, args.episodes, args.threads, args.encoding)
             root = Path(tmp) / agent
-            note = f" (warm-up {warm_up(config, None, root):.1f} s)" if args.compile else ""
             single = single_rate(config, root)
-            print(f"{agent:<20} {'single':>6} {single:>19,.0f} {single:>18,.0f}{note}", flush=True)
+            print(f"{agent:<20} {'single':>6} {single:>19,.0f} {single:>18,.0f}", flush=True)
             parts = []
             for n in args.seeds:
-                note = f" (warm-up {warm_up(config, n, root):.1f} s)" if args.compile else ""
                 member, aggregate = batched_rates(config, n, root)
-                print(f"{agent:<20} {n:>6} {member:>19,.0f} {aggregate:>18,.0f}{note}", flush=True)
+                print(f"{agent:<20} {n:>6} {member:>19,.0f} {aggregate:>18,.0f}", flush=True)
                 parts.append(f"S={n} {aggregate / single:.2f}x")
                 if n == 8:
                     aggregates[agent] = aggregate

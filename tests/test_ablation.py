@@ -235,7 +235,7 @@ def test_a_sweep_without_reference_is_ranked_by_heldout_success_then_return():
 
 # ---------------------------------------------------------------- the ablation report
 def _fake_ablation(folder, kind="ablation", reference="improved"):
-    from test_report import fake_reproduction, fake_run
+    from conftest import fake_reproduction, fake_run
 
     groups = {
         "improved": ("improved_noisy_dqn", 10, None),

@@ -107,14 +107,15 @@ def test_adaptive_alpha_reaches_every_noisy_layer(step, p, alpha):
 
 def test_noise_resampled_every_k_steps_on_both_networks():
     agent = agent_for("improved_noisy_dqn", "agent.noise_reset_every=10")
-    online = agent.online.blocks[0].noisy
-    target = agent.target.blocks[0].noisy
     seen_online, seen_target = [], []
-    for step in range(1, 31):
-        before_o, before_t = online.eps_in.clone(), target.eps_in.clone()
+    for step in range(1, 31):  # agent.online and agent.target are copies: read them afresh
+        before_o, before_t = (
+            agent.online.blocks[0].noisy.eps_in,
+            agent.target.blocks[0].noisy.eps_in,
+        )
         agent.after_step(step, 0.0)
-        seen_online.append(not torch.equal(before_o, online.eps_in))
-        seen_target.append(not torch.equal(before_t, target.eps_in))
+        seen_online.append(not torch.equal(before_o, agent.online.blocks[0].noisy.eps_in))
+        seen_target.append(not torch.equal(before_t, agent.target.blocks[0].noisy.eps_in))
     resampled = [s for s, changed in zip(range(1, 31), seen_online, strict=False) if changed]
     assert resampled == [10, 20, 30]
     assert seen_target == seen_online
@@ -122,15 +123,14 @@ def test_noise_resampled_every_k_steps_on_both_networks():
 
 def test_noisynet_resamples_every_step_with_alpha_one():
     agent = agent_for("noisy_dqn")
-    layer = (
-        agent.online.net[0]
-        if hasattr(agent.online, "net")
-        else next(m for m in agent.online.modules() if isinstance(m, NoisyLinear))
-    )
+
+    def eps_in():  # agent.online is a copy: read it afresh
+        return next(m for m in agent.online.modules() if isinstance(m, NoisyLinear)).eps_in
+
     for step in range(1, 4):
-        before = layer.eps_in.clone()
+        before = eps_in()
         agent.after_step(step, 0.0)
-        assert not torch.equal(before, layer.eps_in)
+        assert not torch.equal(before, eps_in())
     assert agent.alpha == 1.0
 
 
@@ -287,16 +287,16 @@ def test_head_bias_sigma_sets_the_value_heads_bias_noise(agent, extra):
 
 def test_learn_sigma_false_keeps_the_noise_scales_fixed():
     agent = agent_for("improved_noisy_dqn", "agent.noisy_head=true", "agent.learn_sigma=false")
-    params = dict(agent.online.named_parameters())
-    before = {k: v.detach().clone() for k, v in params.items()}
+    before = dict(agent.online.named_parameters())  # agent.online is a copy
     agent.learn(batch())
+    params = dict(agent.online.named_parameters())
     for name, value in params.items():
         if name.endswith("_sigma"):
             assert torch.equal(value, before[name]), name
             assert not value.requires_grad
     assert not torch.equal(params["head.weight_mu"], before["head.weight_mu"])
     learnt = agent_for("improved_noisy_dqn", "agent.noisy_head=true", "agent.learn_sigma=true")
-    sigma_before = learnt.online.head.weight_sigma.detach().clone()
+    sigma_before = learnt.online.head.weight_sigma.detach()
     learnt.learn(batch())
     assert not torch.equal(learnt.online.head.weight_sigma, sigma_before)
 

@@ -76,11 +76,26 @@ def test_configs_are_frozen():
         (["env.grid_size=4"], ValueError, "env.grid_size"),
         (["lr=1"], ValueError, "section.field=value"),
         (["env.max_steps=20"], ValueError, "env.max_steps"),
+        (["agent.fast_path=1"], TypeError, "agent.fast_path"),
     ],
 )
 def test_bad_values_name_the_field(overrides, error, message):
     with pytest.raises(error, match=message):
         C.build({}, overrides)
+
+
+def test_removed_compile_field_false_is_dropped_true_is_refused(tmp_path):
+    """Run folders written while agent.compile existed hold ``compile = false``: it is
+    accepted and dropped; ``true`` asked for the removed compiled step and stops the build."""
+    path = tmp_path / "old.toml"
+    path.write_text('[agent]\nname = "dqn"\ncompile = false\n')
+    assert C.build(C.load_toml(path)) == C.build(agent="dqn")
+    assert C.build({}, ["agent.compile=false"]) == C.build()
+    assert not hasattr(C.build().agent, "compile") and C.build().agent.fast_path is True
+    for data, overrides in (({"agent": {"compile": True}}, []), ({}, ["agent.compile=true"])):
+        with pytest.raises(ValueError, match=r"^agent\.compile: ") as err:
+            C.build(data, overrides)
+        assert "\n" not in str(err.value)
 
 
 def test_unreadable_and_malformed_files(tmp_path):

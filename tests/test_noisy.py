@@ -9,7 +9,6 @@ import torch.nn.functional as F
 from uavnav.agents.noisy import (
     NoisyLinear,
     noisy_layers,
-    redraw_noise,
     reset_noise,
     set_noise_scale,
     signed_sqrt,
@@ -151,37 +150,6 @@ def test_module_helpers_reach_every_noisy_layer() -> None:
     reference = torch.Generator().manual_seed(0)
     first_in = torch.randn(3, generator=reference)
     torch.testing.assert_close(noisy_layers(net)[0].eps_in, first_in)
-
-
-class _OwnNoise(NoisyLinear):
-    """A subclass: ``redraw_noise`` must leave its noise to its own ``reset_noise``."""
-
-    def reset_noise(self, generator=None) -> None:
-        super().reset_noise(generator)
-        with torch.no_grad():
-            self.bias_epsilon.mul_(2.0)
-
-
-def _float64(i: int, o: int) -> NoisyLinear:
-    return NoisyLinear(i, o).double()  # another dtype: its own reset_noise too
-
-
-@pytest.mark.parametrize("cls", [NoisyLinear, _OwnNoise, _float64])
-def test_redraw_noise_equals_each_layers_reset_noise(cls) -> None:
-    sizes = [(7, 16), (16, 16), (16, 5), (3, 1)]  # long and short (< 16) draws alike
-    a = [cls(i, o) for i, o in sizes] + [NoisyLinear(5, 2)]
-    b = [cls(i, o) for i, o in sizes] + [NoisyLinear(5, 2)]
-    ga, gb = torch.Generator().manual_seed(11), torch.Generator().manual_seed(11)
-    for _ in range(3):
-        for layer in a:
-            layer.reset_noise(ga)
-        redraw_noise(b, gb)
-        for x, y in zip(a, b, strict=True):
-            for name, buf in x.named_buffers():
-                assert torch.equal(buf, getattr(y, name)), name
-        assert torch.equal(ga.get_state(), gb.get_state())  # the same draws consumed
-    redraw_noise([], gb)  # nothing to draw
-    assert torch.equal(ga.get_state(), gb.get_state())
 
 
 def test_invalid_arguments_raise() -> None:

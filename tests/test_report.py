@@ -1,17 +1,15 @@
 """The reproduction report: statistics helpers, verdict rules, report.md and its figures
 (SPEC 6, issue 4)."""
 
-import csv
-import json
-
 import numpy as np
 import pytest
 
+from conftest import PROFILES, fake_reproduction, fake_run  # noqa: E402
 from uavnav import config as C
 from uavnav.experiments import report as R
 from uavnav.experiments import stats as S
 from uavnav.experiments.stats import Interval
-from uavnav.train import EVAL_FIELDS, METRICS, train
+from uavnav.train import train
 
 PNG = b"\x89PNG\r\n\x1a\n"
 
@@ -181,109 +179,6 @@ def test_missing_agents_make_claims_inconclusive_not_crash():
 
 
 # ---------------------------------------------------------------- the report end to end
-EPISODES = 60
-PROFILES = {  # agent: episode from which it flies the shortest path (None: never)
-    "dqn": None,
-    "double_dqn": None,
-    "noisy_dqn": 30,
-    "improved_noisy_dqn": 8,
-}
-
-
-def write_csv(path, fields, rows):
-    with open(path, "w", newline="") as fh:
-        writer = csv.DictWriter(fh, fields)
-        writer.writeheader()
-        writer.writerows(rows)
-
-
-def fake_run(folder, agent, seed, learned_from, finished=True, episodes=EPISODES):
-    """A run folder as `uavnav train` writes it, with made-up metrics."""
-    run = folder / "runs" / agent / f"seed-{seed}"
-    run.mkdir(parents=True)
-    cfg = C.build(
-        {},
-        [
-            f"train.episodes={episodes}",
-            f"train.seed={seed}",
-            "train.eval_maps=3",
-            "train.eval_every=20",
-        ],
-        agent=agent,
-    )
-    (run / "config.toml").write_text(C.to_toml(cfg))
-    rng = np.random.default_rng(seed + 10 * len(agent))
-    rows, total = [], 0
-    for e in range(1, episodes + 1):
-        late = learned_from is not None and e >= learned_from + seed
-        steps = 28 if late else int(rng.choice([40, 40, 40, 36]))
-        success = steps == 28
-        total += steps
-        rows.append(
-            {
-                "episode": e,
-                "return": (100.0 if success else 0.0) - steps + rng.normal(0, 2),
-                "steps": steps,
-                "success": int(success),
-                "collision": int(steps == 36),
-                "min_signal": 0.5,
-                "max_progress": 28 if success else 10,
-                "alpha": 0.5,
-                "epsilon": 0.1,
-                "lr": 3e-4,
-                "loss": 0.1,
-                "smoothed_loss": 0.1,
-                "env_steps": total,
-                "wall_time": e * 0.01,
-            }
-        )
-    write_csv(run / "metrics.csv", METRICS, rows if finished else rows[: episodes // 2])
-    good = learned_from is not None
-    evaluation = {
-        "maps": 3,
-        "success_rate": 1.0 if good else 0.0,
-        "collision_rate": 0.0,
-        "mean_steps": 28.0 if good else 40.0,
-        "mean_return": 70.0 if good else -40.0,
-        "optimality_gap": 0.0 if good else float("nan"),
-        "return_gap": 1.0,
-    }
-    write_csv(
-        run / "evaluations.csv",
-        EVAL_FIELDS,
-        [{"episode": e, "env_steps": e * 35, **evaluation} for e in (20, 40, 60)],
-    )
-    if finished:
-        summary = {
-            "agent": agent,
-            "seed": seed,
-            "episodes": episodes,
-            "env_steps": total,
-            "wall_time": 1.5,
-            "final_evaluation": evaluation,
-        }
-        (run / "summary.json").write_text(json.dumps(summary, indent=2))
-    return run
-
-
-def fake_reproduction(folder, agents, seeds=(0, 1)):
-    meta = {
-        "command": "uavnav reproduce --preset smoke --out " + str(folder),
-        "preset": "smoke",
-        "agents": list(agents),
-        "seeds": list(seeds),
-        "episodes": EPISODES,
-        "overrides": [],
-        "started": "2026-01-01T00:00:00+00:00",
-        "finished": "2026-01-01T00:01:00+00:00",
-        "wall_time_s": 61.5,
-        "versions": {"python": "3.11", "torch": "2.x"},
-        "machine": {"platform": "Linux", "processor": "x86_64", "cpus": 2, "python": "3.11"},
-    }
-    (folder / "reproduce.json").parent.mkdir(parents=True, exist_ok=True)
-    (folder / "reproduce.json").write_text(json.dumps(meta))
-
-
 SECTIONS = [
     "# Reproduction report",
     "## Figures",

@@ -172,3 +172,38 @@ def test_smoothed_loss_state_round_trip() -> None:
 def test_smoothed_loss_rejects_bad_lam() -> None:
     with pytest.raises(ValueError, match="lam"):
         SmoothedLoss(lam=0.0)
+
+
+@pytest.mark.parametrize(
+    ("kind", "expected"),
+    [("mse", [4.0, 0.125]), ("huber", [1.5, 0.0625])],  # the hand values above, per member
+)
+def test_td_loss_of_stacked_members_is_each_members_loss(kind: str, expected: list[float]) -> None:
+    q_tm1 = torch.stack([Q_TM1, Q_TM1])  # [S=2, B=2, A=2]
+    targets = torch.tensor([[4.0, 1.0], [2.5, 3.0]])
+    loss = td_loss(q_tm1, torch.stack([A_TM1, A_TM1]), targets, kind=kind)  # type: ignore[arg-type]
+    assert loss.shape == (2,)
+    torch.testing.assert_close(loss, torch.tensor(expected))
+    for i in range(2):
+        single = td_loss(Q_TM1, A_TM1, targets[i], kind=kind)  # type: ignore[arg-type]
+        assert torch.equal(loss[i], single)
+
+
+def test_smoothed_loss_of_members_keeps_a_history_per_member() -> None:
+    smoothed = SmoothedLoss(lam=0.1)
+    smoothed(torch.tensor([4.0, 2.0]))  # 0.4, 0.2
+    out = smoothed(torch.tensor([2.0, 1.0]))  # 0.2 + 0.36, 0.1 + 0.18
+    torch.testing.assert_close(out, torch.tensor([0.56, 0.28]))
+    assert smoothed.value == pytest.approx([0.56, 0.28])
+    smoothed.load_member(0, 2, 1.0)
+    assert smoothed.value == pytest.approx([1.0, 0.28])
+    smoothed.load_member(1, 2, None)  # no history to load: left as it is
+    assert smoothed.value == pytest.approx([1.0, 0.28])
+    smoothed.select_members([1])
+    assert smoothed.value == pytest.approx([0.28])
+    torch.testing.assert_close(smoothed(torch.tensor([1.0])), torch.tensor([0.1 + 0.9 * 0.28]))
+    fresh = SmoothedLoss(lam=0.1)
+    fresh.select_members([0])  # nothing yet: nothing to select
+    fresh.load_member(1, 3, 0.5)  # a loaded member of a fresh history; the others start at 0
+    assert fresh.value == pytest.approx([0.0, 0.5, 0.0])
+    assert fresh.grad_scale == 0.1

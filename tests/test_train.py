@@ -6,6 +6,7 @@ import json
 import pytest
 import torch
 
+from conftest import TINY
 from uavnav import config as C
 from uavnav.cli import main
 from uavnav.env import UAVNavEnv
@@ -13,16 +14,6 @@ from uavnav.evaluate import load_run_agent
 from uavnav.train import METRICS, train
 
 AGENTS = ["dqn", "double_dqn", "noisy_dqn", "improved_noisy_dqn"]
-TINY = [
-    "train.episodes=6",
-    "train.eval_every=3",
-    "train.eval_maps=3",
-    "train.checkpoint_every=3",
-    "agent.learning_starts=32",
-    "agent.batch_size=16",
-    "agent.target_update_every=20",
-    "agent.warmup_steps=50",
-]
 
 
 def tiny(agent, *extra):

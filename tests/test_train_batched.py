@@ -2,47 +2,41 @@
 
 import csv
 import json
-import types
-from collections import deque
 
 import numpy as np
 import pytest
 import torch
+import torch.nn.functional as F
 
-from test_train import TINY  # the same tiny training config as the single-seed tests
-from uavnav import config as C
-from uavnav import train_batched
-from uavnav.agents import ensemble
-from uavnav.agents.buffer import ReplayBuffer
-from uavnav.agents.encoders import ENCODINGS
-from uavnav.agents.ensemble import (
-    EnsembleAgent,
-    EnsembleReplayBuffer,
-    clip_grad_norm_per_member_,
-    make_ensemble_network,
+from conftest import (
+    N_ACTIONS,
+    NETWORKS,
+    OBS_DIM,
+    TINY,
+    agent_config,
+    network_config,
+    single_networks,
+    stacked_network,
 )
-from uavnav.agents.variants import make_agent
+from uavnav import config as C
+from uavnav.agents import networks
+from uavnav.agents.buffer import EnsembleReplayBuffer, ReplayBuffer
+from uavnav.agents.encoders import ENCODINGS
+from uavnav.agents.networks import MLPQNetwork
+from uavnav.agents.noisy import NoisyLinear
+from uavnav.agents.stacked import (
+    EnsembleNoisyLinear,
+    EnsembleQNetwork,
+    NoiseRows,
+    batched_linear,
+    check_stacked,
+    redraw_members,
+)
+from uavnav.agents.variants import EnsembleAgent, make_agent
 from uavnav.evaluate import evaluate, held_out_maps, load_run_agent
 from uavnav.files import load_checkpoint
 from uavnav.train import train
 from uavnav.train_batched import train_seeds
-
-OBS_DIM, N_ACTIONS = 97, 5
-#: every network type, and the Improved network's switches
-NETWORKS = {
-    "mlp": ("dqn", []),
-    "noisy": ("noisy_dqn", []),
-    "improved": ("improved_noisy_dqn", []),
-    "improved_noisy_head_no_skip": (
-        "improved_noisy_dqn",
-        ["agent.noisy_head=true", "agent.residual=false"],
-    ),
-}
-NETWORKS.update({f"{e}_encoding": ("double_dqn", [f'agent.encoding="{e}"']) for e in ENCODINGS[1:]})
-
-
-def agent_config(agent, extra=()):
-    return C.build({}, list(extra), agent=agent).agent
 
 
 def tiny(agent, *extra):
@@ -58,19 +52,30 @@ def close(actual, expected):
     torch.testing.assert_close(actual, expected, rtol=0, atol=1e-6)
 
 
-# ---------------------------------------------------------------- ensemble networks
+def _gens(seeds):
+    return [torch.Generator().manual_seed(s) for s in seeds]
+
+
+def _equal_states(got, want):
+    assert got.keys() == want.keys()
+    for key, value in want.items():
+        assert torch.equal(got[key], value), key
+
+
+# ---------------------------------------------------------------- stacked networks
 
 
 @pytest.mark.parametrize("kind", list(NETWORKS))
 def test_member_forward_equals_extracted_network(kind):
-    agent, extra = NETWORKS[kind]
-    cfg = agent_config(agent, extra)
-    torch.manual_seed(0)
-    ens = make_ensemble_network(cfg, 3, OBS_DIM, N_ACTIONS)
+    ens, singles = stacked_network(network_config(kind), [0, 1, 2])
+    for i, single in enumerate(singles):  # member i starts as the network it was built from
+        _equal_states(ens.member_state_dict(i), single.state_dict())
+    check_stacked(ens, singles)
     ens.train()
     noisy = bool(ens.noisy_layers)
+    assert noisy == bool(singles[0].noisy_layers)
     if noisy:
-        ens.reset_noise([torch.Generator().manual_seed(10 + i) for i in range(3)])
+        ens.reset_noise(_gens([10, 11, 12]))
         ens.set_noise_scale([1.2, 0.5, 0.0])  # per-member alpha
     obs = torch.rand(3, 7, OBS_DIM)
     for mode in ("train", "eval"):
@@ -80,7 +85,7 @@ def test_member_forward_equals_extracted_network(kind):
         assert q.shape == (3, 7, N_ACTIONS)
         for i in range(3):
             net = ens.member(i)
-            assert net.training == (mode == "train")
+            assert type(net) is type(singles[i]) and net.training == (mode == "train")
             with torch.no_grad():
                 close(q[i], net(obs[i]))
     # members differ (independent initialisation), and member noise is the single net's draw
@@ -88,44 +93,43 @@ def test_member_forward_equals_extracted_network(kind):
     if noisy:
         net = ens.member(1)
         net.reset_noise(torch.Generator().manual_seed(11))
-        for key, value in ens.member_state_dict(1).items():
-            close(net.state_dict()[key], value)
+        _equal_states(ens.member_state_dict(1), net.state_dict())
+        assert all(layer.alpha == 0.5 for layer in net.noisy_layers)
+    with pytest.raises(ValueError, match="need 3 generators"):
+        ens.reset_noise(_gens([1, 2]))
 
 
 @pytest.mark.parametrize("kind", ["noisy", "improved", "improved_noisy_head_no_skip"])
-def test_redraw_members_equals_each_members_draws_then_refresh(kind):
-    """``redraw_members`` is, bit for bit, each member's ``draw_noise`` on every layer in order
-    (two networks, one generator per member) and then every layer's ``refresh_noise``; its
-    kept rows follow the buffers that ``select_members`` replaces."""
-    agent, extra = NETWORKS[kind]
-    cfg = agent_config(agent, extra)
-    nets = []
-    for seed in (0, 1, 0, 1):  # online and target, twice: the same parameters
-        torch.manual_seed(seed)
-        nets.append(make_ensemble_network(cfg, 3, OBS_DIM, N_ACTIONS))
-    fast, slow = nets[:2], nets[2:]
-    layers = fast[0].noisy_layers + fast[1].noisy_layers
-    rows = ensemble.NoiseRows()
+def test_redraw_members_equals_each_members_reset_noise(kind):
+    """``redraw_members`` over two stacked networks is, bit for bit, each member's
+    ``NoisyLinear.reset_noise`` on every layer of its two single networks in order (one
+    generator per member); its kept rows follow the buffers that ``select_members`` replaces."""
+    cfg = network_config(kind)
+    online, online_singles = stacked_network(cfg, [0, 1, 2])
+    target, target_singles = stacked_network(cfg, [3, 4, 5])
+    layers = online.noisy_layers + target.noisy_layers
+    assert all(type(m) is EnsembleNoisyLinear for m in layers)
+    rows = NoiseRows()
+    members = [0, 1, 2]
     for n_members in (3, 2):
-        gens = [[torch.Generator().manual_seed(20 + i) for i in range(n_members)] for _ in "ab"]
+        gens = [_gens([20 + m for m in members]) for _ in "ab"]
         for _ in range(2):  # the kept rows are used again
-            ensemble.redraw_members(layers, gens[0], rows)
-            for i, gen in enumerate(gens[1]):
-                for net in slow:
-                    net.draw_noise(i, gen)
-            for net in slow:
-                net.refresh_noise()
-            for a, b in zip(fast, slow, strict=True):
-                got, want = a.state_dict(), b.state_dict()
-                assert all(torch.equal(got[k], want[k]) for k in want), n_members
+            redraw_members(layers, gens[0], rows)
+            for j, m in enumerate(members):
+                for layer in online_singles[m].noisy_layers + target_singles[m].noisy_layers:
+                    layer.reset_noise(gens[1][j])
+            for ens, singles in ((online, online_singles), (target, target_singles)):
+                for j, m in enumerate(members):
+                    _equal_states(ens.member_state_dict(j), singles[m].state_dict())
             assert all(
                 torch.equal(a.get_state(), b.get_state()) for a, b in zip(*gens, strict=True)
             )
         if n_members == 3:  # a seed ends: new buffers
-            for net in nets:
+            for net in (online, target):
                 net.select_members([0, 2])
+            members = [0, 2]
     with pytest.raises(ValueError):  # one generator per member
-        ensemble.redraw_members(layers, gens[0][:1], rows)
+        redraw_members(layers, gens[0][:1], rows)
 
 
 @pytest.mark.parametrize(
@@ -139,17 +143,20 @@ def test_redraw_members_equals_each_members_draws_then_refresh(kind):
 )
 def test_set_noise_scale_checks_and_shares_as_each_layer_does(alphas, shared):
     """The network's check, made once for all its layers, gives each layer the float32 shared
-    value above and the ``_shared_alpha`` the layer's own ``set_noise_scale`` computes, and
-    rejects a negative alpha, or a wrong count."""
-    net = make_ensemble_network(agent_config("noisy_dqn"), 3, OBS_DIM, N_ACTIONS)
+    value above, the ``shared_alpha`` the layer itself reads back from its ``noise_scale``
+    (``sync_noise_scale``, as after a load), and rejects a negative alpha, or a wrong count."""
+    net, _ = stacked_network(agent_config("noisy_dqn"), [0, 1, 2])
     net.set_noise_scale(alphas)
+    want = torch.tensor(alphas, dtype=torch.float32)
     for layer in net.noisy_layers:
-        got = layer._shared_alpha
+        got = layer.shared_alpha
         assert got == shared or (got is None and shared is None)
-        want = torch.tensor(alphas, dtype=torch.float32)
         torch.testing.assert_close(layer.noise_scale, want, rtol=0, atol=0, equal_nan=True)
-        layer.set_noise_scale(torch.tensor(alphas, dtype=torch.float32))
-        assert layer._shared_alpha == got or (layer._shared_alpha is None and got is None)
+        layer.sync_noise_scale()
+        assert layer.shared_alpha == got or (layer.shared_alpha is None and got is None)
+    for i in range(3):  # each member's single network has its alpha
+        for layer in net.member(i).noisy_layers:
+            torch.testing.assert_close(layer.noise_scale, want[i], rtol=0, atol=0, equal_nan=True)
     for bad in ([0.5, -0.1, 0.5], torch.tensor([0.5, 0.5, -1e-30])):
         with pytest.raises(ValueError, match="alpha must be >= 0"):
             net.set_noise_scale(bad)
@@ -157,72 +164,161 @@ def test_set_noise_scale_checks_and_shares_as_each_layer_does(alphas, shared):
         net.set_noise_scale([0.5, 0.5])
 
 
-@pytest.mark.parametrize("kind", ["mlp", "improved_noisy_head_no_skip"])
+@pytest.mark.parametrize("kind", ["mlp", "noisy", "improved_noisy_head_no_skip"])
 def test_load_member_round_trips_a_single_network(kind):
-    agent, extra = NETWORKS[kind]
-    cfg = agent_config(agent, extra)
-    ens = make_ensemble_network(cfg, 2, OBS_DIM, N_ACTIONS)
-    single = ens.single()
-    ens.load_member(1, single)
-    state = ens.member_state_dict(1)
-    assert state.keys() == single.state_dict().keys()
-    assert all(torch.equal(state[k], v) for k, v in single.state_dict().items())
+    cfg = network_config(kind)
+    ens, singles = stacked_network(cfg, [0, 1])
+    other = single_networks(cfg, [7])[0]
+    noisy = bool(other.noisy_layers)
+    if noisy:
+        other.reset_noise(torch.Generator().manual_seed(3))
+        other.set_noise_scale(0.3)
+    ens.load_member(1, other)
+    _equal_states(ens.member_state_dict(1), other.state_dict())
+    _equal_states(ens.member_state_dict(0), singles[0].state_dict())  # member 0 untouched
+    if noisy:  # the members' alphas now differ: every layer re-read them
+        assert all(layer.shared_alpha is None for layer in ens.noisy_layers)
+    obs = torch.rand(2, 5, OBS_DIM)
+    with torch.no_grad():
+        close(ens(obs)[1], other(obs[1]))
+    ens.load_member(-1, singles[1].state_dict())  # a state dict, and a negative index
+    _equal_states(ens.member_state_dict(1), singles[1].state_dict())
+    if noisy:
+        assert all(layer.shared_alpha == 1.0 for layer in ens.noisy_layers)
     with pytest.raises(ValueError, match="keys differ"):
         ens.load_member(0, {"weight": torch.zeros(1)})
+    state = singles[0].state_dict()
+    key = next(iter(state))
+    state[key] = torch.zeros(1)
+    with pytest.raises(ValueError, match=f"{key} has shape"):
+        ens.load_member(0, state)
+    with pytest.raises(IndexError):
+        ens.member_state_dict(2)
 
 
-@pytest.mark.parametrize("min_numel", [0, 1 << 40])  # the custom backward, autograd's own
-def test_batched_linear_equals_f_linear_forward_and_backward(min_numel, monkeypatch):
-    monkeypatch.setattr(ensemble, "BATCHED_LINEAR_MIN_NUMEL", min_numel)
+def test_select_members_keeps_the_parameter_objects():
+    cfg = network_config("improved")
+    ens, singles = stacked_network(cfg, [0, 1, 2])
+    params = list(ens.parameters())
+    ens.select_members([2, 0])
+    assert ens.n_members == 2
+    assert all(a is b for a, b in zip(ens.parameters(), params, strict=True))  # Adam keeps them
+    assert all(p.grad is None and p.shape[0] == 2 for p in params)
+    for j, m in enumerate([2, 0]):
+        _equal_states(ens.member_state_dict(j), singles[m].state_dict())
+    assert all(layer.n_members == 2 for layer in ens.noisy_layers)
+    with torch.no_grad():
+        assert ens(torch.rand(2, 4, OBS_DIM)).shape == (2, 4, N_ACTIONS)
+    with pytest.raises(ValueError, match="at least one"):
+        ens.select_members([])
+
+
+class _MeanMixing(MLPQNetwork):
+    """Row-wise on ``[B, F]``, but on ``[S, B, F]`` it subtracts the members' mean."""
+
+    def forward(self, obs):
+        q = self.net(obs)
+        return q - q.mean(0, keepdim=True)
+
+
+class _FlattenMixing(MLPQNetwork):
+    """Rolls the rows of the flattened batch: across members, once stacked."""
+
+    def forward(self, obs):
+        q = self.net(obs)
+        return q.flatten(0, -2).roll(1, 0).view_as(q)
+
+
+class _FlattenShape(MLPQNetwork):
+    def forward(self, obs):
+        return self.net(obs).flatten(0, -2)
+
+
+@pytest.mark.parametrize("cls", [_MeanMixing, _FlattenMixing, _FlattenShape])
+def test_check_stacked_stops_a_forward_that_mixes_the_member_axis(cls):
+    singles = [cls(OBS_DIM, N_ACTIONS) for _ in range(3)]
+    ens = EnsembleQNetwork(singles)
+    with pytest.raises(ValueError, match=f"stacked form of {cls.__name__} disagrees"):
+        check_stacked(ens, singles)
+
+
+def test_an_agent_of_a_mixing_network_is_not_built(monkeypatch):
+    monkeypatch.setattr(networks.MLPQNetwork, "forward", _MeanMixing.forward)
+    with pytest.raises(ValueError, match="stacked form of MLPQNetwork") as err:
+        EnsembleAgent(
+            agent_config("dqn", ['agent.encoding="raw"']), OBS_DIM, N_ACTIONS, 100, [0, 1]
+        )
+    assert "\n" not in str(err.value)
+
+
+def test_a_network_with_other_parameters_cannot_be_stacked():
+    net = MLPQNetwork(OBS_DIM, N_ACTIONS)
+    net.net[1] = torch.nn.LayerNorm(128)
+    with pytest.raises(ValueError, match="nn.Linear"):
+        EnsembleQNetwork([net])
+
+
+def test_batched_linear_equals_f_linear_forward_and_backward():
     gen = torch.Generator().manual_seed(0)
     x = torch.randn(3, 16, 97, generator=gen, requires_grad=True)
     weight = torch.randn(3, 128, 97, generator=gen, requires_grad=True)
     bias = torch.randn(3, 128, generator=gen, requires_grad=True)
     grad = torch.randn(3, 16, 128, generator=gen)
-    out = ensemble.batched_linear(x, weight, bias)
+    out = batched_linear(x, weight, bias)
+    assert type(out.grad_fn).__name__ == "_BatchedLinearBackward"  # the custom backward
     out.backward(grad)
     for i in range(3):
         xi, wi, bi = (t[i].detach().clone().requires_grad_() for t in (x, weight, bias))
-        yi = torch.nn.functional.linear(xi, wi, bi)
+        yi = F.linear(xi, wi, bi)
         yi.backward(grad[i])
         close(out[i], yi)
-        for ensemble_grad, single in ((x.grad, xi), (weight.grad, wi), (bias.grad, bi)):
-            close(ensemble_grad[i], single.grad)
+        for stacked_grad, single in ((x.grad, xi), (weight.grad, wi), (bias.grad, bi)):
+            close(stacked_grad[i], single.grad)
     assert weight.grad.is_contiguous()
-
-
-def test_per_member_grad_clipping_equals_clipping_each_member():
-    cfg = agent_config("improved_noisy_dqn", ["agent.noisy_head=true"])
-    ens = make_ensemble_network(cfg, 3, OBS_DIM, N_ACTIONS)
-    params = list(ens.parameters())
-    gen = torch.Generator().manual_seed(0)
-    scales = torch.tensor([0.001, 1.0, 30.0])  # below, around and far above max_norm
-    for p in params:
-        p.grad = torch.randn(p.shape, generator=gen) * scales.view(3, *([1] * (p.dim() - 1)))
-    grads = [p.grad.clone() for p in params]
-    norms = clip_grad_norm_per_member_(params, 10.0)
+    with torch.no_grad():  # no gradient needed: baddbmm itself, the same numbers
+        plain = batched_linear(x, weight, bias)
+    assert plain.grad_fn is None and torch.equal(plain, out)
+    # only the input needs a gradient (the target network's frozen layers, say)
+    x.grad = None
+    frozen_w, frozen_b = weight.detach(), bias.detach()
+    batched_linear(x, frozen_w, frozen_b).backward(grad)
     for i in range(3):
-        net = ens.member(i)
-        for q, g in zip(net.parameters(), grads, strict=True):
-            q.grad = g[i].clone()
-        norm = torch.nn.utils.clip_grad_norm_(net.parameters(), 10.0)
-        close(norms[i], norm)
-        for q, p in zip(net.parameters(), params, strict=True):
-            close(p.grad[i], q.grad)
-    assert norms[0] < 10 < norms[1] < norms[2]
-    clipped = torch.linalg.vector_norm(
-        torch.stack([torch.linalg.vector_norm(p.grad[2]) for p in params])
-    )
-    assert clipped == pytest.approx(10.0, rel=1e-5)
-    assert all(torch.equal(p.grad[0], g[0]) for p, g in zip(params, grads, strict=True))
-    for p in params:  # no member above max_norm: the gradients are left as they are
-        p.grad = torch.randn(p.shape, generator=gen) * 1e-4
-    grads = [p.grad.clone() for p in params]
-    clip_grad_norm_per_member_(params, 10.0)
-    assert all(torch.equal(p.grad, g) for p, g in zip(params, grads, strict=True))
+        close(x.grad[i], grad[i] @ frozen_w[i])
 
 
-# ---------------------------------------------------------------- ensemble agent
+def test_noisy_layer_members_round_as_noisy_linear_with_their_alphas():
+    """A per-member alpha (``_NoisyParameter``) gives each member NoisyLinear's noisy weights
+    and sigma gradients with its alpha; so does a shared alpha (NoisyLinear's own op)."""
+    for alphas in ([1.2, 0.9, 0.4], [0.7, 0.7, 0.7]):
+        gen = torch.Generator().manual_seed(0)
+        singles = []
+        for alpha in alphas:
+            layer = NoisyLinear(64, 5, 0.5)
+            layer.reset_parameters(gen)
+            with torch.no_grad():
+                layer.weight_sigma.uniform_(0.01, 0.2, generator=gen)
+                layer.bias_sigma.uniform_(0.01, 0.2, generator=gen)
+            layer.reset_noise(gen)
+            layer.set_noise_scale(alpha)
+            singles.append(layer)
+        ens = EnsembleQNetwork([torch.nn.Sequential(layer) for layer in singles])
+        stacked = ens.noisy_layers[0]
+        assert (stacked.shared_alpha is None) == (len(set(alphas)) > 1)
+        weight, bias = stacked.noisy_weights()
+        x = torch.randn(3, 8, 64, generator=gen)
+        grad = torch.randn(3, 8, 5, generator=gen)
+        ens(x).backward(grad)
+        for i, layer in enumerate(singles):
+            want_w = torch.addcmul(
+                layer.weight_mu, layer.weight_sigma, layer.weight_epsilon, value=alphas[i]
+            )
+            assert torch.equal(weight[i], want_w.detach())
+            layer(x[i]).backward(grad[i])
+            for name in ("weight_sigma", "bias_sigma", "weight_mu", "bias_mu"):
+                close(getattr(stacked, name).grad[i], getattr(layer, name).grad)
+
+
+# ---------------------------------------------------------------- the stacked agent
 
 
 def _transition(rng, n):
@@ -253,9 +349,9 @@ def _transition(rng, n):
         ),
     ],
 )
-def test_gradient_steps_equal_independent_single_agents(agent, extra):
-    """Same batches in, same actions, losses, parameters, optimiser and schedule state out;
-    also after a member is dropped from the batch."""
+def test_gradient_steps_equal_independent_single_agents(agent, extra, one_thread):
+    """Same batches in, same actions, losses, parameters, optimiser and schedule state out,
+    bit for bit (one thread); also after a member is dropped from the batch."""
     cfg = agent_config(agent, extra + ["agent.warmup_steps=20"])
     seeds = [0, 1, 2]
     ens = EnsembleAgent(cfg, OBS_DIM, N_ACTIONS, 400, seeds)
@@ -286,23 +382,24 @@ def test_gradient_steps_equal_independent_single_agents(agent, extra):
             )
             for j, m in enumerate(members):
                 loss, smooth = singles[m].learn(buffers[m].sample(16, rngs[m]))
-                assert losses[j] == pytest.approx(loss, abs=1e-6)
-                assert smoothed[j] == pytest.approx(smooth, abs=1e-6)
+                assert losses[j] == loss
+                assert smoothed[j] == smooth
     for j, m in enumerate(members):
         got, want = ens.member_agent(j).state_dict(), singles[m].state_dict()
         for net in ("online", "target"):
             assert got[net].keys() == want[net].keys()
             for key in want[net]:
-                close(got[net][key], want[net][key])
+                assert torch.equal(got[net][key], want[net][key]), key
         assert got["optimizer"]["param_groups"] == want["optimizer"]["param_groups"]
         assert got["optimizer"]["state"].keys() == want["optimizer"]["state"].keys()
         for index, state in want["optimizer"]["state"].items():
             for key in state:
-                close(got["optimizer"]["state"][index][key], state[key])
+                assert torch.equal(got["optimizer"]["state"][index][key], state[key])
         assert got["scheduler"] == want["scheduler"]
         assert torch.equal(got["noise_generator"], want["noise_generator"])
+        assert got["rng"] == want["rng"]
         for key in ("updates", "alpha", "epsilon", "smoothed_loss"):
-            assert got[key] == pytest.approx(want[key], abs=1e-6, nan_ok=True)
+            assert got[key] == want[key] or (np.isnan(got[key]) and np.isnan(want[key])), key
 
 
 def test_replay_buffer_members_sample_as_single_buffers():
@@ -347,19 +444,12 @@ def _compare_checkpoints(a, b):
         assert a == b
 
 
-@pytest.mark.parametrize("keep_finished", [False, True], ids=["dropped", "kept"])
 @pytest.mark.parametrize("agent", ["dqn", "improved_noisy_dqn"])
-def test_batched_seeds_reproduce_single_seed_runs_exactly(
-    agent, keep_finished, tmp_path, monkeypatch
-):
+def test_batched_seeds_reproduce_single_seed_runs_exactly(agent, tmp_path):
     """Member i of a batch is ``train.train`` of its seed, bit for bit (CPU, one thread):
-    metrics, evaluations, checkpoints; run folders laid out alike. So it is when a finished
-    seed stays in the ensemble (as a compiled agent keeps it while a recompile would not pay)."""
-    if keep_finished:
-        monkeypatch.setattr(train_batched, "_drop_pays", lambda *args: False)
-    # kept: the shorter run (seed 4's, for both agents) first, so member 0 finishes first and
-    # stays: the running member 1 is the second of the ensemble but the first running
-    seeds = [4, 3] if keep_finished else [3, 4]
+    metrics, evaluations, checkpoints; run folders laid out alike; a seed whose run ends
+    leaves the ensemble and the others go on as before."""
+    seeds = [3, 4]
     config = tiny(agent)
     for s in seeds:
         train(tiny(agent, f"train.seed={s}"), tmp_path / f"single{s}", progress=False)
@@ -385,8 +475,6 @@ def test_batched_seeds_reproduce_single_seed_runs_exactly(
         assert result.env_steps == got["env_steps"] and result.out == batch
         steps.append(result.env_steps)
     assert steps[0] != steps[1]  # the seeds' runs ended at different steps: one was dropped
-    if keep_finished:
-        assert steps[0] < steps[1]
 
     # a batched run folder is an ordinary run folder
     cfg, agent_, path = load_run_agent(tmp_path / f"batch{seeds[1]}")
@@ -442,42 +530,3 @@ def test_train_seeds_rejects_bad_arguments(tmp_path):
         train_seeds(config, [], [], progress=False)
     with pytest.raises(ValueError, match="train.seed"):
         train_seeds(config, [-1], [tmp_path / "a"], progress=False)
-
-
-def test_finished_seeds_leave_a_compiled_ensemble_when_the_rest_of_the_run_repays_a_compile():
-    def seed(left, steps):
-        config = tiny("dqn", "train.episodes=500")
-        run = dict(folder=None, env=None, successes=None)
-        return train_batched._Seed(
-            config, **run, recent_return=None, recent_steps=deque(steps), episode=500 - left
-        )
-
-    asked = []
-
-    def agent(cost):
-        compiled = types.SimpleNamespace(compile_cost=lambda n: asked.append(n) or cost)
-        return types.SimpleNamespace(_compiled=None if cost is None else compiled)
-
-    remaining = [seed(100, [30, 30]), seed(50, [40])]  # 3,000 and 2,000 steps left
-    # 5 members, 2 left: 3 fifths of the longest 3,000 steps at 5 ms saved, 9 s
-    assert train_batched._drop_pays(agent(8.9), remaining, 5, 0.005)
-    assert not train_batched._drop_pays(agent(9.1), remaining, 5, 0.005)
-    assert asked == [2, 2]
-    assert train_batched._drop_pays(agent(0.0), remaining, 5, 0.0)  # nothing to compile
-    assert train_batched._drop_pays(agent(None), remaining, 5, 0.0)  # eager: always
-    # 4 of 5 left: a fifth of 3,000 steps at 5 ms, 3 s
-    four = remaining + [seed(10, [40]), seed(75, [40])]
-    assert train_batched._drop_pays(agent(2.9), four, 5, 0.005)
-    assert not train_batched._drop_pays(agent(3.1), four, 5, 0.005)
-    assert asked[-2:] == [4, 4]
-
-
-def test_iteration_times_give_the_median_of_the_window():
-    times = train_batched._IterationTimes(window=4)
-    assert times.typical() == 0.0
-    for now in (0.0, 1.0, 3.0, 3.5, 13.5):  # steps of 1, 2, 0.5 and an outlier of 10
-        times.add(now)
-    assert times.typical() == 1.5
-    for now in (14.0, 14.5, 15.0):  # the window now holds 0.5, 10, 0.5, 0.5
-        times.add(now)
-    assert times.typical() == 0.5

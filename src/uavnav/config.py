@@ -15,6 +15,7 @@ import dataclasses
 import difflib
 import math
 import numbers
+import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -33,6 +34,11 @@ def _is_int(v: Any) -> bool:
 
 def _is_real(v: Any) -> bool:
     return isinstance(v, numbers.Real) and not isinstance(v, bool)
+
+
+#: the values of agent.network (uavnav.agents.variants.register_network adds to them)
+NETWORK_NAMES = ["mlp", "noisy", "improved"]
+_DEVICE = re.compile(r"cpu|mps|cuda(:\d+)?")
 
 
 def _check_fields(obj: Any, section: str, rules: Mapping[str, tuple]) -> None:
@@ -153,11 +159,12 @@ class AgentConfig:
     """Gradient steps per update."""
     grad_clip: float = 10.0
     """Gradient-norm clip (0: off)."""
-    compile: bool = False
-    """Run each gradient step as one torch.compile'd function (uavnav.agents.compiled):
-    faster on CPU, the same algorithm in other float rounding, so runs differ from the eager
-    runs of their seeds. Single-seed and stacked (--seeds, reproduce) training; needs a C++
-    compiler."""
+    fast_path: bool = True
+    """Compute gradients with the hand-written backward pass (uavnav.agents.handgrad) where it
+    is checked at build time to match the network's autograd gradients; false: autograd."""
+    device: str = "cpu"
+    """Where the agent's tensors live: cpu, cuda, cuda:N or mps (the env and the replay buffer
+    stay NumPy; runs on another device round differently from CPU runs)."""
 
     def __post_init__(self) -> None:
         _check_fields(
@@ -165,7 +172,7 @@ class AgentConfig:
             "agent",
             {
                 "name": (str, AGENT_NAMES, None),
-                "network": (str, ("mlp", "noisy", "improved"), None),
+                "network": (str, tuple(NETWORK_NAMES), None),
                 "encoding": (str, ("raw", "onehot", "local", "raw_window"), None),
                 "hidden": (int, 1, None),
                 "n_residual_blocks": (int, 0, None),
@@ -200,9 +207,11 @@ class AgentConfig:
                 "train_every": (int, 1, None),
                 "gradient_steps": (int, 1, None),
                 "grad_clip": (float, 0.0, None),
-                "compile": (bool, None, None),
+                "fast_path": (bool, None, None),
             },
         )
+        if not isinstance(self.device, str) or not _DEVICE.fullmatch(self.device):
+            raise ValueError(f"agent.device: must be cpu, cuda, cuda:N or mps; got {self.device!r}")
         if self.alpha_min > self.alpha_max:
             raise ValueError(
                 f"agent.alpha_min: must not exceed alpha_max={self.alpha_max}, got {self.alpha_min}"
@@ -393,6 +402,17 @@ def merge(data: dict[str, dict[str, Any]], overrides: list[str]) -> dict[str, di
     return out
 
 
+def _drop_removed(agent: dict[str, Any]) -> None:
+    """Accept ``agent.compile = false`` from run folders written while the field existed."""
+    if agent.get("compile") is False:
+        del agent["compile"]
+    elif "compile" in agent:
+        raise ValueError(
+            "agent.compile: the compiled gradient step was removed (it was a second definition "
+            "of the update); drop the field"
+        )
+
+
 def build(
     data: Mapping[str, Mapping[str, Any]] | None = None,
     overrides: list[str] = (),
@@ -404,6 +424,7 @@ def build(
     else the default; that agent's SPEC defaults fill the fields the data does not set.
     """
     data = merge({k: dict(v) for k, v in (data or {}).items()}, list(overrides))
+    _drop_removed(data.get("agent", {}))
     _check_keys(data)
     agent_data = data.get("agent", {})
     name = agent or agent_data.get("name", AgentConfig.name)

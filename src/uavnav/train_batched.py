@@ -1,7 +1,7 @@
 """The training loop of :mod:`uavnav.train` for ``S`` seeds of one config in one process.
 
 :func:`train_seeds` trains every seed exactly as ``train.train`` would train it alone, but
-with the ``S`` networks stacked (:mod:`uavnav.agents.ensemble`), so each op of a gradient step
+with the ``S`` networks stacked (:mod:`uavnav.agents.stacked`), so each op of a gradient step
 runs once for all seeds. Each seed keeps everything that is its own in ``train.train``: its env
 (a :class:`~uavnav.env.uavnav_env.UAVNavEnv` reset with its seed), its replay buffer and buffer
 generator, its network initialisation, noise and eps-greedy generators, its success window and
@@ -13,12 +13,7 @@ of the member) and ``summary.json``.
 Seeds step together, one env step each per iteration, so every seed that is still running has
 taken the same number of env steps and updates. A seed's episodes end whenever its own do; a
 seed whose run is over (``train.episodes`` episodes) is finalised at once and dropped from the
-batch, the others go on. With ``agent.compile`` a finished seed may stay in the ensemble a
-while, acting and learning unseen: dropping it changes the member count, which compiles the
-graphs again (tens of seconds with a cold cache), so it leaves only when the rest of the run
-saves more than that (:func:`_drop_pays`). A kept seed changes no other seed's arithmetic
-(each member's is its own; tested bit for bit on the eager step), though a compiled graph for
-another member count may round in its own order.
+batch, the others go on.
 
 Where it differs from running ``train.train`` once per seed (the numbers do not):
 
@@ -30,8 +25,8 @@ Where it differs from running ``train.train`` once per seed (the numbers do not)
   progress bar counts every seed's episodes, and an error in any seed stops them all;
 - member ``i`` reproduces ``train.train`` of its seed bit for bit on CPU with
   ``train.torch_threads = 1`` (the default; tested); with more threads, kernels split work at
-  different points and the last bits can differ. The ops that compute it differently yet
-  equally are listed in :mod:`uavnav.agents.ensemble`.
+  different points and the last bits can differ (:mod:`uavnav.agents.stacked` says why the
+  stacked ops round as the single-seed ones).
 """
 
 from __future__ import annotations
@@ -47,7 +42,8 @@ from typing import Any
 
 import numpy as np
 
-from uavnav.agents.ensemble import EnsembleAgent, EnsembleReplayBuffer
+from uavnav.agents.buffer import EnsembleReplayBuffer
+from uavnav.agents.variants import EnsembleAgent
 from uavnav.config import RunConfig
 from uavnav.env.uavnav_env import UAVNavEnv
 from uavnav.evaluate import evaluate, held_out_maps
@@ -153,55 +149,49 @@ def _loop(
     for i, run in enumerate(runs):
         obs[i], info = run.env.reset(seed=run.config.train.seed)
         run.min_signal = info["signal"]
-    # the ensemble's members, as run indices in member order, and which of them still run: a
-    # finished seed leaves the ensemble at once unless its compiled graphs would have to be
-    # compiled again for the new member count and the rest of the run would not repay it
-    # (_drop_pays); until then it stays a member, acting and learning unseen
-    members = list(range(len(runs)))
-    running = [True] * len(runs)
-    live, active = list(range(len(runs))), list(range(len(runs)))  # running members: j, run i
+    # the runs still going, in member order: member j of the ensemble is run active[j]
+    active = list(range(len(runs)))
     step = 0
     start = time.perf_counter()
     next_postfix = start + 0.5  # the postfix summarises every seed: refresh it twice a second
-    iteration = _IterationTimes()
-    while live:
-        actions = agent.act(obs[members])
-        n = len(live)
+    while active:
+        actions = agent.act(obs[active])
+        n = len(active)
         next_obs = np.empty((n, obs.shape[1]), dtype=np.float32)
         rewards = np.empty(n)
         terminated = np.zeros(n, dtype=bool)
         done = np.zeros(n, dtype=bool)
         infos = []
-        for k, (j, i) in enumerate(zip(live, active, strict=True)):
-            o, reward, term, trunc, info = runs[i].env.step(int(actions[j]))
+        for k, i in enumerate(active):
+            o, reward, term, trunc, info = runs[i].env.step(int(actions[k]))
             next_obs[k], rewards[k], terminated[k], done[k] = o, reward, term, term or trunc
             run = runs[i]
             run.ep_return += reward
             run.min_signal = min(run.min_signal, info["signal"])
             run.max_progress = max(run.max_progress, progress_of(info["position"], config.env))
             infos.append(info)
-        buffer.add(active, obs[active], actions[live], rewards, next_obs, terminated)
+        buffer.add(active, obs[active], actions, rewards, next_obs, terminated)
         obs[active] = next_obs
         step += 1
-        agent.after_step(step, [runs[i].p_success for i in members])
+        agent.after_step(step, [runs[i].p_success for i in active])
         if buffer.size[active[0]] > ac.learning_starts and step % ac.train_every == 0:
             for _ in range(ac.gradient_steps):
-                batch = buffer.sample(members, ac.batch_size, [buffer_rngs[i] for i in members])
+                batch = buffer.sample(active, ac.batch_size, [buffer_rngs[i] for i in active])
                 losses, smoothed = agent.learn(batch)
-                for j, i in zip(live, active, strict=True):
+                for j, i in enumerate(active):
                     runs[i].losses.append(losses[j])
                     runs[i].smoothed.append(smoothed[j])
 
-        finished = False
-        for k, (j, i) in enumerate(zip(live, active, strict=True)):
-            if not done[k]:
+        running = list(range(n))  # members whose runs go on after this step
+        for j, i in enumerate(active):
+            if not done[j]:
                 continue
             run = runs[i]
             _end_episode(
                 run,
                 agent,
                 j,
-                infos[k],
+                infos[j],
                 step,
                 time.perf_counter() - start,
                 maps,
@@ -211,71 +201,21 @@ def _loop(
                 bar.update(1)
             if run.episode == tc.episodes:
                 _finish(run, agent, j, step, time.perf_counter() - start)
-                running[j] = False
-                finished = True
+                running.remove(j)
             else:
                 run.episode += 1
                 obs[i], info = run.env.reset()
                 run.ep_return, run.min_signal, run.max_progress = 0.0, info["signal"], 0
                 run.losses, run.smoothed = [], []
-        if finished:
-            live = [j for j, r in enumerate(running) if r]
-            active = [members[j] for j in live]
-            remaining = [runs[i] for i in active]
-            if live and _drop_pays(agent, remaining, len(members), iteration.typical()):
-                agent.select_members(live)
-                members, running = active, [True] * len(active)
-                live = list(range(len(active)))
+        if len(running) < n:  # finished seeds leave the ensemble at once
+            active = [active[j] for j in running]
+            if active:
+                agent.select_members(running)
         now = time.perf_counter()
-        iteration.add(now)
-        if bar is not None and live and now >= next_postfix:
+        if bar is not None and active and now >= next_postfix:
             seeds = [runs[i] for i in active]
             bar.set_postfix_str(_postfix(seeds, agent, step, now - start), refresh=False)
             next_postfix = now + 0.5
-
-
-class _IterationTimes:
-    """The loop's recent iteration times (one env step of every seed, and its update)."""
-
-    def __init__(self, window: int = 256) -> None:
-        self._times = np.full(window, np.nan)
-        self._count = 0
-        self._last: float | None = None
-
-    def add(self, now: float) -> None:
-        if self._last is not None:
-            self._times[self._count % len(self._times)] = now - self._last
-            self._count += 1
-        self._last = now
-
-    def typical(self) -> float:
-        """The median of the window (the evaluations and compiles are rare outliers), 0 before
-        any iteration."""
-        return float(np.nanmedian(self._times)) if self._count else 0.0
-
-
-def _drop_pays(
-    agent: EnsembleAgent, remaining: list[_Seed], n_members: int, per_step: float
-) -> bool:
-    """Whether to drop the finished members of an ensemble of ``n_members``, leaving the
-    ``remaining`` seeds: always for an eager agent; for a compiled one, when the time saved
-    over the rest of the run, the longest remaining seed's steps (its episodes left times its
-    recent steps per episode) at ``per_step`` less the share of the finished members, exceeds
-    :meth:`~uavnav.agents.compiled.CompiledLearn.compile_cost` for the new count. (The
-    ensemble's work is taken to scale with its members; the envs' does not, which overstates
-    the saving, so members tend to leave early rather than late.)"""
-    compiled = agent._compiled
-    if compiled is None:
-        return True
-    cost = compiled.compile_cost(len(remaining))
-    if cost == 0.0:
-        return True
-    steps_left = max(
-        (r.config.train.episodes - r.episode) * float(np.mean(r.recent_steps or [0]))
-        for r in remaining
-    )
-    saved = steps_left * per_step * (n_members - len(remaining)) / n_members
-    return saved > cost
 
 
 def _end_episode(

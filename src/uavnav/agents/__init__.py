@@ -1,11 +1,13 @@
 """Building blocks of the four agents of SPEC 3 (Standard, Double, NoisyNet, Improved DQN).
 
 The agents differ only in which of these parts they compose: network (:mod:`.networks`,
-:mod:`.noisy`), exploration schedule (:mod:`.schedules`), target and loss (:mod:`.targets`),
-target sync (:mod:`.updates`); all share the replay buffer (:mod:`.buffer`).
+:mod:`.noisy`, :mod:`.encoders`), exploration schedule (:mod:`.schedules`), target and loss
+(:mod:`.targets`), target sync (:mod:`.updates`); all share the replay buffer (:mod:`.buffer`),
+the optimiser (:mod:`.optim`) and one learner (:mod:`.variants`), which trains ``S`` seeds at
+once through the networks' stacked form (:mod:`.stacked`).
 """
 
-from uavnav.agents.buffer import ReplayBuffer, ReplayBufferSamples
+from uavnav.agents.buffer import EnsembleReplayBuffer, ReplayBuffer, ReplayBufferSamples
 from uavnav.agents.networks import (
     ImprovedNoisyQNetwork,
     MLPQNetwork,
@@ -25,6 +27,7 @@ from uavnav.agents.schedules import (
     warmup_cosine,
     warmup_cosine_scheduler,
 )
+from uavnav.agents.stacked import EnsembleQNetwork
 from uavnav.agents.targets import (
     SmoothedLoss,
     bootstrap_discount,
@@ -34,10 +37,13 @@ from uavnav.agents.targets import (
     td_loss,
 )
 from uavnav.agents.updates import hard_update, soft_update
-from uavnav.agents.variants import Agent, make_agent, make_network
+from uavnav.agents.variants import Agent, EnsembleAgent, make_agent, make_network, register_network
 
 __all__ = [
     "Agent",
+    "EnsembleAgent",
+    "EnsembleQNetwork",
+    "EnsembleReplayBuffer",
     "ImprovedNoisyQNetwork",
     "MLPQNetwork",
     "NoisyLinear",
@@ -62,6 +68,7 @@ __all__ = [
     "performance_gain",
     "q_learning_target",
     "q_value_at",
+    "register_network",
     "reset_noise",
     "set_noise_scale",
     "signed_sqrt",

@@ -4,6 +4,7 @@ Transitions are ``(obs, action, reward, next_obs, terminated)``: only ``terminat
 because the targets bootstrap through truncation (SPEC 2.7). Sampling is uniform with
 replacement, one ``Generator.integers`` call and one fancy-index per array, and returns a
 :class:`ReplayBufferSamples` NamedTuple of torch tensors (as SB3's ``ReplayBufferSamples``).
+:class:`EnsembleReplayBuffer` holds one such ring buffer per stacked seed.
 """
 
 from __future__ import annotations
@@ -144,3 +145,83 @@ class ReplayBuffer:
             current[...] = array
         self.pos = int(state["pos"])
         self.size = int(state["size"])
+
+
+class EnsembleReplayBuffer:
+    """One :class:`~uavnav.agents.buffer.ReplayBuffer` per member, stored as stacked arrays.
+
+    Member ``m``'s ring buffer is row ``m`` of every array; :meth:`add` and :meth:`sample`
+    take the members they act on, so members that stopped leave their rows alone. Sampling
+    draws each member's indices from that member's own generator, exactly as
+    ``ReplayBuffer.sample`` does, and returns ``[len(members), B, ...]`` tensors.
+    """
+
+    def __init__(self, n_members: int, obs_shape: Sequence[int], capacity: int = 50_000) -> None:
+        if n_members < 1:
+            raise ValueError(f"EnsembleReplayBuffer: n_members must be >= 1, got {n_members}")
+        if capacity < 1:
+            raise ValueError(f"EnsembleReplayBuffer: capacity must be >= 1, got {capacity}")
+        self.obs_shape = tuple(int(d) for d in obs_shape)
+        self.capacity = capacity
+        s = n_members
+        self.observations = np.zeros((s, capacity, *self.obs_shape), dtype=np.float32)
+        self.actions = np.zeros((s, capacity), dtype=np.int64)
+        self.rewards = np.zeros((s, capacity), dtype=np.float32)
+        self.next_observations = np.zeros((s, capacity, *self.obs_shape), dtype=np.float32)
+        self.terminated = np.zeros((s, capacity), dtype=np.float32)
+        self.pos = np.zeros(s, dtype=np.int64)
+        self.size = np.zeros(s, dtype=np.int64)
+
+    def member_state_dict(self, i: int) -> dict[str, Any]:
+        """Member ``i``'s buffer in :meth:`ReplayBuffer.state_dict`'s format (a copy)."""
+        state: dict[str, Any] = {
+            name: getattr(self, name)[i].copy()
+            for name in ("observations", "actions", "rewards", "next_observations", "terminated")
+        }
+        state.update(capacity=self.capacity, pos=int(self.pos[i]), size=int(self.size[i]))
+        return state
+
+    def add(
+        self,
+        members: Sequence[int],
+        obs: np.ndarray,
+        actions: np.ndarray,
+        rewards: np.ndarray,
+        next_obs: np.ndarray,
+        terminated: np.ndarray,
+    ) -> None:
+        """One transition for each of ``members`` (row ``j`` of the arrays is ``members[j]``'s)."""
+        rows = np.asarray(members, dtype=np.int64)
+        cols = self.pos[rows]
+        self.observations[rows, cols] = obs
+        self.actions[rows, cols] = actions
+        self.rewards[rows, cols] = rewards
+        self.next_observations[rows, cols] = next_obs
+        self.terminated[rows, cols] = terminated
+        self.pos[rows] = (cols + 1) % self.capacity
+        self.size[rows] = np.minimum(self.size[rows] + 1, self.capacity)
+
+    def sample(
+        self, members: Sequence[int], batch_size: int, rngs: Sequence[np.random.Generator]
+    ) -> ReplayBufferSamples:
+        """``batch_size`` transitions per member, uniform with replacement from ``rngs[j]``."""
+        rows = np.asarray(members, dtype=np.int64)
+        if (self.size[rows] == 0).any():
+            raise ValueError("EnsembleReplayBuffer.sample: a member's buffer is empty")
+        idx = np.stack(
+            [
+                rng.integers(0, self.size[m], size=batch_size)
+                for m, rng in zip(rows.tolist(), rngs, strict=True)
+            ]
+        )
+        # row m, slot k is flat row m * capacity + k: one take per array (2-D fancy indexing
+        # of the same rows costs ~2x)
+        flat = rows[:, None] * self.capacity + idx
+        n = self.observations.shape[0] * self.capacity
+
+        return ReplayBufferSamples(
+            *(
+                torch.from_numpy(array.reshape(n, *array.shape[2:]).take(flat, axis=0))
+                for array in (getattr(self, name) for name in ReplayBufferSamples._fields)
+            )
+        )

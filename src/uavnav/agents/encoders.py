@@ -18,6 +18,8 @@ the replay buffer and any other library still see the paper's vector):
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import torch
 from torch import nn
@@ -90,42 +92,6 @@ class LocalView(nn.Module):
     def out_features(self) -> int:
         return self.grid_size**2 + self.patch**2 + 1
 
-    def cell(self, obs: torch.Tensor) -> torch.Tensor:
-        """The UAV's cell index ``x*A+y`` of a batch (``[..., obs_dim]``): where the one-hot
-        block of :meth:`forward`'s features has its 1."""
-        a = self.grid_size
-        at = a * a if self.n_obstacles is None else 0  # the grid observation: after the grid
-        xy = torch.round(obs[..., at : at + 2] * (a - 1)).long().clamp_(0, a - 1)
-        return xy[..., 0] * a + xy[..., 1]
-
-    def rest(self, obs: torch.Tensor) -> torch.Tensor:
-        """The features after the one-hot block, ``[window, sigma]``, of a batch with any
-        leading axes (``[..., obs_dim]``): :meth:`forward`'s last ``patch**2 + 1`` columns.
-
-        For the paper observation, written for a compiler: each obstacle's window cell
-        scattered into a row of the window's cells, then the cells off the grid set (under
-        Inductor ~4x faster than :meth:`window`'s padded grid, and than comparing every window
-        cell with every obstacle)."""
-        if self.n_obstacles is None:
-            flat = obs.reshape(-1, obs.shape[-1])
-            rest = torch.cat((self.window(flat)[1], flat[:, -1:]), dim=1)
-            return rest.view(*obs.shape[:-1], rest.shape[-1])
-        a, r, p = self.grid_size, self.patch // 2, self.patch
-        n = 2 + 2 * self.n_obstacles
-        cells = torch.round(obs[..., :n] * (a - 1)).long().clamp(0, a - 1)
-        x, y = cells[..., 0:1], cells[..., 1:2]
-        wx = cells[..., 2::2] - x + r  # [..., I]: where each obstacle falls in the window
-        wy = cells[..., 3::2] - y + r
-        inside = (wx >= 0) & (wx < p) & (wy >= 0) & (wy < p)
-        # a 1 at each obstacle's window cell; the ones outside the window go to a spare column
-        at = torch.where(inside, wx * p + wy, p * p)
-        hit = obs.new_zeros(*at.shape[:-1], p * p + 1).scatter_(-1, at, 1.0)[..., : p * p]
-        # off the grid: the UAV's x + dx or y + dy outside [0, A)
-        ox = x + self.dx
-        oy = y + self.dy
-        off = (ox < 0) | (ox >= a) | (oy < 0) | (oy >= a)
-        return torch.cat((torch.where(off, 1.0, hit), obs[..., -1:]), dim=-1)
-
     def window(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(UAV cell index x*A+y, the 5x5 obstacle window around it)`` of a batch."""
         a, r = self.grid_size, self.patch // 2
@@ -151,13 +117,43 @@ class LocalView(nn.Module):
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         if obs.device.type == "cpu" and not obs.requires_grad and self._numpy_path:
             # the same features from a few NumPy ops, where per-op dispatch is most of the
-            # cost: the acting path's single row, and a stacked replay batch (640 rows: 170 us,
-            # 491 us with the window set by fancy indexing, microbenchmark)
+            # cost (bench/README.md); checked against the torch ops when built
             return torch.from_numpy(self.features_numpy(obs.numpy()))
+        return self.features_torch(obs)
+
+    def features_torch(self, obs: torch.Tensor) -> torch.Tensor:
+        """The features by torch ops: the definition (:meth:`features_numpy` is its fast path)."""
         cell, window = self.window(obs)
         position = torch.zeros(obs.shape[0], self.grid_size**2, dtype=obs.dtype, device=obs.device)
         position.scatter_(1, cell.unsqueeze(1), 1.0)
         return torch.cat((position, window, obs[:, -1:]), dim=1)
+
+    def check_numpy_path(self) -> None:
+        """Stop with one line unless :meth:`features_numpy` equals :meth:`features_torch` on a
+        probe batch of observations (every cell, obstacles around it, the grid's edges)."""
+        if not self._numpy_path:
+            return
+        a = self.grid_size
+        cells = torch.arange(a * a)
+        x, y = cells // a, cells % a
+        sigma = (cells % 10).float() / 10
+        if self.n_obstacles is None:  # the grid observation: occupancy, x, y, sigma
+            occupancy = ((cells.view(-1, 1) * 7 + torch.arange(a * a)) % 5 == 0).float()
+            obs = torch.cat((occupancy, torch.stack((x, y), 1) / (a - 1), sigma[:, None]), 1)
+        else:
+            k = torch.arange(self.n_obstacles)
+            ox = (x.view(-1, 1) + k % 5 - 2).clamp(0, a - 1)
+            oy = (y.view(-1, 1) + k // 5 - 2).clamp(0, a - 1)
+            coords = torch.stack((ox, oy), 2).reshape(a * a, -1)
+            obs = torch.cat((torch.stack((x, y), 1), coords), 1) / (a - 1)
+            obs = torch.cat((obs, sigma[:, None]), 1)
+        if not torch.equal(
+            torch.from_numpy(self.features_numpy(obs.numpy())), self.features_torch(obs)
+        ):
+            raise ValueError(
+                f"agent.encoding: {type(self).__name__}'s NumPy features disagree with its torch "
+                "definition (features_numpy against features_torch)"
+            )
 
     def features_numpy(self, obs: np.ndarray) -> np.ndarray:
         """:meth:`forward` of a NumPy batch, value for value (0/1 indicators and a copy of
@@ -212,6 +208,12 @@ class RawWithWindow(LocalView):
         return torch.cat((obs, self.window(obs)[1]), dim=1)
 
 
+@functools.cache
+def _check_numpy_path(grid_size: int, n_obstacles: int | None) -> None:
+    """:meth:`LocalView.check_numpy_path`, once per process and layout."""
+    LocalView(grid_size, n_obstacles).check_numpy_path()
+
+
 def make_encoder(encoding: str, grid_size: int, obs_dim: int) -> tuple[nn.Module, int]:
     """``(encoder, its output width)`` for an observation of length ``obs_dim``: the paper's
     vector, or for ``local`` also the grid observation (length ``A*A + 3``)."""
@@ -220,6 +222,7 @@ def make_encoder(encoding: str, grid_size: int, obs_dim: int) -> tuple[nn.Module
     if encoding == "local" and obs_dim == grid_size**2 + 3:
         # the grid observation [occupancy (A*A), x, y, sigma]: the same view, read off the grid
         enc = LocalView(grid_size, None)
+        _check_numpy_path(grid_size, None)
         return enc, enc.out_features
     if encoding in ("onehot", "local", "raw_window"):
         n_obstacles = (obs_dim - 3) // 2
@@ -232,5 +235,7 @@ def make_encoder(encoding: str, grid_size: int, obs_dim: int) -> tuple[nn.Module
             encoding
         ]
         enc = kind(grid_size, n_obstacles)
+        if type(enc) is LocalView:
+            _check_numpy_path(grid_size, n_obstacles)
         return enc, enc.out_features
     raise ValueError(f"agent.encoding: must be one of {', '.join(ENCODINGS)}; got {encoding!r}")

@@ -17,7 +17,7 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
-from uavnav.agents.noisy import NoisyLinear, noisy_layers, redraw_noise
+from uavnav.agents.noisy import NoisyLinear, noisy_layers, reset_noise
 
 
 class QNetwork(nn.Module):
@@ -25,7 +25,7 @@ class QNetwork(nn.Module):
 
     def reset_noise(self, generator: torch.Generator | None = None) -> None:
         """Resample the noise of every NoisyLinear layer, in module order."""
-        redraw_noise(self.noisy_layers, generator)
+        reset_noise(self, generator)
 
     def set_noise_scale(self, alpha: float) -> None:
         """Set the noise scale ``alpha`` of every NoisyLinear layer (SPEC 3, adaptive noise)."""
@@ -173,10 +173,14 @@ class EncodedQNetwork(QNetwork):
         self.body = body
 
     def encode(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.encoder(obs)
+        """The encoder's features of ``obs`` ``[..., obs_dim]`` (rows of any leading axes)."""
+        if obs.dim() == 2:
+            return self.encoder(obs)
+        features = self.encoder(obs.reshape(-1, obs.shape[-1]))
+        return features.reshape(*obs.shape[:-1], features.shape[-1])
 
     def from_features(self, features: torch.Tensor) -> torch.Tensor:
         return self.body(features)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.body(self.encoder(obs))
+        return self.body(self.encode(obs))

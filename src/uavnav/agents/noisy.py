@@ -11,7 +11,6 @@ carries it, and new noise is drawn only by :meth:`NoisyLinear.reset_noise`, from
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 
 import torch
 import torch.nn.functional as F
@@ -159,39 +158,8 @@ def freeze_sigmas(module: nn.Module) -> None:
 
 def reset_noise(module: nn.Module, generator: torch.Generator | None = None) -> None:
     """Resample the noise of every NoisyLinear in ``module``, in a fixed order (a no-op if none)."""
-    redraw_noise(noisy_layers(module), generator)
-
-
-@torch.no_grad()
-def redraw_noise(layers: Sequence[NoisyLinear], generator: torch.Generator | None = None) -> None:
-    """``layer.reset_noise(generator)`` for each of ``layers`` in order, bit for bit, in fewer ops.
-
-    The draws go in the same order and sizes straight into the ``eps`` buffers, and ``f`` runs
-    once over all of them (the NoisyNet agent redraws six layers after every env step). Layers
-    that are not plain float32 ``NoisyLinear`` on the generator's device (a subclass, another
-    dtype or device) take their own ``reset_noise``.
-    """
-    layers = list(layers)
-    if not layers:
-        return
-    if any(type(m) is not NoisyLinear for m in layers):
-        return _reset_each(layers, generator)
-    raw = [m._buffers[name] for m in layers for name in ("eps_in", "eps_out")]
-    device = raw[0].device if generator is None else generator.device
-    if any(t.dtype != torch.float32 or t.device != device for t in raw):
-        return _reset_each(layers, generator)
-    for t in raw:  # randn(n) is empty(n).normal_(): the same stream as reset_noise's
-        t.normal_(generator=generator)
-    f = signed_sqrt(torch.cat(raw)).split([len(t) for t in raw])
-    for k, m in enumerate(layers):
-        f_in, f_out = f[2 * k], f[2 * k + 1]
-        torch.mul(f_out.unsqueeze(1), f_in, out=m.weight_epsilon)  # torch.outer's one op
-        m.bias_epsilon.copy_(f_out)
-
-
-def _reset_each(layers: Sequence[NoisyLinear], generator: torch.Generator | None) -> None:
-    for m in layers:
-        m.reset_noise(generator)
+    for layer in noisy_layers(module):
+        layer.reset_noise(generator)
 
 
 def set_noise_scale(module: nn.Module, alpha: float) -> None:

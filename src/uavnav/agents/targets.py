@@ -64,14 +64,18 @@ def td_loss(
     ``"mse"``: ``mean((y - Q)^2)``, the paper's loss. ``"huber"``: ``F.huber_loss`` with
     ``huber_delta`` (``0.5 x^2`` inside ``|x| <= delta``: half the MSE there, so its gradient
     is half the MSE's). The target is detached: a semi-gradient TD loss, as in DQN.
+    ``q_tm1`` ``[B, A]`` gives one loss; ``[S, B, A]`` (``S`` stacked seeds) each member's ``[S]``.
     """
     q_sa = q_value_at(q_tm1, a_tm1)
     target = target.detach()
+    reduction = "mean" if q_sa.dim() == 1 else "none"
     if kind == "mse":
-        return F.mse_loss(q_sa, target)
-    if kind == "huber":
-        return F.huber_loss(q_sa, target, delta=huber_delta)
-    raise ValueError(f"td_loss: kind must be 'mse' or 'huber', got {kind!r}")
+        loss = F.mse_loss(q_sa, target, reduction=reduction)
+    elif kind == "huber":
+        loss = F.huber_loss(q_sa, target, reduction=reduction, delta=huber_delta)
+    else:
+        raise ValueError(f"td_loss: kind must be 'mse' or 'huber', got {kind!r}")
+    return loss if q_sa.dim() == 1 else loss.mean(dim=-1)
 
 
 class SmoothedLoss:
@@ -113,9 +117,24 @@ class SmoothedLoss:
         return 1.0 if self._previous is None and self.init == "first" else self.lam
 
     @property
-    def value(self) -> float | None:
-        """The last ``L_hat_n`` as a float (``None`` before the first step)."""
-        return None if self._previous is None else float(self._previous)
+    def value(self) -> float | list[float] | None:
+        """The last ``L_hat_n``: a float, a list for per-member losses, None before any step."""
+        return None if self._previous is None else self._previous.tolist()
+
+    def load_member(
+        self, i: int, n_members: int, value: float | None, device: torch.device | str = "cpu"
+    ) -> None:
+        """Set member ``i``'s ``L_hat`` of ``n_members`` per-member losses (None: no history)."""
+        if value is None:
+            return
+        if self._previous is None:  # lam * L + (1 - lam) * 0 is lam * L for the others
+            self._previous = torch.zeros(n_members, device=device)
+        self._previous[i] = float(value)
+
+    def select_members(self, index: list[int]) -> None:
+        """Keep the members ``index`` of per-member losses."""
+        if self._previous is not None:
+            self._previous = self._previous[list(index)].clone()
 
     def reset(self) -> None:
         """Forget the history: the next call is a first step again."""
@@ -128,4 +147,4 @@ class SmoothedLoss:
         self.lam = float(state["lam"])
         self.init = state["init"]
         value = state["value"]
-        self._previous = None if value is None else torch.tensor(float(value))
+        self._previous = None if value is None else torch.tensor(value, dtype=torch.float32)

@@ -1,13 +1,24 @@
-"""The four agents as compositions of the parts in this package (SPEC 3).
+"""The four agents of SPEC 3 as one learner, configured by data (``uavnav.config.AGENT_DEFAULTS``).
 
 Standard DQN, Double DQN, NoisyNet DQN and Improved Noisy DQN differ only in the fields of
-their :class:`~uavnav.config.AgentConfig` (see ``uavnav.config.AGENT_DEFAULTS``): which network,
-which exploration, which target, which target sync, which loss and which learning-rate
-schedule. :class:`Agent` wires those parts together once; there is no per-agent subclass.
+their :class:`~uavnav.config.AgentConfig`: which network, which exploration, which target,
+which target sync, which loss and which learning-rate schedule. :class:`EnsembleAgent` wires
+those parts together once for ``S`` seeds trained as one batch (:mod:`uavnav.agents.stacked`);
+:class:`Agent` is the single-seed agent, an ensemble of one member with a single-seed interface.
+There is one ``learn``, one TD loss, one optimiser step and one network definition.
+
+Member ``i`` is initialised, explores, draws noise and learns as the single-seed agent of its
+seed: its network from ``torch.manual_seed(seed)``, its noise from its own
+``torch.Generator(seed + 1)``, its eps-greedy draws from its own numpy generator ``(seed + 2)``,
+its ``alpha(n)`` from its own success rate. All members take the same env-step count and
+updates (the caller steps them together), so epsilon, the lr schedule and the hard-update
+clock are shared. With ``torch.set_num_threads(1)`` on CPU member ``i`` is bit for bit the
+single-seed agent of its seed (tested end to end).
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -15,7 +26,7 @@ import torch
 
 from uavnav.agents.buffer import ReplayBufferSamples
 from uavnav.agents.encoders import make_encoder
-from uavnav.agents.handgrad import HandGrad, encode_pair, td_gradients
+from uavnav.agents.handgrad import HandGrad, td_gradients
 from uavnav.agents.networks import (
     EncodedQNetwork,
     ImprovedNoisyQNetwork,
@@ -23,14 +34,21 @@ from uavnav.agents.networks import (
     NoisyQNetwork,
     QNetwork,
 )
-from uavnav.agents.noisy import NoisyLinear, freeze_sigmas, redraw_noise
-from uavnav.agents.optim import LeanAdam, clip_grad_norm
+from uavnav.agents.noisy import NoisyLinear, freeze_sigmas
+from uavnav.agents.optim import EnsembleAdam, clip_grad_norm_per_member_
 from uavnav.agents.schedules import (
     adaptive_alpha,
     constant_scheduler,
     linear_epsilon,
     noise_reset_due,
     warmup_cosine_scheduler,
+)
+from uavnav.agents.stacked import (
+    EnsembleQNetwork,
+    NoiseRows,
+    check_stacked,
+    probe_features,
+    redraw_members,
 )
 from uavnav.agents.targets import (
     SmoothedLoss,
@@ -40,28 +58,37 @@ from uavnav.agents.targets import (
     td_loss,
 )
 from uavnav.agents.updates import hard_update, soft_update, trained_pairs
-from uavnav.config import AGENT_NAMES, AgentConfig
+from uavnav.config import AGENT_NAMES, NETWORK_NAMES, AgentConfig
+
+#: ``agent.network`` -> ``build(cfg, in_dim, n_actions)``, the body reading ``in_dim`` features
+NETWORKS: dict[str, Callable[[AgentConfig, int, int], QNetwork]] = {
+    "mlp": lambda cfg, d, a: MLPQNetwork(d, a, (cfg.hidden, cfg.hidden)),
+    "noisy": lambda cfg, d, a: NoisyQNetwork(d, a, (cfg.hidden, cfg.hidden), sigma0=cfg.sigma0),
+    "improved": lambda cfg, d, a: ImprovedNoisyQNetwork(
+        d,
+        a,
+        hidden_size=cfg.hidden,
+        n_residual_blocks=cfg.n_residual_blocks,
+        sigma0=cfg.sigma0,
+        noisy_head=cfg.noisy_head,
+        residual=cfg.residual,
+    ),
+}
+
+
+def register_network(name: str, build: Callable[[AgentConfig, int, int], QNetwork]) -> None:
+    """Make ``agent.network = name`` build ``build(cfg, in_dim, n_actions)`` (docs/extending.md):
+    single-seed and stacked training, acting and evaluation all use that module."""
+    NETWORKS[name] = build
+    if name not in NETWORK_NAMES:
+        NETWORK_NAMES.append(name)
 
 
 def make_network(cfg: AgentConfig, obs_dim: int, n_actions: int, grid_size: int = 15) -> QNetwork:
     """The Q-network the config names (SPEC 3's 'network' row), reading the observation
     through ``cfg.encoding``."""
     encoder, in_dim = make_encoder(cfg.encoding, grid_size, obs_dim)
-    hidden = (cfg.hidden, cfg.hidden)
-    if cfg.network == "mlp":
-        body: QNetwork = MLPQNetwork(in_dim, n_actions, hidden)
-    elif cfg.network == "noisy":
-        body = NoisyQNetwork(in_dim, n_actions, hidden, sigma0=cfg.sigma0)
-    else:
-        body = ImprovedNoisyQNetwork(
-            in_dim,
-            n_actions,
-            hidden_size=cfg.hidden,
-            n_residual_blocks=cfg.n_residual_blocks,
-            sigma0=cfg.sigma0,
-            noisy_head=cfg.noisy_head,
-            residual=cfg.residual,
-        )
+    body = NETWORKS[cfg.network](cfg, in_dim, n_actions)
     head = body.net[-1] if isinstance(body, NoisyQNetwork) else getattr(body, "head", None)
     if cfg.head_bias_sigma > 0 and isinstance(head, NoisyLinear):
         with torch.no_grad():
@@ -71,12 +98,317 @@ def make_network(cfg: AgentConfig, obs_dim: int, n_actions: int, grid_size: int 
     return body if cfg.encoding == "raw" else EncodedQNetwork(encoder, body)
 
 
-class Agent:
-    """One DQN-family agent: online and target networks, optimiser, schedules, exploration.
+class EnsembleAgent:
+    """``S`` seeds of one agent config (member ``i``: ``seeds[i]``), stepped together.
 
-    The training loop calls, per env step: :meth:`act`, then :meth:`after_step` (noise scale,
-    noise resampling), then :meth:`learn` on a replay batch once the buffer is warm.
+    The training loop calls, per env step: :meth:`act`, then :meth:`after_step` (epsilon, the
+    noise scale, noise resampling), then :meth:`learn` on a replay batch once the buffer is warm.
     """
+
+    def __init__(
+        self,
+        cfg: AgentConfig,
+        obs_dim: int,
+        n_actions: int,
+        total_steps: int,
+        seeds: Sequence[int],
+        grid_size: int = 15,
+    ) -> None:
+        seeds = [int(s) for s in seeds]
+        if not seeds:
+            raise ValueError("EnsembleAgent: seeds must not be empty")
+        self.cfg = cfg
+        self.obs_dim, self.n_actions, self.total_steps = obs_dim, n_actions, total_steps
+        self.grid_size = grid_size
+        self.seeds = seeds
+        singles = []
+        with torch.random.fork_rng(devices=[]):
+            for seed in seeds:
+                torch.manual_seed(seed)  # the network initialisation of this seed
+                singles.append(make_network(cfg, obs_dim, n_actions, grid_size))
+        self.device = torch.device(cfg.device)
+        self.online = EnsembleQNetwork(singles)
+        check_stacked(self.online, singles)
+        self.online.to(self.device)
+        self.target = EnsembleQNetwork(singles).to(self.device)
+        self.target.train()  # the target's noise is active too (resampled with the online's)
+        self.noise_generators = [torch.Generator(self.device).manual_seed(s + 1) for s in seeds]
+        self.rngs = [np.random.default_rng(s + 2) for s in seeds]
+        # parameter lists kept once: the hot path would otherwise walk the module tree per step
+        self._online_params = list(self.online.parameters())
+        self._target_params = list(self.target.parameters())
+        self._soft_target, self._trained_params = trained_pairs(
+            self._target_params, self._online_params
+        )
+        self.optimizer = EnsembleAdam(self._trained_params, lr=cfg.lr)
+        if cfg.lr_schedule == "warmup_cosine":
+            self.scheduler = warmup_cosine_scheduler(self.optimizer, cfg.warmup_steps, total_steps)
+        else:
+            self.scheduler = constant_scheduler(self.optimizer)
+        self.smoothed = SmoothedLoss(cfg.loss_smoothing) if cfg.loss_smoothing < 1.0 else None
+        self.hand = self._hand_pair() if cfg.fast_path else None
+        self.noisy = cfg.exploration == "noise"
+        self.updates = 0
+        self.alpha = [1.0 if self.noisy else float("nan")] * len(seeds)
+        self._noise_rows = NoiseRows()
+        self.epsilon = cfg.eps_start if not self.noisy else 0.0
+        if self.noisy:
+            self._resample_noise()
+
+    @property
+    def n_members(self) -> int:
+        return len(self.seeds)
+
+    # ---------------------------------------------------------------- acting
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """``[S]`` exploring actions for ``obs`` ``[S, obs_dim]`` (member ``i`` sees row ``i``):
+        eps-greedy, or greedy under the current parameter noise."""
+        actions = None
+        if not self.noisy:  # each member's own draws: explore with probability epsilon
+            explore = [
+                int(rng.integers(self.n_actions)) if rng.random() < self.epsilon else -1
+                for rng in self.rngs
+            ]
+            actions = np.array(explore, dtype=np.int64)
+            if min(explore) >= 0:
+                return actions
+        with torch.no_grad():
+            q = self._q_online(self._tensor(obs).unsqueeze(1))
+        greedy = q.argmax(dim=2).squeeze(1).numpy(force=True)
+        return greedy if actions is None else np.where(actions >= 0, actions, greedy)
+
+    def _q_online(self, obs: torch.Tensor) -> torch.Tensor:
+        """``self.online(obs)`` (no autograd), through the hand-written chain where there is one."""
+        if self.hand is None:
+            return self.online(obs)
+        online = self.hand[0]
+        return online.forward(self.online.encode(obs), online.weights())
+
+    def greedy_actions(self, obs: np.ndarray) -> np.ndarray:
+        """``[S]`` evaluation actions: mean weights, no noise, no epsilon."""
+        was_training = self.online.training
+        self.online.eval()
+        with torch.no_grad():
+            q = self.online(self._tensor(obs).unsqueeze(1))
+        self.online.train(was_training)
+        return q.argmax(dim=2).squeeze(1).numpy(force=True)
+
+    def _tensor(self, array: np.ndarray) -> torch.Tensor:
+        """A NumPy array as a tensor on the agent's device (no copy on the CPU)."""
+        t = torch.from_numpy(array)
+        return t if self.device.type == "cpu" else t.to(self.device)
+
+    def after_step(self, step: int, success_rates: Sequence[float]) -> None:
+        """Exploration schedules after env step ``step`` (1-based): epsilon, alpha(n), resets;
+        ``success_rates[i]`` is member ``i``'s P_n, its success rate over the last episodes."""
+        cfg = self.cfg
+        if not self.noisy:
+            self.epsilon = linear_epsilon(step, cfg.eps_start, cfg.eps_end, cfg.eps_decay_steps)
+            return
+        if cfg.adaptive_alpha:
+            alpha = [
+                adaptive_alpha(
+                    step,
+                    p if cfg.performance_gain else 0.5,
+                    cfg.alpha_max,
+                    cfg.alpha_min,
+                    cfg.alpha_decay_steps,
+                )
+                for p in success_rates
+            ]
+        else:
+            alpha = [1.0] * self.n_members
+        if alpha != self.alpha:
+            self.alpha = alpha
+            scale = torch.tensor(alpha, dtype=torch.float32)
+            self.online.set_noise_scale(scale)
+            self.target.set_noise_scale(scale)
+        if noise_reset_due(step, cfg.noise_reset_every):
+            self._resample_noise()
+
+    def _resample_noise(self) -> None:
+        # SPEC 3: per member, the online network's draws, then the target's, from its generator
+        layers = self.online.noisy_layers + self.target.noisy_layers
+        redraw_members(layers, self.noise_generators, self._noise_rows)
+
+    # ---------------------------------------------------------------- learning
+    def learn(self, batch: ReplayBufferSamples) -> tuple[list[float], list[float]]:
+        """One gradient step per member on its batch (``[S, B, ...]``); returns per-member
+        (raw loss, smoothed loss)."""
+        cfg = self.cfg
+        if self.device.type != "cpu":
+            batch = ReplayBufferSamples(*(t.to(self.device, non_blocking=True) for t in batch))
+        grad_scale = 1.0 if self.smoothed is None else self.smoothed.grad_scale
+        loss = self._gradients(batch, grad_scale)
+        objective = self.smoothed(loss) if self.smoothed is not None else loss
+        if cfg.grad_clip > 0:
+            clip_grad_norm_per_member_(self._online_params, cfg.grad_clip)
+        self.optimizer.update()
+        self.scheduler.step()
+        self.updates += 1
+        if cfg.target_update == "soft":  # trained parameters only (updates.trained_pairs)
+            soft_update(self._soft_target, self._trained_params, cfg.tau)
+        elif self.updates % cfg.target_update_every == 0:
+            hard_update(self._target_params, self._online_params)
+        self._drop_kept_weights()  # Adam and the target updates leave version counters alone
+        return loss.tolist(), objective.detach().tolist()
+
+    def _gradients(
+        self, batch: ReplayBufferSamples, grad_scale: float, hand: bool = True
+    ) -> torch.Tensor:
+        """Set every trained parameter's ``.grad`` for the objective ``grad_scale * loss``;
+        returns the raw loss ``[S]``. The fast path where there is one, else autograd."""
+        obs, actions, rewards, next_obs, terminated = batch
+        # [obs; next_obs] encoded once (parameter-free, row-wise), read by both networks
+        now, nxt = self._encode_pair(obs, next_obs)
+        if hand and self.hand is not None:
+            return td_gradients(self.hand, now, nxt, batch, self._td_target, grad_scale, self.cfg)
+        q_tm1 = self.online.from_features(now)
+        with torch.no_grad():
+            # the online net only selects the next actions: no autograd, so the backward
+            # pass skips these rows
+            q_t_selector = self.online.from_features(nxt) if self.cfg.double else None
+            q_t_target = self.target.from_features(nxt)
+            target = self._td_target(rewards, terminated, q_t_target, q_t_selector)
+        loss = td_loss(q_tm1, actions, target, kind=self.cfg.loss)
+        self.optimizer.zero_grad(set_to_none=True)
+        # member i's gradient is that of its own objective; lam * loss is SmoothedLoss's
+        (loss * grad_scale if grad_scale != 1.0 else loss).sum().backward()
+        return loss.detach()
+
+    def _encode_pair(self, obs: torch.Tensor, next_obs: torch.Tensor):
+        if not self.online.encodes:
+            return obs, next_obs
+        features = self.online.encode(torch.cat((obs, next_obs), dim=1))
+        n = obs.shape[1]
+        return features[:, :n], features[:, n:]
+
+    def _td_target(self, rewards, terminated, q_t_target, q_t_selector) -> torch.Tensor:
+        discount_t = bootstrap_discount(terminated, self.cfg.gamma)
+        if self.cfg.double:
+            return double_q_target(rewards, discount_t, q_t_target, q_t_selector)
+        return q_learning_target(rewards, discount_t, q_t_target)
+
+    def _drop_kept_weights(self) -> None:
+        """Forget the noisy weights :meth:`HandGrad.weights` keeps (they may be stale now)."""
+        if self.hand is not None:
+            for hand in self.hand:
+                hand.clear()
+
+    def _hand_pair(self) -> tuple[HandGrad, HandGrad] | None:
+        """The hand-written gradients of both networks, checked against autograd on a probe
+        batch (no random draws, nothing kept), or None where the networks are not chains."""
+        pair = HandGrad.of(self.online), HandGrad.of(self.target)
+        if None in pair:
+            return None
+        self.hand = pair
+        s, b = self.n_members, 8
+        obs = probe_features((s, b, self.obs_dim)).abs()
+        index = torch.arange(s * b).reshape(s, b)
+        probe = ReplayBufferSamples(
+            obs,
+            index % self.n_actions,
+            probe_features((s, b)),
+            obs.flip(1),
+            (index % 3 == 0).float(),
+        )
+        probe = ReplayBufferSamples(*(t.to(self.device) for t in probe))
+        found = []
+        for hand in (True, False):
+            loss = self._gradients(probe, 0.5, hand=hand)
+            found.append([loss] + [p.grad for p in self._trained_params])
+            self.optimizer.zero_grad(set_to_none=True)
+        self._drop_kept_weights()
+        for got, want in zip(*found, strict=True):
+            same = (got is None and want is None) or (
+                got is not None
+                and want is not None
+                and torch.allclose(got, want, rtol=1e-4, atol=1e-6)
+            )
+            if not same:
+                body = self.online.module
+                name = type(getattr(body, "body", body)).__name__
+                raise ValueError(
+                    f"agent.fast_path: the hand-written gradients of {name} disagree with its "
+                    "module's autograd gradients (was its forward edited?); set "
+                    "agent.fast_path = false to train it through autograd"
+                )
+        return pair
+
+    @property
+    def lr(self) -> float:
+        return float(self.optimizer.param_groups[0]["lr"])
+
+    # ---------------------------------------------------------------- members
+    def select_members(self, index: Sequence[int]) -> None:
+        """Keep only the members ``index`` (e.g. drop seeds whose runs have ended)."""
+        index = list(index)
+        self.online.select_members(index)
+        self.target.select_members(index)
+        self._drop_kept_weights()  # new tensors; the kept noisy weights belong to the old
+        self.optimizer.select_members(index)
+        if self.smoothed is not None:
+            self.smoothed.select_members(index)
+        self.seeds = [self.seeds[i] for i in index]
+        self.noise_generators = [self.noise_generators[i] for i in index]
+        self.rngs = [self.rngs[i] for i in index]
+        self.alpha = [self.alpha[i] for i in index]
+
+    def member_state_dict(self, i: int) -> dict[str, Any]:
+        """Member ``i``'s state as the single-seed :meth:`Agent.state_dict`: tensors and plain
+        types only, so it loads with ``torch.load(weights_only=True)``."""
+        smoothed = None if self.smoothed is None else self.smoothed.value
+        return {
+            "online": self.online.member_state_dict(i),
+            "target": self.target.member_state_dict(i),
+            "optimizer": self.optimizer.member_state_dict(i),
+            "scheduler": self.scheduler.state_dict(),
+            "smoothed_loss": None if smoothed is None else smoothed[i],
+            "updates": self.updates,
+            "alpha": self.alpha[i],
+            "epsilon": self.epsilon,
+            "noise_generator": self.noise_generators[i].get_state(),
+            "rng": self.rngs[i].bit_generator.state,  # the eps-greedy draws
+        }
+
+    def load_member_state(self, i: int, state: dict[str, Any]) -> None:
+        """Load a single-seed :meth:`Agent.state_dict` into member ``i`` (the shared clocks,
+        updates, epsilon and the lr schedule, are the state's)."""
+        self.online.load_member(i, state["online"])
+        self.target.load_member(i, state["target"])
+        self._drop_kept_weights()  # new weights, whatever their version counters say
+        self.optimizer.load_member(i, state["optimizer"])
+        self.scheduler.load_state_dict(state["scheduler"])
+        if self.smoothed is not None:
+            self.smoothed.load_member(i, self.n_members, state["smoothed_loss"], self.device)
+        self.updates = int(state["updates"])
+        self.alpha[i] = float(state["alpha"])
+        if self.noisy:
+            self.online.set_noise_scale(self.alpha)
+            self.target.set_noise_scale(self.alpha)
+        self.epsilon = float(state["epsilon"])
+        self.noise_generators[i].set_state(state["noise_generator"])
+        if "rng" in state:  # checkpoints from before the eps-greedy state was kept lack it
+            self.rngs[i].bit_generator.state = state["rng"]
+
+    def member_agent(self, i: int) -> Agent:
+        """Member ``i`` as a single-seed :class:`Agent` (a copy): for checkpoints and greedy
+        evaluation."""
+        agent = Agent(
+            self.cfg,
+            self.obs_dim,
+            self.n_actions,
+            self.total_steps,
+            seed=self.seeds[i],
+            grid_size=self.grid_size,
+        )
+        agent.load_state_dict(self.member_state_dict(i))
+        return agent
+
+
+class Agent:
+    """One seed's DQN-family agent: an :class:`EnsembleAgent` of one member, with single-seed
+    types (an int action, float losses and alpha) and single-network checkpoints."""
 
     def __init__(
         self,
@@ -87,207 +419,64 @@ class Agent:
         seed: int,
         grid_size: int = 15,
     ) -> None:
-        self.cfg = cfg
-        self.n_actions = n_actions
-        torch.manual_seed(seed)  # network initialisation
-        self.online = make_network(cfg, obs_dim, n_actions, grid_size)
-        self.target = make_network(cfg, obs_dim, n_actions, grid_size)
-        hard_update(self.target, self.online)
-        self.target.train()  # the target's noise is active too (resampled with the online's)
-        self.noise_generator = torch.Generator().manual_seed(seed + 1)
-        self.rng = np.random.default_rng(seed + 2)  # eps-greedy draws
-        # parameter lists kept once: the hot path would otherwise walk the module tree per step
-        self._online_params = list(self.online.parameters())
-        self._target_params = list(self.target.parameters())
-        self._soft_target, self._trained_params = trained_pairs(
-            self._target_params, self._online_params
-        )
-        # Adam(fused=True): one kernel for all parameters; LeanAdam.update skips its bookkeeping
-        self.optimizer = LeanAdam(self._trained_params, lr=cfg.lr)
-        if cfg.lr_schedule == "warmup_cosine":
-            self.scheduler = warmup_cosine_scheduler(self.optimizer, cfg.warmup_steps, total_steps)
-        else:
-            self.scheduler = constant_scheduler(self.optimizer)
-        self.smoothed = SmoothedLoss(cfg.loss_smoothing) if cfg.loss_smoothing < 1.0 else None
-        self._hand = HandGrad.pair(self.online, self.target)
-        self._use_hand = True
-        self.noisy = cfg.exploration == "noise"
-        self._compiled = None
-        if cfg.compile:
-            from uavnav.agents.compiled import CompiledLearn  # imports torch's compiler stack
+        self.core = EnsembleAgent(cfg, obs_dim, n_actions, total_steps, [seed], grid_size)
+        self.cfg, self.n_actions, self.noisy = cfg, n_actions, self.core.noisy
 
-            self._compiled = CompiledLearn(self)
-        self.updates = 0
-        self.alpha = 1.0 if self.noisy else float("nan")
-        self.epsilon = cfg.eps_start if not self.noisy else 0.0
-        if self.noisy:
-            self._resample_noise()
-
-    # ---------------------------------------------------------------- acting
     def act(self, obs: np.ndarray) -> int:
         """The exploring action: eps-greedy, or greedy under the current parameter noise."""
-        if not self.noisy and self.rng.random() < self.epsilon:
-            return int(self.rng.integers(self.n_actions))
-        with torch.no_grad():
-            q = self._q_online(torch.from_numpy(obs).unsqueeze(0))
-        return int(q.argmax(dim=1).item())
-
-    def _q_online(self, obs: torch.Tensor) -> torch.Tensor:
-        """``self.online(obs)`` (no autograd), through the hand-written chain where there is one."""
-        if not self.hand_grad:
-            return self.online(obs)
-        if self._compiled is not None and self._compiled.acts:
-            return self._compiled.q_values(obs)
-        online = self._hand[0]
-        return online.forward(self.online.encode(obs), online.weights())
+        return int(self.core.act(obs[None])[0])
 
     def greedy(self, obs: np.ndarray) -> int:
         """The evaluation action: mean weights, no noise, no epsilon."""
-        was_training = self.online.training
-        self.online.eval()
-        with torch.no_grad():
-            q = self.online(torch.from_numpy(obs).unsqueeze(0))
-        self.online.train(was_training)
-        return int(q.argmax(dim=1).item())
+        return int(self.core.greedy_actions(obs[None])[0])
 
     def after_step(self, step: int, success_rate: float) -> None:
-        """Exploration schedules after env step ``step`` (1-based): epsilon, alpha(n), resets.
+        """:meth:`EnsembleAgent.after_step`; ``success_rate`` is P_n, for g(P)."""
+        self.core.after_step(step, [success_rate])
 
-        ``success_rate`` is P_n, the success rate over the last episodes, for g(P).
-        """
-        cfg = self.cfg
-        if not self.noisy:
-            self.epsilon = linear_epsilon(step, cfg.eps_start, cfg.eps_end, cfg.eps_decay_steps)
-            return
-        if cfg.adaptive_alpha:
-            alpha = adaptive_alpha(
-                step,
-                success_rate if cfg.performance_gain else 0.5,
-                cfg.alpha_max,
-                cfg.alpha_min,
-                cfg.alpha_decay_steps,
-            )
-        else:
-            alpha = 1.0
-        if alpha != self.alpha:
-            self.alpha = alpha
-            self.online.set_noise_scale(alpha)
-            self.target.set_noise_scale(alpha)
-        if noise_reset_due(step, cfg.noise_reset_every):
-            self._resample_noise()
-
-    def _resample_noise(self) -> None:
-        # SPEC 3: the target network's noise is resampled whenever the online network's is
-        redraw_noise(self.online.noisy_layers + self.target.noisy_layers, self.noise_generator)
-
-    # ---------------------------------------------------------------- learning
     def learn(self, batch: ReplayBufferSamples) -> tuple[float, float]:
         """One gradient step on a replay batch; returns (raw loss, smoothed loss)."""
-        cfg = self.cfg
-        obs, actions, rewards, next_obs, terminated = batch
-        # [obs; next_obs] encoded once; the online and the target network read the same features
-        now, nxt = encode_pair(self.online, obs, next_obs)
-        eager = self._compiled is None
-        if not eager:
-            # one compiled call: the gradients, clipping, Adam and the soft update
-            loss = self._compiled(now, nxt, batch)
-            objective = self.smoothed(loss) if self.smoothed is not None else loss
-        elif self.hand_grad:
-            loss, objective = td_gradients(
-                self._hand, now, nxt, batch, self._td_target, self.smoothed, cfg
-            )
-        else:
-            q_tm1 = self.online.from_features(now)
-            with torch.no_grad():
-                # the online net (same noise, same weights) only selects the next actions: a
-                # pass without autograd, so the backward pass skips these rows
-                q_t_selector = self.online.from_features(nxt) if cfg.double else None
-                q_t_target = self.target.from_features(nxt)
-                target = self._td_target(rewards, terminated, q_t_target, q_t_selector)
-            loss = td_loss(q_tm1, actions, target, kind=cfg.loss)
-            objective = self.smoothed(loss) if self.smoothed is not None else loss
-            self.optimizer.zero_grad(set_to_none=True)
-            objective.backward()
-        if eager:
-            if cfg.grad_clip > 0:
-                clip_grad_norm([p.grad for p in self._trained_params], cfg.grad_clip)
-            self.optimizer.update()
-        self.scheduler.step()
-        self.updates += 1
-        if cfg.target_update == "soft":
-            if eager:
-                soft_update(self._soft_target, self._trained_params, cfg.tau)
-        elif self.updates % cfg.target_update_every == 0:
-            hard_update(self._target_params, self._online_params)
-        # the Adam kernel and the target updates (on .data) leave the version counters alone
-        self._drop_kept_weights()
-        return loss.item(), objective.item()
-
-    def _td_target(self, rewards, terminated, q_t_target, q_t_selector) -> torch.Tensor:
-        discount_t = bootstrap_discount(terminated, self.cfg.gamma)
-        if self.cfg.double:
-            return double_q_target(rewards, discount_t, q_t_target, q_t_selector)
-        return q_learning_target(rewards, discount_t, q_t_target)
-
-    def _drop_kept_weights(self) -> None:
-        """Forget the noisy weights :meth:`HandGrad.weights` keeps (they may be stale now)."""
-        if self._hand is not None:
-            for hand in self._hand:
-                hand.clear()
+        loss, smoothed = self.core.learn(ReplayBufferSamples(*(t.unsqueeze(0) for t in batch)))
+        return loss[0], smoothed[0]
 
     @property
-    def hand_grad(self) -> bool:
-        """Whether :meth:`learn` computes its gradients with :mod:`uavnav.agents.handgrad`
-        (the default wherever both networks are its affine chains; the same numbers as
-        autograd). Set it to False to run autograd."""
-        return self._hand is not None and self._use_hand
+    def online(self) -> QNetwork:
+        """The online network as an ordinary module (a copy)."""
+        return self.core.online.member(0)
 
-    @hand_grad.setter
-    def hand_grad(self, value: bool) -> None:
-        self._use_hand = bool(value)
+    @property
+    def target(self) -> QNetwork:
+        """The target network as an ordinary module (a copy)."""
+        return self.core.target.member(0)
+
+    @property
+    def alpha(self) -> float:
+        return self.core.alpha[0]
+
+    @property
+    def epsilon(self) -> float:
+        return self.core.epsilon
 
     @property
     def lr(self) -> float:
-        return float(self.optimizer.param_groups[0]["lr"])
+        return self.core.lr
+
+    @property
+    def updates(self) -> int:
+        return self.core.updates
 
     def q_values(self, obs: np.ndarray) -> np.ndarray:
+        """The online network's Q-values of a batch ``[B, obs_dim]`` (current noise)."""
         with torch.no_grad():
-            return self.online(torch.as_tensor(obs, dtype=torch.float32)).numpy()
+            obs_t = torch.as_tensor(obs, dtype=torch.float32, device=self.core.device)
+            return self.core.online(obs_t.unsqueeze(0))[0].cpu().numpy()
 
-    # ---------------------------------------------------------------- checkpoints
     def state_dict(self) -> dict[str, Any]:
         """Tensors and plain types only, so it loads with ``torch.load(weights_only=True)``."""
-        return {
-            "online": self.online.state_dict(),
-            "target": self.target.state_dict(),
-            "optimizer": self.optimizer.state_dict(),
-            "scheduler": self.scheduler.state_dict(),
-            "smoothed_loss": None if self.smoothed is None else self.smoothed.value,
-            "updates": self.updates,
-            "alpha": self.alpha,
-            "epsilon": self.epsilon,
-            "noise_generator": self.noise_generator.get_state(),
-            "rng": self.rng.bit_generator.state,  # the eps-greedy draws
-        }
+        return self.core.member_state_dict(0)
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        self.online.load_state_dict(state["online"])
-        self.target.load_state_dict(state["target"])
-        self._drop_kept_weights()  # new weights, whatever their version counters say
-        self.optimizer.load_state_dict(state["optimizer"])
-        if self._compiled is not None:
-            self._compiled.reset()  # the optimiser's state tensors were replaced
-        self.scheduler.load_state_dict(state["scheduler"])
-        if self.smoothed is not None and state["smoothed_loss"] is not None:
-            self.smoothed.load_state_dict(
-                {"lam": self.cfg.loss_smoothing, "init": "zero", "value": state["smoothed_loss"]}
-            )
-        self.updates = int(state["updates"])
-        self.alpha = float(state["alpha"])
-        self.epsilon = float(state["epsilon"])
-        self.noise_generator.set_state(state["noise_generator"])
-        if "rng" in state:  # checkpoints from before the eps-greedy state was kept lack it
-            self.rng.bit_generator.state = state["rng"]
+        self.core.load_member_state(0, state)
 
 
 def make_agent(
