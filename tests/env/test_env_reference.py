@@ -11,8 +11,6 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 import pytest
-
-import uavnav  # noqa: F401  (registers uavnav/UAVNav-v0)
 from reference_env import (
     DOWN,
     FIXED_OBSTACLES_15,
@@ -32,6 +30,8 @@ from reference_env import (
     optimal_policy_rollout,
     spec_text_layout_15,
 )
+
+import uavnav  # noqa: F401  (registers uavnav/UAVNav-v0)
 
 ATOL = 1e-5
 
