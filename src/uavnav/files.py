@@ -75,7 +75,7 @@ class CsvLog:
     kill leaves at most one cut-off last row, which a resume drops.
 
     Rows reach the disk (``fsync``) at most ``sync_every`` seconds apart, at :meth:`sync` and at
-    :meth:`close`, instead of after every row (an fsync per episode was ~3% of a training run).
+    :meth:`close`, instead of after every row (an fsync per episode slows training measurably).
     The trainers call :meth:`sync` before writing a resume checkpoint, so every row up to the
     checkpoint's episode survives a power cut too; rows after it are recomputed on resume.
     """

@@ -55,9 +55,9 @@ def configure_torch(threads: int) -> None:
     """The process-wide torch settings of a training run: ``threads`` intra-op threads, and
     subnormal floats flushed to zero. Adam's moments of weights that stop getting gradient (the
     one-hot columns of cells a policy no longer visits) decay through the subnormal range,
-    where x86 arithmetic is ~100x slower: without the flush, the fused Adam kernel took 420 us
-    instead of 60 us a step after 300 episodes. A flushed value is below 1.2e-38: the 5000-episode
-    Improved run of seed 0 writes the same metrics.csv with and without the flush, row for row."""
+    where CPU arithmetic is much slower, and Adam's step slows several-fold within a few hundred
+    episodes. A flushed value is below 1.2e-38: seed 0's 5000-episode Improved run writes the
+    same metrics.csv with and without the flush, row for row."""
     torch.set_num_threads(threads)
     torch.set_flush_denormal(True)
 

@@ -77,8 +77,9 @@ def shortest_path_length(occ: np.ndarray, start: Cell, goal: Cell) -> np.ndarray
     return bfs_distances(occ, start)[..., goal[0], goal[1]]
 
 
-#: up to this many maps, :func:`shortest_path_length` runs one bitboard BFS per map (~10 us
-#: each) rather than one numpy BFS for all (~0.4 ms, whatever the batch)
+#: up to this many maps, :func:`shortest_path_length` runs one bitboard BFS per map rather than
+#: one numpy BFS for all: the numpy BFS costs the same for any batch, so for a few maps the
+#: per-map bitboard BFS is faster
 BITBOARD_MAX_MAPS = 32
 
 
@@ -93,7 +94,7 @@ def free_bits(occ: np.ndarray) -> int:
 
     Cell ``(x, y)`` is bit ``x * (A + 1) + y``; the spare bit closing each row is never free, so
     a shift by 1 (a y move) cannot wrap into the next row. A BFS layer is then a handful of
-    integer operations, some 30x faster than a numpy layer on a 15 x 15 grid.
+    integer operations, far cheaper than a numpy layer on a small grid.
     """
     a = occ.shape[0]
     padded = np.zeros((a, a + 1), dtype=bool)
@@ -142,8 +143,8 @@ def shortest_routes(
 
 @functools.lru_cache(maxsize=32)
 def _routes(key: tuple) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`shortest_routes`, once per map (~10 ms each; every env of a config shares the
-    result, read-only)."""
+    """:func:`shortest_routes`, once per map (it is costly next to an env's construction, and
+    every env of a config shares the result, read-only)."""
     data, shape, start, goal, n_routes = key
     fixed_occ = np.frombuffer(data, dtype=bool).reshape(shape)
     a = fixed_occ.shape[0]

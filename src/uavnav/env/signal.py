@@ -39,7 +39,7 @@ def near_obstacle_sums(occ: np.ndarray, d_min: float) -> tuple[np.ndarray, np.nd
     a = occ.shape[-1]
     r = math.ceil(math.sqrt(d_min))
     padded = np.zeros((*occ.shape[:-2], a + 2 * r, a + 2 * r), dtype=np.float64)
-    padded[..., r : r + a, r : r + a] = occ  # zero-padded by r (np.pad's result, 5x faster)
+    padded[..., r : r + a, r : r + a] = occ  # zero-padded by r (np.pad's result, cheaper)
     count = np.zeros(occ.shape, dtype=np.float64)
     hinge = np.zeros(occ.shape, dtype=np.float64)
     for dx, dy, d2 in near_offsets(d_min):

@@ -48,7 +48,8 @@ class UAVNavEnv(gym.Env):
     time, position, remaining distance, the C4 hinge to nearby obstacles, signal), weights
     ``nu = (0.25, 0.10, 0.05, 0.10, 0.05, 0.30, 0.15)``. On reaching the goal ``R + r_goal``
     (100); on a collision ``-|R| + r_collision`` (-20, Eq. 2). Optional
-    ``r_progress (d(p_{n-1}) - d(p_n)) / L`` shaping and ``- step_cost`` (both 0 by default).
+    ``r_progress (d(p_{n-1}) - d(p_n)) / L`` shaping and ``- step_cost`` (ours, defaults 20 and
+    0.6; both 0 give the paper's reward).
 
     ## Episode End
     Terminated on reaching the goal or on entering an obstacle (the observation then shows

@@ -82,7 +82,7 @@ class UAVNavVectorEnv(VectorEnv):
     array operations: the same distribution (uniform over the valid draws, SPEC 2.2), but sub-env
     ``i`` is no longer the single env of a seed. The default ``draws="per_env"`` keeps that
     identity; it reads each sub-env's generator ahead and prepares its next draw, so it costs
-    about a quarter more per step at large ``N`` (``bench/env_throughput.py`` measures both).
+    more per step at large ``N`` (``bench/env_throughput.py`` measures both).
     ``np_random`` hands the generators out where their draws left them.
 
     ## Rewards

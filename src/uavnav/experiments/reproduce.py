@@ -313,11 +313,10 @@ def check_run_config(run: Path, expected: dict[str, Any], seed: int) -> None:
                 )
 
 
-#: wall time of an agent's stacked seeds relative to the Improved agent's, measured on the
-#: paper preset at b7fc764 (1707, 1505, 919 and 824 s; the later run in bench/README.md,
-#: section 4, gives 0.87, 0.50 and 0.46, the same order). ``plan_jobs`` starts the longest, so
-#: that on 2 workers the preset ends after Improved + DQN instead of Improved + Double, as
-#: when NoisyNet started first. Unknown agents count as slowest.
+#: wall time of an agent's stacked seeds relative to the Improved agent's, from the paper
+#: preset's measured per-agent times (bench/README.md, paper preset). ``plan_jobs`` starts the
+#: longest first, so that on 2 workers the preset ends after Improved + DQN rather than
+#: Improved + Double. Unknown agents count as slowest.
 AGENT_COST = {"improved_noisy_dqn": 1.0, "noisy_dqn": 0.88, "double_dqn": 0.54, "dqn": 0.48}
 
 
