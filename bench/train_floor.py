@@ -91,7 +91,7 @@ def gemm_step(shapes: list[tuple[int, int]], double: bool, acts: bool) -> Callab
 
 def adam_step(agent) -> Callable[[], None]:
     """The fused Adam kernel on copies of the agent's trained parameters."""
-    params = [p.detach().clone() for p in agent.core._trained_params]
+    params = [p.detach().clone() for p in agent.core.trained_params]
     grads = [torch.randn_like(p) * 1e-3 for p in params]
     avgs = [torch.zeros_like(p) for p in params]
     sqs = [torch.zeros_like(p) for p in params]

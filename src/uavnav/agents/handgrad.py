@@ -14,7 +14,7 @@ autograd's derivative formulas issue:
 - the TD loss: the loss's own backward kernel and gather's ``scatter_add_`` into zeros.
 
 :func:`affine_chain` reads the layers, not ``forward``: an edited ``forward`` leaves the chain
-as it was. So :func:`check_gradients` compares the two on a probe batch when an agent is built,
+as it was. So the agent compares the two on a probe batch when it is built (``_hand_pair``),
 and a mismatch stops the run with one line naming the module (``agent.fast_path = false``
 trains such a network through autograd).
 """

@@ -109,10 +109,9 @@ def clip_grad_norm_per_member_(parameters: Sequence[torch.Tensor], max_norm: flo
         return torch.zeros(0)
     n = grads[0].shape[0]
     # every member slice's norm in one op, as clip_grad_norm_ takes each tensor's
-    slices = grads if n == 1 else [g[i] for i in range(n) for g in grads]
-    norms = torch.stack(torch._foreach_norm(slices, 2.0))
-    # each member's norms one contiguous row: reduced as clip_grad_norm_ reduces its vector
-    total = torch.linalg.vector_norm(norms.view(n, len(grads)), dim=1)
+    # [S, tensors]: each member's norms one contiguous row, reduced as clip_grad_norm_ reduces
+    norms = torch.stack([torch.linalg.vector_norm(g.reshape(n, -1), dim=1) for g in grads], dim=1)
+    total = torch.linalg.vector_norm(norms, dim=1)
     clamped = torch.clamp(float(max_norm) / (total + 1e-6), max=1.0)
     if all(c == 1.0 for c in clamped.tolist()):  # x * 1.0 is x, bit for bit: none is clipped
         return total

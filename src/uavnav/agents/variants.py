@@ -137,10 +137,11 @@ class EnsembleAgent:
         # parameter lists kept once: the hot path would otherwise walk the module tree per step
         self._online_params = list(self.online.parameters())
         self._target_params = list(self.target.parameters())
-        self._soft_target, self._trained_params = trained_pairs(
+        # the online parameters the optimiser trains, and their targets for the soft update
+        self._soft_target, self.trained_params = trained_pairs(
             self._target_params, self._online_params
         )
-        self.optimizer = EnsembleAdam(self._trained_params, lr=cfg.lr)
+        self.optimizer = EnsembleAdam(self.trained_params, lr=cfg.lr)
         if cfg.lr_schedule == "warmup_cosine":
             self.scheduler = warmup_cosine_scheduler(self.optimizer, cfg.warmup_steps, total_steps)
         else:
@@ -247,7 +248,7 @@ class EnsembleAgent:
         self.scheduler.step()
         self.updates += 1
         if cfg.target_update == "soft":  # trained parameters only (updates.trained_pairs)
-            soft_update(self._soft_target, self._trained_params, cfg.tau)
+            soft_update(self._soft_target, self.trained_params, cfg.tau)
         elif self.updates % cfg.target_update_every == 0:
             hard_update(self._target_params, self._online_params)
         self._drop_kept_weights()  # Adam and the target updates leave version counters alone
@@ -316,7 +317,7 @@ class EnsembleAgent:
         found = []
         for hand in (True, False):
             loss = self._gradients(probe, 0.5, hand=hand)
-            found.append([loss] + [p.grad for p in self._trained_params])
+            found.append([loss] + [p.grad for p in self.trained_params])
             self.optimizer.zero_grad(set_to_none=True)
         self._drop_kept_weights()
         for got, want in zip(*found, strict=True):
