@@ -184,3 +184,20 @@ def test_cli_trains_several_seeds_into_seed_folders(tmp_path, capsys):
     assert strip(batched_rows) == strip(single_rows)
     assert main(["train", "--out", str(out), "--seeds", "1,1"]) == 2
     assert "distinct" in capsys.readouterr().err
+
+
+def test_training_leaves_the_process_torch_settings_as_it_found_them(tmp_path):
+    """The one thread and the subnormal flush hold for the run only (a later test or library
+    call in the same process sees torch's defaults)."""
+    from uavnav.train_batched import train_seeds
+
+    threads = torch.get_num_threads()
+    subnormal = torch.tensor(1e-39)
+    train(tiny("dqn", "train.episodes=2"), tmp_path / "single", progress=False)
+    assert torch.get_num_threads() == threads
+    assert float(subnormal * 2.0) > 0.0  # not flushed to zero
+    train_seeds(
+        tiny("dqn", "train.episodes=2"), [0, 1], [tmp_path / "a", tmp_path / "b"], progress=False
+    )
+    assert torch.get_num_threads() == threads
+    assert float(subnormal * 2.0) > 0.0

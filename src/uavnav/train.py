@@ -7,10 +7,12 @@ evaluations.csv, tb/, checkpoints/, summary.json) is written by a
 
 from __future__ import annotations
 
+import contextlib
 import os
 import random
 import time
 from collections import deque
+from collections.abc import Iterator
 
 import numpy as np
 import torch
@@ -62,6 +64,19 @@ def configure_torch(threads: int) -> None:
     torch.set_flush_denormal(True)
 
 
+@contextlib.contextmanager
+def torch_settings(threads: int) -> Iterator[None]:
+    """:func:`configure_torch` for the length of a run: afterwards the thread count is restored
+    and the flush is off again (torch's default), so nothing else in the process inherits it."""
+    previous = torch.get_num_threads()
+    configure_torch(threads)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(previous)
+        torch.set_flush_denormal(False)
+
+
 def seed_everything(seed: int) -> None:
     random.seed(seed)
     np.random.seed(seed)  # noqa: NPY002  (the legacy global generator, for any library using it)
@@ -81,9 +96,13 @@ def train(
     rows written after that checkpoint are dropped and recomputed, so the final metrics.csv is
     the one an uninterrupted run writes (wall-time columns aside).
     """
+    with torch_settings(config.train.torch_threads):
+        return _train(config, out, progress, tensorboard, resume)
+
+
+def _train(config: RunConfig, out, progress: bool, tensorboard: bool, resume: bool) -> RunResult:
     tc, ac = config.train, config.agent
     folder = RunFolder(out, config, resume=resume, tensorboard=tensorboard)
-    configure_torch(tc.torch_threads)
     seed_everything(tc.seed)
 
     env = UAVNavEnv(config=config.env)
@@ -226,6 +245,7 @@ __all__ = [
     "arrays_to_tensors",
     "atomic_write_text",
     "configure_torch",
+    "torch_settings",
     "keep_rows",
     "load_resume_state",
     "metrics_row",

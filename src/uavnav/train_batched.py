@@ -48,7 +48,7 @@ from uavnav.config import RunConfig
 from uavnav.env.uavnav_env import UAVNavEnv
 from uavnav.evaluate import evaluate, held_out_maps
 from uavnav.runfolder import RunFolder, RunResult, metrics_row
-from uavnav.train import configure_torch, progress_bar, progress_of
+from uavnav.train import progress_bar, progress_of, torch_settings
 
 
 @dataclass
@@ -97,11 +97,15 @@ def train_seeds(
     if len({p.resolve() for p in outs}) != len(outs):
         raise ValueError("train_seeds: out_dirs must be distinct")
     configs = [seed_config(config, s) for s in seeds]
+    with torch_settings(config.train.torch_threads):
+        return _train_seeds(config, seeds, outs, configs, progress, tensorboard)
+
+
+def _train_seeds(config, seeds, outs, configs, progress, tensorboard) -> list[RunResult]:
     tc, ac = config.train, config.agent
     folders = [
         RunFolder(out, cfg, tensorboard=tensorboard) for out, cfg in zip(outs, configs, strict=True)
     ]
-    configure_torch(tc.torch_threads)
 
     runs: list[_Seed] = []
     bar = None
