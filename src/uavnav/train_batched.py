@@ -101,7 +101,14 @@ def train_seeds(
         return _train_seeds(config, seeds, outs, configs, progress, tensorboard)
 
 
-def _train_seeds(config, seeds, outs, configs, progress, tensorboard) -> list[RunResult]:
+def _train_seeds(
+    config: RunConfig,
+    seeds: list[int],
+    outs: list[Path],
+    configs: list[RunConfig],
+    progress: bool,
+    tensorboard: bool,
+) -> list[RunResult]:
     tc, ac = config.train, config.agent
     folders = [
         RunFolder(out, cfg, tensorboard=tensorboard) for out, cfg in zip(outs, configs, strict=True)

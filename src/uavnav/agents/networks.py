@@ -174,9 +174,7 @@ class EncodedQNetwork(QNetwork):
 
     def encode(self, obs: torch.Tensor) -> torch.Tensor:
         """The encoder's features of ``obs`` ``[..., obs_dim]`` (rows of any leading axes)."""
-        if obs.dim() == 2:
-            return self.encoder(obs)
-        features = self.encoder(obs.reshape(-1, obs.shape[-1]))
+        features = self.encoder(obs.reshape(-1, obs.shape[-1]))  # a view for [B, obs_dim]
         return features.reshape(*obs.shape[:-1], features.shape[-1])
 
     def from_features(self, features: torch.Tensor) -> torch.Tensor:
