@@ -147,16 +147,16 @@ def main() -> None:
     parser.add_argument(
         "--episodes", type=int, default=100, help="episodes of each training run (default 100)"
     )
-    parser.add_argument("--agents", nargs="+", default=list(C.AGENT_NAMES), help="agents to time")
+    parser.add_argument("--agents", nargs="+", default=list(C.PAPER_AGENTS), help="agents to time")
     parser.add_argument("--skip-runs", action="store_true", help="only the micro cases")
     args = parser.parse_args()
     if args.rounds < 1:
         parser.error(f"--rounds must be >= 1, got {args.rounds}")
     if args.episodes < 1:
         parser.error(f"--episodes must be >= 1, got {args.episodes}")
-    unknown = [a for a in args.agents if a not in C.AGENT_NAMES]
+    unknown = [a for a in args.agents if a not in C.PAPER_AGENTS]
     if unknown:
-        parser.error(f"unknown agent(s) {', '.join(unknown)} (valid: {', '.join(C.AGENT_NAMES)})")
+        parser.error(f"unknown agent(s) {', '.join(unknown)} (valid: {', '.join(C.PAPER_AGENTS)})")
     if not args.skip_runs:
         try:
             for agent in args.agents:

@@ -79,15 +79,15 @@ def agent_steps(config: C.RunConfig, device: str, members: int, steps: int) -> f
 
 def main() -> None:
     parser = Parser(description=__doc__.splitlines()[0])
-    parser.add_argument("--agents", nargs="+", default=list(C.AGENT_NAMES), help="agents")
+    parser.add_argument("--agents", nargs="+", default=list(C.PAPER_AGENTS), help="agents")
     parser.add_argument("--steps", type=int, default=2000, help="timed iterations per row")
     parser.add_argument("--cpu-only", action="store_true", help="only the CPU rows")
     args = parser.parse_args()
     if args.steps < 1:
         parser.error(f"--steps must be >= 1, got {args.steps}")
-    unknown = [a for a in args.agents if a not in C.AGENT_NAMES]
+    unknown = [a for a in args.agents if a not in C.PAPER_AGENTS]
     if unknown:
-        parser.error(f"unknown agent(s) {', '.join(unknown)} (valid: {', '.join(C.AGENT_NAMES)})")
+        parser.error(f"unknown agent(s) {', '.join(unknown)} (valid: {', '.join(C.PAPER_AGENTS)})")
     devices = ["cuda", "cpu"]
     if not torch.cuda.is_available():
         print("no CUDA device (torch.cuda.is_available() is false): the CPU rows only")

@@ -100,6 +100,9 @@ def build_parser() -> argparse.ArgumentParser:
             "its exact oracle, and the agents."
         ),
     )
+    from uavnav import __version__
+
+    parser.add_argument("--version", action="version", version=f"uavnav {__version__}")
     sub = parser.add_subparsers(
         dest="command", required=True, parser_class=_Parser, metavar="COMMAND"
     )
@@ -305,8 +308,87 @@ def build_parser() -> argparse.ArgumentParser:
         help="rebuild a reproduction's figures and report from its run folders alone",
         description=cmd_plot.__doc__,
     )
-    p.add_argument("folder", metavar="DIR", help="a folder written by uavnav reproduce")
+    p.add_argument(
+        "folder", metavar="DIR", help="a folder written by uavnav reproduce, sweep or tune"
+    )
     p.set_defaults(func=cmd_plot)
+
+    p = sub.add_parser(
+        "tune",
+        help="tune one agent's settings with Optuna (the same budget for every agent)",
+        description=cmd_tune.__doc__,
+    )
+    p.add_argument(
+        "--agent",
+        required=True,
+        metavar="AGENT",
+        help="the agent to tune (dqn, double_dqn, noisy_dqn, improved_noisy_dqn, sb3_ppo, "
+        "sb3_dqn, sb3_qrdqn)",
+    )
+    p.add_argument(
+        "--trials",
+        type=int,
+        default=24,
+        help="finished (completed or pruned) trials the study runs to (default 24); rerun "
+        "with more to extend it",
+    )
+    p.add_argument(
+        "--episodes", type=int, default=5000, help="the episode budget of a trial (default 5000)"
+    )
+    p.add_argument(
+        "--seeds", default="0,1", metavar="LIST", help="tuning seeds of every trial (default 0,1)"
+    )
+    p.add_argument(
+        "--out",
+        required=True,
+        metavar="DIR",
+        help="the tuning folder: study.log, AGENT/best.toml, AGENT/trials/, report.md",
+    )
+    p.add_argument(
+        "--space",
+        default=None,
+        metavar="TOML",
+        help="the search space (default: the agent's packaged one, uavnav/configs/spaces/)",
+    )
+    p.add_argument(
+        "--storage",
+        default=None,
+        metavar="URL",
+        help="where the study lives (default DIR/study.log, Optuna's journal file): "
+        "sqlite:///FILE, postgresql://USER:PASS@HOST/DB or mysql://... (every worker given "
+        "the same URL joins the study), or journal:FILE",
+    )
+    p.add_argument(
+        "--eval-every",
+        type=int,
+        default=250,
+        metavar="N",
+        help="episodes between the held-out evaluations that score and prune (default 250)",
+    )
+    p.add_argument(
+        "--eval-maps", type=int, default=30, help="held-out maps per evaluation (default 30)"
+    )
+    p.add_argument(
+        "--pruner",
+        choices=("median", "halving", "none"),
+        default="median",
+        help="median: stop a trial below the median of earlier trials at the same episode, after "
+        "the first fifth of the budget (default); halving: successive halving; none",
+    )
+    p.add_argument(
+        "--startup-trials",
+        type=int,
+        default=8,
+        metavar="N",
+        help="random trials before TPE starts modelling (default 8)",
+    )
+    p.add_argument(
+        "--sampler-seed", type=int, default=0, metavar="S", help="seed of the sampler (default 0)"
+    )
+    _backend_options(p)
+    _config_options(p)
+    p.add_argument("--no-progress", action="store_true", help="no progress display")
+    p.set_defaults(func=cmd_tune)
     return parser
 
 
@@ -417,6 +499,51 @@ def _backend(args: argparse.Namespace):
     return make_backend(args.backend, args.workers, args.address, args.cpus_per_trial)
 
 
+def cmd_tune(args: argparse.Namespace) -> int:
+    """Tune one agent's settings: an Optuna study (seeded TPE, a pruner fed by the held-out
+    evaluations) whose every trial trains the sampled config on the tuning seeds for the episode
+    budget. Writes DIR/AGENT/best.toml (a config train --config reads) and DIR/report.md with
+    every agent's study in the folder. Rerunning continues the study; a killed trial is run
+    again."""
+    from uavnav import config as C
+    from uavnav.experiments.tune import prepare, tune
+
+    _check_backend_options(args)
+    if args.episodes < 1:
+        raise UsageError(f"--episodes: must be at least 1, got {args.episodes}")
+    study = prepare(
+        args.agent,
+        args.out,
+        trials=args.trials,
+        episodes=args.episodes,
+        seeds=_parse_seeds(args.seeds),
+        space=args.space,
+        storage=args.storage,
+        eval_every=args.eval_every,
+        eval_maps=args.eval_maps,
+        pruner=args.pruner,
+        startup_trials=args.startup_trials,
+        sampler_seed=args.sampler_seed,
+        config=C.load_toml(args.config) if args.config else None,
+        overrides=args.set,
+    )
+    backend = _backend(args) if args.backend == "ray" or args.workers else None
+    result = tune(study, backend=backend, progress=not args.no_progress)
+    n, best = result["counts"], result["best"]
+    print(
+        f"tune {args.agent}: {n['finished']} of {args.trials} trials finished "
+        f"({n['pruned']} pruned), {result['episodes_trained']:,} episodes trained"
+    )
+    if best is not None:
+        print(
+            f"best: trial {best['number']}, score {best['value']:.4f} (success area "
+            f"{best['success_auc']:.3f}, final success {best['final_success']:.0%}); "
+            f"config: {study.agent_dir / 'best.toml'}"
+        )
+    print(f"report: {study.folder}/report.md")
+    return 0
+
+
 def cmd_plot(args: argparse.Namespace) -> int:
     """Rebuild DIR/report.md and DIR/figures/ from DIR/reproduce.json and DIR/runs/ only."""
     from pathlib import Path
@@ -424,13 +551,27 @@ def cmd_plot(args: argparse.Namespace) -> int:
     from uavnav.experiments.report import write_report
 
     folder = Path(args.folder)
+    if (folder / "study.log").is_file():  # a tuning folder
+        from uavnav.experiments.tune_report import write_tuning_report
+
+        print(f"report: {write_tuning_report(folder)}")
+        return 0
     if not (folder / "reproduce.json").is_file():
         raise UsageError(f"{folder}: not a reproduction folder (no reproduce.json)")
     print(f"report: {write_report(folder)}")
     return 0
 
 
-AGENT_CHOICES = ("dqn", "double_dqn", "noisy_dqn", "improved_noisy_dqn")
+#: uavnav.config.AGENT_NAMES, spelt out so that building the parser imports nothing heavy
+AGENT_CHOICES = (
+    "dqn",
+    "double_dqn",
+    "noisy_dqn",
+    "improved_noisy_dqn",
+    "sb3_ppo",
+    "sb3_dqn",
+    "sb3_qrdqn",
+)
 
 
 def _config_options(p: argparse.ArgumentParser) -> None:
@@ -455,7 +596,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     TensorBoard events in tb/, checkpoints/ and summary.json."""
     from pathlib import Path
 
-    from uavnav.train import train
+    from uavnav.runs import train_runs
 
     if args.resume:
         return _resume_train(args)
@@ -484,13 +625,9 @@ def cmd_train(args: argparse.Namespace) -> int:
         if args.overwrite:
             for name in ("metrics.csv", "evaluations.csv", "summary.json"):
                 (folder / name).unlink(missing_ok=True)
-    kwargs = dict(progress=not args.no_progress, tensorboard=not args.no_tensorboard)
-    if args.seeds is not None:
-        from uavnav.train_batched import train_seeds
-
-        results = train_seeds(cfg, seeds, outs, **kwargs)
-    else:
-        results = [train(cfg, out, **kwargs)]
+    results = train_runs(
+        cfg, seeds, outs, progress=not args.no_progress, tensorboard=not args.no_tensorboard
+    )
     for seed, folder, result in zip(seeds, outs, results, strict=True):
         ev = result.final_evaluation
         print(
@@ -536,15 +673,19 @@ def _resume_train(args: argparse.Namespace) -> int:
         print(f"{out}: the run is finished; nothing to resume")
         return 0
     cfg = C.build(C.load_toml(out / "config.toml"))
-    where = out / "checkpoints" / RESUME_FILE
-    print(
-        f"resuming {out} from {where}"
-        if where.is_file()
-        else f"{out}: no resume checkpoint yet; starting again from episode 1"
-    )
-    result = train(
-        cfg, out, progress=not args.no_progress, tensorboard=not args.no_tensorboard, resume=True
-    )
+    kwargs = dict(progress=not args.no_progress, tensorboard=not args.no_tensorboard, resume=True)
+    if C.is_sb3(cfg.agent.name):  # no exact resume: train_sb3 says it starts again
+        from uavnav.baselines.sb3 import train_sb3
+
+        result = train_sb3(cfg, out, **kwargs)
+    else:
+        where = out / "checkpoints" / RESUME_FILE
+        print(
+            f"resuming {out} from {where}"
+            if where.is_file()
+            else f"{out}: no resume checkpoint yet; starting again from episode 1"
+        )
+        result = train(cfg, out, **kwargs)
     print(
         f"{cfg.agent.name} seed {cfg.train.seed}: {result.episodes} episodes done; "
         f"run folder: {out}"
@@ -572,11 +713,10 @@ def _parse_seeds(text: str) -> list[int]:
 def cmd_evaluate(args: argparse.Namespace) -> int:
     """Evaluate a run's greedy policy (noise off, no epsilon) on held-out maps; print a table
     and write DIR/evaluation.json."""
-    import json
     from pathlib import Path
 
     from uavnav.evaluate import evaluate, held_out_maps, load_run_agent
-    from uavnav.train import atomic_write_text
+    from uavnav.files import atomic_write_text, json_text
 
     run = Path(args.run)
     if args.maps < 1:
@@ -602,7 +742,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     for key, value in rows:
         print(f"  {key:<{width}}  {value:>8}")
     payload = {"checkpoint": str(checkpoint), "maps_seed": seed, **ev.to_dict()}
-    atomic_write_text(run / "evaluation.json", json.dumps(payload, indent=2) + "\n")
+    atomic_write_text(run / "evaluation.json", json_text(payload))
     print(f"written to {run / 'evaluation.json'}")
     if args.render:
         from uavnav.plots import plot_trajectories, save_figure
@@ -668,6 +808,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return args.func(args)
+    except BrokenPipeError:  # the reader went away (`uavnav ... | head`): stop quietly
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     except (UsageError, ValueError, TypeError, RuntimeError, OSError) as exc:
         if os.environ.get("UAVNAV_DEBUG"):
             raise  # the full traceback, for developers

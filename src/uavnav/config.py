@@ -1,4 +1,4 @@
-"""Typed, frozen, validated configuration: ``[env]``, ``[agent]`` and ``[train]`` sections.
+"""Typed, frozen, validated configuration: ``[env]``, ``[agent]``, ``[train]`` and ``[sb3]``.
 
 A run's configuration is a :class:`RunConfig`; it is built from defaults, then a TOML file
 (``--config``), then ``--set section.field=value`` overrides, and every run folder holds the
@@ -16,16 +16,25 @@ import difflib
 import math
 import numbers
 import re
+import sys
+import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import tomllib
-
 from uavnav.env.config import EnvConfig
 
-AGENT_NAMES = ("dqn", "double_dqn", "noisy_dqn", "improved_noisy_dqn")
+#: the paper's four agents (SPEC 3), trained by uavnav.train
+PAPER_AGENTS = ("dqn", "double_dqn", "noisy_dqn", "improved_noisy_dqn")
+#: external baselines, trained by Stable-Baselines3 / sb3-contrib (uavnav.baselines.sb3)
+SB3_AGENTS = ("sb3_ppo", "sb3_dqn", "sb3_qrdqn")
+AGENT_NAMES = PAPER_AGENTS + SB3_AGENTS
+
+
+def is_sb3(name: str) -> bool:
+    """Whether agent ``name`` is a Stable-Baselines3 baseline."""
+    return name in SB3_AGENTS
 
 
 def _is_int(v: Any) -> bool:
@@ -80,7 +89,8 @@ class AgentConfig:
     """The agent: network, exploration, target, target sync, loss, optimiser (SPEC 3)."""
 
     name: str = "improved_noisy_dqn"
-    """One of dqn, double_dqn, noisy_dqn, improved_noisy_dqn."""
+    """One of dqn, double_dqn, noisy_dqn, improved_noisy_dqn, or a Stable-Baselines3 baseline:
+    sb3_ppo, sb3_dqn, sb3_qrdqn."""
     network: str = "improved"
     """mlp (2 hidden ReLU layers), noisy (every layer NoisyLinear) or improved (feature
     extractor, residual NoisyLinear blocks, value head)."""
@@ -212,6 +222,8 @@ class AgentConfig:
         )
         if not isinstance(self.device, str) or not _DEVICE.fullmatch(self.device):
             raise ValueError(f"agent.device: must be cpu, cuda, cuda:N or mps; got {self.device!r}")
+        if is_sb3(self.name):  # before the checks of fields it does not read
+            _check_sb3_fields(self)
         if self.alpha_min > self.alpha_max:
             raise ValueError(
                 f"agent.alpha_min: must not exceed alpha_max={self.alpha_max}, got {self.alpha_min}"
@@ -282,7 +294,110 @@ AGENT_DEFAULTS: dict[str, dict[str, Any]] = {
         loss_smoothing=0.1,
         lr_schedule="warmup_cosine",
     ),
+    # The SB3 baselines: each algorithm's own SB3 defaults in our field names (an
+    # exploration_fraction f is eps_decay_steps = f x T_total of a 5000-episode run, 200,000
+    # steps), except the network: it reads the observation through our `encoding` with 2 x
+    # `hidden` (128) layers, the inputs and width of our MLP, so that a comparison is about the
+    # algorithm. Fields an algorithm does not read (SB3_READS) are set to what it does, or left.
+    "sb3_ppo": dict(
+        network="mlp",
+        exploration="epsilon",
+        double=False,
+        loss_smoothing=1.0,
+        lr_schedule="constant",
+        lr=3e-4,
+        gamma=0.99,
+        batch_size=64,
+        grad_clip=0.5,
+    ),
+    "sb3_dqn": dict(
+        network="mlp",
+        exploration="epsilon",
+        double=False,
+        loss="huber",
+        loss_smoothing=1.0,
+        lr_schedule="constant",
+        lr=1e-4,
+        gamma=0.99,
+        buffer_size=1_000_000,
+        learning_starts=100,
+        batch_size=32,
+        train_every=4,
+        gradient_steps=1,
+        target_update="hard",
+        target_update_every=10_000,
+        eps_start=1.0,
+        eps_end=0.05,
+        eps_decay_steps=20_000,  # exploration_fraction 0.1
+        grad_clip=10.0,
+    ),
+    "sb3_qrdqn": dict(
+        network="mlp",
+        exploration="epsilon",
+        double=False,
+        loss="huber",  # the quantile Huber loss
+        loss_smoothing=1.0,
+        lr_schedule="constant",
+        lr=5e-5,
+        gamma=0.99,
+        buffer_size=1_000_000,
+        learning_starts=100,
+        batch_size=32,
+        train_every=4,
+        gradient_steps=1,
+        target_update="hard",
+        target_update_every=10_000,
+        eps_start=1.0,
+        eps_end=0.01,
+        eps_decay_steps=1_000,  # exploration_fraction 0.005
+        grad_clip=0.0,  # max_grad_norm None
+    ),
 }
+
+_SB3_SHARED = ("name", "encoding", "hidden", "lr", "gamma", "batch_size", "grad_clip", "device")
+_SB3_REPLAY = (
+    *_SB3_SHARED,
+    "buffer_size",
+    "learning_starts",
+    "train_every",
+    "gradient_steps",
+    "target_update",
+    "target_update_every",
+    "tau",
+    "eps_start",
+    "eps_end",
+    "eps_decay_steps",
+)
+#: the [agent] fields each SB3 baseline reads (uavnav.baselines.sb3 maps them onto SB3's
+#: arguments); every other [agent] field must keep the agent's default
+SB3_READS: dict[str, tuple[str, ...]] = {
+    "sb3_ppo": _SB3_SHARED,
+    "sb3_dqn": _SB3_REPLAY,
+    "sb3_qrdqn": _SB3_REPLAY,
+}
+#: what trains each SB3 baseline, for messages
+SB3_ALGORITHMS = {
+    "sb3_ppo": "SB3's PPO",
+    "sb3_dqn": "SB3's DQN",
+    "sb3_qrdqn": "sb3-contrib's QR-DQN",
+}
+
+
+def _check_sb3_fields(agent: AgentConfig) -> None:
+    """Refuse an [agent] field an SB3 baseline does not read that is not at its default."""
+    name, reads = agent.name, SB3_READS[agent.name]
+    for f in dataclasses.fields(agent):
+        default = AGENT_DEFAULTS[name].get(f.name, f.default)
+        if f.name not in reads and getattr(agent, f.name) != default:
+            raise ValueError(
+                f"agent.{f.name}: {name} does not read this field ({SB3_ALGORITHMS[name]}); "
+                "leave it at its default"
+            )
+    if name == "sb3_ppo" and agent.batch_size < 2:
+        raise ValueError(
+            f"agent.batch_size: sb3_ppo normalises advantages per minibatch, so it needs at "
+            f"least 2, got {agent.batch_size}"
+        )
 
 
 @dataclass(frozen=True)
@@ -324,10 +439,54 @@ class TrainConfig:
 
 
 @dataclass(frozen=True)
+class Sb3Config:
+    """Knobs only the Stable-Baselines3 baselines have, at SB3's defaults (the knobs they share
+    with our agents are [agent] fields). Each field names the baseline that reads it; the other
+    agents ignore it, so that one preset's [sb3] table can serve several agents."""
+
+    ppo_n_envs: int = 8
+    """sb3_ppo: envs stepped in turn (a DummyVecEnv; rl-zoo's usual 8, SB3 takes what it is
+    given). sb3_dqn and sb3_qrdqn step one env."""
+    n_steps: int = 2048
+    """sb3_ppo: steps per env in each rollout (a rollout is n_steps x ppo_n_envs steps)."""
+    n_epochs: int = 10
+    """sb3_ppo: passes over each rollout."""
+    ent_coef: float = 0.0
+    """sb3_ppo: weight of the entropy bonus."""
+    clip_range: float = 0.2
+    """sb3_ppo: clip of the probability ratio."""
+    gae_lambda: float = 0.95
+    """sb3_ppo: lambda of the generalised advantage estimate."""
+    vf_coef: float = 0.5
+    """sb3_ppo: weight of the value loss."""
+    n_quantiles: int = 200
+    """sb3_qrdqn: quantiles of the return distribution."""
+
+    def __post_init__(self) -> None:
+        _check_fields(
+            self,
+            "sb3",
+            {
+                "ppo_n_envs": (int, 1, None),
+                "n_steps": (int, 2, None),
+                "n_epochs": (int, 1, None),
+                "ent_coef": (float, 0.0, None),
+                "clip_range": (float, 0.0, None),
+                "gae_lambda": (float, 0.0, 1.0),
+                "vf_coef": (float, 0.0, None),
+                "n_quantiles": (int, 1, None),
+            },
+        )
+        if self.clip_range == 0.0:
+            raise ValueError("sb3.clip_range: must be positive (0 would never move the policy)")
+
+
+@dataclass(frozen=True)
 class RunConfig:
     env: EnvConfig = field(default_factory=EnvConfig)
     agent: AgentConfig = field(default_factory=AgentConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
+    sb3: Sb3Config = field(default_factory=Sb3Config)
 
     def __post_init__(self) -> None:
         # The env accepts any max_steps (a short horizon is useful in tests); training on a
@@ -352,17 +511,65 @@ class RunConfig:
         return self.train.episodes * self.env.max_steps
 
     def to_dict(self) -> dict[str, dict[str, Any]]:
-        return {
+        """The sections as plain data; ``sb3`` only for the SB3 agents (the only ones that
+        read it)."""
+        out = {
             "env": self.env.to_dict(),
             "agent": dataclasses.asdict(self.agent),
             "train": dataclasses.asdict(self.train),
         }
+        if is_sb3(self.agent.name):
+            out["sb3"] = dataclasses.asdict(self.sb3)
+        return out
 
 
-SECTIONS: dict[str, type] = {"env": EnvConfig, "agent": AgentConfig, "train": TrainConfig}
+SECTIONS: dict[str, type] = {
+    "env": EnvConfig,
+    "agent": AgentConfig,
+    "train": TrainConfig,
+    "sb3": Sb3Config,
+}
 
 
-def _suggest(name: str, valid: list[str]) -> str:
+#: names other libraries (Stable-Baselines3, rl-zoo3, CleanRL, Gymnasium) give our fields, so that
+#: an unknown field is answered by meaning where spelling alone would mislead
+ALIASES = {
+    "learning_rate": "lr",
+    "lr_rate": "lr",
+    "discount": "gamma",
+    "discount_factor": "gamma",
+    "buffer": "buffer_size",
+    "replay_size": "buffer_size",
+    "replay_buffer_size": "buffer_size",
+    "memory_size": "buffer_size",
+    "train_freq": "train_every",
+    "update_every": "train_every",
+    "target_update_interval": "target_update_every",
+    "target_network_frequency": "target_update_every",
+    "target_update_freq": "target_update_every",
+    "max_grad_norm": "grad_clip",
+    "exploration_final_eps": "eps_end",
+    "exploration_initial_eps": "eps_start",
+    "end_e": "eps_end",
+    "start_e": "eps_start",
+    "exploration_fraction": "eps_decay_steps",
+    "sigma": "sigma0",
+    "std_init": "sigma0",
+    "k": "noise_reset_every",
+    "hidden_size": "hidden",
+    "net_arch": "hidden",
+    "n_episodes": "episodes",
+    "num_episodes": "episodes",
+    "total_timesteps": "episodes",
+    "max_episode_steps": "max_steps",
+}
+
+
+def suggest(name: str, valid: list[str]) -> str:
+    """`` (did you mean 'x'?)`` for an unknown ``name``: its alias, else the closest spelling,
+    else the list of valid names."""
+    if ALIASES.get(name) in valid:
+        return f" (did you mean {ALIASES[name]!r}?)"
     close = difflib.get_close_matches(name, valid, n=1, cutoff=0.6)
     return f" (did you mean {close[0]!r}?)" if close else f" (valid: {', '.join(valid)})"
 
@@ -371,14 +578,14 @@ def _check_keys(data: Mapping[str, Any]) -> None:
     for section, values in data.items():
         if section not in SECTIONS:
             raise ValueError(
-                f"unknown config section {section!r}{_suggest(section, list(SECTIONS))}"
+                f"unknown config section {section!r}{suggest(section, list(SECTIONS))}"
             )
         if not isinstance(values, Mapping):
             raise TypeError(f"{section}: expected a table of fields, got {values!r}")
         valid = [f.name for f in dataclasses.fields(SECTIONS[section])]
         for key in values:
             if key not in valid:
-                raise ValueError(f"unknown field {section}.{key}{_suggest(key, valid)}")
+                raise ValueError(f"unknown field {section}.{key}{suggest(key, valid)}")
 
 
 def parse_override(item: str) -> tuple[str, str, Any]:
@@ -430,18 +637,46 @@ def build(
     name = agent or agent_data.get("name", AgentConfig.name)
     if name not in AGENT_DEFAULTS:
         raise ValueError(
-            f"agent.name: unknown agent {name!r}{_suggest(str(name), list(AGENT_NAMES))}"
+            f"agent.name: unknown agent {name!r}{suggest(str(name), list(AGENT_NAMES))}"
         )
     agent_fields = {**AGENT_DEFAULTS[name], **agent_data, "name": name}
     env_data = {
         k: tuple(map(tuple, v)) if k == "fixed_obstacles" and v is not None else v
         for k, v in data.get("env", {}).items()
     }
+    env, train = EnvConfig(**env_data), TrainConfig(**data.get("train", {}))
+    if "warmup_steps" not in agent_data and not is_sb3(name):  # SB3's lr has no warm-up
+        agent_fields["warmup_steps"] = _short_run_warmup(
+            agent_fields, train.episodes * env.max_steps
+        )
     return RunConfig(
-        env=EnvConfig(**env_data),
+        env=env,
         agent=AgentConfig(**agent_fields),
-        train=TrainConfig(**data.get("train", {})),
+        train=train,
+        sb3=Sb3Config(**data.get("sb3", {})),
     )
+
+
+_WARNED: set[tuple[int, int]] = set()
+
+
+def _short_run_warmup(fields: Mapping[str, Any], total_steps: int) -> Any:
+    """The default warm-up, clipped to a tenth of T_total for a run too short for it (said
+    once on stderr); the value used is what config.toml records."""
+    default = fields.get("warmup_steps", AgentConfig.warmup_steps)
+    if fields.get("lr_schedule", AgentConfig.lr_schedule) != "warmup_cosine":
+        return default
+    limit = total_steps // 10
+    if not _is_int(default) or default <= limit:
+        return default
+    if (default, limit) not in _WARNED:
+        _WARNED.add((default, limit))
+        print(
+            f"note: agent.warmup_steps = {limit} (a tenth of this run's T_total = {total_steps}; "
+            f"the default {default} is for longer runs)",
+            file=sys.stderr,
+        )
+    return limit
 
 
 def load_toml(path: str | Path) -> dict[str, Any]:

@@ -11,7 +11,6 @@ marks a finished run).
 from __future__ import annotations
 
 import csv
-import json
 import os
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
@@ -23,7 +22,7 @@ import torch
 
 from uavnav.config import RunConfig, build, to_toml
 from uavnav.evaluate import Evaluation
-from uavnav.files import CsvLog, atomic_write_text, load_checkpoint, save_checkpoint
+from uavnav.files import CsvLog, atomic_write_text, json_text, load_checkpoint, save_checkpoint
 
 if TYPE_CHECKING:
     from uavnav.agents.variants import Agent
@@ -108,6 +107,11 @@ def metrics_row(
     }
 
 
+#: called after each held-out evaluation as ``hook(seed, episode, env_steps, evaluation)``; an
+#: exception it raises (e.g. ``optuna.TrialPruned``) ends the run with its logs closed
+EvaluationHook = Callable[[int, int, int, Evaluation], None]
+
+
 class RunFolder:
     """Every file of one run's folder: the CSV logs, the TensorBoard writer, the checkpoints and
     the summary. The training loops only run the algorithm and hand their results to it.
@@ -124,8 +128,10 @@ class RunFolder:
         *,
         resume: bool = False,
         tensorboard: bool = True,
+        on_evaluation: EvaluationHook | None = None,
     ) -> None:
         self.out = Path(out)
+        self.on_evaluation = on_evaluation
         self.config = config
         self.tensorboard = tensorboard
         self.out.mkdir(parents=True, exist_ok=True)
@@ -194,11 +200,22 @@ class RunFolder:
         if self.writer is not None:
             for key, value in values.items():
                 self.writer.add_scalar(f"eval/{key}", float(value), episode)
+        if self.on_evaluation is not None:  # after the row is written: the hook may stop the run
+            self.evals.sync()
+            self.on_evaluation(self.config.train.seed, episode, env_steps, evaluation)
+
+    #: the checkpoints' file suffix (a subclass that saves another kind of model changes it)
+    checkpoint_suffix = ".pt"
+
+    def save_model(self, agent: Agent, path: Path, episode: int, env_steps: int) -> None:
+        """Write one checkpoint of the model to ``path`` (:func:`write_checkpoint`); the one
+        method a subclass overrides to save another kind of model."""
+        write_checkpoint(path, agent, self.config, episode, env_steps)
 
     def checkpoint(self, agent: Agent, episode: int, env_steps: int) -> Path:
         """Write the periodic checkpoint ``checkpoints/episode_NNNNNN.pt``."""
-        path = self.checkpoints / f"episode_{episode:06d}.pt"
-        write_checkpoint(path, agent, self.config, episode, env_steps)
+        path = self.checkpoints / f"episode_{episode:06d}{self.checkpoint_suffix}"
+        self.save_model(agent, path, episode, env_steps)
         return path
 
     def resume_checkpoint(
@@ -244,7 +261,8 @@ class RunFolder:
             raise RuntimeError(f"{self.out}: finished without a final evaluation")
         self.close()
         tc = self.config.train
-        write_checkpoint(self.checkpoints / "final.pt", agent, self.config, tc.episodes, env_steps)
+        final = self.checkpoints / f"final{self.checkpoint_suffix}"
+        self.save_model(agent, final, tc.episodes, env_steps)
         (self.checkpoints / RESUME_FILE).unlink(missing_ok=True)
         summary = {
             "agent": self.config.agent.name,
@@ -255,7 +273,7 @@ class RunFolder:
             "env_steps_per_s": env_steps / wall_time if wall_time else float("nan"),
             "final_evaluation": self.last_evaluation.to_dict(),
         }
-        atomic_write_text(self.out / "summary.json", json.dumps(summary, indent=2) + "\n")
+        atomic_write_text(self.out / "summary.json", json_text(summary))
         return RunResult(self.out, tc.episodes, env_steps, wall_time, self.last_evaluation)
 
     def close(self) -> None:

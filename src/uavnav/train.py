@@ -32,6 +32,7 @@ from uavnav.runfolder import (
     RESUME_FILE,
     RESUME_FORMAT,
     TB_SCALARS,
+    EvaluationHook,
     RunFolder,
     RunResult,
     arrays_to_tensors,
@@ -89,20 +90,26 @@ def train(
     progress: bool = True,
     tensorboard: bool = True,
     resume: bool = False,
+    on_evaluation: EvaluationHook | None = None,
 ) -> RunResult:
     """Train ``config.agent`` on ``config.env`` for ``config.train.episodes`` episodes.
 
     With ``resume=True`` a run folder holding ``checkpoints/resume.pt`` continues from it: the
     rows written after that checkpoint are dropped and recomputed, so the final metrics.csv is
-    the one an uninterrupted run writes (wall-time columns aside).
+    the one an uninterrupted run writes (wall-time columns aside). ``on_evaluation`` is called
+    after every held-out evaluation (:data:`~uavnav.runfolder.EvaluationHook`).
     """
     with torch_settings(config.train.torch_threads):
-        return _train(config, out, progress, tensorboard, resume)
+        return _train(config, out, progress, tensorboard, resume, on_evaluation)
 
 
-def _train(config: RunConfig, out, progress: bool, tensorboard: bool, resume: bool) -> RunResult:
+def _train(
+    config: RunConfig, out, progress: bool, tensorboard: bool, resume: bool, on_evaluation
+) -> RunResult:
     tc, ac = config.train, config.agent
-    folder = RunFolder(out, config, resume=resume, tensorboard=tensorboard)
+    folder = RunFolder(
+        out, config, resume=resume, tensorboard=tensorboard, on_evaluation=on_evaluation
+    )
     seed_everything(tc.seed)
 
     env = UAVNavEnv(config=config.env)

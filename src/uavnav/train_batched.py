@@ -47,7 +47,7 @@ from uavnav.agents.variants import EnsembleAgent
 from uavnav.config import RunConfig
 from uavnav.env.uavnav_env import UAVNavEnv
 from uavnav.evaluate import evaluate, held_out_maps
-from uavnav.runfolder import RunFolder, RunResult, metrics_row
+from uavnav.runfolder import EvaluationHook, RunFolder, RunResult, metrics_row
 from uavnav.train import progress_bar, progress_of, torch_settings
 
 
@@ -82,11 +82,13 @@ def train_seeds(
     out_dirs: Sequence[str | os.PathLike],
     progress: bool = True,
     tensorboard: bool = True,
+    on_evaluation: EvaluationHook | None = None,
 ) -> list[RunResult]:
     """Train ``config`` once per seed in ``seeds``, seed ``seeds[i]`` into ``out_dirs[i]``.
 
     ``config.train.seed`` is ignored; each run folder's ``config.toml`` holds its own seed.
-    Returns one :class:`~uavnav.runfolder.RunResult` per seed, in order.
+    Returns one :class:`~uavnav.runfolder.RunResult` per seed, in order. ``on_evaluation`` is
+    called after every seed's held-out evaluations (:data:`~uavnav.runfolder.EvaluationHook`).
     """
     seeds = [int(s) for s in seeds]
     outs = [Path(p) for p in out_dirs]
@@ -98,7 +100,7 @@ def train_seeds(
         raise ValueError("train_seeds: out_dirs must be distinct")
     configs = [seed_config(config, s) for s in seeds]
     with torch_settings(config.train.torch_threads):
-        return _train_seeds(config, seeds, outs, configs, progress, tensorboard)
+        return _train_seeds(config, seeds, outs, configs, progress, tensorboard, on_evaluation)
 
 
 def _train_seeds(
@@ -108,10 +110,12 @@ def _train_seeds(
     configs: list[RunConfig],
     progress: bool,
     tensorboard: bool,
+    on_evaluation: EvaluationHook | None,
 ) -> list[RunResult]:
     tc, ac = config.train, config.agent
     folders = [
-        RunFolder(out, cfg, tensorboard=tensorboard) for out, cfg in zip(outs, configs, strict=True)
+        RunFolder(out, cfg, tensorboard=tensorboard, on_evaluation=on_evaluation)
+        for out, cfg in zip(outs, configs, strict=True)
     ]
 
     runs: list[_Seed] = []

@@ -30,7 +30,7 @@ def batch(n=64, seed=0):
 
 
 def test_agent_table_matches_the_spec():
-    rows = {name: C.build({}, [], agent=name).agent for name in C.AGENT_NAMES}
+    rows = {name: C.build({}, [], agent=name).agent for name in C.PAPER_AGENTS}
     dqn, ddqn, noisy, imp = (
         rows[n] for n in ("dqn", "double_dqn", "noisy_dqn", "improved_noisy_dqn")
     )

@@ -13,7 +13,7 @@ TINY = dict(seeds=[0, 1], episodes=4, agents=["dqn", "improved_noisy_dqn"])
 def test_bundled_presets():
     assert {"paper", "quick", "smoke"} <= set(preset_names())
     paper = load_preset("paper")
-    assert paper.agents == tuple(C.AGENT_NAMES) and paper.seeds == (0, 1, 2, 3, 4)
+    assert paper.agents == C.PAPER_AGENTS and paper.seeds == (0, 1, 2, 3, 4)
     assert paper.episodes == 5000
     quick = load_preset("quick")
     assert len(quick.seeds) == 3 and quick.episodes >= 1000

@@ -58,7 +58,7 @@ from uavnav.agents.targets import (
     td_loss,
 )
 from uavnav.agents.updates import hard_update, soft_update, trained_pairs
-from uavnav.config import AGENT_NAMES, NETWORK_NAMES, AgentConfig
+from uavnav.config import AGENT_NAMES, NETWORK_NAMES, AgentConfig, is_sb3
 
 #: ``agent.network`` -> ``build(cfg, in_dim, n_actions)``, the body reading ``in_dim`` features
 NETWORKS: dict[str, Callable[[AgentConfig, int, int], QNetwork]] = {
@@ -489,6 +489,11 @@ def make_agent(
     grid_size: int = 15,
 ) -> Agent:
     """``uavnav.agents.make_agent``: the agent ``cfg.name`` with ``cfg``'s settings."""
+    if is_sb3(cfg.name):
+        raise ValueError(
+            f"agent.name: {cfg.name} is trained by Stable-Baselines3 (uavnav.baselines.sb3), "
+            "not built by make_agent"
+        )
     if cfg.name not in AGENT_NAMES:
         raise ValueError(
             f"agent.name: unknown agent {cfg.name!r} (valid: {', '.join(AGENT_NAMES)})"

@@ -1,8 +1,9 @@
 """``uavnav reproduce``: the paper's experiment (agents x seeds x episodes) in one command.
 
 A preset is a TOML file (``uavnav/configs/NAME.toml`` or any path) with a ``[reproduce]``
-table (``agents``, ``seeds``, ``episodes``) and optional ``[env]``, ``[agent]``, ``[train]``
-tables applied to every agent (each agent's own SPEC defaults fill the rest) and
+table (``agents``, ``seeds``, ``episodes``; the agents default to the paper's four, and the
+Stable-Baselines3 baselines may be listed too) and optional ``[env]``, ``[agent]``, ``[train]``,
+``[sb3]`` tables applied to every agent (each agent's own defaults fill the rest) and
 ``[agent_overrides.NAME]`` tables for one agent only.
 
 The runs come in *groups*, one folder ``runs/GROUP/`` each. In an ordinary preset a group is
@@ -38,17 +39,25 @@ import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from importlib import metadata
 from pathlib import Path
 from typing import Any
 
 from uavnav import config as C
 from uavnav.experiments.backends import Backend, LocalBackend, drive
-from uavnav.files import atomic_write_text
+from uavnav.files import atomic_write_text, json_text
 
 PRESET_DIR = Path(__file__).resolve().parent.parent / "configs"
-SHORT = {"dqn": "D", "double_dqn": "DD", "noisy_dqn": "N", "improved_noisy_dqn": "I"}
+SHORT = {
+    "dqn": "D",
+    "double_dqn": "DD",
+    "noisy_dqn": "N",
+    "improved_noisy_dqn": "I",
+    "sb3_ppo": "SP",
+    "sb3_dqn": "SD",
+    "sb3_qrdqn": "SQ",
+}
 RUN_FILES = ("metrics.csv", "evaluations.csv", "summary.json", "config.toml")
 
 
@@ -71,7 +80,8 @@ class Group:
 
     name: str
     agent: str
-    """One of the four agents (SPEC 3); its defaults fill what the settings leave open."""
+    """One of the agents (``uavnav.config.AGENT_NAMES``); its defaults fill what the settings
+    leave open."""
     set: tuple[str, ...] = ()
     """``section.field=value`` overrides of this group only, applied last."""
     removes: str | None = None
@@ -216,7 +226,7 @@ def load_preset(
                 raise ValueError(f"--agents: must keep the reference group {reference!r}")
             groups = tuple(g for g in groups if g.name in chosen)
     else:
-        plan_agents = tuple(agents if agents is not None else plan.get("agents", C.AGENT_NAMES))
+        plan_agents = tuple(agents if agents is not None else plan.get("agents", C.PAPER_AGENTS))
         for agent in plan_agents:
             if agent not in C.AGENT_NAMES:
                 raise ValueError(
@@ -356,7 +366,7 @@ def plan_jobs(
 
 def _run_job(job: Job) -> str:
     """Worker: train one job's seeds (one process, one torch thread); returns its group."""
-    from uavnav.train_batched import train_seeds
+    from uavnav.runs import train_runs
 
     if job.resume:
         from uavnav.train import train
@@ -365,17 +375,14 @@ def _run_job(job: Job) -> str:
         train(cfg, job.outs[0], progress=False, resume=True)
         return job.group
     for out in job.outs:  # a run without a resume checkpoint starts again from episode 1
+        if C.is_sb3(job.agent) and (Path(out) / "metrics.csv").is_file():
+            from uavnav.baselines.sb3 import restart_notice
+
+            restart_notice(out)  # an SB3 run never has one
         for name in RUN_FILES:
             (Path(out) / name).unlink(missing_ok=True)
-    if len(job.seeds) == 1:
-        from uavnav.train import train
-
-        data = {k: dict(v) for k, v in job.config.items()}
-        data["train"]["seed"] = job.seeds[0]
-        train(C.build(data, agent=job.agent), job.outs[0], progress=False)
-    else:
-        cfg = C.build(job.config, agent=job.agent)
-        train_seeds(cfg, list(job.seeds), [Path(o) for o in job.outs], progress=False)
+    cfg = C.build(job.config, agent=job.agent)
+    train_runs(cfg, job.seeds, [Path(o) for o in job.outs], progress=False)
     return job.group
 
 
@@ -390,6 +397,8 @@ def versions() -> dict[str, str]:
         "tensorboard",
         "rliable",
         "ray",
+        "stable-baselines3",
+        "sb3-contrib",
     ):
         try:
             out[name] = metadata.version(name)
@@ -455,7 +464,12 @@ def reproduce(
     meta_path = folder / "reproduce.json"
     previous = json.loads(meta_path.read_text()) if meta_path.is_file() else {}
     _check_folder(folder, previous, preset)
-    started = datetime.now(timezone.utc).isoformat(timespec="seconds")
+    for agent in preset.agents:  # before any worker starts
+        if C.is_sb3(agent):
+            from uavnav.baselines.sb3 import require_sb3
+
+            require_sb3(agent)
+    started = datetime.now(UTC).isoformat(timespec="seconds")
     meta = {
         "command": command,
         "kind": preset.kind,
@@ -473,7 +487,7 @@ def reproduce(
         "versions": versions(),
         "machine": machine(),
     }
-    atomic_write_text(meta_path, json.dumps(meta, indent=2) + "\n")
+    atomic_write_text(meta_path, json_text(meta))
     runs = [run_dir(folder, g, s) for g in preset.names for s in preset.seeds]
     t0 = time.perf_counter()
     if not all(is_finished(r) for r in runs):
@@ -488,8 +502,8 @@ def reproduce(
         finally:
             tick.close()
     meta["wall_time_s"] += time.perf_counter() - t0
-    meta["finished"] = datetime.now(timezone.utc).isoformat(timespec="seconds")
-    atomic_write_text(meta_path, json.dumps(meta, indent=2) + "\n")
+    meta["finished"] = datetime.now(UTC).isoformat(timespec="seconds")
+    atomic_write_text(meta_path, json_text(meta))
     if report:
         from uavnav.experiments.report import write_report
 

@@ -15,6 +15,9 @@ LABELS = {
     DOUBLE: "Double DQN",
     NOISY: "NoisyNet DQN",
     IMPROVED: "Improved Noisy DQN",
+    "sb3_ppo": "PPO (SB3)",
+    "sb3_dqn": "DQN (SB3)",
+    "sb3_qrdqn": "QR-DQN (sb3-contrib)",
 }
 
 

@@ -1,0 +1,2 @@
+"""External baselines trained on UAVNav-v0 into ordinary run folders: Stable-Baselines3's PPO
+and DQN and sb3-contrib's QR-DQN (:mod:`uavnav.baselines.sb3`; ``pip install "uavnav[sb3]"``)."""

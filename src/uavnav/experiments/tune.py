@@ -1,0 +1,628 @@
+"""``uavnav tune``: an Optuna study of one agent's settings, the same budget for every agent.
+
+A study samples an agent's search space (:mod:`uavnav.experiments.spaces`) with a seeded TPE
+sampler; each trial trains the sampled config on the tuning seeds for the episode budget,
+evaluating the greedy policy on the tuning maps every ``eval_every`` episodes, and the pruner
+stops a trial whose curve so far falls behind. The objective (:func:`score`, ``docs/tuning.md``)
+is the area under the held-out success curve over the budget, so it rewards learning early and
+staying learnt::
+
+    DIR/study.log                   Optuna's journal storage: every agent's study in one file
+    DIR/AGENT/best.toml             the best trial's settings (``uavnav train --config``)
+    DIR/AGENT/trials/NNNN/seed-S/   each trial's run folders (no checkpoints or TensorBoard)
+    DIR/report.md, DIR/figures/     the budget per agent, best trials, importances, histories
+
+Rerunning the command continues the study until ``--trials`` trials have finished (completed
+or pruned). A trial whose worker died (killed, interrupted, the machine gone) is marked failed
+and queued again with the same settings; nothing else is lost. Several workers, local
+processes (``--workers``), Ray tasks (``--backend ray``) or processes on other machines given
+the same ``--storage`` database URL, share one study.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import shutil
+import socket
+import time
+import tomllib
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from uavnav import config as C
+from uavnav.evaluate import Evaluation
+from uavnav.experiments.spaces import Space, load_space
+
+#: held-out maps of the tuning evaluations: a seed of their own, so the tuned preset's final
+#: judgement (train.eval_seed's maps) is on maps no trial was scored on
+TUNING_EVAL_SEED = 20_000
+#: weight of the return term in :func:`score`: it orders trials that never reach the goal by
+#: how far their greedy policy gets, and moves a score by at most 1%
+RETURN_WEIGHT = 0.01
+PRUNERS = ("median", "halving", "none")
+#: a running trial whose worker has not reported for this long is taken for dead (workers
+#: report at every held-out evaluation, a minute or two apart at the default cadence)
+STALE_AFTER_S = 30 * 60.0
+JOURNAL = "study.log"
+
+
+# ---------------------------------------------------------------------------------- objective
+def return_fraction(ev: Evaluation) -> float:
+    """The greedy policy's mean held-out return as a fraction of the oracle's, in [-1, 1]
+    (1: the oracle's; below 0: worse than standing still would be on a reward that pays
+    nothing for it)."""
+    oracle = ev.mean_return + ev.return_gap
+    if not oracle > 0:
+        return 0.0
+    return min(1.0, max(-1.0, ev.mean_return / oracle))
+
+
+def curve_area(points: Sequence[tuple[int, float]], until: int) -> float:
+    """Area under the curve through (0, 0) and ``points`` (episode, value), by the trapezoid
+    rule up to episode ``until``, over ``until``: 1 for a value of 1 from the start on."""
+    area, last_e, last_v = 0.0, 0, 0.0
+    for e, v in sorted(points):
+        if e > until:
+            break
+        area += (e - last_e) * (last_v + v) / 2
+        last_e, last_v = e, v
+    area += (until - last_e) * last_v  # held at the last value (only before the last point)
+    return area / until
+
+
+def score(curves: Mapping[int, Sequence[tuple[int, Evaluation]]], until: int) -> dict[str, float]:
+    """The objective over the tuning seeds' evaluations up to episode ``until``.
+
+    ``value``, the mean over seeds of the success curve's area plus
+    ``RETURN_WEIGHT`` x the return-fraction curve's area; ``success_auc``, the success term
+    alone; ``final_success``, the mean success at each seed's last evaluation.
+    """
+    success, ret, final = [], [], []
+    for evals in curves.values():
+        kept = [(e, ev) for e, ev in evals if e <= until]
+        success.append(curve_area([(e, ev.success_rate) for e, ev in kept], until))
+        ret.append(curve_area([(e, return_fraction(ev)) for e, ev in kept], until))
+        final.append(kept[-1][1].success_rate if kept else 0.0)
+    mean = lambda xs: sum(xs) / len(xs)  # noqa: E731
+    return {
+        "value": mean(success) + RETURN_WEIGHT * mean(ret),
+        "success_auc": mean(success),
+        "final_success": mean(final),
+    }
+
+
+# ---------------------------------------------------------------------------------- the study
+@dataclass(frozen=True)
+class Budget:
+    """What every agent's study spends: fixed when a study starts, checked when it continues."""
+
+    episodes: int
+    seeds: tuple[int, ...]
+    eval_every: int
+    eval_maps: int
+    pruner: str
+    startup_trials: int
+    sampler_seed: int
+    overrides: tuple[str, ...] = ()
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["seeds"], d["overrides"] = list(self.seeds), list(self.overrides)
+        return d
+
+
+def make_pruner(budget: Budget):
+    import optuna
+
+    if budget.pruner == "median":
+        # no pruning in the first fifth of the budget, nor before 5 trials have finished
+        return optuna.pruners.MedianPruner(n_startup_trials=5, n_warmup_steps=budget.episodes // 5)
+    if budget.pruner == "halving":
+        return optuna.pruners.SuccessiveHalvingPruner(
+            min_resource=max(1, budget.episodes // 10), reduction_factor=3
+        )
+    return optuna.pruners.NopPruner()
+
+
+def make_sampler(budget: Budget, n_trials: int):
+    """TPE, seeded by the sampler seed and the number of trials so far: the same history gives
+    the same next trial, and workers asking at once draw different ones."""
+    import warnings
+
+    import optuna
+
+    warnings.filterwarnings("ignore", category=optuna.exceptions.ExperimentalWarning)
+    return optuna.samplers.TPESampler(
+        seed=budget.sampler_seed + n_trials,
+        n_startup_trials=budget.startup_trials,
+        multivariate=True,
+        group=True,
+        constant_liar=True,
+    )
+
+
+STORAGE_SCHEMES = ("sqlite", "postgresql", "mysql")
+
+
+def check_storage_url(url: str) -> None:
+    """One line for a URL that is neither a database nor a journal file."""
+    scheme = url.split("://", 1)[0].split("+", 1)[0] if "://" in url else ""
+    if url.startswith("journal:") and url[len("journal:") :]:
+        return
+    if scheme not in STORAGE_SCHEMES:
+        raise ValueError(
+            f"--storage {url!r}: expected a database URL (sqlite:///FILE, "
+            "postgresql://USER:PASS@HOST/DB, mysql://...) or journal:FILE"
+        )
+
+
+def open_storage(url: str | None, folder: Path):
+    """The study storage: ``DIR/study.log`` (Optuna's journal file, safe for several local
+    workers) by default, else the database or journal file at ``url``."""
+    import optuna
+    from optuna.storages import JournalStorage
+    from optuna.storages.journal import JournalFileBackend
+
+    if url is None or url.startswith("journal:"):
+        path = folder / JOURNAL if url is None else Path(url[len("journal:") :])
+        path.parent.mkdir(parents=True, exist_ok=True)
+        return JournalStorage(JournalFileBackend(str(path)))
+    check_storage_url(url)
+    for attempt in range(3):
+        try:
+            return optuna.storages.RDBStorage(url)
+        except ImportError as exc:
+            raise ValueError(f"--storage {url!r}: needs a database driver ({exc.name})") from None
+        except Exception as exc:  # sqlalchemy's errors: a host, a password or a file not reachable
+            if attempt < 2 and any(m in str(exc) for m in ("already exists", "UNIQUE", "locked")):
+                time.sleep(1.0)  # another worker is creating the tables at this moment
+                continue
+            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            raise ValueError(f"--storage {url!r}: cannot open the database ({first})") from None
+
+
+@dataclass(frozen=True)
+class Study:
+    """One agent's study: where it is stored, what it samples and what it spends."""
+
+    agent: str
+    folder: str
+    storage_url: str | None
+    space: Space | None
+    budget: Budget
+    trials: int
+    base: dict[str, Any]
+    """The config every trial starts from (the agent's defaults, ``--config``, ``--set``)."""
+
+    @property
+    def agent_dir(self) -> Path:
+        return Path(self.folder) / self.agent
+
+    def load(self):
+        import optuna
+
+        optuna.logging.set_verbosity(optuna.logging.WARNING)
+        storage = open_storage(self.storage_url, Path(self.folder))
+        study = optuna.create_study(
+            study_name=self.agent,
+            storage=storage,
+            direction="maximize",
+            load_if_exists=True,
+            pruner=make_pruner(self.budget),
+        )
+        return study
+
+    def config(self, values: Mapping[str, Any]) -> C.RunConfig:
+        """The trial's config: the base with the budget's run settings and ``values``."""
+        data = {s: dict(v) for s, v in self.base.items()}
+        train = data.setdefault("train", {})
+        train.update(
+            episodes=self.budget.episodes,
+            eval_every=self.budget.eval_every,
+            eval_maps=self.budget.eval_maps,
+            eval_seed=TUNING_EVAL_SEED,
+            checkpoint_every=0,
+        )
+        for key, value in values.items():
+            section, name = key.split(".", 1)
+            data.setdefault(section, {})[name] = value
+        return C.build(data, agent=self.agent)
+
+
+def prepare(
+    agent: str,
+    folder: str | Path,
+    *,
+    trials: int,
+    episodes: int,
+    seeds: Sequence[int],
+    space: str | Path | None = None,
+    storage: str | None = None,
+    eval_every: int = 250,
+    eval_maps: int = 30,
+    pruner: str = "median",
+    startup_trials: int = 8,
+    sampler_seed: int = 0,
+    config: Mapping[str, Any] | None = None,
+    overrides: Sequence[str] = (),
+) -> Study:
+    """Check everything a study needs and record its budget (refusing a different budget for a
+    study that exists): every error here is one line, before any trial runs."""
+    if agent not in C.AGENT_NAMES:
+        raise ValueError(f"--agent: unknown agent {agent!r}{C.suggest(agent, list(C.AGENT_NAMES))}")
+    if trials < 1:
+        raise ValueError(f"--trials: must be at least 1, got {trials}")
+    if not seeds:
+        raise ValueError("--seeds: give at least one tuning seed")
+    if pruner not in PRUNERS:
+        raise ValueError(f"--pruner: must be one of {', '.join(PRUNERS)}; got {pruner!r}")
+    if eval_every < 1 or eval_every > episodes:
+        raise ValueError(f"--eval-every: must be in [1, --episodes = {episodes}], got {eval_every}")
+    if storage is not None:
+        check_storage_url(storage)
+    budget = Budget(
+        episodes, tuple(int(s) for s in seeds), eval_every, eval_maps, pruner,
+        startup_trials, sampler_seed, tuple(overrides),
+    )  # fmt: skip
+    data = C.merge({k: dict(v) for k, v in (config or {}).items()}, list(overrides))
+    data.pop("reproduce", None)  # a preset's table: its runs are not a study's
+    study = Study(agent, str(folder), storage, None, budget, trials, data)
+    study.config({})  # the budget's run settings are valid for this agent
+    study = dataclasses.replace(study, space=load_space(space, agent, study.config))
+    _record_budget(study)
+    return study
+
+
+def _record_budget(study: Study) -> None:
+    s = study.load()
+    want = {**study.budget.to_dict(), "space": study.space.digest()}
+    have = s.user_attrs.get("budget")
+    if have is None:
+        s.set_user_attr("budget", want)
+        s.set_user_attr("space", study.space.to_dict())
+        return
+    for key, value in want.items():
+        if have.get(key) != value:
+            raise ValueError(
+                f"{study.folder}: the study of {study.agent} was run with {key} = "
+                f"{have.get(key)!r}; this command gives {value!r} (an equal budget needs the "
+                "same settings: use them, or another --out)"
+            )
+
+
+# ---------------------------------------------------------------------------------- workers
+def _worker_id() -> str:
+    return f"{socket.gethostname()}:{os.getpid()}"
+
+
+def _alive(worker: str | None) -> bool | None:
+    """Whether the worker ``host:pid`` is running; None when it is on another host."""
+    if not worker:
+        return None
+    host, _, pid = worker.rpartition(":")
+    if host != socket.gethostname():
+        return None
+    try:
+        os.kill(int(pid), 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, ValueError):
+        return True
+    return True
+
+
+def recover(study_obj, agent_dir: Path) -> list[int]:
+    """Fail every running trial whose worker is gone and queue its settings again; returns
+    the numbers failed."""
+    from optuna.trial import TrialState
+
+    failed = []
+    now = time.time()
+    for t in study_obj.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
+        worker = t.user_attrs.get("worker")
+        beat = t.user_attrs.get("heartbeat", t.datetime_start.timestamp())
+        # gone: its process has ended (same host), or it has not reported for too long (a
+        # worker elsewhere, or a recycled process id)
+        if _alive(worker) is not False and now - beat < STALE_AFTER_S:
+            continue
+        if _fail(study_obj, t, "interrupted"):
+            failed.append(t.number)
+            shutil.rmtree(agent_dir / "trials" / f"{t.number:04d}", ignore_errors=True)
+    return failed
+
+
+def _fail(study_obj, trial, why: str, requeue: bool = True) -> bool:
+    """Mark ``trial`` failed (``why`` in its attributes) and queue its settings again unless
+    ``requeue`` is False; False if another worker got there first."""
+    from optuna.trial import TrialState
+
+    storage = study_obj._storage
+    try:
+        storage.set_trial_user_attr(trial._trial_id, "failed", why)
+        storage.set_trial_state_values(trial._trial_id, TrialState.FAIL)
+    except Exception:  # already finished by another worker
+        return False
+    if not requeue:
+        return True
+    study_obj.enqueue_trial(
+        dict(trial.params), user_attrs={"retry_of": trial.number}, skip_if_exists=False
+    )
+    return True
+
+
+def _counts(study_obj) -> dict[str, int]:
+    out = {"complete": 0, "pruned": 0, "running": 0, "waiting": 0, "fail": 0}
+    for t in study_obj.get_trials(deepcopy=False):
+        out[t.state.name.lower()] = out.get(t.state.name.lower(), 0) + 1
+    out["finished"] = out["complete"] + out["pruned"]
+    return out
+
+
+def work(study: Study, max_trials: int | None = None) -> int:
+    """One worker: run trials until the study has ``study.trials`` finished ones (or this
+    worker has run ``max_trials``); returns the number it ran."""
+    import optuna
+    from optuna.trial import TrialState
+
+    s = study.load()
+    ran, salt = 0, 0
+    while max_trials is None or ran < max_trials:
+        recover(s, study.agent_dir)
+        n = _counts(s)
+        if n["waiting"] == 0 and n["finished"] + n["running"] >= study.trials:
+            break
+        s.sampler = make_sampler(study.budget, len(s.get_trials(deepcopy=False)) + salt)
+        trial = s.ask()
+        trial.set_user_attr("worker", _worker_id())
+        trial.set_user_attr("heartbeat", time.time())
+        values = study.space.sample(trial)
+        # workers asking at once may overshoot the budget or draw the same settings (the same
+        # history seeds the same draw): the later trial gives way
+        why = _give_way(s, trial, values, study.trials)
+        if why:
+            s._storage.set_trial_user_attr(trial._trial_id, "failed", why)
+            s.tell(trial, state=TrialState.FAIL)
+            salt = salt + 1 + os.getpid() % 9973
+            continue
+        try:
+            result = run_trial(study, trial, values)
+        except optuna.TrialPruned:
+            s.tell(trial, state=TrialState.PRUNED)
+        except KeyboardInterrupt:
+            _fail(s, trial, "interrupted")  # queued again: the next run trains it
+            raise
+        except BaseException as exc:
+            _fail(s, trial, f"error: {exc}", requeue=False)
+            raise
+        else:
+            s.tell(trial, result)
+        ran += 1
+    return ran
+
+
+def _give_way(study_obj, trial, values: Mapping[str, Any], budget: int) -> str | None:
+    """Why ``trial`` should not run: ``budget`` trials ahead of it already count, or an earlier
+    live trial has the same settings; None when it runs."""
+    from optuna.trial import TrialState
+
+    live = (TrialState.COMPLETE, TrialState.PRUNED, TrialState.RUNNING)
+    ahead = [
+        t for t in study_obj.get_trials(deepcopy=False)
+        if t.number < trial.number and t.state in live
+    ]  # fmt: skip
+    if len(ahead) >= budget:
+        return "surplus"
+    if trial.user_attrs.get("retry_of") is None:
+        for t in ahead:
+            if t.params == dict(values):
+                return f"duplicate of trial {t.number}"
+    return None
+
+
+class _Pruning:
+    """The evaluation hook of a trial: collects every seed's evaluations, reports the score so
+    far once all seeds have evaluated an episode, and stops the trial when the pruner says."""
+
+    def __init__(self, trial, study: Study) -> None:
+        self.trial, self.study = trial, study
+        self.curves: dict[int, list[tuple[int, Evaluation]]] = {s: [] for s in study.budget.seeds}
+        self.reported: set[int] = set()
+
+    def __call__(self, seed: int, episode: int, env_steps: int, ev: Evaluation) -> None:
+        import optuna
+
+        self.curves[seed].append((episode, ev))
+        self.trial.set_user_attr("heartbeat", time.time())
+        if episode in self.reported or not all(
+            any(e == episode for e, _ in c) for c in self.curves.values()
+        ):
+            return
+        self.reported.add(episode)
+        now = score(self.curves, episode)
+        self.trial.report(now["value"], episode)
+        if episode < self.study.budget.episodes and self.trial.should_prune():
+            self._record(episode)
+            raise optuna.TrialPruned(f"pruned at episode {episode}")
+
+    def _record(self, until: int) -> dict[str, float]:
+        result = score(self.curves, until)
+        for key in ("success_auc", "final_success"):
+            self.trial.set_user_attr(key, result[key])
+        self.trial.set_user_attr("episodes", until)
+        return result
+
+
+def run_trial(study: Study, trial, values: Mapping[str, Any]) -> float:
+    """Train the config of one trial's ``values`` on the tuning seeds; its score over the whole
+    budget."""
+    from uavnav.runs import train_runs
+
+    config = study.config(values)
+    folder = study.agent_dir / "trials" / f"{trial.number:04d}"
+    outs = [folder / f"seed-{s}" for s in study.budget.seeds]
+    hook = _Pruning(trial, study)
+    try:
+        train_runs(
+            config, study.budget.seeds, outs, progress=False, tensorboard=False, on_evaluation=hook
+        )
+    finally:
+        for out in outs:  # the logs stay; the weights are not needed to compare trials
+            shutil.rmtree(out / "checkpoints", ignore_errors=True)
+    return hook._record(study.budget.episodes)["value"]
+
+
+# ---------------------------------------------------------------------------------- results
+def best_trial(study_obj):
+    """The best finished trial: the highest score, ties by final held-out success."""
+    from optuna.trial import TrialState
+
+    done = study_obj.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
+    if not done:
+        return None
+    return max(done, key=lambda t: (t.value, t.user_attrs.get("final_success", 0.0), -t.number))
+
+
+def best_toml(study: Study, trial) -> str:
+    """``best.toml``: the best trial's settings as a config ``uavnav train --config`` reads."""
+    sections: dict[str, dict[str, Any]] = {"agent": {"name": study.agent}}
+    for section, fields in study.base.items():
+        if section in ("agent", "sb3", "env"):
+            sections.setdefault(section, {}).update(fields)
+    for key, value in trial.params.items():
+        section, name = key.split(".", 1)
+        sections.setdefault(section, {})[name] = value
+    lines = [
+        f"# The best of {study.trials} trials of `uavnav tune --agent {study.agent}`: trial "
+        f"{trial.number}, score {trial.value:.4f}",
+        f"# (held-out success area {trial.user_attrs.get('success_auc', float('nan')):.3f}, "
+        f"final success {trial.user_attrs.get('final_success', float('nan')):.0%}; "
+        f"{study.budget.episodes} episodes, seeds {list(study.budget.seeds)})",
+        "",
+    ]
+    for section, fields in sections.items():
+        lines.append(f"[{section}]")
+        lines += [f"{k} = {C._toml_value(v)}" for k, v in fields.items()]
+        lines.append("")
+    return "\n".join(lines)
+
+
+def write_best(study: Study) -> Path | None:
+    from uavnav.files import atomic_write_text
+
+    trial = best_trial(study.load())
+    if trial is None:
+        return None
+    text = best_toml(study, trial)
+    C.build(tomllib.loads(text))  # what train --config will read
+    path = study.agent_dir / "best.toml"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(path, text)
+    return path
+
+
+def summary(study: Study) -> dict[str, Any]:
+    """The study's budget and results as plain data (for the report and the CLI)."""
+    s = study.load()
+    n = _counts(s)
+    best = best_trial(s)
+    spent = sum(
+        (t.last_step or 0) * len(study.budget.seeds)
+        for t in s.get_trials(deepcopy=False)
+        if t.state.is_finished() and t.state.name in ("COMPLETE", "PRUNED")
+    )
+    return {
+        "agent": study.agent,
+        "budget": study.budget.to_dict(),
+        "trials": study.trials,
+        "counts": n,
+        "episodes_trained": spent,
+        "best": None
+        if best is None
+        else {
+            "number": best.number,
+            "value": best.value,
+            "success_auc": best.user_attrs.get("success_auc"),
+            "final_success": best.user_attrs.get("final_success"),
+            "params": dict(best.params),
+        },
+    }
+
+
+def tune(study: Study, workers: int = 1, backend=None, progress: bool = True) -> dict[str, Any]:
+    """Run ``study`` to its trial count on ``workers`` local processes (or ``backend``'s
+    tasks), then write best.toml and the report; returns :func:`summary`."""
+    from uavnav.experiments.backends import LocalBackend, drive
+
+    backend = backend or LocalBackend(workers)
+    bar = _Bar(study, progress)
+    try:
+        if backend.name == "local" and backend.slots == 1:
+            _in_process(study, bar)
+        else:
+            drive(backend, work, [study] * backend.slots, on_tick=bar, interval=5.0)
+    finally:
+        bar.close()
+    write_best(study)
+    from uavnav.experiments.tune_report import write_tuning_report
+
+    write_tuning_report(Path(study.folder), study.storage_url)
+    return summary(study)
+
+
+def _in_process(study: Study, bar) -> None:
+    while work(study, max_trials=1):
+        bar()
+
+
+class _Bar:
+    """Finished trials of the study out of its budget, with the best score so far."""
+
+    def __init__(self, study: Study, enabled: bool) -> None:
+        self.study = study
+        self.bar = None
+        self.last = 0.0
+        if enabled:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=study.trials, desc=f"tune {study.agent}", unit="trial")
+            self(force=True)
+
+    def __call__(self, force: bool = False) -> None:
+        if self.bar is None or (not force and time.monotonic() - self.last < 10):
+            return
+        self.last = time.monotonic()
+        s = self.study.load()
+        n = _counts(s)
+        best = best_trial(s)
+        self.bar.n = min(n["finished"], self.study.trials)
+        text = f"running {n['running']}, pruned {n['pruned']}"
+        if best is not None:
+            text += f", best {best.value:.3f} (trial {best.number})"
+        self.bar.set_postfix_str(text, refresh=False)
+        self.bar.refresh()
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self(force=True)
+            self.bar.close()
+
+
+__all__ = [
+    "Budget",
+    "RETURN_WEIGHT",
+    "Study",
+    "TUNING_EVAL_SEED",
+    "best_trial",
+    "curve_area",
+    "prepare",
+    "recover",
+    "return_fraction",
+    "run_trial",
+    "score",
+    "summary",
+    "tune",
+    "work",
+]

@@ -1,0 +1,335 @@
+"""``uavnav tune``: the objective against hand-computed values, search spaces, pruning, resume
+of a killed study, two workers on one storage, and one-line errors."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+import tomllib
+
+import optuna
+import pytest
+from optuna.trial import TrialState
+
+from uavnav import config as C
+from uavnav.cli import main
+from uavnav.evaluate import Evaluation
+from uavnav.experiments import tune as T
+from uavnav.experiments.spaces import load_space
+
+# a smoke budget: 8 episodes x 2 seeds per trial, evaluated every 4 episodes on 3 maps
+TINY = [
+    "--agent", "dqn", "--episodes", "8", "--eval-every", "4", "--eval-maps", "3",
+    "--set", "agent.learning_starts=16", "--no-progress",
+]  # fmt: skip
+
+
+def ev(success: float, ret: float = 0.0, gap: float = 100.0) -> Evaluation:
+    return Evaluation(
+        maps=3, success_rate=success, collision_rate=0.0, mean_steps=30.0, mean_return=ret,
+        optimality_gap=float("nan"), return_gap=gap,
+    )  # fmt: skip
+
+
+def load(folder, name="dqn"):
+    storage = T.open_storage(None, folder)
+    return optuna.load_study(study_name=name, storage=storage)
+
+
+# ---------------------------------------------------------------------------------- objective
+def test_curve_area_is_the_trapezoid_from_the_origin():
+    # (0,0) -> (2,0.5) -> (4,1): areas 0.5 and 1.5 over 4 episodes
+    assert T.curve_area([(2, 0.5), (4, 1.0)], 4) == pytest.approx(0.5)
+    # up to episode 3: 0.5, then 0.5 held for one episode, over 3
+    assert T.curve_area([(2, 0.5), (4, 1.0)], 3) == pytest.approx(1.0 / 3)
+    assert T.curve_area([(5, 1.0), (10, 1.0)], 10) == pytest.approx(0.75)
+    assert T.curve_area([], 10) == 0.0
+
+
+def test_return_fraction_is_the_share_of_the_oracle_return():
+    assert T.return_fraction(ev(0.0, ret=25.0, gap=75.0)) == pytest.approx(0.25)
+    assert T.return_fraction(ev(0.0, ret=-24.0, gap=130.0)) == pytest.approx(-24.0 / 106.0)
+    assert T.return_fraction(ev(0.0, ret=-500.0, gap=520.0)) == -1.0  # clipped
+    assert T.return_fraction(ev(0.0, ret=-5.0, gap=5.0)) == 0.0  # oracle return 0
+
+
+def test_score_averages_seeds_and_adds_a_hundredth_of_the_return_area():
+    curves = {
+        0: [(2, ev(0.5, ret=50.0, gap=50.0)), (4, ev(1.0, ret=100.0, gap=0.0))],
+        1: [(2, ev(0.0, ret=0.0, gap=100.0)), (4, ev(0.0, ret=0.0, gap=100.0))],
+    }
+    s = T.score(curves, 4)
+    # seed 0: success area 0.5, return-fraction area (0.5*2/2 + (0.5+1)*2/2)/4 = 0.5; seed 1: 0
+    assert s["success_auc"] == pytest.approx(0.25)
+    assert s["value"] == pytest.approx(0.25 + 0.01 * 0.25)
+    assert s["final_success"] == pytest.approx(0.5)
+    assert T.score(curves, 2)["final_success"] == pytest.approx(0.25)
+
+
+def test_pruning_hook_reports_once_all_seeds_have_evaluated_and_stops_when_told():
+    class FakeTrial:
+        def __init__(self):
+            self.reports, self.attrs, self.prune = [], {}, False
+
+        def report(self, value, step):
+            self.reports.append((step, value))
+
+        def should_prune(self):
+            return self.prune
+
+        def set_user_attr(self, key, value):
+            self.attrs[key] = value
+
+    study = T.Study("dqn", "x", None, None, T.Budget(12, (0, 1), 4, 3, "median", 8, 0), 4, {})
+    trial = FakeTrial()
+    hook = T._Pruning(trial, study)
+    hook(0, 4, 100, ev(1.0))
+    assert trial.reports == []  # seed 1 has not evaluated episode 4 yet
+    hook(1, 4, 100, ev(0.0))
+    assert [s for s, _ in trial.reports] == [4]
+    assert trial.reports[0][1] == pytest.approx(T.score(hook.curves, 4)["value"])
+    trial.prune = True
+    hook(0, 8, 200, ev(1.0))
+    with pytest.raises(optuna.TrialPruned):
+        hook(1, 8, 200, ev(0.0))
+    assert trial.attrs["episodes"] == 8
+    assert trial.attrs["success_auc"] == pytest.approx(T.score(hook.curves, 8)["success_auc"])
+    # the budget's last evaluation is never pruned: it is the trial's score
+    hook(0, 12, 300, ev(1.0))
+    hook(1, 12, 300, ev(1.0))
+    assert [s for s, _ in trial.reports] == [4, 8, 12]
+
+
+# ---------------------------------------------------------------------------------- spaces
+def test_every_packaged_space_loads_and_samples_valid_configs():
+    for agent in C.AGENT_NAMES:
+        space = load_space(None, agent)
+        study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=1))
+        for _ in range(20):
+            trial = study.ask()
+            values = space.sample(trial)
+            C.build(agent=agent, overrides=[f"{k}={C._toml_value(v)}" for k, v in values.items()])
+            if "agent.target_update" in values:  # the sampled sync knob is the one used
+                hard = values["agent.target_update"] == "hard"
+                assert ("agent.target_update_every" in values) == hard
+                assert ("agent.tau" in values) != hard
+            study.tell(trial, 0.0)
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ('["agent.lrr"]\nfloat = [1e-4, 1e-3]\n', "did you mean 'lr'"),
+        ('["env.kappa"]\nfloat = [0.1, 0.2]\n', "the env and the run stay fixed"),
+        ('["agent.lr"]\nfloat = [1e-3, 1e-4]\n', "low must be below high"),
+        ('["agent.lr"]\nfloat = [0.0, 1e-4]\nlog = true\n', "a log range must start above 0"),
+        ('["agent.lr"]\nfloat = [1e-4, 1e-3]\nint = [1, 2]\n', "exactly one of"),
+        ('["agent.gamma"]\nchoices = [0.9, 1.5]\n', "agent.gamma = 1.5 is refused"),
+        ('["agent.tau"]\nfloat = [0.001, 0.01]\nwhen = { "agent.double" = true }\n', "not sampled"),
+        ('agent = "noisy_dqn"\n["agent.lr"]\nfloat = [1e-4, 1e-3]\n', "not of 'dqn'"),
+        ('["agent.lr"]\nfloat = [1e-4, 1e-3]\nspread = 2\n', "unknown option 'spread'"),
+    ],
+)
+def test_bad_space_is_one_line_and_exit_2(tmp_path, capsys, text, message):
+    space = tmp_path / "space.toml"
+    space.write_text(text)
+    assert (
+        main(["tune", *TINY, "--trials", "1", "--out", str(tmp_path / "t"), "--space", str(space)])
+        == 2
+    )
+    err = _error(capsys)
+    assert message in err and err.startswith("uavnav tune: error:")
+    assert not (tmp_path / "t" / "dqn" / "trials").exists()
+
+
+@pytest.mark.parametrize(
+    ("url", "message"),
+    [
+        ("redis://localhost", "expected a database URL"),
+        ("/tmp/study.db", "expected a database URL"),
+        ("sqlite:////no/such/folder/x.db", "cannot open the database"),
+    ],
+)
+def test_bad_storage_url_is_one_line_and_exit_2(tmp_path, capsys, url, message):
+    argv = ["tune", *TINY, "--trials", "1", "--out", str(tmp_path / "t"), "--storage", url]
+    assert main(argv) == 2
+    assert message in _error(capsys)
+
+
+def _error(capsys) -> str:
+    """The one error line (a short run's warm-up note may come before it)."""
+    lines = [x for x in capsys.readouterr().err.splitlines() if not x.startswith("note:")]
+    assert len(lines) == 1, lines
+    return lines[0]
+
+
+# ---------------------------------------------------------------------------------- studies
+def test_tiny_study_writes_best_config_report_and_continues(tmp_path, capsys):
+    out = tmp_path / "t"
+    assert main(["tune", *TINY, "--trials", "2", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "2 of 2 trials finished" in printed
+    study = load(out)
+    done = study.get_trials(states=(TrialState.COMPLETE,))
+    assert [t.number for t in done] == [0, 1]
+    for t in done:  # the score is the objective of the trial's own evaluations.csv
+        assert t.value == pytest.approx(
+            _score_from_folders(out / "dqn" / "trials" / f"{t.number:04d}", 8)
+        )
+        assert sorted(t.intermediate_values) == [4, 8]  # the score so far at each evaluation
+    best = max(done, key=lambda t: (t.value, t.user_attrs["final_success"]))
+    text = (out / "dqn" / "best.toml").read_text()
+    cfg = C.build(tomllib.loads(text))
+    assert cfg.agent.lr == pytest.approx(best.params["agent.lr"])
+    assert cfg.agent.learning_starts == 16  # the study's own --set is part of the config
+    assert (out / "report.md").is_file() and "| dqn | 2 | 0 |" in (out / "report.md").read_text()
+    assert not (out / "dqn" / "trials" / "0000" / "seed-0" / "checkpoints").exists()
+    # train --config reads best.toml
+    run = tmp_path / "run"
+    assert main(["train", "--config", str(out / "dqn" / "best.toml"), "--episodes", "4",
+                 "--out", str(run), "--no-progress", "--no-tensorboard"]) == 0  # fmt: skip
+    assert C.build(C.load_toml(run / "config.toml")).agent.lr == cfg.agent.lr
+    # more trials continue the study; the finished ones stay as they were
+    assert main(["tune", *TINY, "--trials", "3", "--out", str(out)]) == 0
+    again = load(out).get_trials(states=(TrialState.COMPLETE,))
+    assert [t.number for t in again] == [0, 1, 2]
+    assert [t.params for t in again[:2]] == [t.params for t in done]
+    # another budget on the same study is refused
+    capsys.readouterr()
+    argv = ["tune", *TINY, "--trials", "3", "--out", str(out)]
+    argv[argv.index("8")] = "12"
+    assert main(argv) == 2
+    assert "was run with episodes = 8" in capsys.readouterr().err
+
+
+def _score_from_folders(trial_dir, episodes):
+    import csv
+
+    curves = {}
+    for seed_dir in sorted(trial_dir.iterdir()):
+        with (seed_dir / "evaluations.csv").open() as fh:
+            rows = list(csv.DictReader(fh))
+        curves[seed_dir.name] = [
+            (
+                int(r["episode"]),
+                ev(*(float(r[k]) for k in ("success_rate", "mean_return", "return_gap"))),
+            )
+            for r in rows
+        ]
+    return T.score(curves, episodes)["value"]
+
+
+def test_pruned_trials_stop_early_and_count_toward_the_budget(tmp_path, monkeypatch):
+    out = tmp_path / "t"
+    # the pruner's verdict is Optuna's; here every trial after the first two is told to stop
+    monkeypatch.setattr(optuna.trial.Trial, "should_prune", lambda self: self.number >= 2)
+    argv = ["tune", *TINY, "--trials", "4", "--out", str(out)]
+    argv[argv.index("8")] = "12"
+    assert main(argv) == 0
+    trials = load(out).get_trials()
+    assert [t.state for t in trials] == [TrialState.COMPLETE] * 2 + [TrialState.PRUNED] * 2
+    for t in trials[2:]:
+        assert t.last_step == 4 and t.user_attrs["episodes"] == 4
+        rows = (out / "dqn" / "trials" / f"{t.number:04d}" / "seed-0" / "metrics.csv").read_text()
+        assert len(rows.strip().splitlines()) - 1 < 12  # stopped before the budget
+    assert "| dqn | 4 | 2 |" in (out / "report.md").read_text()
+
+
+def _tune_cmd(out, trials, *extra):
+    return [sys.executable, "-m", "uavnav.cli", "tune", *TINY, "--trials", str(trials),
+            "--out", str(out), *extra]  # fmt: skip
+
+
+def test_a_killed_study_reruns_the_interrupted_trial_and_loses_nothing_else(tmp_path):
+    out = tmp_path / "t"
+    argv = _tune_cmd(out, 3)
+    argv[argv.index("8")] = "40"
+    proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 300
+        while time.monotonic() < deadline:  # kill it mid-trial, after one has finished
+            time.sleep(0.5)
+            if not (out / "study.log").is_file():
+                continue
+            states = [t.state for t in load(out).get_trials()]
+            if TrialState.COMPLETE in states and states[-1] == TrialState.RUNNING:
+                break
+        else:
+            pytest.fail("the study did not start a second trial in time")
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        proc.wait()
+    before = load(out).get_trials()
+    killed = before[-1]
+    assert killed.state == TrialState.RUNNING
+    subprocess.run(argv, check=True, stdout=subprocess.DEVNULL)
+    after = load(out).get_trials()
+    assert after[killed.number].state == TrialState.FAIL
+    assert after[killed.number].user_attrs["failed"] == "interrupted"
+    retry = [t for t in after if t.user_attrs.get("retry_of") == killed.number]
+    assert len(retry) == 1 and retry[0].params == killed.params
+    assert retry[0].state == TrialState.COMPLETE
+    finished = [t for t in after if t.state == TrialState.COMPLETE]
+    assert len(finished) == 3
+    for t in before:  # the finished trials are untouched
+        if t.state == TrialState.COMPLETE:
+            assert after[t.number].value == t.value
+
+
+@pytest.mark.parametrize("storage", ["journal", "sqlite"])
+def test_two_workers_share_one_study_and_spend_exactly_the_budget(tmp_path, storage):
+    out = tmp_path / "t"
+    extra = [] if storage == "journal" else ["--storage", f"sqlite:///{tmp_path / 'study.db'}"]
+    procs = [
+        subprocess.Popen(
+            _tune_cmd(out, 4, *extra), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
+        )
+        for _ in range(2)
+    ]
+    for p in procs:
+        _, err = p.communicate(timeout=600)
+        assert p.returncode == 0, err.decode()
+    url = None if storage == "journal" else f"sqlite:///{tmp_path / 'study.db'}"
+    study = optuna.load_study(study_name="dqn", storage=T.open_storage(url, out))
+    trials = study.get_trials()
+    finished = [t for t in trials if t.state in (TrialState.COMPLETE, TrialState.PRUNED)]
+    assert len(finished) == 4
+    assert len({t.user_attrs["worker"] for t in finished}) == 2  # both processes ran trials
+    assert len({tuple(sorted(t.params.items())) for t in finished}) == 4
+
+
+def test_ray_backend_runs_workers_as_tasks_on_one_study(tmp_path):
+    pytest.importorskip("ray")
+    out = tmp_path / "t"
+    argv = ["tune", *TINY, "--trials", "3", "--out", str(out), "--backend", "ray", "--workers", "2"]
+    assert main(argv) == 0
+    finished = [t for t in load(out).get_trials() if t.state == TrialState.COMPLETE]
+    assert len(finished) == 3
+    assert (out / "dqn" / "best.toml").is_file()
+
+
+def test_plot_rebuilds_a_tuning_report(tmp_path, capsys):
+    out = tmp_path / "t"
+    assert main(["tune", *TINY, "--trials", "1", "--out", str(out)]) == 0
+    (out / "report.md").unlink()
+    assert main(["plot", str(out)]) == 0
+    assert (out / "report.md").read_text().startswith("# Tuning studies")
+
+
+def test_an_sb3_baseline_is_tuned_by_the_same_study_machinery(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    out = tmp_path / "t"
+    argv = ["tune", *TINY, "--trials", "2", "--out", str(out)]
+    argv[argv.index("dqn")] = "sb3_dqn"
+    assert main(argv) == 0
+    finished = [t for t in load(out, "sb3_dqn").get_trials() if t.state == TrialState.COMPLETE]
+    assert len(finished) == 2
+    for t in finished:
+        assert sorted(t.intermediate_values) == [4, 8]
+        folder = out / "sb3_dqn" / "trials" / f"{t.number:04d}"
+        assert t.value == pytest.approx(_score_from_folders(folder, 8))
+    cfg = C.build(tomllib.loads((out / "sb3_dqn" / "best.toml").read_text()))
+    assert cfg.agent.name == "sb3_dqn"
