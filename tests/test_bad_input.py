@@ -170,3 +170,24 @@ def test_generated_configs_validate_or_fail_with_a_validation_error(values):
         C.build(data)
     except (ValueError, TypeError) as exc:  # anything else fails the test
         assert re.search(r"\b(env|agent|train)\.\w+", str(exc)), str(exc)  # names the field
+
+
+def test_checkpoint_errors_say_what_the_file_is_without_internal_text(tmp_path):
+    good = tmp_path / "good.pt"
+    torch.save({"agent": {"x": torch.zeros(100)}}, good)
+    cases = {
+        "metrics.csv": (b"episode,return\n1,2.0\n", "not a checkpoint"),
+        "cut.pt": (good.read_bytes()[:200], "damaged or cut off"),
+    }
+    for name, (content, message) in cases.items():
+        (tmp_path / name).write_bytes(content)
+        with pytest.raises(ValueError) as info:
+            load_checkpoint(tmp_path / name)
+        text = str(info.value)
+        assert message in text and name in text
+        for internal in ("pop from empty list", "Pytorch", "central directory", "Weights only"):
+            assert internal not in text
+    evil = tmp_path / "evil.pt"
+    torch.save({"agent": _Payload()}, evil, pickle_module=pickle)
+    with pytest.raises(ValueError, match="does not unpickle"):
+        load_checkpoint(evil)

@@ -67,3 +67,32 @@ def test_written_files_follow_the_umask(tmp_path):
     finally:
         os.umask(old)
     assert path.stat().st_mode & 0o777 == 0o644
+
+
+@pytest.mark.parametrize("how", ["script", "python -m"])
+def test_version_from_the_script_and_python_m_uavnav(how):
+    from pathlib import Path
+
+    from uavnav import __version__
+
+    script = str(Path(sys.executable).with_name("uavnav"))
+    argv = [script] if how == "script" else [sys.executable, "-m", "uavnav"]
+    out = subprocess.run([*argv, "--version"], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == f"uavnav {__version__}"
+
+
+def test_a_closed_pipe_ends_the_command_quietly():
+    """`uavnav ... | head -1`: no "Broken pipe" error, exit 0."""
+    code = (
+        "import sys, uavnav.cli as c\n"
+        "c.cmd_map = lambda args: [print('x' * 100) for _ in range(100_000)] and 0\n"
+        "sys.exit(c.main(['map']))\n"
+    )
+    proc = subprocess.Popen(
+        [sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE
+    )
+    proc.stdout.readline()
+    proc.stdout.close()  # the reader goes away
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=60) == 0
+    assert err == ""

@@ -105,3 +105,18 @@ def test_unreadable_and_malformed_files(tmp_path):
     bad.write_text("[agent\nlr = 1")
     with pytest.raises(ValueError, match="malformed TOML"):
         C.load_toml(bad)
+
+
+@pytest.mark.parametrize(
+    ("item", "field"),
+    [
+        ("agent.learning_rate=1e-3", "lr"),
+        ("agent.train_freq=4", "train_every"),
+        ("agent.target_update_interval=500", "target_update_every"),
+        ("agent.exploration_final_eps=0.1", "eps_end"),
+        ("train.num_episodes=10", "episodes"),
+    ],
+)
+def test_unknown_field_suggests_our_name_for_another_librarys(item, field):
+    with pytest.raises(ValueError, match=f"did you mean '{field}'"):
+        C.build(overrides=[item])

@@ -40,25 +40,36 @@ def test_calibration_holds_with_progress_shaping(make_env, r_progress):
     assert np.mean(sol.success & (sol.steps == sol.shortest_path)) >= 0.99
 
 
-def test_optimal_value_matches_brute_force(make_env):
-    """V_0(start) equals the best discounted return over every action sequence."""
+@pytest.mark.parametrize(
+    ("start", "horizon", "reaches"),
+    [
+        ((12, 13), 5, True),  # the goal 3 steps away: the horizon does not bind
+        ((10, 12), 5, False),  # 6 steps away, beyond T = 5: the best return never reaches it
+        ((12, 10), 6, True),  # 6 steps away, T = 6: reached on the last step
+    ],
+)
+def test_optimal_value_matches_brute_force(make_env, start, horizon, reaches):
+    """V_0(start) equals the best discounted return over every action sequence of length T."""
     gamma = 0.9
-    env = make_env(start=(12, 13), max_steps=5)
+    env = make_env(start=start, max_steps=horizon)
     env.reset(seed=3)
     sol = oracle.solve_env(env, gamma=gamma)
     tables, nxt = env.tables, env._moves.next_cell
-    best = -np.inf
-    for actions in itertools.product(range(5), repeat=5):
-        cell, total = 12 * 15 + 13, 0.0
+    first = start[0] * 15 + start[1]
+    best, best_reaches = -np.inf, False
+    for actions in itertools.product(range(5), repeat=horizon):
+        cell, total, goal = first, 0.0, False
         for t, a in enumerate(actions):
             total += gamma**t * tables.reward[cell, a]
             if tables.terminated[cell, a]:
+                goal = nxt[cell, a] == 14 * 15 + 14
                 break
             cell = nxt[cell, a]
-        best = max(best, total)
+        if total > best:
+            best, best_reaches = total, goal
     assert sol.discounted_return == pytest.approx(best, abs=1e-9)
-    assert sol.values[0, 12 * 15 + 13] == pytest.approx(best, abs=1e-9)
-    assert sol.success and sol.steps == 3
+    assert sol.values[0, first] == pytest.approx(best, abs=1e-9)
+    assert bool(sol.success) == best_reaches == reaches
 
 
 def test_oracle_path_replays_in_the_env(make_env):

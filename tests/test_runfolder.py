@@ -152,8 +152,8 @@ def test_a_run_writes_rows_checkpoints_and_summary_last(tmp_path, monkeypatch):
 
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["episodes"] == 5 and summary["env_steps"] == 500 and summary["seed"] == 0
-    assert math.isnan(summary["env_steps_per_s"])  # no wall time: no rate
-    assert math.isnan(summary["final_evaluation"]["optimality_gap"])
+    assert summary["env_steps_per_s"] is None  # no wall time: no rate (JSON null, not NaN)
+    assert summary["final_evaluation"]["optimality_gap"] is None
     assert result.episodes == 5 and result.env_steps == 500 and result.out == tmp_path
     assert result.final_evaluation is folder.last_evaluation
 

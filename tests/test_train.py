@@ -201,3 +201,73 @@ def test_training_leaves_the_process_torch_settings_as_it_found_them(tmp_path):
     )
     assert torch.get_num_threads() == threads
     assert float(subnormal * 2.0) > 0.0
+
+
+def test_performance_gain_reads_the_success_rate_of_the_last_window_episodes(tmp_path):
+    """P_n of g(P) is the success rate over the last train.success_window episodes (not the
+    whole history): the alpha logged after each episode is alpha(n) at its last step with
+    that P_n."""
+    from uavnav.agents.schedules import adaptive_alpha
+
+    cfg = C.build(
+        overrides=[
+            "env.fixed_obstacles=[]", "env.n_random=0", "env.goal=[2, 2]", "env.max_steps=12",
+            "train.episodes=60", "train.success_window=3", "train.eval_every=0",
+            "train.eval_maps=2", "agent.learning_starts=16", "agent.warmup_steps=10",
+        ],
+        agent="improved_noisy_dqn",
+    )  # fmt: skip
+    train(cfg, tmp_path / "run", progress=False, tensorboard=False)
+    with (tmp_path / "run" / "metrics.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    success = [int(r["success"]) for r in rows]
+    assert 0 < sum(success) < len(success)  # the run mixes successes and failures
+    ac = cfg.agent
+
+    def alpha(row: dict, p: float) -> float:
+        return adaptive_alpha(
+            int(row["env_steps"]), p, ac.alpha_max, ac.alpha_min, ac.alpha_decay_steps
+        )
+
+    whole_history_differs = False
+    for n, row in enumerate(rows):
+        window = success[max(0, n - 3) : n]
+        p = sum(window) / len(window) if window else 0.0
+        assert float(row["alpha"]) == pytest.approx(alpha(row, p)), f"episode {n + 1}"
+        p_all = sum(success[:n]) / n if n else 0.0
+        whole_history_differs |= alpha(row, p_all) != pytest.approx(alpha(row, p))
+    assert whole_history_differs  # the run tells the two rules apart
+
+
+def test_replay_buffer_stores_truncation_as_not_terminal(tmp_path):
+    """A time-limit truncation bootstraps: only the last transition of an episode that reached
+    the goal or crashed is stored as terminal (checked on the buffer of the resume state)."""
+    from uavnav.files import load_checkpoint
+
+    # a run that writes its resume state after episode 8 and is stopped in episode 9
+    cut = C.build(
+        overrides=[*TINY, "train.episodes=9", "train.checkpoint_every=8", "env.max_steps=30"],
+        agent="dqn",
+    )
+    out = tmp_path / "cut"
+
+    class Stop(Exception):
+        pass
+
+    def stop_after_resume_state(seed, episode, env_steps, ev):
+        if episode == 9:
+            raise Stop
+
+    with pytest.raises(Stop):
+        train(cut, out, progress=False, tensorboard=False, on_evaluation=stop_after_resume_state)
+    state = load_checkpoint(out / "checkpoints" / "resume.pt")
+    terminated = state["buffer"]["terminated"].reshape(-1)[: state["env_steps"]].tolist()
+    with (out / "metrics.csv").open() as fh:
+        rows = [r for r in csv.DictReader(fh) if int(r["episode"]) <= 8]
+    expected = []
+    for r in rows:
+        ended = int(r["success"]) or int(r["collision"])
+        expected += [0.0] * (int(r["steps"]) - 1) + [float(ended)]
+    assert len(expected) == len(terminated)
+    assert any(int(r["steps"]) == 30 and not int(r["success"]) for r in rows)  # truncations
+    assert terminated == expected

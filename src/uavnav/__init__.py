@@ -1,6 +1,8 @@
 """uavnav: UAV trajectory optimisation via Improved Noisy Deep Q-Network.
 
-``import uavnav`` registers the Gymnasium environment ``uavnav/UAVNav-v0``.
+``import uavnav`` registers the Gymnasium environments ``uavnav/UAVNav-v0`` (the shipped task),
+``uavnav/UAVNav-paper-v0`` (the paper's reward) and ``uavnav/UAVNav-grid-v0`` (the grid
+observation).
 """
 
 import gymnasium
@@ -9,11 +11,22 @@ from uavnav.env import ENV_ID, EnvConfig, UAVNavEnv
 
 __version__ = "0.1.0"
 
-if ENV_ID not in gymnasium.registry:
-    gymnasium.register(
-        id=ENV_ID,
-        entry_point="uavnav.env.uavnav_env:UAVNavEnv",
-        vector_entry_point="uavnav.env.vector:UAVNavVectorEnv",
-    )
+#: the registered ids and their keyword arguments (docs/environment.md, "Versions")
+ENV_IDS = {
+    ENV_ID: {},
+    # the paper's own reward: no progress shaping and no step cost
+    "uavnav/UAVNav-paper-v0": {"r_progress": 0.0, "step_cost": 0.0},
+    # the grid observation: occupancy image, position and signal
+    "uavnav/UAVNav-grid-v0": {"obs_mode": "grid"},
+}
 
-__all__ = ["ENV_ID", "EnvConfig", "UAVNavEnv", "__version__"]
+for _id, _kwargs in ENV_IDS.items():
+    if _id not in gymnasium.registry:
+        gymnasium.register(
+            id=_id,
+            entry_point="uavnav.env.uavnav_env:UAVNavEnv",
+            vector_entry_point="uavnav.env.vector:UAVNavVectorEnv",
+            kwargs=_kwargs,
+        )
+
+__all__ = ["ENV_ID", "ENV_IDS", "EnvConfig", "UAVNavEnv", "__version__"]

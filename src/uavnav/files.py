@@ -5,6 +5,7 @@ and checkpoints that load without unpickling arbitrary objects."""
 from __future__ import annotations
 
 import csv
+import json
 import math
 import os
 import tempfile
@@ -56,17 +57,33 @@ def save_checkpoint(path: str | os.PathLike, payload: dict[str, Any]) -> Path:
 
 def load_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
     """Load a checkpoint without unpickling arbitrary objects (``weights_only=True``)."""
+    import pickle
+
     import torch
 
     path = Path(path)
     try:
-        return torch.load(path, map_location="cpu", weights_only=True)
+        with path.open("rb") as fh:
+            head = fh.read(4)
     except FileNotFoundError:
         raise ValueError(f"checkpoint {path}: not found") from None
-    except Exception as exc:  # truncated, random bytes, or a pickle that would run code
-        reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+    except OSError as exc:
+        raise ValueError(f"checkpoint {path}: cannot be read ({exc.strerror})") from None
+    if head != b"PK\x03\x04":  # torch.save writes a zip archive
         raise ValueError(
-            f"checkpoint {path}: not a valid uavnav checkpoint ({reason[:120]})"
+            f"checkpoint {path}: not a checkpoint (uavnav writes them as .pt files under a run "
+            "folder's checkpoints/)"
+        )
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError:
+        raise ValueError(
+            f"checkpoint {path}: holds Python objects beyond tensors and plain values, which "
+            "uavnav does not unpickle (it loads checkpoints with weights_only=True)"
+        ) from None
+    except Exception:
+        raise ValueError(
+            f"checkpoint {path}: damaged or cut off (not a whole checkpoint)"
         ) from None
 
 
@@ -115,3 +132,19 @@ def _fmt(value: Any) -> str:
     if isinstance(value, float):
         return "nan" if math.isnan(value) else repr(value)
     return str(value)
+
+
+def json_text(obj: Any) -> str:
+    """``obj`` as indented JSON with non-finite floats written as ``null`` (JSON has no NaN;
+    ``json.dumps`` would write the invalid token ``NaN``)."""
+    return json.dumps(_finite(obj), indent=2, allow_nan=False) + "\n"
+
+
+def _finite(obj: Any) -> Any:
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite(v) for v in obj]
+    return obj

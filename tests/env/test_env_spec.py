@@ -447,3 +447,31 @@ def test_spaces():
     assert isinstance(env.action_space, gym.spaces.Discrete) and env.action_space.n == 5
     box = env.observation_space
     assert box.dtype == np.float32 and np.all(box.low == 0.0) and np.all(box.high == 1.0)
+
+
+def test_spec_max_episode_steps_is_the_env_time_limit():
+    env = gym.make("uavnav/UAVNav-v0")
+    assert env.spec.max_episode_steps == 40
+    assert "TimeLimit" not in str(env)  # the env truncates itself
+    longer = gym.make("uavnav/UAVNav-v0", max_steps=60)
+    assert longer.spec.max_episode_steps == 60
+    again = gym.make(longer.spec)  # remade from its spec: the same limit
+    assert again.spec.max_episode_steps == 60 and again.unwrapped.config.max_steps == 60
+
+
+def test_registered_variants():
+    paper = gym.make("uavnav/UAVNav-paper-v0").unwrapped.config
+    assert (paper.r_progress, paper.step_cost) == (0.0, 0.0)
+    grid = gym.make("uavnav/UAVNav-grid-v0")
+    assert grid.observation_space.shape == (A * A + 3,)
+    shipped = gym.make("uavnav/UAVNav-v0").unwrapped.config
+    assert (shipped.r_progress, shipped.step_cost, shipped.obs_mode) == (20.0, 0.6, "paper")
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [({"max_step": 5}, "did you mean 'max_steps'"), ({"foo": 1}, "the fields are grid_size")],
+)
+def test_make_with_an_unknown_keyword_names_the_field(kwargs, message):
+    with pytest.raises(TypeError, match=message):
+        gym.make("uavnav/UAVNav-v0", **kwargs)

@@ -1,5 +1,6 @@
 """Generalisation to more random obstacles: uavnav evaluate DIR --n-random (issue 7)."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -7,8 +8,10 @@ import pytest
 
 from uavnav import config as C
 from uavnav.cli import main
+from uavnav.evaluate import evaluate, held_out_maps, load_run_agent
 from uavnav.experiments import report as R
 from uavnav.experiments.generalisation import evaluate_generalisation
+from uavnav.files import json_text
 from uavnav.train import train
 
 TINY = [
@@ -48,17 +51,26 @@ def test_generalisation_per_obstacle_count(grid_run, capsys):
     assert data["trained_n_random"] == 6 and data["require_shortest_path"] is False
     rows = data["results"]
     assert [r["n_random"] for r in rows] == [6, 12]
+    cfg, agent, _ = load_run_agent(grid_run)
     for r in rows:
         assert r["maps"] == 4
-        assert 0.0 <= r["success_rate"] <= 1.0 and 0.0 <= r["oracle_success_rate"] <= 1.0
-        assert r["mean_shortest_path"] >= 28  # no path is shorter than the layout's 28 steps
-        assert r["mean_oracle_steps"] >= r["mean_shortest_path"]
-        if r["success_rate"] == 0:
-            assert np.isnan(r["gap_to_oracle"])
+        # the same maps drawn and scored here: every number of the row, recomputed
+        env = dataclasses.replace(cfg.env, n_random=r["n_random"], require_shortest_path=False)
+        maps = held_out_maps(env, 4, cfg.train.eval_seed, cfg.agent.gamma)
+        assert all(len(cells) == r["n_random"] for cells in maps.random_obstacles)
+        ev = evaluate(agent.greedy, env, maps)
+        assert (r["success_rate"], r["collision_rate"]) == (ev.success_rate, ev.collision_rate)
+        assert r["mean_steps"] == ev.mean_steps
+        assert r["mean_shortest_path"] == float(np.mean(maps.shortest_path))
+        assert r["oracle_success_rate"] == 1.0  # the oracle reaches every goal on these maps
+        assert r["mean_oracle_steps"] >= r["mean_shortest_path"] >= 28
+        # a two-episode agent reaches no goal: no gap to measure, written as JSON null
+        assert r["success_rate"] == 0.0 and r["gap_to_oracle"] is None
+    assert rows[0]["collision_rate"] != rows[1]["collision_rate"]  # the count changes the maps
     assert (grid_run / "generalisation.png").read_bytes().startswith(b"\x89PNG")
     # the same maps and the same greedy policy: the same numbers
     again = evaluate_generalisation(grid_run, [6, 12], maps=4)
-    assert json.dumps(again["results"]) == json.dumps(rows)
+    assert json.loads(json_text(again["results"])) == rows
 
 
 def test_more_obstacles_keep_the_observation_length(grid_run):

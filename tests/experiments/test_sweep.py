@@ -143,6 +143,9 @@ def test_local_sweep_writes_run_folders_and_a_report_and_skips_finished_points(t
     text = (out / "report.md").read_text()
     assert text.startswith("# Sweep report") and "Ranked by held-out success" in text
     assert "`lr=0.0001`" in text and "`lr=0.0003`" in text
+    # Fig. 2 shows the network this sweep trained, not a default Improved one
+    assert "Fig. 2: the DQN network (config of runs/" in text
+    assert "Improved" not in text.split("## Figures")[1].split("Fig. 3")[0]
     stamps = [(r / "summary.json").stat().st_mtime_ns for r in runs]
     # a rerun with one more value trains only the new point
     argv[argv.index("agent.lr=1e-4,3e-4")] = "agent.lr=1e-4,3e-4,1e-3"

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import dataclasses
+import difflib
 import numbers
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+from gymnasium.envs.registration import EnvSpec
 
 from uavnav.env.config import Cell, EnvConfig
 from uavnav.env.dynamics import MapTables, tabulator
@@ -70,13 +73,27 @@ class UAVNavEnv(gym.Env):
     """
 
     metadata = {"render_modes": ["rgb_array", "ansi"], "render_fps": 4}
+    _spec: EnvSpec | None = None
+
+    @property
+    def spec(self) -> EnvSpec | None:
+        """The registration this env was made from (``gymnasium.make``), its
+        ``max_episode_steps`` the env's own time limit, ``max_steps`` (the env truncates
+        itself, so no ``TimeLimit`` wrapper is added)."""
+        return self._spec
+
+    @spec.setter
+    def spec(self, value: EnvSpec | None) -> None:
+        if value is not None and value.max_episode_steps is None:
+            value = dataclasses.replace(value, max_episode_steps=self.config.max_steps)
+        self._spec = value
 
     def __init__(
         self, config: EnvConfig | None = None, render_mode: str | None = None, **kwargs: Any
     ) -> None:
         if config is not None and kwargs:
             raise TypeError("pass either config=EnvConfig(...) or keyword arguments, not both")
-        self.config = cfg = config if config is not None else EnvConfig(**kwargs)
+        self.config = cfg = config if config is not None else EnvConfig(**_fields(kwargs))
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
                 f"render_mode: must be one of {', '.join(self.metadata['render_modes'])}, "
@@ -298,3 +315,15 @@ def _is_whole(value: Any) -> bool:
     if isinstance(value, numbers.Integral):
         return True
     return isinstance(value, numbers.Real) and float(value).is_integer()
+
+
+def _fields(kwargs: dict[str, Any]) -> dict[str, Any]:
+    """``kwargs`` if every key is an :class:`EnvConfig` field; else one TypeError naming the
+    closest field (``gymnasium.make(ENV_ID, foo=1)`` ends here)."""
+    valid = [f.name for f in dataclasses.fields(EnvConfig)]
+    for key in kwargs:
+        if key not in valid:
+            close = difflib.get_close_matches(key, valid, n=1, cutoff=0.6)
+            hint = f"did you mean {close[0]!r}?" if close else f"the fields are {', '.join(valid)}"
+            raise TypeError(f"UAVNavEnv: unknown keyword argument {key!r} ({hint})")
+    return kwargs

@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from uavnav.files import atomic_write_text
+from uavnav.files import atomic_write_text, json_text
 
 FILE = "generalisation.json"
 FIGURE = "generalisation.png"
@@ -107,7 +107,7 @@ def write_generalisation(run: str | os.PathLike, result: dict[str, Any]) -> tupl
     """``run/generalisation.json`` and ``run/generalisation.png``."""
     run = Path(run)
     json_path = run / FILE
-    atomic_write_text(json_path, json.dumps(result, indent=2) + "\n")
+    atomic_write_text(json_path, json_text(result))
     curve = {
         "label": f"{result['agent']} ({Path(result['run']).name})",
         "n_random": [r["n_random"] for r in result["results"]],

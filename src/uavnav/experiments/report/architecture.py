@@ -99,7 +99,7 @@ def _layer_note(module) -> str:
 
 
 def figure_architecture(cfg, path: Path, source: str) -> tuple[Path, list[Layer], int]:
-    """Fig. 2: the Improved Noisy DQN network as a layer table (shapes, parameter counts)."""
+    """Fig. 2: an agent's network as a layer table (shapes, parameter counts)."""
     import matplotlib.pyplot as plt
 
     from uavnav.plots import save_figure

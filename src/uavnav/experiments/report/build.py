@@ -131,19 +131,22 @@ def write_report(folder: str | os.PathLike, reps: int = BOOTSTRAP_REPS) -> Path:
     else:
         verdicts = judge_claims(agents, bound, max_steps, oracle.optimal_return if oracle else None)
 
+    # Fig. 2: the Improved network if a group trained it, else the network the reference group
+    # trained; none for a report of external baselines only (their networks are SB3's)
     arch_group = _improved_group(rep, configs)
-    if arch_group is not None:
-        improved_cfg, improved_run = configs[arch_group]
-        arch_cfg = improved_cfg
-        arch_source = f"config of runs/{arch_group}/{improved_run.path.name}"
-    else:
-        # the agent's defaults on the recorded env (the env sets the observation size)
-        env_data = C.load_toml(ref_run.path / "config.toml").get("env", {}) if ref_agent else {}
-        arch_cfg = C.build({"env": env_data}, agent=IMPROVED)
-        arch_source = "default Improved Noisy DQN config: no Improved run recorded"
-
+    if arch_group is None and ref_agent is not None and not C.is_sb3(ref_cfg.agent.name):
+        arch_group = ref_agent
     figure_map(ref_cfg, figures / FIGURES["map"], ref_source)
-    _, layers, total = figure_architecture(arch_cfg, figures / FIGURES["architecture"], arch_source)
+    if arch_group is not None:
+        arch_cfg, arch_run = configs[arch_group]
+        arch_source = f"config of runs/{arch_group}/{arch_run.path.name}"
+        _, layers, total = figure_architecture(
+            arch_cfg, figures / FIGURES["architecture"], arch_source
+        )
+        arch_source = f"{label(arch_cfg.agent.name)} network ({arch_source})"
+    else:
+        (figures / FIGURES["architecture"]).unlink(missing_ok=True)
+        layers, total, arch_source = None, 0, ""
     figure_curves(
         rep,
         "return",

@@ -46,7 +46,8 @@ class _Context:
     bound: float
     max_steps: int
     verdicts: list[Verdict]
-    layers: list[Layer]
+    layers: list[Layer] | None
+    """Fig. 2's rows; None when no group trained one of our networks."""
     total_params: int
     arch_source: str
     notes: list[str] = field(default_factory=list)
@@ -199,21 +200,13 @@ def _section_generalisation(ctx: _Context) -> list[str]:
     return lines + [""]
 
 
-def _section_figures(ctx: _Context) -> list[str]:
-    o = ctx.oracle
-    lines = ["## Figures", ""]
-    lines += [
-        f"![Fig. 1: map and signal field](figures/{FIGURES['map']})",
-        "",
-        "Fig. 1: the first held-out map: signal field, fixed and random obstacles, start, "
-        "goal, base station and the oracle's optimal path.",
-        "",
-    ]
-    lines += [
+def _section_network(ctx: _Context) -> list[str]:
+    """Fig. 2 and its layer table."""
+    lines = [
         f"![Fig. 2: network](figures/{FIGURES['architecture']})",
         "",
-        f"Fig. 2: the Improved Noisy DQN network ({ctx.arch_source}), "
-        f"{ctx.total_params:,} learnable parameters (B: batch size):",
+        f"Fig. 2: the {ctx.arch_source}, {ctx.total_params:,} learnable parameters "
+        "(B: batch size):",
         "",
     ]
     lines += _table(
@@ -231,6 +224,21 @@ def _section_figures(ctx: _Context) -> list[str]:
         + [["**total**", "", "", f"**{ctx.total_params:,}**", "learnable parameters"]],
     )
     lines.append("")
+    return lines
+
+
+def _section_figures(ctx: _Context) -> list[str]:
+    o = ctx.oracle
+    lines = ["## Figures", ""]
+    lines += [
+        f"![Fig. 1: map and signal field](figures/{FIGURES['map']})",
+        "",
+        "Fig. 1: the first held-out map: signal field, fixed and random obstacles, start, "
+        "goal, base station and the oracle's optimal path.",
+        "",
+    ]
+    if ctx.layers is not None:
+        lines += _section_network(ctx)
     ref = (
         f"the oracle's mean optimal return on the {o.maps} held-out maps ({o.optimal_return:.2f})"
         if o

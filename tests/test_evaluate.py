@@ -1,0 +1,53 @@
+"""``uavnav.evaluate.evaluate`` against scripted policies whose every number is known: a policy
+that hovers, and one that flies the BFS shortest path on some maps and hovers on the others."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from uavnav.env.config import EnvConfig
+from uavnav.evaluate import evaluate, held_out_maps
+from uavnav.files import json_text
+from uavnav.oracle import bfs_path
+
+U, R, D, L, H = 0, 1, 2, 3, 4
+MOVES = {(0, 1): U, (1, 0): R, (0, -1): D, (-1, 0): L}
+
+
+@pytest.fixture(scope="module")
+def setting():
+    config = EnvConfig()
+    return config, held_out_maps(config, 3, seed=123)
+
+
+def test_hovering_never_succeeds_never_collides_and_has_no_gap(setting):
+    config, maps = setting
+    ev = evaluate(lambda obs: H, config, maps)
+    assert ev.maps == 3
+    assert ev.success_rate == 0.0 and ev.collision_rate == 0.0
+    assert ev.mean_steps == config.max_steps  # every episode runs to the time limit
+    assert math.isnan(ev.optimality_gap)  # no successful episode to measure it on
+    hover_return = -config.step_cost * config.max_steps  # -0.6 per step, no other term at start
+    assert ev.mean_return == pytest.approx(hover_return)
+    assert ev.return_gap == pytest.approx(float(np.mean(maps.oracle_return)) - hover_return)
+    assert json.loads(json_text(ev.to_dict()))["optimality_gap"] is None  # JSON has no NaN
+
+
+def test_success_and_gap_count_the_maps_that_reach_the_goal(setting):
+    config, maps = setting
+    plans = []
+    for i, cells in enumerate(maps.random_obstacles):
+        path = bfs_path(list(config.layout) + list(cells), config)
+        moves = [MOVES[(b[0] - a[0], b[1] - a[1])] for a, b in zip(path, path[1:], strict=False)]
+        plans.append(moves if i < 2 else [H] * config.max_steps)  # the third map: hover
+    actions = iter([a for plan in plans for a in plan])
+    ev = evaluate(lambda obs: next(actions), config, maps)
+    assert ev.success_rate == pytest.approx(2 / 3)
+    assert ev.collision_rate == 0.0
+    shortest = maps.shortest_path
+    assert ev.mean_steps == pytest.approx((shortest[0] + shortest[1] + config.max_steps) / 3)
+    assert ev.optimality_gap == 0.0  # over the two successful maps only
