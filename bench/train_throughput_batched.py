@@ -5,14 +5,14 @@
     .venv/bin/python bench/train_throughput_batched.py [--agents dqn improved_noisy_dqn]
         [--seeds 1 4 8 16] [--episodes 50] [--encoding raw] [--no-sb3]
 
-Each run uses the agent's SPEC defaults (one gradient step per env step) with benchmark 2's
-settings: the raw paper vector (``--encoding``, as SB3's ``MlpPolicy`` reads it; ``local`` is
-the shipped agents' encoding), learning starts after 64 transitions, no TensorBoard, no
-periodic evaluation or checkpoints (the final evaluation, on a few maps, is part of the timed
-loop). Per-member throughput is a seed's env steps over the loop's wall time; aggregate is all
-seeds' steps over the batch's wall time (the time the last seed finished). SB3 (benchmark 2's
-configuration) runs ``--sb3-steps`` env steps. Goal: aggregate agent-steps/s at S = 8 >= 6x
-SB3's env-steps/s.
+Each run uses the agent's defaults (docs/agents.md; one gradient step per env step) with
+benchmark 2's settings: the raw paper vector (``--encoding``, as SB3's ``MlpPolicy`` reads it;
+``local`` is the shipped agents' encoding), learning starts after 64 transitions, no
+TensorBoard, no periodic evaluation or checkpoints (the final evaluation, on a few maps, is
+part of the timed loop). Per-member throughput is a seed's env steps over the loop's wall
+time; aggregate is all seeds' steps over the batch's wall time (the time the last seed
+finished). SB3 (benchmark 2's configuration) runs ``--sb3-steps`` env steps. Goal: aggregate
+agent-steps/s at S = 8 >= 6x SB3's env-steps/s.
 """
 
 from __future__ import annotations

@@ -5,7 +5,7 @@ A run's configuration is a :class:`RunConfig`; it is built from defaults, then a
 resolved result as ``config.toml``. Unknown sections or fields are rejected with the closest
 valid name suggested; bad values raise ``ValueError``/``TypeError`` naming the field.
 
-The agent section's defaults depend on the agent (SPEC section 3's table): they are filled in
+The agent section's defaults depend on the agent (the table in docs/agents.md): they are filled in
 from :data:`AGENT_DEFAULTS` for the chosen ``agent.name`` before the overrides apply.
 """
 
@@ -25,7 +25,7 @@ from typing import Any
 
 from uavnav.env.config import EnvConfig
 
-#: the paper's four agents (SPEC 3), trained by uavnav.train
+#: the paper's four agents (docs/agents.md), trained by uavnav.train
 PAPER_AGENTS = ("dqn", "double_dqn", "noisy_dqn", "improved_noisy_dqn")
 #: external baselines, trained by Stable-Baselines3 / sb3-contrib (uavnav.baselines.sb3)
 SB3_AGENTS = ("sb3_ppo", "sb3_dqn", "sb3_qrdqn")
@@ -86,7 +86,7 @@ def _check_fields(obj: Any, section: str, rules: Mapping[str, tuple]) -> None:
 
 @dataclass(frozen=True)
 class AgentConfig:
-    """The agent: network, exploration, target, target sync, loss, optimiser (SPEC 3)."""
+    """The agent: network, exploration, target, target sync, loss, optimiser (docs/agents.md)."""
 
     name: str = "improved_noisy_dqn"
     """One of dqn, double_dqn, noisy_dqn, improved_noisy_dqn, or a Stable-Baselines3 baseline:
@@ -247,7 +247,8 @@ class AgentConfig:
             )
 
 
-#: SPEC section 3's table: what each agent is, as overrides of AgentConfig's fields.
+#: What each agent is, as overrides of AgentConfig's fields (the table of docs/agents.md,
+#: "Each agent's defaults", is generated from it).
 AGENT_DEFAULTS: dict[str, dict[str, Any]] = {
     "dqn": dict(
         network="mlp",
@@ -402,7 +403,8 @@ def _check_sb3_fields(agent: AgentConfig) -> None:
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """The run: length, seed, evaluation and checkpoint cadence (SPEC 5)."""
+    """The run: length, seed, evaluation and checkpoint cadence (README.md, "Training and
+    evaluating")."""
 
     episodes: int = 5000
     """Training episodes (T_total = episodes * max_steps for the learning-rate schedule)."""
@@ -628,7 +630,8 @@ def build(
     """A validated RunConfig from a dict of sections (as read from TOML) and overrides.
 
     The agent's name comes from ``agent`` (e.g. ``--agent``), else ``agent.name`` in the data,
-    else the default; that agent's SPEC defaults fill the fields the data does not set.
+    else the default; that agent's defaults (:data:`AGENT_DEFAULTS`, docs/agents.md) fill the
+    fields the data does not set.
     """
     data = merge({k: dict(v) for k, v in (data or {}).items()}, list(overrides))
     _drop_removed(data.get("agent", {}))

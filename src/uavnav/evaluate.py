@@ -1,4 +1,4 @@
-"""Greedy evaluation on held-out maps, against the oracle (SPEC 4 and 5).
+"""Greedy evaluation on held-out maps, against the oracle (docs/environment.md, "The oracle").
 
 Held-out maps are the random obstacles that a separately seeded env draws; they are pinned
 with ``reset(options={"random_obstacles": ...})`` so every evaluation sees the same maps.

@@ -1,4 +1,5 @@
-"""The exact oracle: the physical limit of the task on a given map (SPEC section 4).
+"""The exact oracle: the physical limit of the task on a given map (docs/environment.md, "The
+oracle").
 
 Two answers for any map: the BFS shortest path, and the optimal policy of the env's own
 finite-horizon MDP, found by exact value iteration over ``(step, position)`` for the env's

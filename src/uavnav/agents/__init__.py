@@ -1,4 +1,4 @@
-"""Building blocks of the four agents of SPEC 3 (Standard, Double, NoisyNet, Improved DQN).
+"""Building blocks of the four agents of docs/agents.md (Standard, Double, NoisyNet, Improved DQN).
 
 The agents differ only in which of these parts they compose: network (:mod:`.networks`,
 :mod:`.noisy`, :mod:`.encoders`), exploration schedule (:mod:`.schedules`), target and loss

@@ -1,10 +1,11 @@
-"""A preallocated numpy replay buffer shared by all four agents (SPEC 3: 50 000 transitions).
+"""A preallocated numpy replay buffer shared by all four agents (``agent.buffer_size``, 50 000
+transitions by default: docs/agents.md).
 
 Transitions are ``(obs, action, reward, next_obs, terminated)``: only ``terminated`` is kept,
-because the targets bootstrap through truncation (SPEC 2.7). Sampling is uniform with
-replacement, one ``Generator.integers`` call and one fancy-index per array, and returns a
-:class:`ReplayBufferSamples` NamedTuple of torch tensors (as SB3's ``ReplayBufferSamples``).
-:class:`EnsembleReplayBuffer` holds one such ring buffer per stacked seed.
+because the targets bootstrap through truncation (docs/environment.md, "Episode end").
+Sampling is uniform with replacement, one ``Generator.integers`` call and one fancy-index per
+array, and returns a :class:`ReplayBufferSamples` NamedTuple of torch tensors (as SB3's
+``ReplayBufferSamples``). :class:`EnsembleReplayBuffer` holds one such ring buffer per stacked seed.
 """
 
 from __future__ import annotations

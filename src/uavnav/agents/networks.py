@@ -1,4 +1,5 @@
-"""The three Q-networks of SPEC 3: plain MLP, NoisyNet MLP and the Improved residual network.
+"""The three Q-networks (docs/agents.md, "Networks"): plain MLP, NoisyNet MLP and the Improved
+residual network.
 
 All map a batch of observations ``[B, obs_dim]`` to Q-values ``[B, n_actions]`` and share one
 small interface, so the training loop treats them alike:
@@ -28,7 +29,8 @@ class QNetwork(nn.Module):
         reset_noise(self, generator)
 
     def set_noise_scale(self, alpha: float) -> None:
-        """Set the noise scale ``alpha`` of every NoisyLinear layer (SPEC 3, adaptive noise)."""
+        """Set the noise scale ``alpha`` of every NoisyLinear layer (docs/agents.md,
+        "Exploration")."""
         for layer in self.noisy_layers:
             layer.set_noise_scale(alpha)
 
@@ -118,12 +120,13 @@ class NoisyResidualBlock(nn.Module):
 
 
 class ImprovedNoisyQNetwork(QNetwork):
-    """Improved Noisy DQN (paper Fig. 2, SPEC 3).
+    """Improved Noisy DQN (paper Fig. 2; docs/agents.md, "Networks").
 
     A plain feature extractor (``n_feature_layers`` x ``Linear-ReLU`` of width ``hidden_size``),
     then ``n_residual_blocks`` blocks ``h = h + relu(noisy(h))``, then a value head that is
-    linear by default (SPEC) or a NoisyLinear with ``noisy_head=True`` (SPEC 2.6.1 found the
-    noise-free head explored least; this is the switch to test that).
+    linear by default (the paper's) or a NoisyLinear with ``noisy_head=True`` (the noise-free head
+    explored least in early experiments, docs/learning.md; this is the switch to test that, and
+    the Improved agent's default).
     """
 
     def __init__(

@@ -1,4 +1,5 @@
-"""Factorised-Gaussian NoisyLinear layer (Fortunato et al. 2018; paper Eq. for ``y``, SPEC 3).
+"""Factorised-Gaussian NoisyLinear layer (Fortunato et al. 2018; paper Eq. for ``y``;
+docs/agents.md, "Networks").
 
 ``y = (mu_w + alpha * sigma_w * eps_w) x + (mu_b + alpha * sigma_b * eps_b)`` with
 ``eps_w = f(eps_out) f(eps_in)^T``, ``eps_b = f(eps_out)`` and ``f(x) = sign(x) sqrt(|x|)``.
@@ -26,8 +27,8 @@ class NoisyLinear(nn.Module):
     """A linear layer with learnable, factorised Gaussian weight noise scaled by ``alpha``.
 
     In train mode (``module.train()``) the forward pass uses the noisy weights; in eval mode
-    (``module.eval()``) it uses the mean weights ``mu_w``, ``mu_b`` (SPEC 3: "evaluation uses
-    the mean weights").
+    (``module.eval()``) it uses the mean weights ``mu_w``, ``mu_b`` (docs/agents.md, "Networks":
+    evaluation uses the mean weights).
 
     Args:
         in_features: size ``p`` of each input sample.
@@ -37,7 +38,7 @@ class NoisyLinear(nn.Module):
     Buffers:
         eps_in, eps_out: the standard-normal draws of the last :meth:`reset_noise`.
         weight_epsilon, bias_epsilon: ``f(eps_out) f(eps_in)^T`` and ``f(eps_out)``.
-        noise_scale: the scalar ``alpha`` (SPEC 3, adaptive noise); 1.0 by default.
+        noise_scale: the scalar ``alpha`` (docs/agents.md, "Exploration"); 1.0 by default.
     """
 
     weight_mu: nn.Parameter

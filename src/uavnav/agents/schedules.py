@@ -1,4 +1,4 @@
-"""Schedules of SPEC 3: epsilon, the adaptive noise scale alpha(n), noise resampling, lr.
+"""Schedules (docs/agents.md): epsilon, the adaptive noise scale alpha(n), noise resampling, lr.
 
 All are pure functions of the step count; the learning-rate ones also come wrapped as a
 ``torch.optim.lr_scheduler.LambdaLR`` whose state (the step count and the schedule's own
@@ -18,7 +18,8 @@ def linear_epsilon(
     step: int, start: float = 1.0, end: float = 0.05, duration: int = 50_000
 ) -> float:
     """Epsilon-greedy's epsilon: ``start`` to ``end`` linearly over ``duration`` steps, then
-    ``end`` (SPEC 3: 1.0 -> 0.05 over 50k steps; CleanRL's ``linear_schedule``)."""
+    ``end`` (the defaults: 1.0 -> 0.05 over 50k steps, docs/agents.md; CleanRL's
+    ``linear_schedule``)."""
     if duration < 1:
         raise ValueError(f"linear_epsilon: duration must be >= 1, got {duration}")
     if step < 0:
@@ -50,9 +51,9 @@ def adaptive_alpha(
 ) -> float:
     """Noise scale ``alpha(n) = [a_min + (a_max - a_min)(1 - min(n / T_decay, 1))] * g(P_n)``.
 
-    SPEC 3 (the paper's formula with ``n / T_decay`` clamped at 1, so ``alpha`` does not go
-    negative after ``T_decay``). ``g`` is :func:`performance_gain`; it may lift ``alpha``
-    above ``alpha_max`` (1.2 at ``n = 0`` with ``P < 0.3``), as the formula says.
+    docs/agents.md, "Exploration" (the paper's formula with ``n / T_decay`` clamped at 1, so
+    ``alpha`` does not go negative after ``T_decay``). ``g`` is :func:`performance_gain`; it may
+    lift ``alpha`` above ``alpha_max`` (1.2 at ``n = 0`` with ``P < 0.3``), as the formula says.
     """
     if t_decay < 1:
         raise ValueError(f"adaptive_alpha: t_decay must be >= 1, got {t_decay}")
@@ -91,7 +92,8 @@ def warmup_cosine(step: int, warmup: int, total: int) -> float:
 
 
 def constant(step: int) -> float:
-    """The baselines' learning-rate multiplier: 1 at every step (SPEC 3, Adam 3e-4 constant)."""
+    """The baselines' learning-rate multiplier: 1 at every step (Adam 3e-4 constant,
+    docs/agents.md)."""
     return 1.0
 
 
@@ -115,9 +117,10 @@ class WarmupCosine:
 def warmup_cosine_scheduler(
     optimizer: torch.optim.Optimizer, warmup: int = 1000, total: int = 200_000
 ) -> LambdaLR:
-    """The Improved agent's lr schedule (SPEC 3): call ``.step()`` after each ``optimizer.step()``.
+    """The Improved agent's lr schedule (docs/agents.md, "Learning-rate schedule"): call
+    ``.step()`` after each ``optimizer.step()``.
 
-    ``total`` is ``T_total`` (SPEC: ``episodes * T_max``); the default is 5000 x 40.
+    ``total`` is ``T_total`` (``episodes * T_max``); the default is 5000 x 40.
     """
     warmup_cosine(0, warmup, total)  # validates the arguments now, not at the first step
     return LambdaLR(optimizer, lr_lambda=WarmupCosine(warmup, total))

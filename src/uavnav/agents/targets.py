@@ -5,7 +5,8 @@ taken in (``s_n``), ``r_t``, ``discount_t``, ``q_t_*`` to the next state (``s_{n
 function works on a batch: ``q_*`` are ``[B, n_actions]``, the others ``[B]``.
 
 ``discount_t = gamma * (1 - terminated)`` (:func:`bootstrap_discount`): the target bootstraps
-through truncation (the step limit) but never through termination (goal or collision), SPEC 2.7.
+through truncation (the step limit) but never through termination (goal or collision):
+docs/environment.md, "Episode end".
 """
 
 from __future__ import annotations
@@ -19,7 +20,8 @@ LossKind = Literal["mse", "huber"]
 
 
 def bootstrap_discount(terminated: torch.Tensor, gamma: float) -> torch.Tensor:
-    """``discount_t = gamma * (1 - terminated)``; truncation does not enter (SPEC 2.7)."""
+    """``discount_t = gamma * (1 - terminated)``; truncation does not enter (docs/environment.md,
+    "Episode end")."""
     if not 0.0 <= gamma <= 1.0:
         raise ValueError(f"gamma must lie in [0, 1], got {gamma}")
     return gamma * (1.0 - terminated.float())
@@ -79,7 +81,8 @@ def td_loss(
 
 
 class SmoothedLoss:
-    """The paper's smoothed loss ``L_hat_n = lam * L_n + (1 - lam) * L_hat_{n-1}`` (SPEC 3).
+    """The paper's smoothed loss ``L_hat_n = lam * L_n + (1 - lam) * L_hat_{n-1}`` (docs/agents.md,
+    "Targets, losses and target sync").
 
     The history ``L_hat_{n-1}`` is detached, so the gradient of ``L_hat_n`` is exactly
     ``lam * grad L_n``: a rescaling that Adam's update is invariant to (up to its ``eps``),

@@ -1,9 +1,10 @@
-"""Target-network synchronisation (SPEC 3): hard copy every C steps, or Polyak averaging.
+"""Target-network synchronisation (docs/agents.md, "Targets, losses and target sync"): hard copy
+every C steps, or Polyak averaging.
 
 Both act on ``parameters()`` only. Buffers stay each network's own: for the noisy networks
 they are the noise samples and the noise scale, which the training loop resamples and sets on
-the online and the target network alike (SPEC 3: the target's noise is resampled whenever the
-online network's is), rather than copying the online network's draw.
+the online and the target network alike (docs/agents.md, "Exploration": the target's noise is
+resampled whenever the online network's is), rather than copying the online network's draw.
 """
 
 from __future__ import annotations

@@ -1,4 +1,5 @@
-"""The four agents of SPEC 3 as one learner, configured by data (``uavnav.config.AGENT_DEFAULTS``).
+"""The four agents of docs/agents.md as one learner, configured by data
+(``uavnav.config.AGENT_DEFAULTS``).
 
 Standard DQN, Double DQN, NoisyNet DQN and Improved Noisy DQN differ only in the fields of
 their :class:`~uavnav.config.AgentConfig`: which network, which exploration, which target,
@@ -85,8 +86,8 @@ def register_network(name: str, build: Callable[[AgentConfig, int, int], QNetwor
 
 
 def make_network(cfg: AgentConfig, obs_dim: int, n_actions: int, grid_size: int = 15) -> QNetwork:
-    """The Q-network the config names (SPEC 3's 'network' row), reading the observation
-    through ``cfg.encoding``."""
+    """The Q-network the config names (``agent.network``, docs/agents.md, "Networks"), reading the
+    observation through ``cfg.encoding``."""
     encoder, in_dim = make_encoder(cfg.encoding, grid_size, obs_dim)
     body = NETWORKS[cfg.network](cfg, in_dim, n_actions)
     head = body.net[-1] if isinstance(body, NoisyQNetwork) else getattr(body, "head", None)
@@ -228,7 +229,8 @@ class EnsembleAgent:
             self._resample_noise()
 
     def _resample_noise(self) -> None:
-        # SPEC 3: per member, the online network's draws, then the target's, from its generator
+        # per member, the online network's draws, then the target's (docs/agents.md, "Exploration"),
+        # from its generator
         layers = self.online.noisy_layers + self.target.noisy_layers
         redraw_members(layers, self.noise_generators, self._noise_rows)
 

@@ -1,7 +1,8 @@
-"""Typed, frozen, validated configuration of the UAVNav environment (SPEC section 2).
+"""Typed, frozen, validated configuration of the UAVNav environment (docs/environment.md).
 
-Every default is the SPEC's; every field is a keyword argument of
-``gymnasium.make("uavnav/UAVNav-v0", ...)``. A bad value raises ``ValueError`` (or
+The defaults are the shipped task (every field and its default: docs/environment.md,
+"Configuration"); every field is a keyword argument of ``gymnasium.make("uavnav/UAVNav-v0",
+...)``. A bad value raises ``ValueError`` (or
 ``TypeError`` for a wrong type) with a message that names the field.
 """
 
@@ -16,7 +17,7 @@ from typing import Any
 
 Cell = tuple[int, int]
 
-#: The paper's seven reward weights nu_1..nu_7 (SPEC 2.6): phi6 (safety) highest.
+#: The seven reward weights nu_1..nu_7 (docs/environment.md, "Reward"): phi6 (safety) highest.
 DEFAULT_REWARD_WEIGHTS: tuple[float, ...] = (0.25, 0.10, 0.05, 0.10, 0.05, 0.30, 0.15)
 
 OBS_MODES = ("paper", "grid")
@@ -53,12 +54,13 @@ def _is_number(value: Any) -> bool:
 
 @dataclass(frozen=True)
 class EnvConfig:
-    """Every parameter of UAVNav-v0; defaults are the SPEC's (section 2)."""
+    """Every parameter of UAVNav-v0; the defaults are the shipped task (docs/environment.md)."""
 
     grid_size: int = 15
-    """A: the grid has A x A cells (SPEC 2.1)."""
+    """A: the grid has A x A cells (docs/environment.md, "Grid and coordinates")."""
     max_steps: int = 40
-    """T_max: the episode is truncated after this many steps (SPEC 2.1, 2.7)."""
+    """T_max: the episode is truncated after this many steps (docs/environment.md, "Episode
+    end")."""
     start: Cell | None = None
     """Start cell; None means (0, 0)."""
     goal: Cell | None = None
@@ -66,7 +68,8 @@ class EnvConfig:
     base_station: Cell | None = None
     """Base-station cell b of the signal model; None means (0, 0)."""
     n_random: int = 6
-    """Random obstacles drawn each episode outside the safe zones (SPEC 2.2)."""
+    """Random obstacles drawn each episode outside the safe zones (docs/environment.md, "Random
+    obstacles")."""
     require_shortest_path: bool = True
     """Redraw random obstacles until the shortest path equals the fixed layout's (2(A-1));
     with False only reachability of the goal is required."""
@@ -82,7 +85,8 @@ class EnvConfig:
     beta: float = 2.5
     """Path-loss exponent of the signal model, Eq. 3."""
     kappa: float = 0.7
-    """Attenuation factor per obstacle within D_min of the UAV (SPEC 2.3)."""
+    """Attenuation factor per obstacle within D_min of the UAV (docs/environment.md, "Signal
+    model")."""
     d_min: float = 2.5
     """D_min: squared-distance threshold of constraint C4 and of the attenuation count."""
     sigma_min: float = 0.0
@@ -100,7 +104,7 @@ class EnvConfig:
     step_cost: float = 0.6
     """Subtracted from every step's reward (ours; 0 is the paper's reward). The default takes
     back what the shaping adds along a shortest path (28 x 0.6 = 16.8 of 20), keeping the
-    optimal return near 100 (SPEC 2.6 calibration)."""
+    optimal return near 100 (docs/environment.md, "Calibration")."""
     obs_mode: str = "paper"
     """'paper': the paper's state vector s_n; 'grid': occupancy grid plus position and signal."""
     render_cell_pixels: int = 24
@@ -244,7 +248,8 @@ class EnvConfig:
 
     @property
     def path_bound(self) -> int:
-        """L = 2(A-1): the normaliser of phi4, phi5 and the progress term (SPEC 2.6)."""
+        """L = 2(A-1): the normaliser of phi4, phi5 and the progress term (docs/environment.md,
+        "Reward")."""
         return 2 * (self.grid_size - 1)
 
     def replace(self, **changes: Any) -> EnvConfig:

@@ -1,4 +1,5 @@
-"""The deterministic MDP of one map as tables over (cell, action), SPEC 2.3-2.7.
+"""The deterministic MDP of one map as tables over (cell, action) (docs/environment.md: signal,
+actions, reward, episode end).
 
 Given the occupancy of a map, every outcome of every action in every cell is fixed: the next
 cell, Delta, off-grid, collision, goal, the seven reward terms and the reward. Tabulating

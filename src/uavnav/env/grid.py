@@ -1,8 +1,9 @@
 """The grid core: coordinates, moves, occupancy arrays and breadth-first search.
 
-Arrays over the grid are indexed ``[x, y]`` (SPEC 2.1); a flat cell index is ``x * A + y``,
-the same order as the ``grid`` observation. Every function accepts a leading batch dimension
-so that the single env, the vector env and the oracle share one implementation.
+Arrays over the grid are indexed ``[x, y]`` (docs/environment.md, "Grid and coordinates"); a
+flat cell index is ``x * A + y``, the same order as the ``grid`` observation. Every function
+accepts a leading batch dimension so that the single env, the vector env and the oracle share
+one implementation.
 """
 
 from __future__ import annotations
@@ -14,7 +15,8 @@ import numpy as np
 
 Cell = tuple[int, int]
 
-#: Action -> (dx, dy), the paper's action table (SPEC 2.4): up, right, down, left, hover.
+#: Action -> (dx, dy), the paper's action table (docs/environment.md, "Actions and dynamics"):
+#: up, right, down, left, hover.
 MOVES = np.array([(0, 1), (1, 0), (0, -1), (-1, 0), (0, 0)], dtype=np.int64)
 ACTION_NAMES = ("up", "right", "down", "left", "hover")
 N_ACTIONS = len(MOVES)

@@ -1,4 +1,5 @@
-"""Obstacle layouts: the fixed layout of SPEC 2.2, generated layouts, and random obstacles.
+"""Obstacle layouts: the fixed layout, generated layouts, and random obstacles
+(docs/environment.md, "Obstacles").
 
 The paper's Fig. 1 is not in the source, so the A = 15 layout is ours (deviation 1): three
 vertical walls (left, centre, right) with gaps, four horizontal bars, start and goal areas
@@ -25,7 +26,8 @@ from uavnav.env.grid import (
     shortest_routes,
 )
 
-#: SPEC 2.2, rows from y = 14 (top) to y = 0; '#' obstacle, 'S' start, 'G' goal.
+#: The fixed layout of A = 15 (docs/environment.md, "The fixed layout"), rows from y = 14
+#: (top) to y = 0; '#' obstacle, 'S' start, 'G' goal.
 PAPER_LAYOUT_ASCII = """\
 .......#......G
 .......#.......
@@ -63,7 +65,8 @@ PAPER_LAYOUT: tuple[Cell, ...] = tuple(parse_ascii(PAPER_LAYOUT_ASCII))
 
 
 def wall_columns(grid_size: int) -> tuple[int, int, int]:
-    """x of the left, centre and right walls: A//5, A//2, A-1-A//5 (SPEC 2.2)."""
+    """x of the left, centre and right walls: A//5, A//2, A-1-A//5 (docs/environment.md, "Layout
+    rules")."""
     return grid_size // 5, grid_size // 2, grid_size - 1 - grid_size // 5
 
 
@@ -110,7 +113,8 @@ def border_routes_blocked(occ: np.ndarray) -> bool:
 
 
 def layout_problems(cells: Sequence[Cell], grid_size: int, start: Cell, goal: Cell) -> list[str]:
-    """Every rule of SPEC 2.2 that a fixed layout breaks (empty list: a valid layout)."""
+    """Every rule of docs/environment.md, "Layout rules" that a fixed layout breaks (empty list:
+    a valid layout)."""
     occ = occupancy(cells, grid_size)
     problems = []
     for name, centre in (("start", start), ("goal", goal)):
@@ -195,7 +199,8 @@ def random_candidates(
 
 
 class RandomObstacleSampler:
-    """Draws ``n_random`` cells uniformly without replacement from ``candidates`` (SPEC 2.2).
+    """Draws ``n_random`` cells uniformly without replacement from ``candidates``
+    (docs/environment.md, "Random obstacles").
 
     The whole draw is rejected and redrawn until the goal is reachable and, when
     ``required_length`` is given, the shortest path has exactly that length. Calling it with a

@@ -1,7 +1,8 @@
 """Rendering of UAVNav-v0 with numpy only: ``rgb_array`` frames and ``ansi`` text.
 
-Pictures draw ``y = A-1`` at the top (SPEC 2.1). The publication figure with a colour bar
-and legend is :func:`uavnav.plots.plot_map`; this module stays dependency-free for the env.
+Pictures draw ``y = A-1`` at the top (docs/environment.md, "Grid and coordinates"). The
+publication figure with a colour bar and legend is :func:`uavnav.plots.plot_map`; this module
+stays dependency-free for the env.
 """
 
 from __future__ import annotations
@@ -80,8 +81,9 @@ def rgb_array(env: UAVNavEnv) -> np.ndarray:
 
 
 def ascii_map(a: int, fixed, random, start, goal, uav=None, path=()) -> str:
-    """The text map of SPEC 2.2: ``#`` fixed, ``o`` random, ``S`` start, ``G`` goal,
-    ``*`` trajectory, ``U`` the UAV (``X`` if it sits on an obstacle); y labels at the right."""
+    """The text map of docs/environment.md, "The fixed layout": ``#`` fixed, ``o`` random,
+    ``S`` start, ``G`` goal, ``*`` trajectory, ``U`` the UAV (``X`` if it sits on an obstacle);
+    y labels at the right."""
     chars = [["."] * a for _ in range(a)]  # chars[y][x]
     for x, y in path:
         chars[y][x] = "*"

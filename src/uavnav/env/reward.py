@@ -1,4 +1,5 @@
-"""The seven reward terms (Eq. 1, normalised) and the step reward (Eq. 2), SPEC 2.6.
+"""The seven reward terms (Eq. 1, normalised) and the step reward (Eq. 2); docs/environment.md,
+"Reward".
 
 Pure array functions: they take positions and per-cell quantities of any shape, so the
 single env, the vector env and the oracle compute rewards with the same code.

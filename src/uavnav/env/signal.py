@@ -1,5 +1,5 @@
-"""Signal model (SPEC 2.3): Eq. 3 of the paper with normalised coordinates and the obstacle
-attenuation its text describes.
+"""Signal model (docs/environment.md, "Signal model"): Eq. 3 of the paper with normalised
+coordinates and the obstacle attenuation its text describes.
 
 ``sigma(p) = exp(-beta * ||(p - b) / (A-1)||^2) * kappa ** m(p)``, where ``m(p)`` counts the
 obstacle cells ``o`` with ``||p - o||^2 < D_min`` (for D_min = 2.5: the cell itself and its 8

@@ -1,4 +1,4 @@
-"""The Gymnasium environment ``uavnav/UAVNav-v0`` (SPEC section 2)."""
+"""The Gymnasium environment ``uavnav/UAVNav-v0`` (docs/environment.md)."""
 
 from __future__ import annotations
 
@@ -69,7 +69,7 @@ class UAVNavEnv(gym.Env):
     ``render_mode`` ``"rgb_array"`` or ``"ansi"``.
 
     ## Version History
-    * v0: the initial version, SPEC section 2.
+    * v0: the initial version, defined in docs/environment.md ("Versions" lists the registered ids).
     """
 
     metadata = {"render_modes": ["rgb_array", "ansi"], "render_fps": 4}
@@ -257,8 +257,9 @@ class UAVNavEnv(gym.Env):
     def validate_pinned(self, pinned: Any) -> list[Cell]:
         """The cells of ``options["random_obstacles"]``, checked and sorted by ``(x, y)``.
 
-        Raises ``ValueError`` naming the rule a cell breaks (SPEC 2.2); reachability of the goal
-        is checked by the caller, which builds the map anyway.
+        Raises ``ValueError`` naming the rule a cell breaks (docs/environment.md, "Pinned
+        obstacles"); reachability of the goal is checked by the caller, which builds the map
+        anyway.
         """
         cfg = self.config
         name = "options.random_obstacles"

@@ -1,4 +1,4 @@
-"""The numpy-batched vector env of ``uavnav/UAVNav-v0`` (SPEC 2.8).
+"""The numpy-batched vector env of ``uavnav/UAVNav-v0`` (docs/environment.md, "Vector env").
 
 ``N`` independent copies of :class:`~uavnav.env.uavnav_env.UAVNavEnv` held as arrays: the
 UAV cell and step count of every sub-env, and per sub-env its map as per-cell arrays (occupancy,
@@ -79,7 +79,8 @@ class UAVNavVectorEnv(VectorEnv):
 
     With ``draws="shared"`` the random obstacles of every sub-env come from one generator of the
     vector env (``reset(seed=s)`` seeds it with ``s``), drawn for all resetting sub-envs in a few
-    array operations: the same distribution (uniform over the valid draws, SPEC 2.2), but sub-env
+    array operations: the same distribution (uniform over the valid draws, docs/environment.md,
+    "Random obstacles"), but sub-env
     ``i`` is no longer the single env of a seed. The default ``draws="per_env"`` keeps that
     identity; it reads each sub-env's generator ahead and prepares its next draw, so it costs
     more per step at large ``N`` (``bench/env_throughput.py`` measures both).
@@ -107,7 +108,7 @@ class UAVNavVectorEnv(VectorEnv):
     Rendering is not batched: use ``vectorization_mode="sync"`` for frames.
 
     ## Version History
-    * v0: the initial version, SPEC section 2.8.
+    * v0: the initial version, defined in docs/environment.md ("Vector env").
     """
 
     metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}

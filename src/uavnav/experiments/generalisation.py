@@ -1,5 +1,5 @@
-"""Generalisation to more obstacles (SPEC 7): a trained run's greedy policy on held-out maps
-with more random obstacles than it was trained with.
+"""Generalisation to more obstacles (README.md, "Results"): a trained run's greedy policy on
+held-out maps with more random obstacles than it was trained with.
 
 Only a run trained with ``env.obs_mode = "grid"`` can be evaluated this way: its observation
 (the occupancy grid, position and signal) has the same length for any obstacle count, while
@@ -18,7 +18,7 @@ one too) follows that one rule. The oracle is solved on the same maps. Per count
 - ``gap_to_oracle``: mean (agent steps - oracle steps) on the same map, over the maps both
   reach the goal on (can be negative: the return-optimal path may be longer than the shortest);
 - ``gap_to_shortest_path``: mean (agent steps - BFS shortest path) over the maps the agent
-  solves (the optimality gap of SPEC 4);
+  solves (the optimality gap, docs/environment.md, "The oracle");
 - ``mean_shortest_path``, ``mean_oracle_steps``: over all maps;
 
 and ``DIR/generalisation.png`` draws success and gap against the count.

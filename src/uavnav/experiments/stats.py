@@ -1,4 +1,5 @@
-"""Learning statistics from run folders (SPEC 6): per-run numbers read from ``metrics.csv``,
+"""Learning statistics from run folders (README.md, "Reproducing the paper"): per-run numbers read
+from ``metrics.csv``,
 ``evaluations.csv`` and ``summary.json``, and aggregates over seeds (the interquartile mean with
 rliable's stratified bootstrap CIs; a percentile-bootstrap band for learning curves)."""
 

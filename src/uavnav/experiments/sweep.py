@@ -1,4 +1,4 @@
-"""``uavnav sweep``: one agent over a grid of settings x seeds (SPEC 7).
+"""``uavnav sweep``: one agent over a grid of settings x seeds (README.md, "Reproducing the paper").
 
 A grid is one or more axes ``section.field=V1,V2,...`` (values read like ``--set`` values: as
 TOML, else as a string); the sweep runs the Cartesian product of the axes, each point a run

@@ -1,5 +1,5 @@
-"""The report of a reproduction (SPEC 6, issue 4): figures, results tables and the paper's
-claims checked against the recorded runs.
+"""The report of a reproduction (README.md, "Reproducing the paper"): figures, results tables
+and the paper's claims checked against the recorded runs.
 
 :func:`write_report` reads only a reproduction folder, as ``uavnav reproduce`` writes it::
 

@@ -1,4 +1,5 @@
-"""The paper's four claims (SPEC 6) and their verdicts, from the agents' statistics."""
+"""The paper's four claims (README.md, "Results") and their verdicts, from the agents'
+statistics."""
 
 from __future__ import annotations
 
@@ -260,7 +261,7 @@ def judge_claims(
     max_steps: int,
     optimal_return: float | None = None,
 ) -> list[Verdict]:
-    """The paper's four claims (SPEC 6), each with its verdict."""
+    """The paper's four claims, each with its verdict."""
     return [
         claim_bound_fastest(agents, bound),
         claim_highest_reward(agents),

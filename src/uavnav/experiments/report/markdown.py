@@ -365,7 +365,7 @@ def _section_claims(ctx: _Context) -> list[str]:
     lines = [
         "## Claims",
         "",
-        "The paper's four claims (SPEC 6), each checked against the runs with the rules "
+        "The paper's four claims, each checked against the runs with the rules "
         "of `uavnav.experiments.report` (its docstring): a claim is *reproduced* when every "
         "comparison it makes holds with disjoint 95% CIs, *not reproduced* when the data "
         "contradict it, *inconclusive* otherwise (CIs overlap, fewer than 2 seeds, or an "

@@ -17,7 +17,7 @@ from uavnav.experiments.stats import Interval
 CONFIDENCE = 0.95
 BOOTSTRAP_REPS = 2000
 TOLERANCE = 0.5
-"""Steps above the shortest path that still count as reaching it (SPEC 6: bound + 0.5)."""
+"""Steps above the shortest path that still count as reaching it (the bound + 0.5)."""
 NEAR_LIMIT_MARGIN = 2
 """'Near 40 steps' means at least T_max - 2 steps."""
 

@@ -1,0 +1,42 @@
+# The docs site: `mkdocs serve` to browse, `mkdocs build --strict` to check (tests/test_docs.py
+# builds it and fails on any warning: a broken link, a missing page, an unknown anchor).
+site_name: uavnav
+site_description: >-
+  UAV trajectory optimisation via Improved Noisy DQN: a Gymnasium environment with an exact
+  oracle, the paper's four DQN agents and Stable-Baselines3 baselines
+docs_dir: docs
+theme:
+  name: material
+  features:
+    - navigation.sections
+    - content.code.copy
+markdown_extensions:
+  - toc:
+      permalink: true
+  - tables
+  - fenced_code
+  - admonition
+validation:
+  absolute_links: warn
+  unrecognized_links: warn
+  anchors: warn
+nav:
+  - Home: index.md
+  - Environment and oracle: environment.md
+  - Agents: agents.md
+  - Tuning: tuning.md
+  - Command line: cli.md
+  - Python API: api.md
+  - Extending: extending.md
+  - Results:
+      - The paper's experiment: results/paper/report.md
+      - "The paper's experiment, compiled step (historical)": results/paper-compiled/report.md
+      - The original defaults: results/spec-defaults/report.md
+      - Ablation: results/ablation/report.md
+      - The ablation run: results/ablation/README.md
+  - Learning log: learning.md
+  - Benchmark history: bench-history.md
+# the tuning study's working files (trial run folders, its log) are data, not pages
+exclude_docs: |
+  results/tuning/*/trials/
+  results/tuning/study.log
