@@ -23,8 +23,9 @@ run: $(STAMP)
 	$(VENV)/bin/uavnav reproduce --preset quick --out results/quick
 	@echo "Report: results/quick/report.md (figures in results/quick/figures/)"
 
+# PYTEST_ARGS: extra pytest options, e.g. PYTEST_ARGS=--random-order (what CI runs)
 test: $(STAMP)
-	$(PY) -m pytest
+	$(PY) -m pytest $(PYTEST_ARGS)
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check src tests bench tools

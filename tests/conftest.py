@@ -211,3 +211,33 @@ def fake_reproduction(folder, agents, seeds=(0, 1)):
     }
     (folder / "reproduce.json").parent.mkdir(parents=True, exist_ok=True)
     (folder / "reproduce.json").write_text(json.dumps(meta))
+
+
+# ---------------------------------------------------------------- tiny trained runs (API, CLI)
+#: uavnav.train keywords of the session's trained runs: a few seconds each
+TINY_RUN = dict(
+    episodes=3,
+    eval_every=0,
+    eval_maps=2,
+    checkpoint_every=0,
+    learning_starts=16,
+    batch_size=16,
+)
+TINY_RUN_EXTRA = {"sb3_dqn": dict(buffer_size=500)}
+
+
+@pytest.fixture(scope="session")
+def trained_run(tmp_path_factory):
+    """``trained_run(agent)``: a run folder of ``agent`` trained by ``uavnav.train`` on
+    :data:`TINY_RUN`, once per session; copy it before changing or removing anything in it."""
+    runs = {}
+
+    def get(agent="dqn"):
+        if agent not in runs:
+            out = tmp_path_factory.mktemp(agent) / "run"
+            extra = TINY_RUN_EXTRA.get(agent, {})
+            uavnav.train(agent=agent, out=out, tensorboard=False, **TINY_RUN, **extra)
+            runs[agent] = out
+        return runs[agent]
+
+    return get

@@ -2,7 +2,9 @@
 
 ``import uavnav`` registers the Gymnasium environments ``uavnav/UAVNav-v0`` (the shipped task),
 ``uavnav/UAVNav-paper-v0`` (the paper's reward) and ``uavnav/UAVNav-grid-v0`` (the grid
-observation).
+observation). The Python API (docs/api.md) is ``uavnav.train``, ``uavnav.load_policy``,
+``uavnav.evaluate_policy`` and ``uavnav.export_policy``, imported on first use so that
+``import uavnav`` stays light.
 """
 
 import gymnasium
@@ -29,4 +31,30 @@ for _id, _kwargs in ENV_IDS.items():
             kwargs=_kwargs,
         )
 
-__all__ = ["ENV_ID", "ENV_IDS", "EnvConfig", "UAVNavEnv", "__version__"]
+#: the API functions, imported from uavnav.api on first use
+_API = ("evaluate_policy", "export_policy", "load_policy")
+
+
+def __getattr__(name: str):
+    if name in _API:
+        from uavnav import api
+
+        return getattr(api, name)
+    if name == "train":  # the module uavnav.train, which is callable as uavnav.api.train
+        import importlib
+
+        return importlib.import_module("uavnav.train")
+    raise AttributeError(f"module 'uavnav' has no attribute {name!r}")
+
+
+__all__ = [
+    "ENV_ID",
+    "ENV_IDS",
+    "EnvConfig",
+    "UAVNavEnv",
+    "__version__",
+    "evaluate_policy",
+    "export_policy",
+    "load_policy",
+    "train",
+]

@@ -15,8 +15,10 @@ from typing import Any, NoReturn
 EXIT_USAGE = 2
 
 
-class UsageError(Exception):
-    """Bad input from the command line: reported in one line, exit code 2."""
+class UsageError(ValueError):
+    """Bad input from the command line: reported in one line, exit code 2. A ValueError, so
+    that ``python -m uavnav.cli`` (this module loaded twice, as ``__main__`` too) reports one
+    raised by :mod:`uavnav.cli_policies` alike."""
 
 
 class _Parser(argparse.ArgumentParser):
@@ -25,10 +27,12 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _run_config(args: argparse.Namespace, agent: str | None = None):
-    """The RunConfig from ``--config`` and ``--set`` (and ``--agent``), validated."""
+    """The RunConfig from ``--config`` (a preset's run tables too) and ``--set`` (and
+    ``--agent``), validated."""
     from uavnav import config as C
+    from uavnav.api import read_config_file
 
-    data = C.load_toml(args.config) if getattr(args, "config", None) else {}
+    data = read_config_file(args.config, agent) if getattr(args, "config", None) else {}
     return C.build(data, list(args.set), agent=agent)
 
 
@@ -101,6 +105,7 @@ def build_parser() -> argparse.ArgumentParser:
         ),
     )
     from uavnav import __version__
+    from uavnav import cli_policies as P  # evaluate, enjoy, export
 
     parser.add_argument("--version", action="version", version=f"uavnav {__version__}")
     sub = parser.add_subparsers(
@@ -198,22 +203,58 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser(
         "evaluate",
-        help="greedy evaluation of a trained run on held-out maps, against the oracle",
-        description=cmd_evaluate.__doc__,
+        help="score a run, an exported policy, an SB3 model or a function on held-out maps "
+        "against the oracle",
+        description=P.evaluate_command.__doc__,
     )
-    p.add_argument("run", metavar="DIR", help="a run folder written by uavnav train")
+    p.add_argument(
+        "run",
+        metavar="DIR",
+        nargs="?",
+        default=None,
+        help="a run folder written by uavnav train, a folder of seed-S run folders "
+        "(train --seeds: one table per seed and their mean), a policy file written by "
+        "uavnav export, or an SB3 .zip",
+    )
+    p.add_argument(
+        "--policy",
+        default=None,
+        metavar="MODULE:FUNCTION",
+        help="evaluate FUNCTION(obs) -> action of MODULE (imported as python -m would, from "
+        "the current folder), or of a file: path/to/file.py:FUNCTION",
+    )
+    p.add_argument(
+        "--sb3",
+        default=None,
+        metavar="ZIP",
+        help="evaluate a Stable-Baselines3 model file's deterministic policy",
+    )
+    p.add_argument(
+        "--algo",
+        default=None,
+        choices=("ppo", "a2c", "dqn", "qrdqn", "trpo"),
+        help="the algorithm of the SB3 model (default: read from the file)",
+    )
     p.add_argument("--maps", type=int, default=100, help="held-out maps (default 100)")
     p.add_argument(
         "--seed",
         type=int,
         default=None,
-        help="seed of the held-out maps (default: the run's train.eval_seed)",
+        help="seed of the held-out maps (default: the run's train.eval_seed, else 10000)",
+    )
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="env.FIELD=VALUE",
+        help="with --policy, --sb3 or a file: change the env, e.g. --set env.n_random=8 "
+        "(repeatable; a run folder is evaluated on its own env)",
     )
     p.add_argument(
         "--checkpoint",
         default=None,
         metavar="PT",
-        help="checkpoint to evaluate (default: DIR/checkpoints/final.pt)",
+        help="checkpoint to evaluate (default: DIR/checkpoints/final.pt, final.zip for SB3)",
     )
     p.add_argument(
         "--render",
@@ -230,7 +271,58 @@ def build_parser() -> argparse.ArgumentParser:
         "DIR/generalisation.json and DIR/generalisation.png; needs a run trained with "
         "env.obs_mode=grid",
     )
-    p.set_defaults(func=cmd_evaluate)
+    p.set_defaults(func=P.evaluate_command)
+
+    p = sub.add_parser(
+        "enjoy",
+        help="watch one episode of a run's greedy policy on a held-out map (text or GIF)",
+        description=P.enjoy_command.__doc__,
+    )
+    p.add_argument(
+        "run",
+        metavar="DIR",
+        help="a run folder, a policy file written by uavnav export, or an SB3 .zip",
+    )
+    p.add_argument(
+        "--seed",
+        type=int,
+        default=None,
+        help="the map is the first that an env seeded S draws (default: the run's "
+        "train.eval_seed, the first map its evaluations score; else 10000)",
+    )
+    p.add_argument(
+        "--gif", default=None, metavar="GIF", help="write an animated GIF here instead of text"
+    )
+    p.add_argument(
+        "--fps", type=float, default=4.0, help="frames per second of the GIF and the terminal (4)"
+    )
+    p.add_argument(
+        "--checkpoint",
+        default=None,
+        metavar="PT",
+        help="the checkpoint to watch (default: DIR/checkpoints/final.pt, final.zip for SB3)",
+    )
+    p.set_defaults(func=P.enjoy_command)
+
+    p = sub.add_parser(
+        "export",
+        help="write a run's greedy policy to one file that loads without the run folder",
+        description=P.export_command.__doc__,
+    )
+    p.add_argument("run", metavar="DIR", help="a run folder written by uavnav train")
+    p.add_argument(
+        "--out",
+        required=True,
+        metavar="FILE",
+        help="the file to write: model.pt for our agents, model.zip for an SB3 baseline",
+    )
+    p.add_argument(
+        "--checkpoint",
+        default=None,
+        metavar="PT",
+        help="the checkpoint to export (default: DIR/checkpoints/final.pt, final.zip for SB3)",
+    )
+    p.set_defaults(func=P.export_command)
 
     p = sub.add_parser(
         "reproduce",
@@ -305,11 +397,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser(
         "plot",
-        help="rebuild a reproduction's figures and report from its run folders alone",
+        help="draw a run's learning curves, or rebuild a reproduction's figures and report",
         description=cmd_plot.__doc__,
     )
     p.add_argument(
-        "folder", metavar="DIR", help="a folder written by uavnav reproduce, sweep or tune"
+        "folder",
+        metavar="DIR",
+        help="a folder written by uavnav reproduce, sweep or tune, or a run folder (or the "
+        "seed-S folders) written by uavnav train",
     )
     p.set_defaults(func=cmd_plot)
 
@@ -389,6 +484,28 @@ def build_parser() -> argparse.ArgumentParser:
     _config_options(p)
     p.add_argument("--no-progress", action="store_true", help="no progress display")
     p.set_defaults(func=cmd_tune)
+
+    p = sub.add_parser(
+        "config",
+        help="show an agent's resolved config: every field, its value and what it is",
+        description="Inspect configs.",
+    )
+    config_sub = p.add_subparsers(
+        dest="config_command", required=True, parser_class=_Parser, metavar="ACTION"
+    )
+    p = config_sub.add_parser(
+        "show",
+        help="every field of every section, its value and its doc line, as TOML",
+        description=cmd_config_show.__doc__,
+    )
+    p.add_argument(
+        "--agent",
+        choices=AGENT_CHOICES,
+        default=None,
+        help="which agent (default: agent.name of --config, else improved_noisy_dqn)",
+    )
+    _config_options(p)
+    p.set_defaults(func=cmd_config_show)
     return parser
 
 
@@ -416,13 +533,14 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     processes or Ray tasks, and write DIR/report.md ranking the points. Rerunning on the same
     folder skips finished points and resumes interrupted ones."""
     from uavnav import config as C
+    from uavnav.api import read_config_file
     from uavnav.experiments.sweep import parse_grid, sweep_preset
 
     _check_backend_options(args)
     if args.episodes is not None and args.episodes < 1:
         raise UsageError(f"--episodes: must be at least 1, got {args.episodes}")
     seeds = _parse_seeds(args.seeds)
-    sections = C.load_toml(args.config) if args.config else {}
+    sections = read_config_file(args.config, args.agent) if args.config else {}
     episodes = args.episodes
     if episodes is None:
         episodes = (sections.get("train") or {}).get("episodes", C.TrainConfig.episodes)
@@ -505,7 +623,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
     budget. Writes DIR/AGENT/best.toml (a config train --config reads) and DIR/report.md with
     every agent's study in the folder. Rerunning continues the study; a killed trial is run
     again."""
-    from uavnav import config as C
+    from uavnav.api import read_config_file
     from uavnav.experiments.tune import prepare, tune
 
     _check_backend_options(args)
@@ -524,7 +642,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
         pruner=args.pruner,
         startup_trials=args.startup_trials,
         sampler_seed=args.sampler_seed,
-        config=C.load_toml(args.config) if args.config else None,
+        config=read_config_file(args.config, args.agent) if args.config else None,
         overrides=args.set,
     )
     backend = _backend(args) if args.backend == "ray" or args.workers else None
@@ -545,10 +663,11 @@ def cmd_tune(args: argparse.Namespace) -> int:
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
-    """Rebuild DIR/report.md and DIR/figures/ from DIR/reproduce.json and DIR/runs/ only."""
+    """Rebuild DIR/report.md and DIR/figures/ from DIR/reproduce.json and DIR/runs/ only (a
+    reproduction, sweep or tuning folder); or draw a run folder's learning curves (return,
+    steps and success moving averages, held-out success) into DIR/figures/, one line per seed
+    for a train --seeds folder."""
     from pathlib import Path
-
-    from uavnav.experiments.report import write_report
 
     folder = Path(args.folder)
     if (folder / "study.log").is_file():  # a tuning folder
@@ -556,9 +675,23 @@ def cmd_plot(args: argparse.Namespace) -> int:
 
         print(f"report: {write_tuning_report(folder)}")
         return 0
-    if not (folder / "reproduce.json").is_file():
-        raise UsageError(f"{folder}: not a reproduction folder (no reproduce.json)")
-    print(f"report: {write_report(folder)}")
+    if (folder / "reproduce.json").is_file():
+        from uavnav.experiments.report import write_report
+
+        print(f"report: {write_report(folder)}")
+        return 0
+    from uavnav.policies import seed_runs
+
+    runs = [folder] if (folder / "config.toml").is_file() else seed_runs(folder)
+    runs = [r for r in runs if (r / "metrics.csv").is_file()]
+    if not runs:
+        raise UsageError(
+            f"{folder}: not a reproduction folder (no reproduce.json), a tuning folder (no "
+            "study.log) or a run folder (no config.toml and metrics.csv)"
+        )
+    from uavnav.plots import write_run_figures
+
+    print(f"learning curves: {write_run_figures(folder, runs)}")
     return 0
 
 
@@ -579,7 +712,8 @@ def _config_options(p: argparse.ArgumentParser) -> None:
         "--config",
         default=None,
         metavar="TOML",
-        help="a config file with [env], [agent] and [train] tables",
+        help="a config file with [env], [agent] and [train] tables (a reproduce preset's "
+        "[reproduce] and [variants.*] are ignored, said on stderr)",
     )
     p.add_argument(
         "--set",
@@ -596,6 +730,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     TensorBoard events in tb/, checkpoints/ and summary.json."""
     from pathlib import Path
 
+    from uavnav.api import prepare_run_folders
     from uavnav.runs import train_runs
 
     if args.resume:
@@ -617,14 +752,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         outs = [out / f"seed-{s}" for s in seeds]
     else:
         seeds, outs = [cfg.train.seed], [out]
-    for folder in outs:
-        if folder.exists() and not folder.is_dir():
-            raise UsageError(f"--out {folder}: exists and is not a folder")
-        if (folder / "metrics.csv").exists() and not args.overwrite:
-            raise UsageError(f"--out {folder}: already holds a run; pass --overwrite to replace it")
-        if args.overwrite:
-            for name in ("metrics.csv", "evaluations.csv", "summary.json"):
-                (folder / name).unlink(missing_ok=True)
+    prepare_run_folders(outs, args.overwrite)
     results = train_runs(
         cfg, seeds, outs, progress=not args.no_progress, tensorboard=not args.no_tensorboard
     )
@@ -710,97 +838,14 @@ def _parse_seeds(text: str) -> list[int]:
     return seeds
 
 
-def cmd_evaluate(args: argparse.Namespace) -> int:
-    """Evaluate a run's greedy policy (noise off, no epsilon) on held-out maps; print a table
-    and write DIR/evaluation.json."""
-    from pathlib import Path
+def cmd_config_show(args: argparse.Namespace) -> int:
+    """Print an agent's resolved config (defaults, then --config, then --set): every field of
+    every section with its value and, above it, what it is; the output is a TOML file that
+    --config reads back."""
+    from uavnav.config_show import show
 
-    from uavnav.evaluate import evaluate, held_out_maps, load_run_agent
-    from uavnav.files import atomic_write_text, json_text
-
-    run = Path(args.run)
-    if args.maps < 1:
-        raise UsageError(f"--maps: must be at least 1, got {args.maps}")
-    if args.n_random is not None:
-        return _evaluate_generalisation(args)
-    cfg, agent, checkpoint = load_run_agent(run, args.checkpoint)
-    seed = cfg.train.eval_seed if args.seed is None else args.seed
-    maps = held_out_maps(cfg.env, args.maps, seed, cfg.agent.gamma)
-    trajectories: list = []
-    ev = evaluate(agent.greedy, cfg.env, maps, trajectories)
-    rows = [
-        ("maps", f"{ev.maps}"),
-        ("success rate", f"{ev.success_rate:.1%}"),
-        ("collision rate", f"{ev.collision_rate:.1%}"),
-        ("mean steps", f"{ev.mean_steps:.2f}"),
-        ("optimality gap (steps)", f"{ev.optimality_gap:.2f}"),
-        ("mean return", f"{ev.mean_return:.2f}"),
-        ("return gap to oracle", f"{ev.return_gap:.2f}"),
-    ]
-    print(f"{cfg.agent.name}, {checkpoint}, held-out maps from seed {seed}")
-    width = max(len(k) for k, _ in rows)
-    for key, value in rows:
-        print(f"  {key:<{width}}  {value:>8}")
-    payload = {"checkpoint": str(checkpoint), "maps_seed": seed, **ev.to_dict()}
-    atomic_write_text(run / "evaluation.json", json_text(payload))
-    print(f"written to {run / 'evaluation.json'}")
-    if args.render:
-        from uavnav.plots import plot_trajectories, save_figure
-
-        fig = plot_trajectories(
-            cfg.env,
-            maps,
-            trajectories,
-            title=f"{cfg.agent.name}: greedy trajectories on held-out maps (seed {seed})",
-        )
-        print(f"trajectories drawn to {save_figure(fig, args.render)}")
+    print(show(_run_config(args, agent=args.agent)), end="")
     return 0
-
-
-def _evaluate_generalisation(args: argparse.Namespace) -> int:
-    """``uavnav evaluate DIR --n-random 6,10,14``: success and gap to the oracle per count."""
-    from pathlib import Path
-
-    from uavnav.experiments.generalisation import (
-        evaluate_generalisation,
-        write_generalisation,
-    )
-
-    if args.render:
-        raise UsageError("--render: draws the ordinary evaluation; drop it with --n-random")
-    counts = _parse_counts(args.n_random)
-    run = Path(args.run)
-    result = evaluate_generalisation(run, counts, args.maps, args.seed, args.checkpoint)
-    print(
-        f"{result['agent']}, {result['checkpoint']}: trained with {result['trained_n_random']} "
-        f"random obstacles; {result['maps']} held-out maps per count from seed "
-        f"{result['maps_seed']} (only reachability of the goal required)"
-    )
-    header = ("random obstacles", "success", "oracle success", "gap to oracle", "collisions")
-    print("  " + "  ".join(f"{h:>16}" for h in header))
-    for row in result["results"]:
-        cells = (
-            f"{row['n_random']}",
-            f"{row['success_rate']:.1%}",
-            f"{row['oracle_success_rate']:.1%}",
-            f"{row['gap_to_oracle']:.2f}",
-            f"{row['collision_rate']:.1%}",
-        )
-        print("  " + "  ".join(f"{c:>16}" for c in cells))
-    json_path, png_path = write_generalisation(run, result)
-    print(f"written to {json_path} and {png_path}")
-    return 0
-
-
-def _parse_counts(text: str) -> list[int]:
-    """``6,10,14`` -> distinct non-negative obstacle counts, ascending."""
-    try:
-        counts = [int(v) for v in text.split(",") if v.strip()]
-    except ValueError:
-        raise UsageError(f"--n-random {text!r}: expected counts like 6,10,14,18") from None
-    if not counts or len(set(counts)) != len(counts) or min(counts) < 0:
-        raise UsageError(f"--n-random {text!r}: expected distinct non-negative counts")
-    return sorted(counts)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -196,3 +196,81 @@ def plot_trajectories(
         fig.suptitle(title, fontsize=11)
     fig.tight_layout()
     return fig
+
+
+def plot_run_curves(runs: list[Path], title: str = "") -> plt.Figure:
+    """Learning curves of a run folder, or of several seeds' run folders (a line each), from
+    their metrics.csv and evaluations.csv: episode return, steps and success as moving averages
+    (the report's window, :func:`uavnav.experiments.stats.curve_window`), and the greedy
+    held-out success; the oracle's optimum on the run's held-out maps dashed."""
+    from uavnav import config as C
+    from uavnav.evaluate import held_out_maps
+    from uavnav.experiments import stats
+
+    cfg = C.build(C.load_toml(runs[0] / "config.toml"))
+    tc = cfg.train
+    maps = held_out_maps(cfg.env, tc.eval_maps, tc.eval_seed, cfg.agent.gamma)
+    fig, axes = plt.subplots(2, 2, figsize=(11, 7.5), sharex=True)
+    ax_return, ax_steps, ax_success, ax_heldout = axes.flat
+    windows = set()
+    for run in runs:
+        label = run.name if len(runs) > 1 else None
+        metrics = stats.read_metrics(run)
+        if metrics:
+            episodes, w = metrics["episode"], stats.curve_window(len(metrics["episode"]))
+            windows.add(w)
+            for ax, column in ((ax_return, "return"), (ax_steps, "steps"), (ax_success, "success")):
+                ax.plot(episodes, stats.moving_average(metrics[column], w), label=label)
+        evaluations = stats.read_evaluations(run)
+        if evaluations:
+            ax_heldout.plot(
+                evaluations["episode"], evaluations["success_rate"], marker="o", label=label
+            )
+    w = "/".join(str(v) for v in sorted(windows)) or "-"
+    ax_return.axhline(
+        float(np.mean(maps.oracle_return)),
+        color="black",
+        linestyle="--",
+        linewidth=1.0,
+        label=f"oracle optimum ({tc.eval_maps} held-out maps)",
+    )
+    ax_steps.axhline(
+        cfg.env.layout_shortest_path,
+        color="black",
+        linestyle="--",
+        linewidth=1.0,
+        label=f"shortest path ({cfg.env.layout_shortest_path} steps)",
+    )
+    ax_steps.axhline(
+        cfg.env.max_steps, color="grey", linestyle="-.", linewidth=0.9, label="step limit"
+    )
+    ax_heldout.axhline(
+        float(np.mean(maps.oracle_success)),
+        color="black",
+        linestyle="--",
+        linewidth=1.0,
+        label="oracle",
+    )
+    for ax, name in (
+        (ax_return, f"episode return ({w}-episode moving average)"),
+        (ax_steps, f"steps per episode ({w}-episode moving average)"),
+        (ax_success, f"training success rate ({w}-episode moving average)"),
+        (ax_heldout, f"greedy success on {tc.eval_maps} held-out maps"),
+    ):
+        ax.set_title(name, fontsize=9)
+        ax.grid(alpha=0.3)
+        if ax.get_legend_handles_labels()[1]:
+            ax.legend(fontsize=7)
+    for ax in (ax_success, ax_heldout):
+        ax.set_ylim(-0.03, 1.03)
+        ax.set_xlabel("episode")
+    seeds = f"{len(runs)} seeds" if len(runs) > 1 else f"seed {tc.seed}"
+    fig.suptitle(title or f"{cfg.agent.name}, {seeds}: learning curves", fontsize=11)
+    fig.tight_layout()
+    return fig
+
+
+def write_run_figures(folder: Path, runs: list[Path]) -> Path:
+    """``folder/figures/learning_curves.png`` of ``runs`` (the run folder itself, or its seeds)."""
+    fig = plot_run_curves(runs)
+    return save_figure(fig, folder / "figures" / "learning_curves.png")

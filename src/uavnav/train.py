@@ -1,4 +1,5 @@
-"""The one training loop, shared by all four agents (SPEC 5; Algorithm 1 of the paper).
+"""The one training loop, shared by all four agents (Algorithm 1 of the paper; README.md,
+"Training and evaluating").
 
 :func:`train` runs the algorithm; every file of the run folder (config.toml, metrics.csv,
 evaluations.csv, tb/, checkpoints/, summary.json) is written by a
@@ -10,7 +11,9 @@ from __future__ import annotations
 import contextlib
 import os
 import random
+import sys
 import time
+import types
 from collections import deque
 from collections.abc import Iterator
 
@@ -265,3 +268,17 @@ __all__ = [
     "train",
     "write_checkpoint",
 ]
+
+
+class _CallableModule(types.ModuleType):
+    """``uavnav.train(...)`` is the Python API's :func:`uavnav.api.train`, while
+    ``uavnav.train.train`` stays this loop: the import system makes the package attribute
+    ``uavnav.train`` this module, so the module itself is made callable."""
+
+    def __call__(self, *args, **kwargs):
+        from uavnav.api import train as api_train
+
+        return api_train(*args, **kwargs)
+
+
+sys.modules[__name__].__class__ = _CallableModule

@@ -1,0 +1,66 @@
+"""``uavnav config show``: every field of a resolved config with its value and its doc line, as
+a TOML file that ``--config`` reads back.
+
+The doc lines are the attribute docstrings of the config dataclasses (the string under each
+field in :mod:`uavnav.config` and :mod:`uavnav.env.config`), read by
+:func:`uavnav.docs.field_docs` as for the docs' tables, so they are written in one place only.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import inspect
+import textwrap
+
+from uavnav import config as C
+from uavnav.docs import field_docs
+
+WIDTH = 100
+
+
+def show(config: C.RunConfig) -> str:
+    """The sections of ``config`` (``RunConfig.to_dict``: ``[sb3]`` only for an SB3 agent),
+    each field preceded by its doc as ``#`` lines; a field an SB3 baseline does not read is
+    marked so."""
+    name = config.agent.name
+    lines = [
+        f"# uavnav config show: every field of the {name} config, its value and what it is",
+        "",
+    ]
+    written = _toml_lines(config)
+    for section, values in config.to_dict().items():
+        cls = C.SECTIONS[section]
+        summary = (inspect.getdoc(cls) or "").split("\n\n")[0]
+        lines += _comment(" ".join(summary.split()))
+        lines.append(f"[{section}]")
+        docs = field_docs(cls)
+        for f in dataclasses.fields(cls):
+            doc = docs.get(f.name, "")
+            if section == "agent" and C.is_sb3(name) and f.name not in C.SB3_READS[name]:
+                doc = f"(not read by {name}: keep the default) {doc}"
+            lines += _comment(doc)
+            if values[f.name] is None:  # TOML has no null
+                lines.append(f"# {f.name} is unset (None: the default)")
+            else:
+                lines.append(written[section, f.name])
+        lines.append("")
+    return "\n".join(lines)
+
+
+def _toml_lines(config: C.RunConfig) -> dict[tuple[str, str], str]:
+    """``{(section, field): its "field = value" line}`` as :func:`uavnav.config.to_toml`
+    writes it (the one TOML writer of configs)."""
+    lines, section = {}, ""
+    for line in C.to_toml(config).splitlines():
+        if line.startswith("["):
+            section = line.strip("[]")
+        elif " = " in line:
+            lines[section, line.split(" = ", 1)[0]] = line
+    return lines
+
+
+def _comment(text: str) -> list[str]:
+    return textwrap.wrap(text, WIDTH, initial_indent="# ", subsequent_indent="# ") if text else []
+
+
+__all__ = ["show"]

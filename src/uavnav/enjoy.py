@@ -1,0 +1,140 @@
+"""One episode of a greedy policy on a held-out map, watched: text frames in a terminal or an
+animated GIF (``uavnav enjoy``). Frames are the env's own renders (:mod:`uavnav.env.render`)."""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TextIO
+
+import numpy as np
+
+from uavnav.env.config import Cell, EnvConfig
+from uavnav.env.grid import ACTION_NAMES
+from uavnav.env.uavnav_env import UAVNavEnv
+
+
+@dataclass
+class Episode:
+    """What one episode showed: a frame after the reset and after every step, and each step's
+    action, reward and info."""
+
+    frames: list[Any]
+    actions: list[int] = field(default_factory=list)
+    rewards: list[float] = field(default_factory=list)
+    infos: list[dict[str, Any]] = field(default_factory=list)
+    shortest_path: int = 0
+
+    @property
+    def steps(self) -> int:
+        return len(self.actions)
+
+    @property
+    def episode_return(self) -> float:
+        return float(sum(self.rewards))
+
+    @property
+    def outcome(self) -> str:
+        """How the episode ended, in one line."""
+        last = self.infos[-1]
+        if last["is_success"]:
+            end = f"reached the goal in {self.steps} steps (shortest path {self.shortest_path})"
+        elif last["collision"]:
+            end = f"crashed into an obstacle at {tuple(last['position'])} after {self.steps} steps"
+        else:
+            end = f"timed out after {self.steps} steps at {tuple(last['position'])}"
+        return f"outcome: {end}, return {self.episode_return:.2f}"
+
+
+def play(
+    policy: Callable[[np.ndarray], int],
+    config: EnvConfig,
+    random_obstacles: list[Cell],
+    render_mode: str = "ansi",
+) -> Episode:
+    """Run ``policy`` for one episode on the map with ``random_obstacles``, rendering every
+    state in ``render_mode`` (``ansi`` text or ``rgb_array`` frames)."""
+    env = UAVNavEnv(config=config, render_mode=render_mode)
+    obs, info = env.reset(options={"random_obstacles": random_obstacles})
+    episode = Episode([env.render()], shortest_path=int(info["shortest_path"]))
+    done = False
+    while not done:
+        action = policy(obs)
+        obs, reward, terminated, truncated, info = env.step(action)
+        episode.actions.append(int(action))
+        episode.rewards.append(float(reward))
+        episode.infos.append(info)
+        episode.frames.append(env.render())
+        done = terminated or truncated
+    return episode
+
+
+def print_frames(episode: Episode, fps: float, out: TextIO | None = None) -> None:
+    """Each text frame under a line saying the step, to ``out`` (stdout); in a terminal, one
+    frame every ``1/fps`` seconds over the last, else all at once. The last line is the
+    outcome."""
+    out = sys.stdout if out is None else out
+    live = out.isatty()
+    total = len(episode.frames) - 1
+    for i, frame in enumerate(episode.frames):
+        if i:
+            info = episode.infos[i - 1]
+            head = (
+                f"step {i}/{total}: {ACTION_NAMES[episode.actions[i - 1]]}, reward "
+                f"{episode.rewards[i - 1]:+.2f}, signal {info['signal']:.2f}"
+            )
+        else:
+            head = f"step 0/{total}: start"
+        if live:
+            out.write("\x1b[H\x1b[2J")  # clear the screen: the frames replace each other
+        out.write(f"{head}\n{frame}\n")
+        out.flush()
+        if live and i < total:
+            time.sleep(1.0 / fps)
+    out.write(episode.outcome + "\n")
+
+
+def with_step_bar(frames: list[np.ndarray], max_steps: int) -> list[np.ndarray]:
+    """The frames with a bar below each that fills with the step count. It also keeps every
+    frame distinct: a GIF writer merges equal consecutive frames (a hover, a move off the
+    grid), and the GIF must hold one frame per state."""
+    height, width = frames[0].shape[:2]
+    scale = -(-max_steps // width)  # at least one pixel of bar per step
+    bar_h = max(height // 30, 4)
+    out = []
+    for step, frame in enumerate(frames):
+        big = np.repeat(np.repeat(frame, scale, axis=0), scale, axis=1)
+        bar = np.full((bar_h * scale, big.shape[1], 3), 40, dtype=np.uint8)
+        bar[:, : -(-step * big.shape[1] // max_steps)] = 230
+        out.append(np.concatenate([big, bar], axis=0))
+    return out
+
+
+def write_gif(frames: list[np.ndarray], path: str | os.PathLike, fps: float) -> Path:
+    """An animated GIF of ``frames`` (RGB arrays), one every ``1/fps`` seconds, the last held
+    for a second more; written atomically."""
+    from PIL import Image
+
+    from uavnav.files import atomic_write
+
+    images = [Image.fromarray(f) for f in frames]
+    frame_ms = max(round(100 / fps), 2) * 10  # GIF timing is in 10 ms units, 20 ms the least
+    durations = [frame_ms] * (len(images) - 1) + [frame_ms + 1000]
+    return atomic_write(
+        path,
+        lambda fh: images[0].save(
+            fh,
+            format="GIF",
+            save_all=True,
+            append_images=images[1:],
+            duration=durations,
+            loop=0,
+        ),
+    )
+
+
+__all__ = ["Episode", "play", "print_frames", "with_step_bar", "write_gif"]
