@@ -254,8 +254,13 @@ def test_a_killed_study_reruns_the_interrupted_trial_and_loses_nothing_else(tmp_
             time.sleep(0.5)
             if not (out / "study.log").is_file():
                 continue
-            states = [t.state for t in load(out).get_trials()]
-            if TrialState.COMPLETE in states and states[-1] == TrialState.RUNNING:
+            trials = load(out).get_trials()
+            last = trials[-1] if trials else None
+            if (
+                any(t.state == TrialState.COMPLETE for t in trials)
+                and last.state == TrialState.RUNNING
+                and last.intermediate_values  # training, past its first evaluation
+            ):
                 break
         else:
             pytest.fail("the study did not start a second trial in time")
@@ -333,3 +338,33 @@ def test_an_sb3_baseline_is_tuned_by_the_same_study_machinery(tmp_path):
         assert t.value == pytest.approx(_score_from_folders(folder, 8))
     cfg = C.build(tomllib.loads((out / "sb3_dqn" / "best.toml").read_text()))
     assert cfg.agent.name == "sb3_dqn"
+
+
+def test_recover_fails_only_the_trials_whose_worker_is_gone(tmp_path, monkeypatch):
+    import socket
+
+    study = optuna.create_study(storage=T.open_storage(None, tmp_path), study_name="dqn")
+    host = socket.gethostname()
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                          capture_output=True, text=True, check=True).stdout.strip()  # fmt: skip
+    # trials 0-3: this live process, an ended one, a worker elsewhere, and none named
+    for worker in (f"{host}:{os.getpid()}", f"{host}:{dead}", "elsewhere:1", None):
+        trial = study.ask()
+        trial.suggest_float("agent.lr", 1e-4, 1e-3)
+        if worker is not None:
+            trial.set_user_attr("worker", worker)
+            trial.set_user_attr("heartbeat", time.time())
+    assert T.recover(study, tmp_path) == [1]  # its process has ended
+    later = time.time() + 120  # two minutes on: the unnamed trial was killed while asking
+    monkeypatch.setattr(T.time, "time", lambda: later)
+    assert T.recover(study, tmp_path) == [3]
+    assert study.get_trials()[0].state == TrialState.RUNNING  # its worker is alive
+    # silent for too long: the worker elsewhere, and even a live process id (it may be recycled)
+    monkeypatch.setattr(T.time, "time", lambda: later + T.STALE_AFTER_S)
+    assert T.recover(study, tmp_path) == [0, 2]
+    trials = study.get_trials()
+    assert [t.state for t in trials[:4]] == [TrialState.FAIL] * 4
+    retries = {t.user_attrs["retry_of"]: t for t in trials[4:]}
+    assert sorted(retries) == [0, 1, 2, 3]
+    assert all(t.state == TrialState.WAITING for t in trials[4:])
+    assert retries[1].system_attrs["fixed_params"] == trials[1].params  # the same settings

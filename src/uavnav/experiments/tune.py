@@ -324,9 +324,11 @@ def recover(study_obj, agent_dir: Path) -> list[int]:
     for t in study_obj.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
         worker = t.user_attrs.get("worker")
         beat = t.user_attrs.get("heartbeat", t.datetime_start.timestamp())
-        # gone: its process has ended (same host), or it has not reported for too long (a
-        # worker elsewhere, or a recycled process id)
-        if _alive(worker) is not False and now - beat < STALE_AFTER_S:
+        # gone: its process has ended (same host), it has not reported for too long (a worker
+        # elsewhere, or a recycled process id), or it never said who runs it (killed between
+        # asking for the trial and naming itself, a moment's work)
+        unnamed = worker is None and now - beat > 60
+        if not unnamed and _alive(worker) is not False and now - beat < STALE_AFTER_S:
             continue
         if _fail(study_obj, t, "interrupted"):
             failed.append(t.number)
