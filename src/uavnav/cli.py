@@ -756,6 +756,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     results = train_runs(
         cfg, seeds, outs, progress=not args.no_progress, tensorboard=not args.no_tensorboard
     )
+    from uavnav.cli_policies import gap_text
+
     for seed, folder, result in zip(seeds, outs, results, strict=True):
         ev = result.final_evaluation
         print(
@@ -763,7 +765,7 @@ def cmd_train(args: argparse.Namespace) -> int:
             f"{result.env_steps} env steps in {result.wall_time:.0f} s "
             f"({result.env_steps / max(result.wall_time, 1e-9):,.0f} steps/s); held-out greedy: "
             f"success {ev.success_rate:.0%}, mean steps {ev.mean_steps:.1f}, "
-            f"optimality gap {ev.optimality_gap:.2f}, collisions {ev.collision_rate:.0%}"
+            f"optimality gap {gap_text(ev.optimality_gap)}, collisions {ev.collision_rate:.0%}"
         )
         print(f"run folder: {folder}")
     return 0

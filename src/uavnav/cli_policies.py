@@ -5,6 +5,7 @@ exported file, an SB3 model or a Python function), ``uavnav enjoy`` and ``uavnav
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 
@@ -120,6 +121,11 @@ def _evaluate_seeds(args: argparse.Namespace, runs: list) -> int:
     return 0
 
 
+def gap_text(gap: float | None) -> str:
+    """The optimality gap for people: over the solved maps, so none when no map was solved."""
+    return "none solved" if gap is None or math.isnan(gap) else f"{gap:.2f}"
+
+
 def _print_table(ev) -> None:
     """The evaluation table: an Evaluation, or a dict of its fields."""
     v = ev if isinstance(ev, dict) else ev.to_dict()
@@ -128,7 +134,7 @@ def _print_table(ev) -> None:
         ("success rate", f"{v['success_rate']:.1%}"),
         ("collision rate", f"{v['collision_rate']:.1%}"),
         ("mean steps", f"{v['mean_steps']:.2f}"),
-        ("optimality gap (steps)", f"{v['optimality_gap']:.2f}"),
+        ("optimality gap (steps)", gap_text(v["optimality_gap"])),
         ("mean return", f"{v['mean_return']:.2f}"),
         ("return gap to oracle", f"{v['return_gap']:.2f}"),
     ]
