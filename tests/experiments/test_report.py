@@ -298,3 +298,34 @@ def test_plot_needs_only_the_run_folders(tmp_path):
     assert "2 agents x 1 seed x ? episodes; 2 of 2 runs finished" in text
     assert text.index("| DQN | 1 |") < text.index("| NoisyNet DQN | 1 |")  # the paper's order
     assert "(not recorded)" in text  # no command to show
+
+
+def test_time_to_solve_is_the_first_held_out_evaluation_at_95_percent(tmp_path):
+    """Episode, env steps and wall time of the first evaluation at >= 95% held-out success;
+    a run that never gets there counts with its whole run."""
+    from conftest import write_csv
+    from uavnav.experiments.report.load import Run
+    from uavnav.experiments.report.metrics import agent_stats, run_stats
+    from uavnav.runfolder import EVAL_FIELDS
+
+    solved = fake_run(tmp_path, "dqn", 0, learned_from=10)
+    rows = [
+        {"episode": e, "env_steps": steps, "maps": 20, "success_rate": rate,
+         "collision_rate": 0.0, "mean_steps": 30.0, "mean_return": 50.0,
+         "optimality_gap": 0.0, "return_gap": 1.0}
+        for e, steps, rate in ((20, 700, 0.5), (40, 1300, 0.95), (60, 1900, 1.0))
+    ]  # fmt: skip
+    write_csv(solved / "evaluations.csv", EVAL_FIELDS, rows)
+    never = fake_run(tmp_path, "dqn", 1, learned_from=None)
+    stats = [
+        run_stats(Run("dqn", seed, path, "finished", 60), 28.0, 40)
+        for seed, path in ((0, solved), (1, never))
+    ]
+    first, missed = stats
+    assert (first.solve_episode, first.solve_env_steps) == (40, 1300.0)  # 0.95 counts
+    assert first.solve_wall == pytest.approx(40 * 0.01)  # metrics.csv's wall time at episode 40
+    assert missed.solve_episode is None and missed.solve_episodes == 61
+    last = S.read_metrics(never)
+    assert missed.solve_env_steps == last["env_steps"][-1]  # the whole run's
+    assert missed.solve_wall == pytest.approx(last["wall_time"][-1])
+    assert agent_stats("dqn", stats, reps=200).solved == 1

@@ -80,6 +80,14 @@ def _figures(study, out: Path) -> list[tuple[str, str]]:
             except (ValueError, RuntimeError, ZeroDivisionError):
                 continue  # e.g. no varying parameter yet: nothing to draw
         fig = ax.figure if hasattr(ax, "figure") else ax.flat[0].figure
+        for loc in ("left", "center", "right"):  # Optuna's own title gives way to ours
+            ax.set_title("", loc=loc)
+        ax.set_title(f"{name}: {caption}", fontsize=10, loc="left")
+        if key == "curves":
+            ax.set_xlabel("episode")
+            ax.set_ylabel("score so far")
+            if ax.get_legend() is not None:
+                ax.get_legend().remove()  # one entry per trial: too many to read
         fig.set_size_inches(7, 4)
         fig.tight_layout()
         path = out / f"{name}_{key}.png"
@@ -142,9 +150,13 @@ def write_tuning_report(folder: str | Path, storage_url: str | None = None) -> P
         if best is None:
             lines.append("No trial has completed yet.")
         else:
+            where = (
+                f" (`{r['agent']}/best.toml`)"
+                if (folder / r["agent"] / "best.toml").is_file()
+                else ""
+            )
             lines += [
-                f"Best trial {best.number}: score {best.value:.4f}; settings "
-                f"(`{r['agent']}/best.toml`):",
+                f"Best trial {best.number}: score {best.value:.4f}; settings{where}:",
                 "",
                 "| field | value |",
                 "|---|---|",

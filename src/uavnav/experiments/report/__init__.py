@@ -34,6 +34,9 @@ Numbers of one run (seed)
 - Near the step limit: the share of all episodes with ``steps >= T_max - 2`` (38 of 40).
 - Held-out: ``final_evaluation`` of ``summary.json`` (success rate, mean steps, optimality
   gap over the successful maps).
+- Time to solve: the episode, env steps and wall seconds of the first held-out evaluation at
+  >= 95% success (``evaluations.csv``, and ``metrics.csv``'s wall time then); a run that never
+  gets there counts with its whole run, censored like the bound.
 
 Aggregates over seeds: the interquartile mean (IQM) with a 95% stratified-bootstrap CI
 (rliable, percentile method, 2000 resamples, seeded). Fig. 3 and 4 show the mean over seeds of

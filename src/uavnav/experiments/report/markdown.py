@@ -13,6 +13,7 @@ from uavnav.experiments.report.figures import FIGURES, GENERALISATION_FIGURE
 from uavnav.experiments.report.load import Reproduction, Run, _seed_differences, label
 from uavnav.experiments.report.metrics import (
     NEAR_LIMIT_MARGIN,
+    SOLVED_AT,
     TOLERANCE,
     AgentStats,
     OracleReference,
@@ -276,6 +277,38 @@ def _section_figures(ctx: _Context) -> list[str]:
     return lines
 
 
+def _section_time_to_solve(ctx: _Context) -> list[str]:
+    """Per agent: episodes, env steps and wall seconds to the first held-out evaluation at
+    >= 95% success."""
+    done = {a: s for a, s in ctx.agents.items() if s.n}
+    if not done:
+        return []
+    lines = [
+        "### Time to solve",
+        "",
+        f"Until the first held-out greedy evaluation at >= {SOLVED_AT:.0%} success: its episode, "
+        "the env steps and the run's own wall time then (one process per run, one torch thread; "
+        "seeds trained stacked share one clock). A seed that never got there counts with its "
+        "whole run (episodes + 1, all its env steps and seconds), so an interval that includes "
+        "such seeds is a lower bound. IQM [95% stratified bootstrap CI].",
+        "",
+    ]
+    rows = [
+        [label(agent), f"{s.solved} of {s.n}"]
+        + (
+            [_fmt(s.solve_episodes, 0), _fmt(s.solve_env_steps, 0), _fmt(s.solve_wall, 0)]
+            if s.solved
+            else ["never"] * 3
+        )
+        for agent, s in done.items()
+    ]
+    lines += _table(
+        ["group" if ctx.rep.variants else "agent", "solved", "episodes", "env steps", "wall s"],
+        rows,
+    )
+    return lines + [""]
+
+
 def _section_results(ctx: _Context) -> list[str]:
     o = ctx.oracle
     runs = [r for s in ctx.agents.values() for r in s.runs]
@@ -329,6 +362,7 @@ def _section_results(ctx: _Context) -> list[str]:
         rows,
     )
     lines.append("")
+    lines += _section_time_to_solve(ctx)
     for agent, s in ctx.agents.items():
         if not s.runs:
             continue

@@ -67,7 +67,12 @@ METRICS = (
     "heldout_success",
     "heldout_steps",
     "heldout_gap",
+    "solve_episodes",
+    "solve_env_steps",
+    "solve_wall",
 )
+#: the held-out success rate at which a run counts as solving the task (time to solve)
+SOLVED_AT = 0.95
 
 
 @dataclass(frozen=True)
@@ -93,11 +98,23 @@ class RunStats:
     heldout_steps: float
     heldout_gap: float
     wall_time: float
+    solve_episode: int | None = None
+    """First held-out evaluation at >= SOLVED_AT success: its episode; None: never."""
+    solve_env_steps: float = float("nan")
+    """Env steps at that evaluation; the run's total for a run that never got there."""
+    solve_wall: float = float("nan")
+    """The run's wall time at that evaluation (metrics.csv); its total for a run that never got
+    there."""
 
     @property
     def episodes_to_bound(self) -> float:
         """The episode of the bound, censored at ``episodes + 1`` for a run that never got there."""
         return float(self.bound_episode if self.bound_episode is not None else self.episodes + 1)
+
+    @property
+    def solve_episodes(self) -> float:
+        """The episode of the first solving evaluation, censored at ``episodes + 1``."""
+        return float(self.solve_episode if self.solve_episode is not None else self.episodes + 1)
 
 
 def run_stats(run: Run, bound: float, max_steps: int) -> RunStats:
@@ -129,7 +146,27 @@ def run_stats(run: Run, bound: float, max_steps: int) -> RunStats:
         heldout_steps=_number(held.get("mean_steps")),
         heldout_gap=_number(held.get("optimality_gap")),
         wall_time=_number(summary.get("wall_time")),
+        **_time_to_solve(run, m),
     )
+
+
+def _time_to_solve(run: Run, m: dict[str, np.ndarray]) -> dict[str, Any]:
+    """The first held-out evaluation at >= SOLVED_AT success: episode, env steps, wall time
+    (the run's end for a run that never got there)."""
+    ev = stats.read_evaluations(run.path)
+    hit = np.nonzero(ev.get("success_rate", np.zeros(0)) >= SOLVED_AT)[0]
+    if not hit.size:
+        return {
+            "solve_env_steps": float(m["env_steps"][-1]),
+            "solve_wall": float(m["wall_time"][-1]),
+        }
+    episode = int(ev["episode"][hit[0]])
+    row = np.nonzero(m["episode"] == episode)[0]
+    return {
+        "solve_episode": episode,
+        "solve_env_steps": float(ev["env_steps"][hit[0]]),
+        "solve_wall": float(m["wall_time"][row[0]]) if row.size else float("nan"),
+    }
 
 
 def _number(value: Any) -> float:
@@ -159,6 +196,11 @@ class AgentStats:
     heldout_success: Interval | None = None
     heldout_steps: Interval | None = None
     heldout_gap: Interval | None = None
+    solve_episodes: Interval | None = None
+    solve_env_steps: Interval | None = None
+    solve_wall: Interval | None = None
+    solved: int = 0
+    """Seeds with a held-out evaluation at >= SOLVED_AT success."""
 
 
 def agent_stats(agent: str, runs: Sequence[RunStats], reps: int = BOOTSTRAP_REPS) -> AgentStats:
@@ -174,6 +216,7 @@ def agent_stats(agent: str, runs: Sequence[RunStats], reps: int = BOOTSTRAP_REPS
         n=len(runs),
         episodes=min(r.episodes for r in runs),
         reached=sum(r.bound_episode is not None for r in runs),
+        solved=sum(r.solve_episode is not None for r in runs),
         runs=tuple(runs),
         **dict(zip(METRICS, intervals, strict=True)),
     )
