@@ -1,6 +1,7 @@
 """uavnav reproduce: presets, the run plan, skipping finished runs (SPEC 6, issue 4)."""
 
 import json
+import re
 
 import pytest
 
@@ -127,3 +128,41 @@ def test_smoke_preset_end_to_end_through_the_cli(tmp_path, capsys):
     assert main(["plot", str(out)]) == 0  # rebuilt from the run folders alone
     assert (out / "report.md").read_text() == before
     assert main(["plot", str(tmp_path)]) == 2
+
+
+def test_preset_takes_a_config_file_per_agent(tmp_path):
+    """reproduce.configs: each agent's runs take the [agent]/[sb3] tables of its file (a tuning
+    study's best.toml), under --set and the group's own settings."""
+    (tmp_path / "dqn.toml").write_text('[agent]\nname = "dqn"\nlr = 0.00123\ngamma = 0.95\n')
+    (tmp_path / "ppo.toml").write_text('[agent]\nname = "sb3_ppo"\n[sb3]\nn_steps = 64\n')
+    preset = tmp_path / "tuned.toml"
+    preset.write_text(
+        "[reproduce]\nagents = ['dqn', 'double_dqn', 'sb3_ppo']\nseeds = [100]\nepisodes = 10\n"
+        "configs = { dqn = 'dqn.toml', sb3_ppo = 'ppo.toml' }\n"
+    )
+    p = load_preset(str(preset))
+    dqn = p.config("dqn")
+    assert (dqn.agent.lr, dqn.agent.gamma) == (0.00123, 0.95)
+    assert p.config("double_dqn").agent.lr == C.build(agent="double_dqn").agent.lr
+    assert p.config("sb3_ppo").sb3.n_steps == 64
+    assert p.config("dqn", ["agent.lr=0.5"]).agent.lr == 0.5  # --set still wins
+
+
+@pytest.mark.parametrize(
+    ("configs", "file", "message"),
+    [
+        ("{ dqm = 'c.toml' }", '[agent]\nlr = 0.1\n', "did you mean 'dqn'"),
+        ("{ dqn = 'c.toml' }", '[env]\nkappa = 0.5\n', "only [agent] and [sb3] tables"),
+        ("{ dqn = 'c.toml' }", '[agent]\nname = "double_dqn"\n', "a config of 'double_dqn'"),
+        ("{ dqn = 'missing.toml' }", "", "not found"),
+        ("{ dqn = 'c.toml' }", '[agent]\nlr = "fast"\n', "agent.lr"),
+    ],
+)
+def test_bad_per_agent_config_is_one_line(tmp_path, configs, file, message):
+    (tmp_path / "c.toml").write_text(file)
+    preset = tmp_path / "p.toml"
+    preset.write_text(
+        f"[reproduce]\nagents = ['dqn']\nseeds = [0]\nepisodes = 10\nconfigs = {configs}\n"
+    )
+    with pytest.raises((ValueError, TypeError), match=re.escape(message)):
+        load_preset(str(preset))

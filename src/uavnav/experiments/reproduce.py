@@ -3,8 +3,10 @@
 A preset is a TOML file (``uavnav/configs/NAME.toml`` or any path) with a ``[reproduce]``
 table (``agents``, ``seeds``, ``episodes``; the agents default to the paper's four, and the
 Stable-Baselines3 baselines may be listed too) and optional ``[env]``, ``[agent]``, ``[train]``,
-``[sb3]`` tables applied to every agent (each agent's own defaults fill the rest) and
-``[agent_overrides.NAME]`` tables for one agent only.
+``[sb3]`` tables applied to every agent (each agent's own defaults fill the rest),
+``[agent_overrides.NAME]`` tables for one agent only, and ``configs = { NAME = "FILE" }`` in
+``[reproduce]``: a config file per agent (relative to the preset) whose ``[agent]`` and
+``[sb3]`` tables that agent's runs take, e.g. the ``best.toml`` of its tuning study.
 
 The runs come in *groups*, one folder ``runs/GROUP/`` each. In an ordinary preset a group is
 an agent (group = agent name). A preset may instead list ``[variants.NAME]`` tables, each a
@@ -102,6 +104,8 @@ class Preset:
     kind: str = "reproduce"
     reference: str | None = None
     """The group the others are compared with (ablations); None: none."""
+    agent_configs: dict[str, dict[str, dict[str, Any]]] = field(default_factory=dict)
+    """Agent -> the ``[agent]``/``[sb3]`` tables of its config file (``reproduce.configs``)."""
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -124,6 +128,8 @@ class Preset:
         its agent's overrides, ``overrides`` (``--set``), then the group's own settings."""
         g = self.group(group)
         data = {k: dict(v) for k, v in self.sections.items()}
+        for section, fields in self.agent_configs.get(g.agent, {}).items():
+            data.setdefault(section, {}).update(fields)
         data.setdefault("agent", {}).update(self.agent_overrides.get(g.agent, {}))
         data.setdefault("train", {})["episodes"] = self.episodes
         return C.build(data, [*overrides, *g.set], agent=g.agent)
@@ -199,7 +205,7 @@ def load_preset(
     plan = data.pop("reproduce", None)
     if not isinstance(plan, dict):
         raise ValueError(f"preset {path}: needs a [reproduce] table with agents, seeds, episodes")
-    unknown = set(plan) - {"agents", "seeds", "episodes", "reference", "kind"}
+    unknown = set(plan) - {"agents", "seeds", "episodes", "reference", "kind", "configs"}
     if unknown:
         raise ValueError(f"preset {path}: unknown reproduce field(s) {', '.join(sorted(unknown))}")
     overrides = data.pop("agent_overrides", {})
@@ -246,9 +252,39 @@ def load_preset(
         raise ValueError(f"reproduce.episodes: must be at least 1, got {plan_episodes}")
     default_kind = "reproduce" if variants is None else ("ablation" if reference else "sweep")
     kind = plan.get("kind", default_kind)
-    preset = Preset(path.stem, groups, plan_seeds, plan_episodes, data, overrides, kind, reference)
+    configs = _agent_configs(plan.get("configs", {}), path)
+    preset = Preset(
+        path.stem, groups, plan_seeds, plan_episodes, data, overrides, kind, reference, configs
+    )
     check_plan(preset, where=f"preset {path}")
     return preset
+
+
+def _agent_configs(configs: Any, path: Path) -> dict[str, dict[str, dict[str, Any]]]:
+    """``reproduce.configs``: agent -> the [agent]/[sb3] tables of its file (relative to the
+    preset); a file may hold only those tables (the env and the run are the preset's)."""
+    if not isinstance(configs, dict):
+        raise ValueError(f'preset {path}: reproduce.configs must be a table {{ dqn = "FILE" }}')
+    out = {}
+    for agent, file in configs.items():
+        where = f"preset {path}: reproduce.configs.{agent}"
+        if agent not in C.AGENT_NAMES:
+            raise ValueError(f"{where}: unknown agent{C.suggest(agent, list(C.AGENT_NAMES))}")
+        if not isinstance(file, str):
+            raise ValueError(f"{where}: expected a file name, got {file!r}")
+        data = C.load_toml(path.parent / file)
+        other = set(data) - {"agent", "sb3"}
+        if other:
+            raise ValueError(
+                f"{where}: {file} may hold only [agent] and [sb3] tables, not "
+                f"[{sorted(other)[0]}] (the env and the run are the preset's)"
+            )
+        tables = {section: dict(fields) for section, fields in data.items()}
+        name = tables.get("agent", {}).pop("name", agent)
+        if name != agent:
+            raise ValueError(f"{where}: {file} is a config of {name!r}, not of {agent!r}")
+        out[agent] = tables
+    return out
 
 
 def check_plan(preset: Preset, overrides: Sequence[str] = (), where: str = "") -> None:
