@@ -151,8 +151,8 @@ def test_preset_takes_a_config_file_per_agent(tmp_path):
 @pytest.mark.parametrize(
     ("configs", "file", "message"),
     [
-        ("{ dqm = 'c.toml' }", '[agent]\nlr = 0.1\n', "did you mean 'dqn'"),
-        ("{ dqn = 'c.toml' }", '[env]\nkappa = 0.5\n', "only [agent] and [sb3] tables"),
+        ("{ dqm = 'c.toml' }", "[agent]\nlr = 0.1\n", "did you mean 'dqn'"),
+        ("{ dqn = 'c.toml' }", "[env]\nkappa = 0.5\n", "only [agent] and [sb3] tables"),
         ("{ dqn = 'c.toml' }", '[agent]\nname = "double_dqn"\n', "a config of 'double_dqn'"),
         ("{ dqn = 'missing.toml' }", "", "not found"),
         ("{ dqn = 'c.toml' }", '[agent]\nlr = "fast"\n', "agent.lr"),
