@@ -378,11 +378,16 @@ def work(study: Study, max_trials: int | None = None) -> int:
             break
         s.sampler = make_sampler(study.budget, len(s.get_trials(deepcopy=False)) + salt)
         trial = s.ask()
+        # what is drawn after asking (the random start-up trials, every independent draw) is
+        # seeded by the trial's own number, which no other worker's trial has
+        s.sampler = make_sampler(study.budget, trial.number + salt)
         trial.set_user_attr("worker", _worker_id())
         trial.set_user_attr("heartbeat", time.time())
         values = study.space.sample(trial)
-        # workers asking at once may overshoot the budget or draw the same settings (the same
-        # history seeds the same draw): the later trial gives way
+        # workers asking at once may overshoot the budget or, from the same history, draw the
+        # same settings: the later trial gives way, once every trial asked with it has drawn
+        if trial.user_attrs.get("retry_of") is None and _others_running(s, trial):
+            time.sleep(1.0)
         why = _give_way(s, trial, values, study.trials)
         if why:
             s._storage.set_trial_user_attr(trial._trial_id, "failed", why)
@@ -403,6 +408,13 @@ def work(study: Study, max_trials: int | None = None) -> int:
             s.tell(trial, result)
         ran += 1
     return ran
+
+
+def _others_running(study_obj, trial) -> bool:
+    from optuna.trial import TrialState
+
+    running = study_obj.get_trials(deepcopy=False, states=(TrialState.RUNNING,))
+    return any(t.number != trial.number for t in running)
 
 
 def _give_way(study_obj, trial, values: Mapping[str, Any], budget: int) -> str | None:
