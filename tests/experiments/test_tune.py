@@ -243,11 +243,9 @@ def _tune_cmd(out, trials, *extra):
             "--out", str(out), *extra]  # fmt: skip
 
 
-def test_a_killed_study_reruns_the_interrupted_trial_and_loses_nothing_else(tmp_path):
-    out = tmp_path / "t"
-    argv = _tune_cmd(out, 3)
-    argv[argv.index("8")] = "40"
-    proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+def _stop_mid_trial(out, proc, sig):
+    """Send ``sig`` to the study's process once a trial has finished and the next one has
+    reported an evaluation."""
     try:
         deadline = time.monotonic() + 300
         while time.monotonic() < deadline:  # kill it mid-trial, after one has finished
@@ -264,9 +262,17 @@ def test_a_killed_study_reruns_the_interrupted_trial_and_loses_nothing_else(tmp_
                 break
         else:
             pytest.fail("the study did not start a second trial in time")
-        os.kill(proc.pid, signal.SIGKILL)
+        os.kill(proc.pid, sig)
     finally:
-        proc.wait()
+        proc.wait(timeout=120)
+
+
+def test_a_killed_study_reruns_the_interrupted_trial_and_loses_nothing_else(tmp_path):
+    out = tmp_path / "t"
+    argv = _tune_cmd(out, 3)
+    argv[argv.index("8")] = "40"
+    proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    _stop_mid_trial(out, proc, signal.SIGKILL)
     before = load(out).get_trials()
     killed = before[-1]
     assert killed.state == TrialState.RUNNING
@@ -368,3 +374,17 @@ def test_recover_fails_only_the_trials_whose_worker_is_gone(tmp_path, monkeypatc
     assert sorted(retries) == [0, 1, 2, 3]
     assert all(t.state == TrialState.WAITING for t in trials[4:])
     assert retries[1].system_attrs["fixed_params"] == trials[1].params  # the same settings
+
+
+def test_sigterm_marks_the_trial_interrupted_and_queues_it_again(tmp_path):
+    out = tmp_path / "t"
+    argv = _tune_cmd(out, 3)
+    argv[argv.index("8")] = "40"
+    proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    _stop_mid_trial(out, proc, signal.SIGTERM)
+    assert proc.returncode == 130  # stopped as Ctrl-C stops it
+    trials = load(out).get_trials()
+    stopped = [t for t in trials if t.state == TrialState.FAIL]
+    assert len(stopped) == 1 and stopped[0].user_attrs["failed"] == "interrupted"
+    queued = [t for t in trials if t.state == TrialState.WAITING]
+    assert [t.user_attrs["retry_of"] for t in queued] == [stopped[0].number]

@@ -21,10 +21,13 @@ the same ``--storage`` database URL, share one study.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
 import shutil
+import signal
 import socket
+import threading
 import time
 import tomllib
 from collections.abc import Mapping, Sequence
@@ -366,6 +369,29 @@ def _counts(study_obj) -> dict[str, int]:
 def work(study: Study, max_trials: int | None = None) -> int:
     """One worker: run trials until the study has ``study.trials`` finished ones (or this
     worker has run ``max_trials``); returns the number it ran."""
+    with _terminate_as_interrupt():
+        return _work(study, max_trials)
+
+
+@contextlib.contextmanager
+def _terminate_as_interrupt():
+    """SIGTERM (a scheduler's, or ``kill``) stops a worker as Ctrl-C does: its trial is marked
+    interrupted and queued again, instead of waiting to be found stale."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _work(study: Study, max_trials: int | None) -> int:
     import optuna
     from optuna.trial import TrialState
 
