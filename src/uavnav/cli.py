@@ -647,16 +647,16 @@ def cmd_tune(args: argparse.Namespace) -> int:
     )
     backend = _backend(args) if args.backend == "ray" or args.workers else None
     result = tune(study, backend=backend, progress=not args.no_progress)
-    n, best = result["counts"], result["best"]
+    best = result["best"]
     print(
-        f"tune {args.agent}: {n['finished']} of {args.trials} trials finished "
-        f"({n['pruned']} pruned), {result['episodes_trained']:,} episodes trained"
+        f"tune {args.agent}: {result['finished']} of {args.trials} trials finished "
+        f"({result['pruned']} pruned), {result['episodes_trained']:,} episodes trained"
     )
     if best is not None:
         print(
-            f"best: trial {best['number']}, score {best['value']:.4f} (success area "
-            f"{best['success_auc']:.3f}, final success {best['final_success']:.0%}); "
-            f"config: {study.agent_dir / 'best.toml'}"
+            f"best: trial {best.number}, score {best.value:.4f} (success area "
+            f"{best.user_attrs['success_auc']:.3f}, final success "
+            f"{best.user_attrs['final_success']:.0%}); config: {study.agent_dir / 'best.toml'}"
         )
     print(f"report: {study.folder}/report.md")
     return 0

@@ -18,7 +18,7 @@ from uavnav import config as C
 from uavnav.cli import main
 from uavnav.evaluate import Evaluation
 from uavnav.experiments import tune as T
-from uavnav.experiments.spaces import load_space
+from uavnav.experiments.spaces import as_sections, load_space
 
 # a smoke budget: 8 episodes x 2 seeds per trial, evaluated every 4 episodes on 3 maps
 TINY = [
@@ -111,7 +111,7 @@ def test_every_packaged_space_loads_and_samples_valid_configs():
         for _ in range(20):
             trial = study.ask()
             values = space.sample(trial)
-            C.build(agent=agent, overrides=[f"{k}={C._toml_value(v)}" for k, v in values.items()])
+            C.build(as_sections(values), agent=agent)
             if "agent.target_update" in values:  # the sampled sync knob is the one used
                 hard = values["agent.target_update"] == "hard"
                 assert ("agent.target_update_every" in values) == hard
@@ -243,9 +243,12 @@ def _tune_cmd(out, trials, *extra):
             "--out", str(out), *extra]  # fmt: skip
 
 
-def _stop_mid_trial(out, proc, sig):
-    """Send ``sig`` to the study's process once a trial has finished and the next one has
-    reported an evaluation."""
+def _stop_mid_trial(out, sig):
+    """Start a 3-trial study of 40-episode trials and send ``sig`` to its process once a trial
+    has finished and the next one has reported an evaluation; returns its command and process."""
+    argv = _tune_cmd(out, 3)
+    argv[argv.index("8")] = "40"
+    proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         deadline = time.monotonic() + 300
         while time.monotonic() < deadline:  # kill it mid-trial, after one has finished
@@ -265,14 +268,12 @@ def _stop_mid_trial(out, proc, sig):
         os.kill(proc.pid, sig)
     finally:
         proc.wait(timeout=120)
+    return argv, proc
 
 
 def test_a_killed_study_reruns_the_interrupted_trial_and_loses_nothing_else(tmp_path):
     out = tmp_path / "t"
-    argv = _tune_cmd(out, 3)
-    argv[argv.index("8")] = "40"
-    proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    _stop_mid_trial(out, proc, signal.SIGKILL)
+    argv, proc = _stop_mid_trial(out, signal.SIGKILL)
     before = load(out).get_trials()
     killed = before[-1]
     assert killed.state == TrialState.RUNNING
@@ -378,10 +379,7 @@ def test_recover_fails_only_the_trials_whose_worker_is_gone(tmp_path, monkeypatc
 
 def test_sigterm_marks_the_trial_interrupted_and_queues_it_again(tmp_path):
     out = tmp_path / "t"
-    argv = _tune_cmd(out, 3)
-    argv[argv.index("8")] = "40"
-    proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    _stop_mid_trial(out, proc, signal.SIGTERM)
+    argv, proc = _stop_mid_trial(out, signal.SIGTERM)
     assert proc.returncode == 130  # stopped as Ctrl-C stops it
     trials = load(out).get_trials()
     stopped = [t for t in trials if t.state == TrialState.FAIL]

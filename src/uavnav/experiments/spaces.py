@@ -25,7 +25,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -144,7 +144,7 @@ def load_space(
         raise ValueError(f'{where}: samples no field; add a table such as ["agent.lr"]')
     space = Space(agent, tuple(params), str(path))
     if build is None:
-        build = lambda values: C.build(agent=agent, overrides=_as_overrides(values))  # noqa: E731
+        build = lambda values: C.build(as_sections(values), agent=agent)  # noqa: E731
     _check_values(space, build, where)
     return space
 
@@ -226,5 +226,11 @@ def _check_values(space: Space, build: Callable[[dict[str, Any]], Any], where: s
                 raise ValueError(f"{where}: {p.key} = {value!r} is refused: {exc}") from None
 
 
-def _as_overrides(values: dict[str, Any]) -> list[str]:
-    return [f"{k}={C._toml_value(v)}" for k, v in values.items()]
+def as_sections(values: Mapping[str, Any], into: dict[str, dict[str, Any]] | None = None):
+    """``{section.field: value}`` as config sections ``{section: {field: value}}``, added to
+    ``into`` (a dict of sections, changed in place) when given."""
+    out = into if into is not None else {}
+    for key, value in values.items():
+        section, name = key.split(".", 1)
+        out.setdefault(section, {})[name] = value
+    return out

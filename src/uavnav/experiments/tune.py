@@ -37,7 +37,7 @@ from typing import Any
 
 from uavnav import config as C
 from uavnav.evaluate import Evaluation
-from uavnav.experiments.spaces import Space, load_space
+from uavnav.experiments.spaces import Space, as_sections, load_space
 
 #: held-out maps of the tuning evaluations: a seed of their own, so the tuned preset's final
 #: judgement (train.eval_seed's maps) is on maps no trial was scored on
@@ -229,10 +229,7 @@ class Study:
             eval_seed=TUNING_EVAL_SEED,
             checkpoint_every=0,
         )
-        for key, value in values.items():
-            section, name = key.split(".", 1)
-            data.setdefault(section, {})[name] = value
-        return C.build(data, agent=self.agent)
+        return C.build(as_sections(values, data), agent=self.agent)
 
 
 def prepare(
@@ -531,9 +528,7 @@ def best_toml(study: Study, trial) -> str:
     for section, fields in study.base.items():
         if section in ("agent", "sb3", "env"):
             sections.setdefault(section, {}).update(fields)
-    for key, value in trial.params.items():
-        section, name = key.split(".", 1)
-        sections.setdefault(section, {})[name] = value
+    as_sections(trial.params, sections)
     lines = [
         f"# The best of {study.trials} trials of `uavnav tune --agent {study.agent}`: trial "
         f"{trial.number}, score {trial.value:.4f}",
@@ -544,15 +539,17 @@ def best_toml(study: Study, trial) -> str:
     ]
     for section, fields in sections.items():
         lines.append(f"[{section}]")
-        lines += [f"{k} = {C._toml_value(v)}" for k, v in fields.items()]
+        lines += [f"{k} = {C.toml_value(v)}" for k, v in fields.items()]
         lines.append("")
     return "\n".join(lines)
 
 
-def write_best(study: Study) -> Path | None:
+def write_best(study: Study, study_obj) -> Path | None:
+    """Write ``AGENT/best.toml`` from the best finished trial of ``study_obj`` (the loaded
+    study); None while no trial has completed."""
     from uavnav.files import atomic_write_text
 
-    trial = best_trial(study.load())
+    trial = best_trial(study_obj)
     if trial is None:
         return None
     text = best_toml(study, trial)
@@ -563,41 +560,42 @@ def write_best(study: Study) -> Path | None:
     return path
 
 
-def summary(study: Study) -> dict[str, Any]:
-    """The study's budget and results as plain data (for the report and the CLI)."""
-    s = study.load()
-    n = _counts(s)
-    best = best_trial(s)
-    spent = sum(
-        (t.last_step or 0) * len(study.budget.seeds)
-        for t in s.get_trials(deepcopy=False)
-        if t.state.is_finished() and t.state.name in ("COMPLETE", "PRUNED")
-    )
+def study_summary(study_obj) -> dict[str, Any]:
+    """An Optuna study's budget and results as plain values (the CLI, the progress bar and the
+    report all read this): trials by state, episodes trained (each finished trial's last
+    evaluated episode x the seeds), its trials' wall time, and the best trial."""
+    n = _counts(study_obj)
+    finished = [
+        t for t in study_obj.get_trials(deepcopy=False) if t.state.name in ("COMPLETE", "PRUNED")
+    ]
+    budget = study_obj.user_attrs.get("budget", {})
     return {
-        "agent": study.agent,
-        "budget": study.budget.to_dict(),
-        "trials": study.trials,
-        "counts": n,
-        "episodes_trained": spent,
-        "best": None
-        if best is None
-        else {
-            "number": best.number,
-            "value": best.value,
-            "success_auc": best.user_attrs.get("success_auc"),
-            "final_success": best.user_attrs.get("final_success"),
-            "params": dict(best.params),
-        },
+        "agent": study_obj.study_name,
+        "budget": budget,
+        "finished": n["finished"],
+        "complete": n["complete"],
+        "pruned": n["pruned"],
+        "failed": n["fail"],
+        "running": n["running"] + n["waiting"],
+        "episodes_trained": sum(t.last_step or 0 for t in finished)
+        * (len(budget.get("seeds", [])) or 1),
+        "wall_s": sum(
+            (t.datetime_complete - t.datetime_start).total_seconds()
+            for t in finished
+            if t.datetime_complete and t.datetime_start
+        ),
+        "best": best_trial(study_obj),
     }
 
 
 def tune(study: Study, workers: int = 1, backend=None, progress: bool = True) -> dict[str, Any]:
     """Run ``study`` to its trial count on ``workers`` local processes (or ``backend``'s
-    tasks), then write best.toml and the report; returns :func:`summary`."""
+    tasks), then write best.toml and the report; returns :func:`study_summary`."""
     from uavnav.experiments.backends import LocalBackend, drive
 
     backend = backend or LocalBackend(workers)
-    bar = _Bar(study, progress)
+    s = study.load()  # one storage for the bar and the results (a journal is read on opening)
+    bar = _Bar(study, s, progress)
     try:
         if backend.name == "local" and backend.slots == 1:
             _in_process(study, bar)
@@ -605,11 +603,11 @@ def tune(study: Study, workers: int = 1, backend=None, progress: bool = True) ->
             drive(backend, work, [study] * backend.slots, on_tick=bar, interval=5.0)
     finally:
         bar.close()
-    write_best(study)
+    write_best(study, s)
     from uavnav.experiments.tune_report import write_tuning_report
 
     write_tuning_report(Path(study.folder), study.storage_url)
-    return summary(study)
+    return study_summary(s)
 
 
 def _in_process(study: Study, bar) -> None:
@@ -620,8 +618,8 @@ def _in_process(study: Study, bar) -> None:
 class _Bar:
     """Finished trials of the study out of its budget, with the best score so far."""
 
-    def __init__(self, study: Study, enabled: bool) -> None:
-        self.study = study
+    def __init__(self, study: Study, study_obj, enabled: bool) -> None:
+        self.trials, self.study_obj = study.trials, study_obj
         self.bar = None
         self.last = 0.0
         if enabled:
@@ -634,13 +632,11 @@ class _Bar:
         if self.bar is None or (not force and time.monotonic() - self.last < 10):
             return
         self.last = time.monotonic()
-        s = self.study.load()
-        n = _counts(s)
-        best = best_trial(s)
-        self.bar.n = min(n["finished"], self.study.trials)
+        n = study_summary(self.study_obj)
+        self.bar.n = min(n["finished"], self.trials)
         text = f"running {n['running']}, pruned {n['pruned']}"
-        if best is not None:
-            text += f", best {best.value:.3f} (trial {best.number})"
+        if n["best"] is not None:
+            text += f", best {n['best'].value:.3f} (trial {n['best'].number})"
         self.bar.set_postfix_str(text, refresh=False)
         self.bar.refresh()
 
@@ -662,7 +658,7 @@ __all__ = [
     "return_fraction",
     "run_trial",
     "score",
-    "summary",
+    "study_summary",
     "tune",
     "work",
 ]

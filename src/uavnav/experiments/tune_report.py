@@ -12,7 +12,7 @@ import warnings
 from pathlib import Path
 from typing import Any
 
-from uavnav.experiments.tune import RETURN_WEIGHT, TUNING_EVAL_SEED, best_trial, open_storage
+from uavnav.experiments.tune import RETURN_WEIGHT, TUNING_EVAL_SEED, open_storage, study_summary
 
 
 def _studies(folder: Path, storage_url: str | None) -> list[Any]:
@@ -22,35 +22,6 @@ def _studies(folder: Path, storage_url: str | None) -> list[Any]:
     storage = open_storage(storage_url, folder)
     names = optuna.study.get_all_study_names(storage)
     return [optuna.load_study(study_name=n, storage=storage) for n in sorted(names)]
-
-
-def study_row(study) -> dict[str, Any]:
-    """One agent's budget and result as plain values."""
-    trials = study.get_trials(deepcopy=False)
-    budget = study.user_attrs.get("budget", {})
-    by_state: dict[str, int] = {}
-    for t in trials:
-        by_state[t.state.name] = by_state.get(t.state.name, 0) + 1
-    finished = [t for t in trials if t.state.name in ("COMPLETE", "PRUNED")]
-    seeds = len(budget.get("seeds", [])) or 1
-    wall = sum(
-        (t.datetime_complete - t.datetime_start).total_seconds()
-        for t in finished
-        if t.datetime_complete and t.datetime_start
-    )
-    best = best_trial(study)
-    return {
-        "agent": study.study_name,
-        "budget": budget,
-        "finished": len(finished),
-        "complete": by_state.get("COMPLETE", 0),
-        "pruned": by_state.get("PRUNED", 0),
-        "failed": by_state.get("FAIL", 0),
-        "running": by_state.get("RUNNING", 0) + by_state.get("WAITING", 0),
-        "episodes_trained": sum((t.last_step or 0) for t in finished) * seeds,
-        "wall_s": wall,
-        "best": best,
-    }
 
 
 def _figures(study, out: Path) -> list[tuple[str, str]]:
@@ -103,7 +74,7 @@ def write_tuning_report(folder: str | Path, storage_url: str | None = None) -> P
 
     folder = Path(folder)
     studies = _studies(folder, storage_url)
-    rows = [study_row(s) for s in studies]
+    rows = [study_summary(s) for s in studies]
     lines = [
         "# Tuning studies",
         "",
