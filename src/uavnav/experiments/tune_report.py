@@ -37,7 +37,7 @@ def _figures(study, out: Path) -> list[tuple[str, str]]:
     made = []
     plots = [
         ("history", "score per trial and best so far", ovm.plot_optimization_history),
-        ("importance", "parameter importances (fANOVA)", ovm.plot_param_importances),
+        ("importance", "parameter importances (PED-ANOVA)", ovm.plot_param_importances),
         ("curves", "score so far at each held-out evaluation", ovm.plot_intermediate_values),
     ]
     complete = [t for t in study.get_trials(deepcopy=False) if t.state.name == "COMPLETE"]
