@@ -23,14 +23,19 @@ def train_runs(
     on_evaluation: EvaluationHook | None = None,
 ) -> list[RunResult]:
     """Train ``config`` once per seed, seed ``seeds[i]`` into ``outs[i]`` (``config.train.seed``
-    is ignored); one :class:`~uavnav.runfolder.RunResult` per seed, in order."""
+    is ignored); one :class:`~uavnav.runfolder.RunResult` per seed, in order. Our agents' seeds
+    train stacked; an SB3 baseline's one after another, or side by side without progress bars
+    when ``on_evaluation`` watches several (:func:`uavnav.baselines.sb3.train_sb3_seeds`)."""
     from uavnav.train_batched import seed_config
 
     seeds, outs = [int(s) for s in seeds], [Path(o) for o in outs]
     kwargs = dict(progress=progress, tensorboard=tensorboard, on_evaluation=on_evaluation)
     if is_sb3(config.agent.name):
-        from uavnav.baselines.sb3 import train_sb3
+        from uavnav.baselines.sb3 import train_sb3, train_sb3_seeds
 
+        if on_evaluation is not None and len(seeds) > 1:  # the hook compares seeds at each episode
+            configs = [seed_config(config, s) for s in seeds]
+            return train_sb3_seeds(configs, outs, on_evaluation, tensorboard=tensorboard)
         return [
             train_sb3(seed_config(config, s), out, **kwargs)
             for s, out in zip(seeds, outs, strict=True)

@@ -5,6 +5,9 @@ import csv
 import json
 import math
 import os
+import signal
+import threading
+import time
 
 import numpy as np
 import pytest
@@ -21,6 +24,8 @@ from uavnav.baselines.sb3_parts import StepCallback  # noqa: E402
 from uavnav.cli import main  # noqa: E402
 from uavnav.evaluate import Evaluation  # noqa: E402
 from uavnav.runfolder import METRICS  # noqa: E402
+from uavnav.runs import train_runs  # noqa: E402
+from uavnav.train_batched import seed_config  # noqa: E402
 
 MODELS = {"sb3_ppo": PPO, "sb3_dqn": DQN, "sb3_qrdqn": QRDQN}
 #: tiny budgets: 9 episodes of at most 40 steps, an evaluation every 3 on 3 maps
@@ -44,6 +49,10 @@ def tiny(agent, *extra):
 def read_rows(path):
     with open(path, newline="") as fh:
         return list(csv.DictReader(fh))
+
+
+def running_threads():
+    return [t for t in threading.enumerate() if t is not threading.main_thread() and t.is_alive()]
 
 
 def without_wall_time(rows):
@@ -317,6 +326,86 @@ def test_the_evaluation_hook_sees_each_evaluation_and_can_stop_the_run(tmp_path)
     if os.path.isdir("/proc/self/fd"):  # the logs are closed
         held = {os.path.realpath(f"/proc/self/fd/{fd}") for fd in os.listdir("/proc/self/fd")}
         assert not [p for p in held if p.startswith(str((tmp_path / "b").resolve()))]
+
+
+@pytest.mark.parametrize("agent", list(MODELS))
+def test_watched_seeds_take_turns_and_each_is_its_run_alone(agent, tmp_path):
+    # A hook over two seeds sees both at an episode before either goes on, and each seed's
+    # logs are those of the same seed trained alone (its global RNG state kept across turns).
+    cfg = tiny(agent)
+    calls = []
+    outs = [tmp_path / "both" / f"seed-{s}" for s in (3, 4)]
+    results = train_runs(
+        cfg,
+        [3, 4],
+        outs,
+        progress=False,
+        tensorboard=False,
+        on_evaluation=lambda *a: calls.append(a),
+    )
+    assert [r.out for r in results] == outs
+    assert [(s, e) for s, e, *_ in calls] == [(s, e) for e in (3, 6, 9) for s in (3, 4)]
+    for seed, out in zip((3, 4), outs, strict=True):
+        train_sb3(
+            seed_config(cfg, seed), tmp_path / f"alone-{seed}", progress=False, tensorboard=False
+        )
+        for log in ("metrics.csv", "evaluations.csv"):
+            together = without_wall_time(read_rows(out / log))
+            alone = without_wall_time(read_rows(tmp_path / f"alone-{seed}" / log))
+            assert together == alone, (seed, log)
+    assert not running_threads()
+
+
+def test_an_exception_in_one_watched_seed_stops_them_all(tmp_path):
+    class Stop(Exception):
+        pass
+
+    def stop_seed_4_at_6(seed, episode, env_steps, evaluation):
+        if (seed, episode) == (4, 6):
+            raise Stop
+
+    outs = [tmp_path / f"seed-{s}" for s in (3, 4)]
+    with pytest.raises(Stop):
+        train_runs(
+            tiny("sb3_dqn"),
+            [3, 4],
+            outs,
+            progress=False,
+            tensorboard=False,
+            on_evaluation=stop_seed_4_at_6,
+        )
+    assert not running_threads()
+    for out in outs:  # seed 3 waited at episode 6 for seed 4 and went no further
+        assert [int(r["episode"]) for r in read_rows(out / "metrics.csv")] == list(range(1, 7))
+        assert not (out / "summary.json").exists()
+
+
+def test_ctrl_c_stops_watched_seeds_at_once(tmp_path):
+    # the signal reaches the main thread, which waits for the seeds' threads: they stop at
+    # their next step, their logs closed, and the KeyboardInterrupt is raised
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGALRM, interrupt)
+    outs = [tmp_path / f"seed-{s}" for s in (3, 4)]
+    start = time.perf_counter()
+    try:
+        signal.setitimer(signal.ITIMER_REAL, 1.0)
+        with pytest.raises(KeyboardInterrupt):
+            train_runs(
+                tiny("sb3_dqn", "train.episodes=100000", "train.eval_every=50000"),
+                [3, 4],
+                outs,
+                progress=False,
+                tensorboard=False,
+                on_evaluation=lambda *a: None,
+            )
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, previous)
+    assert time.perf_counter() - start < 30
+    assert not running_threads()
+    assert read_rows(outs[0] / "metrics.csv")  # seed 3 trained, its rows flushed on closing
 
 
 def test_a_truncation_is_not_stored_as_terminal(tmp_path):

@@ -12,6 +12,10 @@ last info; after every step :class:`_Episodes` logs those episodes, evaluates th
 policy on the held-out maps at the run folder's cadence, and ends ``learn`` after
 ``train.episodes`` episodes (counted over all envs).
 
+Several seeds watched by one evaluation hook (a tuning trial's pruner) train side by side
+(:func:`train_sb3_seeds`): each seed in its own thread, one thread at a time, taking turns at
+every held-out evaluation, so that the hook sees every seed at an episode before any goes on.
+
 SB3 runs cannot resume exactly: an interrupted run starts again from episode 1.
 """
 
@@ -20,14 +24,18 @@ from __future__ import annotations
 import importlib.util
 import math
 import os
+import random
 import sys
+import threading
 import time
 from collections import deque
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
+import torch
 
 from uavnav.config import SB3_AGENTS, RunConfig
 from uavnav.env.uavnav_env import UAVNavEnv
@@ -217,8 +225,131 @@ def train_sb3(
         return _train_sb3(config, Path(out), progress, tensorboard, on_evaluation)
 
 
+def train_sb3_seeds(
+    configs: Sequence[RunConfig],
+    outs: Sequence[str | os.PathLike],
+    on_evaluation: EvaluationHook,
+    tensorboard: bool = True,
+) -> list[RunResult]:
+    """Train ``configs[i]`` (one seed each) into ``outs[i]`` side by side: one thread per seed,
+    one running at a time, in turn from one held-out evaluation to the next, so that
+    ``on_evaluation`` sees every seed's evaluation of an episode before any seed goes further.
+    Each seed keeps its own global RNG state across the turns, so its run is the run
+    :func:`train_sb3` makes of it alone. An exception in any seed (the hook's
+    ``optuna.TrialPruned``, Ctrl-C) stops them all and is raised here."""
+    for config in configs:
+        require_sb3(config.agent.name)
+    turns = _Turns(len(configs))
+    results: list[RunResult | None] = [None] * len(configs)
+
+    def run(i: int) -> None:
+        seat = _Seat(turns, i)
+
+        def hook(seed: int, episode: int, env_steps: int, ev) -> None:
+            on_evaluation(seed, episode, env_steps, ev)
+            seat.pass_turn()
+
+        try:
+            seat.take_turn()
+            results[i] = _train_sb3(configs[i], Path(outs[i]), False, tensorboard, hook, seat)
+            turns.finish(i)
+        except _Stopped:
+            pass
+        except BaseException as exc:  # noqa: BLE001  (re-raised by the caller's thread)
+            turns.fail(exc)
+
+    threads = [threading.Thread(target=run, args=(i,), daemon=True) for i in range(len(configs))]
+    with torch_settings(configs[0].train.torch_threads):
+        try:
+            for thread in threads:
+                thread.start()
+            for thread in threads:
+                thread.join()
+        except BaseException as exc:  # Ctrl-C while waiting: stop the seeds, then raise it
+            turns.fail(exc)
+            for thread in threads:
+                thread.join()
+            raise
+    if turns.error is not None:
+        raise turns.error
+    return [r for r in results if r is not None]
+
+
+class _Stopped(Exception):
+    """Ends a seed's thread because another seed failed."""
+
+
+class _Turns:
+    """Threads that run one at a time, in a fixed rotation over those not finished; the first
+    exception of any ends them all."""
+
+    def __init__(self, n: int) -> None:
+        self.lock = threading.Condition()
+        self.turn: int | None = 0
+        self.live = list(range(n))
+        self.error: BaseException | None = None
+
+    def wait_for(self, i: int) -> None:
+        with self.lock:
+            self.lock.wait_for(lambda: self.turn == i or self.error is not None)
+        if self.error is not None:
+            raise _Stopped
+
+    def pass_on(self, i: int) -> None:
+        """The turn goes from ``i`` to the next live seat (``i`` itself when it is the last)."""
+        with self.lock:
+            after = [j for j in self.live if j > i] + [j for j in self.live if j <= i]
+            self.turn = after[0] if after else None
+            self.lock.notify_all()
+
+    def finish(self, i: int) -> None:
+        with self.lock:
+            self.live.remove(i)
+        self.pass_on(i)
+
+    def fail(self, exc: BaseException) -> None:
+        with self.lock:
+            if self.error is None:
+                self.error = exc
+            self.lock.notify_all()
+
+
+class _Seat:
+    """One seed's place in :class:`_Turns`: its global RNG state while others run, and the time
+    it spent waiting (not counted in its wall time)."""
+
+    def __init__(self, turns: _Turns, i: int) -> None:
+        self.turns, self.i = turns, i
+        self.rng: tuple | None = None
+        self.waited = 0.0
+
+    def take_turn(self) -> None:
+        self.turns.wait_for(self.i)
+        if self.rng is not None:
+            random.setstate(self.rng[0])
+            np.random.set_state(self.rng[1])  # noqa: NPY002  (SB3's exploration draws from it)
+            torch.set_rng_state(self.rng[2])
+
+    def pass_turn(self) -> None:
+        self.rng = (random.getstate(), np.random.get_state(), torch.get_rng_state())  # noqa: NPY002
+        start = time.perf_counter()
+        self.turns.pass_on(self.i)
+        self.take_turn()
+        self.waited += time.perf_counter() - start
+
+    def check(self) -> None:
+        """Stop this seed at once when another has failed."""
+        if self.turns.error is not None:
+            raise _Stopped
+
+
 def _train_sb3(
-    config: RunConfig, out: Path, progress: bool, tensorboard: bool, on_evaluation
+    config: RunConfig,
+    out: Path,
+    progress: bool,
+    tensorboard: bool,
+    on_evaluation,
+    seat: _Seat | None = None,
 ) -> RunResult:
     from uavnav.baselines.sb3_parts import StepCallback
 
@@ -230,7 +361,7 @@ def _train_sb3(
     maps = held_out_maps(config.env, tc.eval_maps, tc.eval_seed, config.agent.gamma)
     folder.open()
     bar = progress_bar(tc.episodes, config.agent.name, progress)
-    episodes = _Episodes(config, folder, model, maps, bar)
+    episodes = _Episodes(config, folder, model, maps, bar, seat)
     try:
         model.learn(
             total_timesteps=timestep_bound(config),
@@ -245,15 +376,18 @@ def _train_sb3(
             bar.close()
     if episodes.done != tc.episodes:
         raise RuntimeError(f"{out}: SB3 stopped after {episodes.done} of {tc.episodes} episodes")
-    return folder.finish(model, episodes.env_steps, time.perf_counter() - episodes.start)
+    return folder.finish(model, episodes.env_steps, episodes.elapsed())
 
 
 class _Episodes:
     """The end of each training episode: its metrics.csv row, the held-out evaluation and the
     checkpoint when due, the progress bar; :meth:`after_step` is False once the budget is done."""
 
-    def __init__(self, config: RunConfig, folder: Sb3RunFolder, model, maps, bar) -> None:
+    def __init__(
+        self, config: RunConfig, folder: Sb3RunFolder, model, maps, bar, seat: _Seat | None
+    ) -> None:
         self.config, self.folder, self.model, self.maps, self.bar = config, folder, model, maps, bar
+        self.seat = seat
         self.done = 0
         self.env_steps = 0
         self.updates = 0
@@ -263,12 +397,18 @@ class _Episodes:
         self.successes: deque[bool] = deque(maxlen=window)
         self.start = time.perf_counter()
 
+    def elapsed(self) -> float:
+        """Seconds this run has trained (a seed's waits for its turn not counted)."""
+        return time.perf_counter() - self.start - (self.seat.waited if self.seat else 0.0)
+
     def greedy(self, obs: np.ndarray) -> int:
         """The deterministic policy (greedy Q for DQN and QR-DQN, the mode for PPO)."""
         return int(self.model.predict(obs, deterministic=True)[0])
 
     def after_step(self, infos: list[dict[str, Any]], env_steps: int) -> bool:
         self.env_steps = env_steps
+        if self.seat is not None:
+            self.seat.check()
         self._collect_loss()
         for info in infos:
             stats = info.get(STATS_KEY)
@@ -301,7 +441,7 @@ class _Episodes:
                 losses=self.losses,
                 smoothed=self.losses,  # loss_smoothing 1: L_hat = L
                 env_steps=self.env_steps,
-                wall_time=time.perf_counter() - self.start,
+                wall_time=self.elapsed(),
             )
         )
         self.losses = []
@@ -313,7 +453,7 @@ class _Episodes:
         if folder.checkpoint_due(episode):
             folder.checkpoint(model, episode, self.env_steps)
         if self.bar is not None:
-            elapsed = time.perf_counter() - self.start
+            elapsed = self.elapsed()
             rate = self.env_steps / elapsed if elapsed > 0 else 0.0
             explore = "" if math.isnan(epsilon) else f" eps {epsilon:.2f}"
             self.bar.update(1)
@@ -335,4 +475,5 @@ __all__ = [
     "restart_notice",
     "timestep_bound",
     "train_sb3",
+    "train_sb3_seeds",
 ]
