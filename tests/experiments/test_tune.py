@@ -112,6 +112,10 @@ def test_every_packaged_space_loads_and_samples_valid_configs():
             trial = study.ask()
             values = space.sample(trial)
             C.build(as_sections(values), agent=agent)
+            if "agent.train_every" in values and agent.startswith("sb3_"):  # replay ratio <= 1
+                gradient_steps = values.get("agent.gradient_steps", 1)
+                assert gradient_steps <= values["agent.train_every"]
+                assert ("agent.gradient_steps" in values) == (values["agent.train_every"] >= 8)
             if "agent.target_update" in values:  # the sampled sync knob is the one used
                 hard = values["agent.target_update"] == "hard"
                 assert ("agent.target_update_every" in values) == hard
@@ -130,6 +134,11 @@ def test_every_packaged_space_loads_and_samples_valid_configs():
         ('["agent.gamma"]\nchoices = [0.9, 1.5]\n', "agent.gamma = 1.5 is refused"),
         ('["agent.tau"]\nfloat = [0.001, 0.01]\nwhen = { "agent.double" = true }\n', "not sampled"),
         ('agent = "noisy_dqn"\n["agent.lr"]\nfloat = [1e-4, 1e-3]\n', "not of 'dqn'"),
+        (
+            '["agent.train_every"]\nchoices = [1, 2]\n["agent.gradient_steps"]\nchoices = [1, 2]\n'
+            'when = { "agent.train_every" = [2, 3] }\n',
+            "agent.train_every never takes 3",
+        ),
         ('["agent.lr"]\nfloat = [1e-4, 1e-3]\nspread = 2\n', "unknown option 'spread'"),
     ],
 )

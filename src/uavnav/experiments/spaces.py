@@ -16,7 +16,9 @@ A space names the config fields a study samples, one table per field::
 
 Each table gives exactly one of ``float = [low, high]``, ``int = [low, high]`` or
 ``choices = [...]``, optionally ``log = true`` or ``step = S``, and ``when``: sample the field
-only when each named field sampled before it took the given value. The env, the run (``train``)
+only when each named field sampled before it took the given value (or one of a list of values,
+``when = { "agent.train_every" = [8, 16] }``); otherwise the field keeps its default. The env,
+the run (``train``)
 and the agent's name stay fixed: a study compares settings of one agent on the shipped task.
 """
 
@@ -51,10 +53,11 @@ class Param:
     log: bool = False
     step: float | int | None = None
     when: tuple[tuple[str, Any], ...] = ()
-    """``(key, value)`` pairs that must all hold among the fields sampled before this one."""
+    """``(key, value)`` pairs that must all hold among the fields sampled before this one; a
+    tuple value holds when the field took any of its values."""
 
     def active(self, values: dict[str, Any]) -> bool:
-        return all(k in values and values[k] == v for k, v in self.when)
+        return all(k in values and _holds(values[k], v) for k, v in self.when)
 
     def suggest(self, trial) -> Any:
         """This field's value for an Optuna ``trial``."""
@@ -69,6 +72,10 @@ class Param:
     def extremes(self) -> list[Any]:
         """The values that bound the field (its ends, or every choice)."""
         return list(self.choices) if self.kind == "choices" else [self.low, self.high]
+
+
+def _holds(value: Any, condition: Any) -> bool:
+    return value in condition if isinstance(condition, tuple) else value == condition
 
 
 @dataclass(frozen=True)
@@ -100,7 +107,7 @@ class Space:
                     "choices": list(p.choices),
                     "log": p.log,
                     "step": p.step,
-                    "when": [list(w) for w in p.when],
+                    "when": [[k, list(v) if isinstance(v, tuple) else v] for k, v in p.when],
                 }
                 for p in self.params
             ],
@@ -209,19 +216,26 @@ def _when(key: str, when: Any, earlier: list[Param], where: str) -> tuple[tuple[
     if not isinstance(when, dict):
         raise ValueError(f'{where}: {key}: when must be a table, e.g. {{ "agent.double" = true }}')
     before = {p.key: p for p in earlier}
+    pairs = []
     for other, value in when.items():
         if other not in before:
             raise ValueError(f"{where}: {key}: when names {other}, which is not sampled before it")
-        if before[other].kind == "choices" and value not in before[other].choices:
-            raise ValueError(f"{where}: {key}: {other} never takes {value!r}")
-    return tuple(when.items())
+        values = value if isinstance(value, list) else [value]
+        if not values:
+            raise ValueError(f"{where}: {key}: when {other} = [] never holds")
+        for v in values:
+            if before[other].kind == "choices" and v not in before[other].choices:
+                raise ValueError(f"{where}: {key}: {other} never takes {v!r}")
+        pairs.append((other, tuple(value) if isinstance(value, list) else value))
+    return tuple(pairs)
 
 
 def _check_values(space: Space, build: Callable[[dict[str, Any]], Any], where: str) -> None:
     for p in space.params:
         for value in p.extremes():
+            when = {k: v[0] if isinstance(v, tuple) else v for k, v in p.when}
             try:
-                build({**dict(p.when), p.key: value})
+                build({**when, p.key: value})
             except (ValueError, TypeError) as exc:
                 raise ValueError(f"{where}: {p.key} = {value!r} is refused: {exc}") from None
 
