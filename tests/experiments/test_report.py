@@ -329,3 +329,64 @@ def test_time_to_solve_is_the_first_held_out_evaluation_at_95_percent(tmp_path):
     assert missed.solve_env_steps == last["env_steps"][-1]  # the whole run's
     assert missed.solve_wall == pytest.approx(last["wall_time"][-1])
     assert agent_stats("dqn", stats, reps=200).solved == 1
+
+
+def test_results_json_holds_every_finished_runs_numbers(tmp_path):
+    import json
+    import math
+
+    from uavnav.experiments.report.companions import _run_stats
+
+    fake_reproduction(tmp_path, ["dqn"])
+    for seed in (0, 1):
+        fake_run(tmp_path, "dqn", seed, learned_from=10)
+    R.write_report(tmp_path, reps=200)
+    data = json.loads((tmp_path / "results.json").read_text())
+    assert data["preset"] == "smoke" and data["seeds"] == [0, 1] and data["solved_at"] == 0.95
+    group = data["groups"]["dqn"]
+    assert group["agent"] == "dqn" and group["config"]["train"]["eval_every"] == 20
+    rep = R.read_reproduction(tmp_path)
+    want = [R.run_stats(r, 28.0, 40) for r in rep.runs_of("dqn")]
+    back = [_run_stats(row) for row in group["runs"]]
+    for a, b in zip(want, back, strict=True):
+        for name, value in vars(a).items():
+            other = getattr(b, name)
+            both_nan = isinstance(value, float) and math.isnan(value) and math.isnan(other)
+            assert both_nan or other == value, name
+
+
+def test_a_reproduction_inside_the_folder_is_compared_agent_by_agent(tmp_path):
+    import json
+    import shutil
+
+    agents = {"dqn": None, "improved_noisy_dqn": 8}
+    fake_reproduction(tmp_path, agents)
+    inner = tmp_path / "defaults"
+    fake_reproduction(inner, agents)
+    meta = json.loads((inner / "reproduce.json").read_text())
+    meta.update(preset="tuned-defaults", about="the same agents at their defaults")
+    (inner / "reproduce.json").write_text(json.dumps(meta))
+    for seed in (0, 1):
+        for agent, learned in agents.items():
+            fake_run(tmp_path, agent, seed, learned)
+        fake_run(inner, "dqn", seed, learned_from=10)  # learns there, never here
+        fake_run(inner, "improved_noisy_dqn", seed, learned_from=None)
+        cfg = inner / "runs" / "dqn" / f"seed-{seed}" / "config.toml"
+        cfg.write_text(C.to_toml(C.build(C.load_toml(cfg), ["agent.lr=0.01"])))
+    R.write_report(inner, reps=200)
+    text = R.write_report(tmp_path, reps=200).read_text()
+    assert "## Compared with `defaults/`: the same agents at their defaults" in text
+    assert "preset `tuned-defaults`" in text
+    rows = {}
+    for line in text.splitlines():
+        if line.startswith("| "):
+            rows[tuple(c.strip() for c in line.strip("|").split("|")[:2])] = line
+    here, there = rows[("DQN", "this report")], rows[("DQN", "`defaults/`")]
+    assert "| 0% [0%, 0%] |" in here and "| 0 of 2 | never | never |" in here
+    assert "| 100% [100%, 100%] |" in there and "| 2 of 2 | 700 [700, 700] |" in there
+    improved = rows[("Improved Noisy DQN", "`defaults/`")]
+    assert "| 0% [0%, 0%] |" in improved and "never (0 of 2 seeds)" in improved
+    assert "- DQN: the configs differ in `agent.lr`." in text
+    assert "Improved Noisy DQN: the configs differ" not in text
+    shutil.rmtree(inner / "runs")  # the companion's results.json is all the report reads of it
+    assert R.write_report(tmp_path, reps=200).read_text() == text

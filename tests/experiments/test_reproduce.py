@@ -166,3 +166,21 @@ def test_bad_per_agent_config_is_one_line(tmp_path, configs, file, message):
     )
     with pytest.raises((ValueError, TypeError), match=re.escape(message)):
         load_preset(str(preset))
+
+
+def test_about_is_one_line_recorded_with_the_plan(tmp_path):
+    preset = tmp_path / "p.toml"
+    preset.write_text("[reproduce]\nagents = ['dqn']\nseeds = [0]\nepisodes = 3\nabout = 5\n")
+    with pytest.raises(ValueError, match="reproduce.about must be a line of text"):
+        load_preset(str(preset))
+    preset.write_text(
+        "[reproduce]\nagents = ['dqn']\nseeds = [0]\nepisodes = 3\n"
+        "about = ' the agents at their defaults '\n"
+        "[train]\neval_every = 0\neval_maps = 2\ncheckpoint_every = 0\n"
+        "[agent]\nlearning_starts = 16\nbatch_size = 16\n"
+    )
+    p = load_preset(str(preset))
+    assert p.about == "the agents at their defaults"
+    reproduce(tmp_path / "out", p, workers=1, progress=False, report=False)
+    meta = json.loads((tmp_path / "out" / "reproduce.json").read_text())
+    assert meta["about"] == "the agents at their defaults"

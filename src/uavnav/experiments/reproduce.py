@@ -6,7 +6,8 @@ Stable-Baselines3 baselines may be listed too) and optional ``[env]``, ``[agent]
 ``[sb3]`` tables applied to every agent (each agent's own defaults fill the rest),
 ``[agent_overrides.NAME]`` tables for one agent only, and ``configs = { NAME = "FILE" }`` in
 ``[reproduce]``: a config file per agent (relative to the preset) whose ``[agent]`` and
-``[sb3]`` tables that agent's runs take, e.g. the ``best.toml`` of its tuning study.
+``[sb3]`` tables that agent's runs take, e.g. the ``best.toml`` of its tuning study, and
+``about``: one line saying what the plan is.
 
 The runs come in *groups*, one folder ``runs/GROUP/`` each. In an ordinary preset a group is
 an agent (group = agent name). A preset may instead list ``[variants.NAME]`` tables, each a
@@ -23,6 +24,9 @@ The folder it writes::
                                     versions, on which machine
     DIR/runs/GROUP/seed-S/          one ordinary run folder per (group, seed)
     DIR/report.md, DIR/figures/     the report, rebuilt by ``uavnav plot DIR`` from the runs
+    DIR/results.json                every finished run's numbers (what the tables aggregate)
+    DIR/NAME/                       optional: another reproduction of the same agents (e.g. at
+                                    their defaults), compared with this one in its report
 
 Rerunning the same command on the same folder skips finished runs (those with a
 ``summary.json``) and continues unfinished ones from their last resume checkpoint
@@ -106,6 +110,9 @@ class Preset:
     """The group the others are compared with (ablations); None: none."""
     agent_configs: dict[str, dict[str, dict[str, Any]]] = field(default_factory=dict)
     """Agent -> the ``[agent]``/``[sb3]`` tables of its config file (``reproduce.configs``)."""
+    about: str = ""
+    """``reproduce.about``: what the plan is, in one line (the heading of the comparison when
+    the reproduction is kept inside another's folder)."""
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -205,7 +212,7 @@ def load_preset(
     plan = data.pop("reproduce", None)
     if not isinstance(plan, dict):
         raise ValueError(f"preset {path}: needs a [reproduce] table with agents, seeds, episodes")
-    unknown = set(plan) - {"agents", "seeds", "episodes", "reference", "kind", "configs"}
+    unknown = set(plan) - {"agents", "seeds", "episodes", "reference", "kind", "configs", "about"}
     if unknown:
         raise ValueError(f"preset {path}: unknown reproduce field(s) {', '.join(sorted(unknown))}")
     overrides = data.pop("agent_overrides", {})
@@ -253,8 +260,20 @@ def load_preset(
     default_kind = "reproduce" if variants is None else ("ablation" if reference else "sweep")
     kind = plan.get("kind", default_kind)
     configs = _agent_configs(plan.get("configs", {}), path)
+    about = plan.get("about", "")
+    if not isinstance(about, str):
+        raise ValueError(f"preset {path}: reproduce.about must be a line of text")
     preset = Preset(
-        path.stem, groups, plan_seeds, plan_episodes, data, overrides, kind, reference, configs
+        path.stem,
+        groups,
+        plan_seeds,
+        plan_episodes,
+        data,
+        overrides,
+        kind,
+        reference,
+        configs,
+        about.strip(),
     )
     check_plan(preset, where=f"preset {path}")
     return preset
@@ -510,6 +529,7 @@ def reproduce(
         "command": command,
         "kind": preset.kind,
         "preset": preset.name,
+        "about": preset.about,
         "agents": list(preset.agents),
         "groups": {g.name: g.to_dict() for g in preset.groups},
         "reference": preset.reference,

@@ -5,12 +5,18 @@ from __future__ import annotations
 
 import json
 import os
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 from uavnav.experiments.report.architecture import figure_architecture
 from uavnav.experiments.report.claims import judge_claims
+from uavnav.experiments.report.companions import (
+    RESULTS_FILE,
+    read_companions,
+    results_dict,
+    section_companions,
+)
 from uavnav.experiments.report.figures import (
     FIGURES,
     GENERALISATION_FIGURE,
@@ -72,7 +78,7 @@ def write_report(folder: str | os.PathLike, reps: int = BOOTSTRAP_REPS) -> Path:
     """Write ``folder/report.md`` and its figures under ``folder/figures/`` from the folder's
     reproduce.json and run folders alone; returns the report's path."""
     from uavnav import config as C
-    from uavnav.files import atomic_write_text
+    from uavnav.files import atomic_write_text, json_text
 
     rep = read_reproduction(folder)
     figures = rep.folder / "figures"
@@ -117,6 +123,11 @@ def write_report(folder: str | os.PathLike, reps: int = BOOTSTRAP_REPS) -> Path:
                 f"{label(agent)}'s runs differ in length ({sorted(lengths)} episodes): "
                 "its curves are cut to the shortest."
             )
+    group_configs = {g: cfg.to_dict() for g, (cfg, _) in configs.items()}
+    atomic_write_text(
+        rep.folder / RESULTS_FILE, json_text(results_dict(rep, agents, group_configs))
+    )
+    companions = read_companions(rep.folder, reps)
     verdicts, comparisons = [], []
     if rep.variants:
         from uavnav.experiments.compare import compare_groups
@@ -179,12 +190,15 @@ def write_report(folder: str | os.PathLike, reps: int = BOOTSTRAP_REPS) -> Path:
         comparisons,
         general,
     )
+    companion_lines = section_companions(agents, group_configs, companions)
     out = rep.folder / "report.md"
-    atomic_write_text(out, render_markdown(ctx, configs))
+    atomic_write_text(out, render_markdown(ctx, configs, companion_lines))
     return out
 
 
-def render_markdown(ctx: _Context, configs: Mapping[str, tuple[Any, Run]]) -> str:
+def render_markdown(
+    ctx: _Context, configs: Mapping[str, tuple[Any, Run]], companions: Sequence[str] = ()
+) -> str:
     rep, meta = ctx.rep, ctx.rep.meta
     done = sum(r.finished for r in rep.runs)
     episodes = meta.get("episodes")
@@ -213,6 +227,7 @@ def render_markdown(ctx: _Context, configs: Mapping[str, tuple[Any, Run]]) -> st
     lines += _section_results(ctx)
     lines += _section_comparison(ctx) if rep.variants else _section_claims(ctx)
     lines += _section_generalisation(ctx)
+    lines += companions
     lines += _section_unfinished(ctx)
     lines += _section_reproduce(ctx, configs)
     return "\n".join(lines).rstrip() + "\n"
