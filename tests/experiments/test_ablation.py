@@ -56,6 +56,28 @@ def test_ablation_preset_differs_from_the_reference_in_exactly_the_removed_field
     assert {preset.config(n).train.eval_maps for n in preset.names} == {50}
 
 
+def test_tuned_ablation_adds_our_settings_back_to_the_tuned_agent_one_at_a_time():
+    from uavnav import config as C
+    from uavnav.experiments.reproduce import PRESET_DIR
+
+    preset = load_preset("ablation-tuned")
+    assert preset.kind == "ablation" and preset.reference == "tuned"
+    assert not {0, 1} & set(preset.seeds) and len(preset.seeds) == 5  # not the tuning seeds
+    tuned = C.load_toml(PRESET_DIR / "tuned" / "improved_noisy_dqn.toml")["agent"]
+    ref = _flat(preset.config("tuned"))
+    assert {f"agent.{k}": v for k, v in tuned.items()}.items() <= ref.items()
+    assert ref["agent.noisy_head"] is False and ref["agent.learn_sigma"] is True  # none of ours
+    added = {
+        "with_noisy_head": {"agent.noisy_head": True},
+        "with_plain_noisy_head": {"agent.noisy_head": True, "agent.head_bias_sigma": 0.0},
+        "with_fixed_sigma": {"agent.learn_sigma": False},
+    }
+    assert set(preset.names) == {"tuned", *added}
+    for name, fields in added.items():
+        cfg = _flat(preset.config(name))
+        assert {k: cfg[k] for k in cfg if cfg[k] != ref[k]} == fields, name
+
+
 def test_jobs_build_each_group_with_its_real_agent(tmp_path):
     preset = load_preset("ablation", seeds=[0], agents=["improved", "no_double", "noisy_dqn"])
     jobs = {j.group: j for j in plan_jobs(tmp_path, preset, workers=3)}
