@@ -26,6 +26,12 @@ def test_bundled_presets():
     assert smoke.config("dqn").train.episodes == smoke.episodes
 
 
+def test_every_bundled_preset_resolves_every_group():
+    for name in preset_names():
+        preset = load_preset(name)  # checks every group's config
+        assert preset.groups and preset.episodes >= 1, name
+
+
 def test_preset_errors_name_the_problem(tmp_path):
     with pytest.raises(ValueError, match="no such preset"):
         load_preset("papr")
