@@ -191,6 +191,9 @@ def test_tiny_study_writes_best_config_report_and_continues(tmp_path, capsys):
         assert sorted(t.intermediate_values) == [4, 8]  # the score so far at each evaluation
     best = max(done, key=lambda t: (t.value, t.user_attrs["final_success"]))
     text = (out / "dqn" / "best.toml").read_text()
+    assert text.startswith(
+        f"# The best of 2 trials of `uavnav tune --agent dqn`: trial {best.number}"
+    )
     cfg = C.build(tomllib.loads(text))
     assert cfg.agent.lr == pytest.approx(best.params["agent.lr"])
     assert cfg.agent.learning_starts == 16  # the study's own --set is part of the config
@@ -212,6 +215,17 @@ def test_tiny_study_writes_best_config_report_and_continues(tmp_path, capsys):
     argv[argv.index("8")] = "12"
     assert main(argv) == 2
     assert "was run with episodes = 8" in capsys.readouterr().err
+
+
+def test_best_toml_of_an_unfinished_study_says_so():
+    from types import SimpleNamespace
+
+    study = SimpleNamespace(
+        trials=24, agent="dqn", base={}, budget=SimpleNamespace(episodes=5000, seeds=(0, 1))
+    )
+    trial = SimpleNamespace(number=3, value=0.5, params={"agent.lr": 1e-3}, user_attrs={})
+    assert T.best_toml(study, trial, 7).startswith("# The best of 7 of 24 trials so far of")
+    assert T.best_toml(study, trial, 24).startswith("# The best of 24 trials of")
 
 
 def _score_from_folders(trial_dir, episodes):

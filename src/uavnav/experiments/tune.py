@@ -522,15 +522,18 @@ def best_trial(study_obj):
     return max(done, key=lambda t: (t.value, t.user_attrs.get("final_success", 0.0), -t.number))
 
 
-def best_toml(study: Study, trial) -> str:
-    """``best.toml``: the best trial's settings as a config ``uavnav train --config`` reads."""
+def best_toml(study: Study, trial, finished: int | None = None) -> str:
+    """``best.toml``: the best trial's settings as a config ``uavnav train --config`` reads;
+    ``finished``: the trials finished so far (the header says when the study is not done)."""
     sections: dict[str, dict[str, Any]] = {"agent": {"name": study.agent}}
     for section, fields in study.base.items():
         if section in ("agent", "sb3", "env"):
             sections.setdefault(section, {}).update(fields)
     as_sections(trial.params, sections)
+    done = study.trials if finished is None else finished
+    of = f"{done} trials" if done >= study.trials else f"{done} of {study.trials} trials so far"
     lines = [
-        f"# The best of {study.trials} trials of `uavnav tune --agent {study.agent}`: trial "
+        f"# The best of {of} of `uavnav tune --agent {study.agent}`: trial "
         f"{trial.number}, score {trial.value:.4f}",
         f"# (held-out success area {trial.user_attrs.get('success_auc', float('nan')):.3f}, "
         f"final success {trial.user_attrs.get('final_success', float('nan')):.0%}; "
@@ -552,7 +555,7 @@ def write_best(study: Study, study_obj) -> Path | None:
     trial = best_trial(study_obj)
     if trial is None:
         return None
-    text = best_toml(study, trial)
+    text = best_toml(study, trial, _counts(study_obj)["finished"])
     C.build(tomllib.loads(text))  # what train --config will read
     path = study.agent_dir / "best.toml"
     path.parent.mkdir(parents=True, exist_ok=True)
