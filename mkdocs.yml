@@ -24,6 +24,7 @@ nav:
   - Home: index.md
   - Environment and oracle: environment.md
   - Agents: agents.md
+  - Reproductions: reproducing.md
   - Tuning: tuning.md
   - Command line: cli.md
   - Python API: api.md
