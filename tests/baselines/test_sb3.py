@@ -11,6 +11,7 @@ import time
 
 import numpy as np
 import pytest
+import torch
 
 pytest.importorskip("stable_baselines3")
 pytest.importorskip("sb3_contrib")
@@ -540,3 +541,20 @@ def test_the_cli_offers_every_agent():
     from uavnav.cli import AGENT_CHOICES
 
     assert AGENT_CHOICES == C.AGENT_NAMES and set(C.SB3_AGENTS) <= set(C.AGENT_DEFAULTS)
+
+
+def test_watched_seeds_flush_denormals_as_a_run_alone_does(tmp_path, monkeypatch):
+    import uavnav.baselines.sb3 as sb3
+
+    seen = []
+    real = sb3._train_sb3
+
+    def spy(*args, **kwargs):
+        seen.append((torch.tensor([1e-39]) * 1.0).item())  # 0 when subnormals are flushed
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(sb3, "_train_sb3", spy)
+    outs = [tmp_path / f"seed-{s}" for s in (3, 4)]
+    cfg = tiny("sb3_dqn", "train.episodes=3")
+    train_runs(cfg, [3, 4], outs, progress=False, tensorboard=False, on_evaluation=lambda *a: None)
+    assert seen == [0.0, 0.0]

@@ -259,6 +259,7 @@ def train_sb3_seeds(
             turns.fail(exc)
 
     threads = [threading.Thread(target=run, args=(i,), daemon=True) for i in range(len(configs))]
+    # started within the settings: a thread takes the denormal flush of the one that starts it
     with torch_settings(configs[0].train.torch_threads):
         try:
             for thread in threads:
