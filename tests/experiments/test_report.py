@@ -390,3 +390,15 @@ def test_a_reproduction_inside_the_folder_is_compared_agent_by_agent(tmp_path):
     assert "Improved Noisy DQN: the configs differ" not in text
     shutil.rmtree(inner / "runs")  # the companion's results.json is all the report reads of it
     assert R.write_report(tmp_path, reps=200).read_text() == text
+
+
+def test_a_damaged_inner_results_json_is_one_line(tmp_path, capsys):
+    from uavnav.cli import main
+
+    fake_reproduction(tmp_path, ["dqn"])
+    fake_run(tmp_path, "dqn", 0, learned_from=10)
+    (tmp_path / "defaults").mkdir()
+    (tmp_path / "defaults" / "results.json").write_text('{"groups": {"dqn": {"runs": [{"x": 1')
+    assert main(["plot", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "defaults/results.json: not a results.json that uavnav wrote" in err[0]

@@ -84,17 +84,21 @@ def read_companions(folder: Path, reps: int = BOOTSTRAP_REPS) -> list[Companion]
     """The reproductions in ``folder``'s subfolders (those with a results.json), by name."""
     found = []
     for path in sorted(folder.glob(f"*/{RESULTS_FILE}")):
-        data = json.loads(path.read_text())
-        groups = data.get("groups", {})
+        try:
+            data = json.loads(path.read_text())
+            groups = data["groups"]
+            rows = {g: [_run_stats(r) for r in info.get("runs", [])] for g, info in groups.items()}
+        except (ValueError, KeyError, TypeError, AttributeError) as exc:
+            raise ValueError(
+                f"{path}: not a results.json that uavnav wrote ({type(exc).__name__}: {exc}); "
+                "rebuild it with uavnav plot on its folder, or remove it"
+            ) from None
         found.append(
             Companion(
                 path.parent.name,
                 data.get("about") or "",
                 data.get("preset") or "?",
-                {
-                    g: agent_stats(g, [_run_stats(r) for r in info.get("runs", [])], reps)
-                    for g, info in groups.items()
-                },
+                {g: agent_stats(g, runs, reps) for g, runs in rows.items()},
                 {g: info.get("config") or {} for g, info in groups.items()},
             )
         )
