@@ -35,6 +35,8 @@ nav:
       - The original defaults: results/spec-defaults/report.md
       - Ablation: results/ablation/report.md
       - The ablation run: results/ablation/README.md
+      - "Our additions, removed": results/ablation-ours/report.md
+      - "Our additions, removed: the run": results/ablation-ours/README.md
   - Learning log: learning.md
   - Benchmark history: bench-history.md
 # the tuning study's working files (trial run folders, its log) are data, not pages
