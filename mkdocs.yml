@@ -37,6 +37,8 @@ nav:
       - The ablation run: results/ablation/README.md
       - "Our additions, removed": results/ablation-ours/report.md
       - "Our additions, removed: the run": results/ablation-ours/README.md
+      - "Our additions, put back into the tuned agent": results/ablation-tuned/report.md
+      - "Our additions, put back: the run": results/ablation-tuned/README.md
   - Learning log: learning.md
   - Benchmark history: bench-history.md
 # the tuning study's working files (trial run folders, its log) are data, not pages
