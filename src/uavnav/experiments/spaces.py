@@ -18,8 +18,8 @@ Each table gives exactly one of ``float = [low, high]``, ``int = [low, high]`` o
 ``choices = [...]``, optionally ``log = true`` or ``step = S``, and ``when``: sample the field
 only when each named field sampled before it took the given value (or one of a list of values,
 ``when = { "agent.train_every" = [8, 16] }``); otherwise the field keeps its default. The env,
-the run (``train``)
-and the agent's name stay fixed: a study compares settings of one agent on the shipped task.
+the run (``train``) and the agent's name stay fixed: a study compares settings of one agent on
+the shipped task.
 """
 
 from __future__ import annotations

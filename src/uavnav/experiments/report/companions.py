@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from uavnav.experiments.report.load import Reproduction, label
+from uavnav.experiments.report.load import Reproduction, flat_config, label
 from uavnav.experiments.report.markdown import _table
 from uavnav.experiments.report.metrics import (
     BOOTSTRAP_REPS,
@@ -105,14 +105,10 @@ def read_companions(folder: Path, reps: int = BOOTSTRAP_REPS) -> list[Companion]
     return found
 
 
-def _flat(config: Mapping[str, Any]) -> dict[str, Any]:
-    return {f"{s}.{k}": v for s, fields in config.items() for k, v in fields.items()}
-
-
 def _differences(ours: Mapping[str, Any] | None, theirs: Mapping[str, Any] | None) -> list[str]:
     if not ours or not theirs:
         return []
-    a, b = _flat(ours), _flat(theirs)
+    a, b = flat_config(ours), flat_config(theirs)
     keys = sorted((set(a) | set(b)) - _SAME_RUN)
     return [k for k in keys if a.get(k) != b.get(k)]
 
@@ -152,9 +148,8 @@ def section_companions(
             "",
         ]
         rows, notes = [], []
-        for agent in [a for a in agents if a in c.agents] + [
-            a for a in c.agents if a not in agents
-        ]:
+        shared = [a for a in agents if a in c.agents]
+        for agent in shared + [a for a in c.agents if a not in agents]:
             if agent in agents:
                 rows.append(_row(agent, "this report", agents[agent]))
             if agent in c.agents:

@@ -131,14 +131,16 @@ def _load_config(run: Path):
     return C.build(C.load_toml(run / "config.toml"))
 
 
+def flat_config(config: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    """A config's ``{section: {field: value}}`` as ``{"section.field": value}``."""
+    return {f"{sec}.{k}": v for sec, fields in config.items() for k, v in fields.items()}
+
+
 def _seed_differences(rep: Reproduction, agent: str) -> list[str]:
     """``section.field`` names whose values differ between the agent's recorded configs."""
     flat: list[dict[str, Any]] = []
     for run in rep.runs_of(agent, finished=False):
         if (run.path / "config.toml").is_file():
-            data = _load_config(run.path).to_dict()
-            flat.append(
-                {f"{sec}.{k}": v for sec, fields in data.items() for k, v in fields.items()}
-            )
+            flat.append(flat_config(_load_config(run.path).to_dict()))
     keys = sorted({k for f in flat for k in f})
     return [k for k in keys if len({repr(f.get(k)) for f in flat}) > 1]
