@@ -96,6 +96,13 @@ def cmd_map(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bundled_presets() -> list[str]:
+    """The preset names under uavnav/configs/, read without importing the experiments."""
+    from pathlib import Path
+
+    return sorted(p.stem for p in (Path(__file__).parent / "configs").glob("*.toml"))
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(
         prog="uavnav",
@@ -333,7 +340,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--preset",
         default="quick",
         metavar="NAME",
-        help="a bundled preset (paper, quick, smoke, ablation) or a preset .toml file "
+        help=f"a bundled preset ({', '.join(_bundled_presets())}) or a preset .toml file "
         "(default quick)",
     )
     p.add_argument("--out", required=True, metavar="DIR", help="the reproduction folder")

@@ -26,6 +26,12 @@ def test_bundled_presets():
     assert smoke.config("dqn").train.episodes == smoke.episodes
 
 
+def test_reproduce_help_lists_the_bundled_presets():
+    from uavnav.cli import _bundled_presets
+
+    assert _bundled_presets() == preset_names() and "quick" in preset_names()
+
+
 def test_every_bundled_preset_resolves_every_group():
     for name in preset_names():
         preset = load_preset(name)  # checks every group's config
