@@ -17,8 +17,8 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --quiet -e ".[dev]"
 	touch $(STAMP)
 
-# the quick reproduction of the paper's experiment (4 agents x 3 seeds, about 10 minutes on
-# 2 cores); rerunning continues where it stopped
+# the quick reproduction: our 4 agents at their tuned configs x 3 seeds, about 9 minutes on
+# 2 cores; rerunning continues where it stopped
 run: $(STAMP)
 	$(VENV)/bin/uavnav reproduce --preset quick --out results/quick
 	@echo "Report: results/quick/report.md (figures in results/quick/figures/)"

@@ -30,6 +30,8 @@ nav:
   - Python API: api.md
   - Extending: extending.md
   - Results:
+      - "The quick reproduction (make run)": results/quick/report.md
+      - "The quick reproduction: the run": results/quick/README.md
       - The paper's experiment: results/paper/report.md
       - "The paper's experiment, compiled step (historical)": results/paper-compiled/report.md
       - The original defaults: results/spec-defaults/report.md
