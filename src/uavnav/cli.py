@@ -96,13 +96,6 @@ def cmd_map(args: argparse.Namespace) -> int:
     return 0
 
 
-def _bundled_presets() -> list[str]:
-    """The preset names under uavnav/configs/, read without importing the experiments."""
-    from pathlib import Path
-
-    return sorted(p.stem for p in (Path(__file__).parent / "configs").glob("*.toml"))
-
-
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(
         prog="uavnav",
@@ -113,6 +106,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     from uavnav import __version__
     from uavnav import cli_policies as P  # evaluate, enjoy, export
+    from uavnav.experiments.presets import preset_names
 
     parser.add_argument("--version", action="version", version=f"uavnav {__version__}")
     sub = parser.add_subparsers(
@@ -340,7 +334,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--preset",
         default="quick",
         metavar="NAME",
-        help=f"a bundled preset ({', '.join(_bundled_presets())}) or a preset .toml file "
+        help=f"a bundled preset ({', '.join(preset_names())}) or a preset .toml file "
         "(default quick)",
     )
     p.add_argument("--out", required=True, metavar="DIR", help="the reproduction folder")

@@ -26,10 +26,15 @@ def test_bundled_presets():
     assert smoke.config("dqn").train.episodes == smoke.episodes
 
 
-def test_reproduce_help_lists_the_bundled_presets():
-    from uavnav.cli import _bundled_presets
+def test_reproduce_help_lists_the_bundled_presets(capsys):
+    from uavnav.cli import main
 
-    assert _bundled_presets() == preset_names() and "quick" in preset_names()
+    with pytest.raises(SystemExit):
+        main(["reproduce", "--help"])
+    text = " ".join(capsys.readouterr().out.split()).replace("- ", "-")
+    assert "quick" in preset_names()
+    for name in preset_names():
+        assert name in text, name
 
 
 def test_every_bundled_preset_resolves_every_group():

@@ -52,9 +52,9 @@ from typing import Any
 
 from uavnav import config as C
 from uavnav.experiments.backends import Backend, LocalBackend, drive
+from uavnav.experiments.presets import PRESET_DIR, preset_names
 from uavnav.files import atomic_write_text, json_text
 
-PRESET_DIR = Path(__file__).resolve().parent.parent / "configs"
 SHORT = {
     "dqn": "D",
     "double_dqn": "DD",
@@ -140,10 +140,6 @@ class Preset:
         data.setdefault("agent", {}).update(self.agent_overrides.get(g.agent, {}))
         data.setdefault("train", {})["episodes"] = self.episodes
         return C.build(data, [*overrides, *g.set], agent=g.agent)
-
-
-def preset_names() -> list[str]:
-    return sorted(p.stem for p in PRESET_DIR.glob("*.toml"))
 
 
 def check_group_name(name: str, where: str) -> None:
