@@ -463,6 +463,22 @@ def test_the_report_reads_an_sb3_group_as_a_row(tmp_path):
     assert "| DQN (SB3) | 1 |" in text and "| DQN | 1 |" in text
 
 
+def test_reproduce_plans_one_job_per_sb3_seed(tmp_path):
+    """Our agents' seeds share a batched job; an SB3 baseline's seeds (trained one after
+    another in a job) are a job each, so that the workers share them out."""
+    from uavnav.experiments.reproduce import load_preset, plan_jobs
+
+    preset = tmp_path / "tiny.toml"
+    preset.write_text('[reproduce]\nagents = ["dqn", "sb3_dqn"]\nseeds = [0, 1, 2]\nepisodes = 3\n')
+    jobs = plan_jobs(tmp_path / "out", load_preset(str(preset)), workers=2)
+    assert sorted((j.agent, j.seeds) for j in jobs) == [
+        ("dqn", (0, 1, 2)),
+        ("sb3_dqn", (0,)),
+        ("sb3_dqn", (1,)),
+        ("sb3_dqn", (2,)),
+    ]
+
+
 def test_reproduce_starts_an_interrupted_sb3_run_again(tmp_path, capsys):
     from uavnav.experiments.reproduce import _run_job, load_preset, plan_jobs, reproduce
 

@@ -385,7 +385,8 @@ def plan_jobs(
     folder: Path, preset: Preset, workers: int, overrides: Sequence[str] = ()
 ) -> list[Job]:
     """The unfinished (group, seed) runs as jobs: each group's seeds trained together by the
-    batched trainer, split into enough jobs to keep ``workers`` processes busy. The slowest
+    batched trainer, split into enough jobs to keep ``workers`` processes busy; an SB3
+    baseline's seeds, which gain nothing from sharing a process, one job each. The slowest
     agents' groups first (:data:`AGENT_COST`; longest first, so the last jobs are short)."""
     order = list(preset.groups)
     slow_first = sorted(order, key=lambda g: (-AGENT_COST.get(g.agent, 1.0), order.index(g)))
@@ -408,7 +409,8 @@ def plan_jobs(
         seeds = todo[g.name]
         if not seeds:
             continue
-        chunks = [seeds[i::split] for i in range(min(split, len(seeds)))]
+        n_chunks = len(seeds) if C.is_sb3(g.agent) else min(split, len(seeds))
+        chunks = [seeds[i::n_chunks] for i in range(n_chunks)]
         for chunk in chunks:
             outs = tuple(str(run_dir(folder, g.name, s)) for s in chunk)
             jobs.append(Job(g.name, g.agent, tuple(chunk), configs[g.name], outs))
