@@ -507,6 +507,36 @@ def test_episodes_before_learning_follow_the_single_seed_trajectories(agent, tmp
         )
 
 
+def test_each_seed_is_charged_its_share_of_the_clock(tmp_path, monkeypatch):
+    """A stacked seed's wall_time is its share of the process's clock: every stretch split
+    evenly among the seeds running then, so the seeds' times add up to the clock's."""
+    import types
+
+    from uavnav import train_batched
+
+    ticks = []
+
+    def perf_counter():  # a clock that moves one second each time it is read
+        ticks.append(len(ticks))
+        return float(ticks[-1])
+
+    monkeypatch.setattr(train_batched, "time", types.SimpleNamespace(perf_counter=perf_counter))
+    seeds = [3, 4]
+    config = tiny("dqn", "train.checkpoint_every=0")
+    outs = [tmp_path / f"s{s}" for s in seeds]
+    results = train_seeds(config, seeds, outs, progress=False, tensorboard=False)
+    # read at the start, then at every step that ended an episode and at the end of every step
+    # (the progress bar's), so the last finish was the next-to-last reading
+    assert sum(r.wall_time for r in results) == pytest.approx(ticks[-2])
+    first = min(results, key=lambda r: r.env_steps)
+    assert first.wall_time < max(r.wall_time for r in results)
+    for out, result in zip(outs, results, strict=True):
+        walls = [float(r["wall_time"]) for r in read_rows(out / "metrics.csv", drop=())]
+        assert walls == sorted(walls) and walls[-1] == pytest.approx(result.wall_time)
+        summary = json.loads((out / "summary.json").read_text())
+        assert summary["wall_time"] == pytest.approx(result.wall_time)
+
+
 def test_members_are_independent(tmp_path):
     """Changing member 1's seed changes nothing of member 0's run."""
     config = tiny("improved_noisy_dqn", "train.checkpoint_every=0")

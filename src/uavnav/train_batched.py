@@ -17,8 +17,10 @@ batch, the others go on.
 
 Where it differs from running ``train.train`` once per seed (the numbers do not):
 
-- ``wall_time`` in ``metrics.csv`` and ``summary.json`` is time since the batch started, shared
-  by all seeds, and ``env_steps_per_s`` is the seed's steps over that time;
+- ``wall_time`` in ``metrics.csv`` and ``summary.json`` is the seed's share of the process's
+  clock (each stretch of it split evenly among the seeds running then), so that the seeds'
+  times add up to the process's and compare with a run trained alone on one core; and
+  ``env_steps_per_s`` is the seed's steps over that share;
 - the global ``random`` / ``numpy`` / ``torch`` generators are not reseeded (``train.train``
   seeds them with its seed; neither loop draws from them);
 - one process holds all ``S`` replay buffers (``S`` x about 39 MB at the defaults), one
@@ -68,6 +70,8 @@ class _Seed:
     losses: list[float] = field(default_factory=list)
     smoothed: list[float] = field(default_factory=list)
     p_success: float = 0.0
+    clock: float = 0.0
+    """Seconds of the process's clock charged to this seed (its ``wall_time``)."""
     result: RunResult | None = None
 
 
@@ -167,7 +171,7 @@ def _loop(
     # the runs still going, in member order: member j of the ensemble is run active[j]
     active = list(range(len(runs)))
     step = 0
-    start = time.perf_counter()
+    start = charged = time.perf_counter()
     next_postfix = start + 0.5  # the postfix summarises every seed: refresh it twice a second
     while active:
         actions = agent.act(obs[active])
@@ -198,6 +202,11 @@ def _loop(
                     runs[i].smoothed.append(smoothed[j])
 
         running = list(range(n))  # members whose runs go on after this step
+        if done.any():  # the clock since the last charge, split among the seeds that ran
+            now = time.perf_counter()
+            for i in active:
+                runs[i].clock += (now - charged) / n
+            charged = now
         for j, i in enumerate(active):
             if not done[j]:
                 continue
@@ -208,14 +217,14 @@ def _loop(
                 j,
                 infos[j],
                 step,
-                time.perf_counter() - start,
+                run.clock,
                 maps,
                 (buffer, i, buffer_rngs[i]),
             )
             if bar is not None:
                 bar.update(1)
             if run.episode == tc.episodes:
-                _finish(run, agent, j, step, time.perf_counter() - start)
+                _finish(run, agent, j, step, run.clock)
                 running.remove(j)
             else:
                 run.episode += 1

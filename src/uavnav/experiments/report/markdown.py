@@ -287,10 +287,10 @@ def _section_time_to_solve(ctx: _Context) -> list[str]:
         "### Time to solve",
         "",
         f"Until the first held-out greedy evaluation at >= {SOLVED_AT:.0%} success: its episode, "
-        "the env steps and the run's own wall time then (one process per run, one torch thread; "
-        "seeds trained stacked share one clock). A seed that never got there counts with its "
-        "whole run (episodes + 1, all its env steps and seconds), so an interval that includes "
-        "such seeds is a lower bound. IQM [95% stratified bootstrap CI].",
+        "the env steps and the run's own wall time then (one torch thread; a seed trained "
+        "stacked with others is charged its share of their process's time). A seed that never "
+        "got there counts with its whole run (episodes + 1, all its env steps and seconds), so "
+        "an interval that includes such seeds is a lower bound. IQM [95% stratified bootstrap CI].",
         "",
     ]
     rows = [
