@@ -123,6 +123,19 @@ def test_every_packaged_space_loads_and_samples_valid_configs():
             study.tell(trial, 0.0)
 
 
+def test_every_packaged_tuned_config_is_its_studys_best_and_builds():
+    """configs/tuned/AGENT.toml (tools/tuned_configs.sh) is a 24-trial study's best.toml and a
+    config of that agent."""
+    from uavnav.experiments.presets import PRESET_DIR
+
+    files = sorted((PRESET_DIR / "tuned").glob("*.toml"))
+    assert files
+    for path in files:
+        text = path.read_text()
+        assert text.startswith(f"# The best of 24 trials of `uavnav tune --agent {path.stem}`")
+        assert C.build(C.load_toml(path)).agent.name == path.stem
+
+
 @pytest.mark.parametrize(
     ("text", "message"),
     [
