@@ -174,10 +174,12 @@ def test_cli_trains_several_seeds_into_seed_folders(tmp_path, capsys):
         "agent.learning_starts=16",
     ]
     assert main(argv) == 0
+    assert capsys.readouterr().out.count("s (its share of the stacked seeds)") == 2
     assert sorted(p.name for p in out.iterdir()) == ["seed-0", "seed-1"]
     assert C.load_toml(out / "seed-1" / "config.toml")["train"]["seed"] == 1
     single = tmp_path / "single"
     assert main(argv[:5] + ["--seed", "1", "--out", str(single)] + argv[9:]) == 0
+    assert "share" not in capsys.readouterr().out  # one seed: the process's own time
     batched_rows = read_rows(out / "seed-1" / "metrics.csv")
     single_rows = read_rows(single / "metrics.csv")
     strip = lambda rows: [{k: v for k, v in r.items() if k != "wall_time"} for r in rows]  # noqa: E731

@@ -731,6 +731,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     TensorBoard events in tb/, checkpoints/ and summary.json."""
     from pathlib import Path
 
+    from uavnav import config as C
     from uavnav.api import prepare_run_folders
     from uavnav.runs import train_runs
 
@@ -759,11 +760,13 @@ def cmd_train(args: argparse.Namespace) -> int:
     )
     from uavnav.cli_policies import gap_text
 
+    stacked = len(seeds) > 1 and not C.is_sb3(cfg.agent.name)  # a share of one process's time
     for seed, folder, result in zip(seeds, outs, results, strict=True):
         ev = result.final_evaluation
         print(
             f"{cfg.agent.name} seed {seed}: {result.episodes} episodes, "
-            f"{result.env_steps} env steps in {result.wall_time:.0f} s "
+            f"{result.env_steps} env steps in {result.wall_time:.0f} s"
+            f"{' (its share of the stacked seeds)' if stacked else ''} "
             f"({result.env_steps / max(result.wall_time, 1e-9):,.0f} steps/s); held-out greedy: "
             f"success {ev.success_rate:.0%}, mean steps {ev.mean_steps:.1f}, "
             f"optimality gap {gap_text(ev.optimality_gap)}, collisions {ev.collision_rate:.0%}"
