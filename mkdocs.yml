@@ -41,6 +41,8 @@ nav:
       - "Our additions, removed: the run": results/ablation-ours/README.md
       - "Our additions, put back into the tuned agent": results/ablation-tuned/report.md
       - "Our additions, put back: the run": results/ablation-tuned/README.md
+      - The tuning studies: results/tuning/report.md
+      - "The tuning studies: what they say": results/tuning/README.md
   - Learning log: learning.md
   - Benchmark history: bench-history.md
 # the tuning study's working files (trial run folders, its log) are data, not pages
