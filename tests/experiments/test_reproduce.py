@@ -26,6 +26,30 @@ def test_bundled_presets():
     assert smoke.config("dqn").train.episodes == smoke.episodes
 
 
+def test_tuned_presets_judge_every_agent_on_seeds_and_maps_no_trial_saw():
+    """Preset tuned: every agent at its packaged tuned config, on seeds other than the tuning
+    seeds and on the held-out maps the studies did not score on; tuned-paper-reward the same
+    configs with the paper's reward."""
+    from uavnav.experiments.presets import PRESET_DIR
+    from uavnav.experiments.tune import TUNING_EVAL_SEED
+
+    tuned, paper = load_preset("tuned"), load_preset("tuned-paper-reward")
+    assert tuned.agents == C.AGENT_NAMES and len(tuned.seeds) == 10 and tuned.episodes == 5000
+    for agent in C.AGENT_NAMES:
+        path = PRESET_DIR / "tuned" / f"{agent}.toml"
+        tuning_seeds = re.search(r"seeds \[([\d, ]+)\]", path.read_text()).group(1)
+        assert not set(tuned.seeds) & {int(s) for s in tuning_seeds.split(",")}, agent
+        best = C.build(C.load_toml(path))
+        for preset in (tuned, paper):
+            cfg = preset.config(agent)
+            assert cfg.agent == best.agent and cfg.sb3 == best.sb3, agent
+            assert cfg.train.eval_seed != TUNING_EVAL_SEED
+    assert set(paper.seeds) <= set(tuned.seeds) and paper.agents == tuned.agents
+    env = paper.config("dqn").env
+    assert env.r_progress == 0.0 and env.step_cost == 0.0
+    assert tuned.config("dqn").env == C.build({}).env  # the shipped env
+
+
 def test_reproduce_help_lists_the_bundled_presets(capsys):
     from uavnav.cli import main
 
