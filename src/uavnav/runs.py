@@ -13,6 +13,12 @@ from uavnav.config import RunConfig, is_sb3
 from uavnav.runfolder import EvaluationHook, RunResult
 
 
+def stacks_seeds(agent: str) -> bool:
+    """Whether :func:`train_runs` trains several seeds of ``agent`` stacked in one process (our
+    agents) rather than one after another (the SB3 baselines)."""
+    return not is_sb3(agent)
+
+
 def train_runs(
     config: RunConfig,
     seeds: Sequence[int],
@@ -30,7 +36,7 @@ def train_runs(
 
     seeds, outs = [int(s) for s in seeds], [Path(o) for o in outs]
     kwargs = dict(progress=progress, tensorboard=tensorboard, on_evaluation=on_evaluation)
-    if is_sb3(config.agent.name):
+    if not stacks_seeds(config.agent.name):
         from uavnav.baselines.sb3 import train_sb3, train_sb3_seeds
 
         if on_evaluation is not None and len(seeds) > 1:  # the hook compares seeds at each episode
