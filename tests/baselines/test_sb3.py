@@ -387,24 +387,29 @@ def test_ctrl_c_stops_watched_seeds_at_once(tmp_path):
     def interrupt(signum, frame):
         raise KeyboardInterrupt
 
+    def arm_once(*evaluation):  # once a seed has trained: a timer from the start could
+        # expire while a slow machine still builds the models
+        if not armed_at:
+            armed_at.append(time.perf_counter())
+            signal.setitimer(signal.ITIMER_REAL, 0.5)
+
+    armed_at: list[float] = []
     previous = signal.signal(signal.SIGALRM, interrupt)
     outs = [tmp_path / f"seed-{s}" for s in (3, 4)]
-    start = time.perf_counter()
     try:
-        signal.setitimer(signal.ITIMER_REAL, 1.0)
         with pytest.raises(KeyboardInterrupt):
             train_runs(
-                tiny("sb3_dqn", "train.episodes=100000", "train.eval_every=50000"),
+                tiny("sb3_dqn", "train.episodes=100000"),
                 [3, 4],
                 outs,
                 progress=False,
                 tensorboard=False,
-                on_evaluation=lambda *a: None,
+                on_evaluation=arm_once,
             )
     finally:
         signal.setitimer(signal.ITIMER_REAL, 0)
         signal.signal(signal.SIGALRM, previous)
-    assert time.perf_counter() - start < 30
+    assert time.perf_counter() - armed_at[0] < 30
     assert not running_threads()
     assert read_rows(outs[0] / "metrics.csv")  # seed 3 trained, its rows flushed on closing
 
