@@ -731,8 +731,9 @@ def cmd_train(args: argparse.Namespace) -> int:
     TensorBoard events in tb/, checkpoints/ and summary.json."""
     from pathlib import Path
 
+    from uavnav import config as C
     from uavnav.api import prepare_run_folders
-    from uavnav.runs import stacks_seeds, train_runs
+    from uavnav.runs import train_runs
 
     if args.resume:
         return _resume_train(args)
@@ -759,7 +760,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     )
     from uavnav.cli_policies import gap_text
 
-    stacked = len(seeds) > 1 and stacks_seeds(cfg.agent.name)  # a share of one process's time
+    stacked = len(seeds) > 1 and C.stacks_seeds(cfg.agent.name)  # a share of one process's time
     for seed, folder, result in zip(seeds, outs, results, strict=True):
         ev = result.final_evaluation
         print(

@@ -37,6 +37,12 @@ def is_sb3(name: str) -> bool:
     return name in SB3_AGENTS
 
 
+def stacks_seeds(agent: str) -> bool:
+    """Whether several seeds of ``agent`` train stacked in one process (our agents) rather than
+    one after another (the SB3 baselines): :func:`uavnav.runs.train_runs` and reproduce's plan."""
+    return not is_sb3(agent)
+
+
 def _is_int(v: Any) -> bool:
     return isinstance(v, numbers.Integral) and not isinstance(v, bool)
 

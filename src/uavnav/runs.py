@@ -9,14 +9,8 @@ import os
 from collections.abc import Sequence
 from pathlib import Path
 
-from uavnav.config import RunConfig, is_sb3
+from uavnav.config import RunConfig, stacks_seeds
 from uavnav.runfolder import EvaluationHook, RunResult
-
-
-def stacks_seeds(agent: str) -> bool:
-    """Whether :func:`train_runs` trains several seeds of ``agent`` stacked in one process (our
-    agents) rather than one after another (the SB3 baselines)."""
-    return not is_sb3(agent)
 
 
 def train_runs(

@@ -387,8 +387,8 @@ def test_ctrl_c_stops_watched_seeds_at_once(tmp_path):
     def interrupt(signum, frame):
         raise KeyboardInterrupt
 
-    def arm_once(*evaluation):  # once a seed has trained: a timer from the start could
-        # expire while a slow machine still builds the models
+    # armed once a seed has trained: a timer from the start can expire while models are built
+    def arm_once(*evaluation):
         if not armed_at:
             armed_at.append(time.perf_counter())
             signal.setitimer(signal.ITIMER_REAL, 0.5)

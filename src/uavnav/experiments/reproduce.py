@@ -388,8 +388,6 @@ def plan_jobs(
     batched trainer, split into enough jobs to keep ``workers`` processes busy; an SB3
     baseline's seeds, which gain nothing from sharing a process, one job each. The slowest
     agents' groups first (:data:`AGENT_COST`; longest first, so the last jobs are short)."""
-    from uavnav.runs import stacks_seeds
-
     order = list(preset.groups)
     slow_first = sorted(order, key=lambda g: (-AGENT_COST.get(g.agent, 1.0), order.index(g)))
     jobs: list[Job] = []
@@ -411,7 +409,7 @@ def plan_jobs(
         seeds = todo[g.name]
         if not seeds:
             continue
-        n_chunks = min(split, len(seeds)) if stacks_seeds(g.agent) else len(seeds)
+        n_chunks = min(split, len(seeds)) if C.stacks_seeds(g.agent) else len(seeds)
         chunks = [seeds[i::n_chunks] for i in range(n_chunks)]
         for chunk in chunks:
             outs = tuple(str(run_dir(folder, g.name, s)) for s in chunk)
