@@ -2,6 +2,7 @@
 
 import json
 import re
+import time
 
 import pytest
 
@@ -113,6 +114,27 @@ def test_rerun_skips_finished_runs_and_redoes_unfinished(tmp_path):
     assert len(rows) == 1 + preset.episodes  # started again, not appended to
     again = json.loads((tmp_path / "reproduce.json").read_text())
     assert again["started"] == meta["started"] and again["wall_time_s"] > meta["wall_time_s"]
+
+
+def test_an_interrupted_reproduction_keeps_its_wall_time(tmp_path, monkeypatch):
+    """Ctrl-C (or a session's end) mid-run still adds that invocation's time to
+    reproduce.json, so a reproduction finished over several invocations reports all of them."""
+    import uavnav.experiments.reproduce as R
+
+    def interrupted(*args, **kwargs):
+        time.sleep(0.2)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(R, "drive", interrupted)
+    preset = load_preset("smoke", seeds=[0], episodes=2, agents=["dqn"])
+    with pytest.raises(KeyboardInterrupt):
+        reproduce(tmp_path, preset, workers=1, progress=False, report=False)
+    meta = json.loads((tmp_path / "reproduce.json").read_text())
+    assert meta["finished"] is None and meta["wall_time_s"] >= 0.2
+    with pytest.raises(KeyboardInterrupt):
+        reproduce(tmp_path, preset, workers=1, progress=False, report=False)
+    again = json.loads((tmp_path / "reproduce.json").read_text())
+    assert again["wall_time_s"] >= meta["wall_time_s"] + 0.2
 
 
 def test_a_finished_run_made_with_other_settings_is_refused(tmp_path):

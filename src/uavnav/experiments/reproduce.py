@@ -544,20 +544,23 @@ def reproduce(
     atomic_write_text(meta_path, json_text(meta))
     runs = [run_dir(folder, g, s) for g in preset.names for s in preset.seeds]
     t0 = time.perf_counter()
-    if not all(is_finished(r) for r in runs):
-        try:
-            jobs = plan_jobs(folder, preset, backend.slots, overrides)
-        except BaseException:
-            backend.close()
-            raise
-        tick = _Progress(runs, preset.episodes, progress, on_progress, preset.kind)
-        try:
-            drive(backend, _run_job, jobs, tick)
-        finally:
-            tick.close()
-    meta["wall_time_s"] += time.perf_counter() - t0
-    meta["finished"] = datetime.now(UTC).isoformat(timespec="seconds")
-    atomic_write_text(meta_path, json_text(meta))
+    try:
+        if not all(is_finished(r) for r in runs):
+            try:
+                jobs = plan_jobs(folder, preset, backend.slots, overrides)
+            except BaseException:
+                backend.close()
+                raise
+            tick = _Progress(runs, preset.episodes, progress, on_progress, preset.kind)
+            try:
+                drive(backend, _run_job, jobs, tick)
+            finally:
+                tick.close()
+        meta["finished"] = datetime.now(UTC).isoformat(timespec="seconds")
+    finally:
+        # an interrupted invocation's time counts too: the next one adds its own to it
+        meta["wall_time_s"] += time.perf_counter() - t0
+        atomic_write_text(meta_path, json_text(meta))
     if report:
         from uavnav.experiments.report import write_report
 
