@@ -133,6 +133,28 @@ def test_claim_1_not_reproduced_when_improved_never_reaches_or_another_is_faster
     assert v.label == "inconclusive (CIs overlap)"
 
 
+def test_claim_1_on_the_time_to_solve_orders_improved_against_every_agent():
+    def solved(name, episodes, half=100.0):
+        return R.AgentStats(name, n=5, episodes=5000, solve_episodes=iv(episodes, half))
+
+    agents = {
+        "improved_noisy_dqn": solved("improved_noisy_dqn", 3000),
+        "dqn": solved("dqn", 1000),  # wholly below: Improved slower
+        "noisy_dqn": solved("noisy_dqn", 3150),  # 2900-3100 vs 3050-3250: overlap
+        "sb3_ppo": solved("sb3_ppo", 5001, half=0.0),  # never: Improved faster
+    }
+    notes = R.solve_order(agents)
+    assert notes == [
+        "episodes: Improved Noisy DQN 3,000 [2,900, 3,100] vs DQN 1,000 [900, 1,100] "
+        "(Improved slower)",
+        "episodes: Improved Noisy DQN 3,000 [2,900, 3,100] vs NoisyNet DQN 3,150 [3,050, 3,250] "
+        "(CIs overlap)",
+        "episodes: Improved Noisy DQN 3,000 [2,900, 3,100] vs PPO (SB3) 5,001 [5,001, 5,001] "
+        "(Improved faster)",
+    ]
+    assert R.solve_order({"dqn": agents["dqn"]}) == []  # no Improved agent: nothing to read
+
+
 def test_claim_2_needs_both_highest_reward_and_smallest_variance():
     v = R.claim_highest_reward(paper(noisy_dqn=agent("noisy_dqn", ret=61.0, var=15.0)))
     assert v.label == "inconclusive (CIs overlap)"  # 61 +- 1 vs 60 +- 1

@@ -119,6 +119,7 @@ from uavnav.experiments.report.claims import (
     claim_near_limit,
     claim_noisy_later,
     judge_claims,
+    solve_order,
 )
 from uavnav.experiments.report.figures import (
     COLOURS,
@@ -211,5 +212,6 @@ __all__ = [
     "read_reproduction",
     "render_markdown",
     "run_stats",
+    "solve_order",
     "write_report",
 ]

@@ -156,6 +156,25 @@ def claim_bound_fastest(agents: Mapping[str, AgentStats], bound: float) -> Verdi
     return _combine(1, claim, checks, evidence)
 
 
+def solve_order(agents: Mapping[str, AgentStats]) -> list[str]:
+    """Claim 1 read on the time to solve (episodes to the first greedy held-out evaluation at
+    >= SOLVED_AT success) instead of the training curve: Improved against every other agent
+    that ran, each note saying whether Improved is faster, slower or the CIs overlap."""
+    if not _has(agents, IMPROVED):
+        return []
+    imp = agents[IMPROVED].solve_episodes
+    notes = []
+    for a in agents:
+        if a == IMPROVED or not _has(agents, a):
+            continue
+        side, note, _ = _order(
+            imp, agents[a].solve_episodes, "episodes", label(IMPROVED), label(a), 0
+        )
+        word = {-1: "Improved faster", 1: "Improved slower"}.get(side)
+        notes.append(f"{note} ({word})" if word else note)
+    return notes
+
+
 def claim_highest_reward(agents: Mapping[str, AgentStats]) -> Verdict:
     """Claim 2: Improved ends with the highest reward and the smallest variance."""
     claim = f"{label(IMPROVED)} ends with the highest reward and the smallest variance."

@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from uavnav.experiments.report.architecture import Layer
-from uavnav.experiments.report.claims import Verdict
+from uavnav.experiments.report.claims import Verdict, solve_order
 from uavnav.experiments.report.figures import FIGURES, GENERALISATION_FIGURE
 from uavnav.experiments.report.load import Reproduction, Run, _seed_differences, label
 from uavnav.experiments.report.metrics import (
@@ -424,6 +424,15 @@ def _section_claims(ctx: _Context) -> list[str]:
             never = [label(a) for a, s in ctx.agents.items() if s.n and s.reached == 0]
             if never:
                 lines += [f"- Never reach the bound in any seed: {', '.join(never)}.", ""]
+            order = solve_order(ctx.agents)
+            if order:
+                lines += [
+                    "- The same question on the time to solve (episodes to the first greedy "
+                    f'held-out evaluation at >= {SOLVED_AT:.0%} success, "Time to solve"; not '
+                    "the paper's measure, which reads the training episodes and so counts an "
+                    "epsilon-greedy agent's exploration against it): " + "; ".join(order) + ".",
+                    "",
+                ]
     return lines
 
 
