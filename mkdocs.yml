@@ -30,6 +30,8 @@ nav:
   - Python API: api.md
   - Extending: extending.md
   - Results:
+      - "Every agent tuned, on fresh seeds": results/tuned/report.md
+      - "Every agent tuned: what it says": results/tuned/README.md
       - "The quick reproduction (make run)": results/quick/report.md
       - "The quick reproduction: the run": results/quick/README.md
       - The paper's experiment: results/paper/report.md
@@ -49,3 +51,4 @@ nav:
 exclude_docs: |
   results/tuning/*/trials/
   results/tuning/study.log
+  results/**/runs/
