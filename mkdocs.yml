@@ -32,6 +32,7 @@ nav:
   - Results:
       - "Every agent tuned, on fresh seeds": results/tuned/report.md
       - "Every agent tuned: what it says": results/tuned/README.md
+      - "The tuned preset's agents at their defaults": results/tuned/defaults/report.md
       - "The tuned configs on the paper's reward": results/tuned/paper-reward/report.md
       - "The quick reproduction (make run)": results/quick/report.md
       - "The quick reproduction: the run": results/quick/README.md
