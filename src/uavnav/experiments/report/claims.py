@@ -162,17 +162,10 @@ def solve_order(agents: Mapping[str, AgentStats]) -> list[str]:
     that ran, each note saying whether Improved is faster, slower or the CIs overlap."""
     if not _has(agents, IMPROVED):
         return []
-    imp = agents[IMPROVED].solve_episodes
-    notes = []
-    for a in agents:
-        if a == IMPROVED or not _has(agents, a):
-            continue
-        side, note, _ = _order(
-            imp, agents[a].solve_episodes, "episodes", label(IMPROVED), label(a), 0
-        )
-        word = {-1: "Improved faster", 1: "Improved slower"}.get(side)
-        notes.append(f"{note} ({word})" if word else note)
-    return notes
+    others = [a for a in agents if a != IMPROVED]
+    checks = _improved_against(agents, others, "solve_episodes", "episodes", 0, want=-1)
+    word = {"holds": " (Improved faster)", "contradicted": " (Improved slower)"}
+    return [c.note + word.get(c.status, "") for c in checks]
 
 
 def claim_highest_reward(agents: Mapping[str, AgentStats]) -> Verdict:
