@@ -238,6 +238,33 @@ def test_maps_match_map_tables():
             np.testing.assert_array_equal(vec.signal_field[i].reshape(-1), tables.signal)
 
 
+#: six pinned random obstacles on the default 15 x 15 map (clear of the safe zones)
+HAND_PINS = [(0, 5), (2, 7), (5, 13), (9, 1), (13, 5), (13, 6)]
+#: sigma(p) = exp(-2.5 * ||p / 14||^2) * 0.7^m(p) (docs/environment.md, "Signal model"), m(p)
+#: the obstacles among p and its 8 neighbours, counted by hand on the paper layout plus HAND_PINS
+HAND_SIGNAL = {
+    (0, 0): 1.0,  # nothing in (0..1, 0..1): exp(0) * 0.7^0
+    (14, 14): 0.006738,  # nothing in (13..14, 13..14): exp(-2.5 * 392 / 196) = exp(-5)
+    (2, 0): 0.465627,  # walls (3,0), (3,1): exp(-2.5 * 4 / 196) * 0.7^2 = 0.950259 * 0.49
+    (1, 6): 0.305658,  # pins (0,5), (2,7): exp(-2.5 * 37 / 196) * 0.49 = 0.623792 * 0.49
+    (13, 5): 0.041261,  # pins (13,5), (13,6): exp(-2.5 * 194 / 196) * 0.49 = 0.084206 * 0.49
+    # walls (11,4), (11,5), (11,6) and pins (13,5), (13,6): 0.115832 * 0.7^5 = 0.115832 * 0.16807
+    (12, 5): 0.019468,
+}
+
+
+@pytest.mark.parametrize("draws", ["per_env", "shared"])
+def test_signal_field_by_hand(draws):
+    """The vector env's sigma on a pinned map equals the signal model worked out by hand."""
+    vec = UAVNavVectorEnv(num_envs=2, draws=draws)
+    vec.reset(seed=0, options={"random_obstacles": [list(c) for c in HAND_PINS]})
+    assert sorted(map(tuple, vec.random_obstacles[1].tolist())) == HAND_PINS
+    for i in range(vec.num_envs):
+        for (x, y), want in HAND_SIGNAL.items():
+            got = vec.signal_field[i, x, y]
+            assert got == pytest.approx(want, abs=1e-6), f"sub-env {i}: sigma{(x, y)} is {got}"
+
+
 @pytest.mark.parametrize("name", list(CONFIGS))
 def test_goal_reward_matches_single_env(name):
     """Random actions never reach the goal: follow a shortest path, in the vector env's sub-env 1
