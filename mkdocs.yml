@@ -29,6 +29,7 @@ nav:
   - Command line: cli.md
   - Python API: api.md
   - Extending: extending.md
+  - Testing: testing.md
   - Results:
       - "Every agent tuned, on fresh seeds": results/tuned/report.md
       - "Every agent tuned: what it says": results/tuned/README.md

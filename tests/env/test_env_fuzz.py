@@ -1,6 +1,6 @@
 """Fuzzing the env (issue 6): random steps over random valid configs, invariants checked.
 
-Slow-marked: ``pytest -m slow tests/test_env_fuzz.py`` runs at least 100k steps.
+Slow-marked: ``pytest -m slow tests/env/test_env_fuzz.py`` runs at least 100k steps.
 """
 
 import math
