@@ -132,3 +132,32 @@ def test_calibration_with_the_papers_reward(make_env):
     sol = oracle.solve(occs, config, gamma=0.99)
     assert np.mean(sol.success & (sol.steps == sol.shortest_path)) >= 0.99
     assert 100.0 <= sol.episode_return.min() and sol.episode_return.max() <= 105.0
+
+
+def test_optimal_episode_two_steps_from_the_goal_by_hand():
+    """From (12, 14) on the paper layout (no random obstacles) the optimum is right, right, with
+    a return worked out by hand from docs/environment.md, "Reward"."""
+    config = EnvConfig(start=(12, 14), n_random=0)
+    occ = occupancy(config.layout, 15)
+    sol = oracle.solve(occ, config, gamma=0.99)
+    assert sol.success and not sol.collision, "the optimal episode reaches the goal"
+    assert sol.steps == sol.shortest_path == 2, f"the optimal episode takes {sol.steps} steps"
+    assert sol.path == [(12, 14), (13, 14), (14, 14)], f"the optimal path is {sol.path}"
+    assert sol.policy[0, 12 * 15 + 14] == 1 and sol.policy[1, 13 * 15 + 14] == 1, "right, right"
+    # step 1, (12,14) -> (13,14): no obstacle within D_min (the bar (13,12) is at d^2 = 4):
+    # phi = (-1/392, 1, 39/40, 27/28, 1/28, 0, exp(-2.5 * 365/196) = 0.009508);
+    # R = -0.000638 + 0.1 + 0.04875 + 0.096429 + 0.001786 + 0 + 0.001426 = 0.247753;
+    # + 20 * (2 - 1) / 28 - 0.6 = 0.362038
+    # step 2, (13,14) -> (14,14): R = 0.1 + 0.04875 + 0.1 + 0.15 * exp(-5) = 0.249761;
+    # + 100 + 20/28 - 0.6 = 100.364046
+    assert sol.episode_return == pytest.approx(0.362038 + 100.364046, abs=1e-5), (
+        f"optimal return {sol.episode_return}, by hand 100.726085"
+    )
+    assert sol.discounted_return == pytest.approx(0.362038 + 0.99 * 100.364046, abs=1e-5), (
+        f"optimal discounted return {sol.discounted_return}, by hand 99.722444"
+    )
+    value = sol.values[0, 12 * 15 + 14]
+    assert value == pytest.approx(99.722444, abs=1e-5), f"V_0(start) {value}, by hand 99.722444"
+    # one step from the goal: V_1(13,14) = 100.364046, and nothing after the goal
+    value = sol.values[1, 13 * 15 + 14]
+    assert value == pytest.approx(100.364046, abs=1e-5), f"V_1(13,14) {value}, by hand 100.364046"
