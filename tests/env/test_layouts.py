@@ -26,20 +26,22 @@ def test_paper_layout_is_the_spec_map():
         + [(11, y) for y in range(12) if y != 9]
     )
     bars = [(4, 10), (5, 10), (8, 5), (9, 5), (12, 12), (13, 12), (5, 2), (6, 2)]
-    assert list(PAPER_LAYOUT) == sorted(walls + bars)
-    assert len(PAPER_LAYOUT) == 41
+    assert list(PAPER_LAYOUT) == sorted(walls + bars), "the paper layout is the documented map"
+    assert len(PAPER_LAYOUT) == 41, "the paper layout has 41 cells"
 
 
 def test_paper_layout_keeps_every_rule():
     occ = occupancy(PAPER_LAYOUT, 15)
-    assert shortest_path_length(occ, (0, 0), (14, 14)) == 28
-    assert wall_columns(15) == (3, 7, 11)
-    assert wall_openings(occ, 3) == [(4, 4), (12, 14)]
-    assert wall_openings(occ, 7) == [(0, 2), (8, 8)]
-    assert wall_openings(occ, 11) == [(9, 9), (12, 14)]
-    assert has_two_routes(occ, (0, 0), (14, 14))
-    assert border_routes_blocked(occ)
-    assert layout_problems(PAPER_LAYOUT, 15, (0, 0), (14, 14)) == []
+    assert shortest_path_length(occ, (0, 0), (14, 14)) == 28, "shortest path 28 = 2(A-1)"
+    assert wall_columns(15) == (3, 7, 11), "wall columns A//5, A//2, A-1-A//5"
+    # each column's openings: its gap and the free run beyond the wall's end
+    assert wall_openings(occ, 3) == [(4, 4), (12, 14)], "openings of the wall x=3"
+    assert wall_openings(occ, 7) == [(0, 2), (8, 8)], "openings of the wall x=7"
+    assert wall_openings(occ, 11) == [(9, 9), (12, 14)], "openings of the wall x=11"
+    assert has_two_routes(occ, (0, 0), (14, 14)), "two routes through different openings"
+    assert border_routes_blocked(occ), "no free route along the borders"
+    problems = layout_problems(PAPER_LAYOUT, 15, (0, 0), (14, 14))
+    assert problems == [], f"the paper layout breaks {problems}"
 
 
 def test_rule_checks_catch_broken_layouts():
@@ -56,11 +58,15 @@ def test_rule_checks_catch_broken_layouts():
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_generated_layouts_keep_the_rules(grid_size, seed):
     cells = generate_layout(grid_size, seed)
-    assert layout_problems(cells, grid_size, (0, 0), (grid_size - 1, grid_size - 1)) == []
+    label = f"A={grid_size} layout_seed={seed}"
+    problems = layout_problems(cells, grid_size, (0, 0), (grid_size - 1, grid_size - 1))
+    assert problems == [], f"{label}: the generated layout breaks {problems}"
     occ = occupancy(cells, grid_size)
-    assert shortest_path_length(occ, (0, 0), (grid_size - 1, grid_size - 1)) == 2 * (grid_size - 1)
+    length = shortest_path_length(occ, (0, 0), (grid_size - 1, grid_size - 1))
+    assert length == 2 * (grid_size - 1), f"{label}: shortest path {length}, not 2(A-1)"
     for x in wall_columns(grid_size):
-        assert occ[x].sum() >= grid_size // 2 and not occ[x].all()
+        assert occ[x].sum() >= grid_size // 2, f"{label}: fewer than A//2 cells in the wall x={x}"
+        assert not occ[x].all(), f"{label}: the wall x={x} has no gap"
 
 
 #: the three walls of docs/environment.md, "Generated layouts", worked out for some grid sizes:

@@ -234,8 +234,12 @@ def test_maps_match_map_tables():
         for i in range(vec.num_envs):
             cells = vec.fixed_obstacles + [tuple(c) for c in vec.random_obstacles[i]]
             tables = map_tables(occupancy(cells, cfg.grid_size), cfg)
-            np.testing.assert_array_equal(vec.occupancy[i], tables.occupancy)
-            np.testing.assert_array_equal(vec.signal_field[i].reshape(-1), tables.signal)
+            np.testing.assert_array_equal(
+                vec.occupancy[i], tables.occupancy, err_msg=f"sub-env {i}: the map's occupancy"
+            )
+            np.testing.assert_array_equal(
+                vec.signal_field[i].reshape(-1), tables.signal, err_msg=f"sub-env {i}: sigma"
+            )
 
 
 #: six pinned random obstacles on the default 15 x 15 map (clear of the safe zones)
