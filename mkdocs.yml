@@ -29,7 +29,9 @@ nav:
   - Command line: cli.md
   - Python API: api.md
   - Extending: extending.md
+  - Decisions: decisions.md
   - Results:
+      - "What each folder holds": results/README.md
       - "Every agent tuned, on fresh seeds": results/tuned/report.md
       - "Every agent tuned: what it says": results/tuned/README.md
       - "The tuned preset's agents at their defaults": results/tuned/defaults/report.md
@@ -37,8 +39,7 @@ nav:
       - "The quick reproduction (make run)": results/quick/report.md
       - "The quick reproduction: the run": results/quick/README.md
       - The paper's experiment: results/paper/report.md
-      - "The paper's experiment, compiled step (historical)": results/paper-compiled/report.md
-      - The original defaults: results/spec-defaults/report.md
+      - The original defaults: results/original-defaults/report.md
       - Ablation: results/ablation/report.md
       - The ablation run: results/ablation/README.md
       - "Our additions, removed": results/ablation-ours/report.md
@@ -47,8 +48,6 @@ nav:
       - "Our additions, put back: the run": results/ablation-tuned/README.md
       - The tuning studies: results/tuning/report.md
       - "The tuning studies: what they say": results/tuning/README.md
-  - Learning log: learning.md
-  - Benchmark history: bench-history.md
 # the tuning study's working files (trial run folders, its log) are data, not pages
 exclude_docs: |
   results/tuning/*/trials/

@@ -81,9 +81,9 @@ def test_values_are_written_as_in_toml(value, text):
 
 
 def test_references_become_links():
-    text = 'the rule (docs/environment.md, "Layout rules"; docs/learning.md) | x'
+    text = 'the rule (docs/environment.md, "Layout rules"; docs/decisions.md) | x'
     assert docs.linked(text, "environment.md") == (
-        "the rule ([Layout rules](#layout-rules); [learning.md](learning.md)) \\| x"
+        "the rule ([Layout rules](#layout-rules); [decisions.md](decisions.md)) \\| x"
     )
     assert docs.linked(text, "agents.md").startswith(
         "the rule ([environment.md, Layout rules](environment.md#layout-rules);"

@@ -1,4 +1,5 @@
-"""What exploration noise can find with one-step knowledge and no learning (docs/learning.md).
+"""What exploration noise can find with one-step knowledge and no learning (docs/decisions.md,
+"Progress shaping").
 
 The learnt Q is replaced by the exact one-step reward of each action (the env's own reward
 table: collisions, the goal and any shaping included) plus Gaussian noise, and the UAV acts

@@ -288,7 +288,7 @@ AGENT_DEFAULTS: dict[str, dict[str, Any]] = {
         exploration="noise",
         adaptive_alpha=True,
         performance_gain=True,
-        # ours, from docs/learning.md (S2): a noisy head whose bias noise (a per-action bias
+        # ours (docs/decisions.md): a noisy head whose bias noise (a per-action bias
         # in every state) is held for a whole episode, with fixed sigmas so that alpha(n)
         # alone sets the noise, decaying over 150,000 steps
         noisy_head=True,

@@ -100,7 +100,7 @@ class EnvConfig:
     r_progress: float = 20.0
     """Potential-based progress shaping: r_progress * (d(p_{n-1}) - d(p_n)) / L (ours; 0 is
     the paper's reward). The default gives the per-step reward a direction, without which no
-    agent in docs/learning.md ever reached the goal."""
+    agent learns to reach the goal (docs/decisions.md)."""
     step_cost: float = 0.6
     """Subtracted from every step's reward (ours; 0 is the paper's reward). The default takes
     back what the shaping adds along a shortest path (28 x 0.6 = 16.8 of 20), keeping the

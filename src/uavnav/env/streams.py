@@ -2,7 +2,7 @@
 
 The vector env draws each sub-env's random obstacles from that sub-env's own generator,
 exactly as the single env does (one such ``choice`` per try). Calling ``choice`` once per
-sub-env and try costs microseconds of Python each, most of a large vector env's step; this
+sub-env and try is a Python call each, most of a large vector env's step; this
 module reproduces those calls with array operations instead.
 
 For a population of at most 10,000 NumPy draws the sample with Floyd's algorithm and then
