@@ -6,7 +6,9 @@ rliable's stratified bootstrap CIs; a percentile-bootstrap band for learning cur
 from __future__ import annotations
 
 import csv
+import gzip
 import json
+import lzma
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -15,8 +17,10 @@ import numpy as np
 
 
 def read_columns(path: str | os.PathLike) -> dict[str, np.ndarray]:
-    """A CSV file of numbers as columns of floats (``{}`` if it has no rows)."""
-    with open(path, newline="") as fh:
+    """A CSV file of numbers as columns of floats (``{}`` if it has no rows); a name ending
+    in ``.xz`` or ``.gz`` is read decompressed."""
+    opener = {".xz": lzma.open, ".gz": gzip.open}.get(Path(path).suffix, open)
+    with opener(path, "rt", newline="") as fh:
         rows = list(csv.DictReader(fh))
     if not rows:
         return {}
@@ -24,8 +28,13 @@ def read_columns(path: str | os.PathLike) -> dict[str, np.ndarray]:
 
 
 def read_metrics(run: str | os.PathLike) -> dict[str, np.ndarray]:
-    """metrics.csv as columns of floats."""
-    return read_columns(Path(run) / "metrics.csv")
+    """metrics.csv as columns of floats; where it is absent, ``metrics.csv.xz`` or
+    ``metrics.csv.gz`` (the committed results keep long runs' metrics compressed:
+    docs/results/README.md)."""
+    plain = Path(run) / "metrics.csv"
+    names = ("metrics.csv", "metrics.csv.xz", "metrics.csv.gz")
+    found = [plain.with_name(n) for n in names if plain.with_name(n).is_file()]
+    return read_columns(found[0] if found else plain)
 
 
 def read_evaluations(run: str | os.PathLike) -> dict[str, np.ndarray]:

@@ -1,0 +1,59 @@
+"""tools/compact_metrics.py and the reader of what it writes (docs/results/README.md)."""
+
+import importlib.util
+import lzma
+from pathlib import Path
+
+import numpy as np
+
+from uavnav.experiments import stats
+
+TOOL = Path(__file__).resolve().parents[1] / "tools" / "compact_metrics.py"
+HEADER = (
+    "episode,return,steps,success,collision,min_signal,max_progress,alpha,epsilon,lr,loss,"
+    "smoothed_loss,env_steps,wall_time"
+)
+ROWS = [
+    "1,-17.613608724927413,40,0,0,0.3218079493316539,4,nan,0.9970347203425188,"
+    "1.3211695822723649e-06,nan,nan,40,0.0017334666998067405",
+    "2,104.25000000000003,28,1,0,0.5,28,0.5,0.05,0.0003,3.636472672224045,3.636472672224045,68,"
+    "12.34567891",
+]
+
+
+def load_tool():
+    spec = importlib.util.spec_from_file_location("compact_metrics", TOOL)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_compacted_metrics_keep_the_report_columns_exact(tmp_path):
+    run = tmp_path / "runs" / "dqn" / "seed-0"
+    run.mkdir(parents=True)
+    (run / "metrics.csv").write_text("\n".join([HEADER, *ROWS]) + "\n")
+    assert load_tool().main([str(tmp_path)]) == 0
+    assert not (run / "metrics.csv").exists(), "the plain metrics.csv must be replaced"
+    lines = lzma.decompress((run / "metrics.csv.xz").read_bytes()).decode().splitlines()
+    # by hand: report columns verbatim, wall_time to 6 decimals, diagnostics to 4 digits
+    assert (
+        lines[1] == "1,-17.613608724927413,40,0,0,0.3218,4,nan,0.997,1.321e-06,nan,nan,40,0.001733"
+    )
+    assert lines[2] == "2,104.25000000000003,28,1,0,0.5,28,0.5,0.05,0.0003,3.636,3.636,68,12.345679"
+    m = stats.read_metrics(run)  # reads metrics.csv.xz where metrics.csv is absent
+    assert m["return"].tolist() == [-17.613608724927413, 104.25000000000003], "return not exact"
+    assert m["env_steps"].tolist() == [40.0, 68.0] and m["success"].tolist() == [0.0, 1.0]
+    assert np.isnan(m["alpha"][0]) and m["wall_time"][1] == 12.345679
+
+
+def test_plain_metrics_win_over_compressed(tmp_path):
+    (tmp_path / "metrics.csv").write_text("episode,return\n1,2.5\n")
+    (tmp_path / "metrics.csv.xz").write_bytes(lzma.compress(b"episode,return\n1,9.0\n"))
+    assert stats.read_metrics(tmp_path)["return"].tolist() == [2.5], (
+        "metrics.csv must be read first"
+    )
+
+
+def test_no_metrics_is_refused_in_one_line(tmp_path, capsys):
+    assert load_tool().main([str(tmp_path)]) == 2
+    assert capsys.readouterr().err.count("\n") == 1
