@@ -451,8 +451,9 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         metavar="URL",
         help="where the study lives (default DIR/study.log, Optuna's journal file): "
-        "sqlite:///FILE, postgresql://USER:PASS@HOST/DB or mysql://... (every worker given "
-        "the same URL joins the study), or journal:FILE",
+        "sqlite:///FILE, postgresql://USER:PASS@HOST:PORT/DB (pip install \"uavnav[database]\") "
+        "or mysql+pymysql://... (every worker given the same URL joins the study), or "
+        "journal:FILE; the password is shown as ***",
     )
     p.add_argument(
         "--eval-every",
@@ -618,6 +619,22 @@ def _backend(args: argparse.Namespace):
     return make_backend(args.backend, args.workers, args.address, args.cpus_per_trial)
 
 
+def _storage_masked(command):
+    """``command``'s errors with the password of ``--storage`` masked (a database error as one
+    line naming --storage)."""
+    import functools
+
+    @functools.wraps(command)
+    def run(args: argparse.Namespace) -> int:
+        from uavnav.experiments.storage import storage_errors
+
+        with storage_errors(args.storage):
+            return command(args)
+
+    return run
+
+
+@_storage_masked
 def cmd_tune(args: argparse.Namespace) -> int:
     """Tune one agent's settings: an Optuna study (seeded TPE, a pruner fed by the held-out
     evaluations) whose every trial trains the sampled config on the tuning seeds for the episode

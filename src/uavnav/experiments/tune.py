@@ -27,6 +27,7 @@ import os
 import shutil
 import signal
 import socket
+import sys
 import threading
 import time
 import tomllib
@@ -38,6 +39,7 @@ from typing import Any
 from uavnav import config as C
 from uavnav.evaluate import Evaluation
 from uavnav.experiments.spaces import Space, as_sections, load_space
+from uavnav.experiments.storage import check_storage_url, open_storage
 
 #: held-out maps of the tuning evaluations: a seed of their own, so the tuned preset's final
 #: judgement (train.eval_seed's maps) is on maps no trial was scored on
@@ -49,7 +51,6 @@ PRUNERS = ("median", "halving", "none")
 #: a running trial whose worker has not reported for this long is taken for dead (workers
 #: report at every held-out evaluation, a minute or two apart at the default cadence)
 STALE_AFTER_S = 30 * 60.0
-JOURNAL = "study.log"
 
 
 # ---------------------------------------------------------------------------------- objective
@@ -147,46 +148,6 @@ def make_sampler(budget: Budget, n_trials: int):
     )
 
 
-STORAGE_SCHEMES = ("sqlite", "postgresql", "mysql")
-
-
-def check_storage_url(url: str) -> None:
-    """One line for a URL that is neither a database nor a journal file."""
-    scheme = url.split("://", 1)[0].split("+", 1)[0] if "://" in url else ""
-    if url.startswith("journal:") and url[len("journal:") :]:
-        return
-    if scheme not in STORAGE_SCHEMES:
-        raise ValueError(
-            f"--storage {url!r}: expected a database URL (sqlite:///FILE, "
-            "postgresql://USER:PASS@HOST/DB, mysql://...) or journal:FILE"
-        )
-
-
-def open_storage(url: str | None, folder: Path):
-    """The study storage: ``DIR/study.log`` (Optuna's journal file, safe for several local
-    workers) by default, else the database or journal file at ``url``."""
-    import optuna
-    from optuna.storages import JournalStorage
-    from optuna.storages.journal import JournalFileBackend
-
-    if url is None or url.startswith("journal:"):
-        path = folder / JOURNAL if url is None else Path(url[len("journal:") :])
-        path.parent.mkdir(parents=True, exist_ok=True)
-        return JournalStorage(JournalFileBackend(str(path)))
-    check_storage_url(url)
-    for attempt in range(3):
-        try:
-            return optuna.storages.RDBStorage(url)
-        except ImportError as exc:
-            raise ValueError(f"--storage {url!r}: needs a database driver ({exc.name})") from None
-        except Exception as exc:  # sqlalchemy's errors: a host, a password or a file not reachable
-            if attempt < 2 and any(m in str(exc) for m in ("already exists", "UNIQUE", "locked")):
-                time.sleep(1.0)  # another worker is creating the tables at this moment
-                continue
-            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-            raise ValueError(f"--storage {url!r}: cannot open the database ({first})") from None
-
-
 @dataclass(frozen=True)
 class Study:
     """One agent's study: where it is stored, what it samples and what it spends."""
@@ -259,8 +220,21 @@ def prepare(
         raise ValueError("--seeds: give at least one tuning seed")
     if pruner not in PRUNERS:
         raise ValueError(f"--pruner: must be one of {', '.join(PRUNERS)}; got {pruner!r}")
-    if eval_every < 1 or eval_every > episodes:
-        raise ValueError(f"--eval-every: must be in [1, --episodes = {episodes}], got {eval_every}")
+    if episodes < 1:
+        raise ValueError(f"--episodes: must be at least 1, got {episodes}")
+    if eval_every < 1:
+        raise ValueError(f"--eval-every: must be at least 1, got {eval_every}")
+    if eval_maps < 1:
+        raise ValueError(f"--eval-maps: must be at least 1, got {eval_maps}")
+    if startup_trials < 0:
+        raise ValueError(f"--startup-trials: must be at least 0, got {startup_trials}")
+    if eval_every > episodes:  # a short study: one evaluation, at the end of each trial
+        print(
+            f"note: --eval-every = {episodes}, the episodes of a trial ({eval_every} is more "
+            "than a trial trains)",
+            file=sys.stderr,
+        )
+        eval_every = episodes
     if storage is not None:
         check_storage_url(storage)
     budget = Budget(
