@@ -451,7 +451,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         metavar="URL",
         help="where the study lives (default DIR/study.log, Optuna's journal file): "
-        "sqlite:///FILE, postgresql://USER:PASS@HOST:PORT/DB (pip install \"uavnav[database]\") "
+        'sqlite:///FILE, postgresql://USER:PASS@HOST:PORT/DB (pip install "uavnav[database]") '
         "or mysql+pymysql://... (every worker given the same URL joins the study), or "
         "journal:FILE; the password is shown as ***",
     )
@@ -460,7 +460,8 @@ def build_parser() -> argparse.ArgumentParser:
         type=int,
         default=250,
         metavar="N",
-        help="episodes between the held-out evaluations that score and prune (default 250)",
+        help="episodes between the held-out evaluations that score and prune (default 250; "
+        "a study of fewer episodes evaluates once, at the end of each trial)",
     )
     p.add_argument(
         "--eval-maps", type=int, default=30, help="held-out maps per evaluation (default 30)"

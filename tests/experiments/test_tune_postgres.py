@@ -71,8 +71,15 @@ def postgres():
             shutil.rmtree(root)
             pytest.skip("tests run as root and there is no user 'nobody' to run the server")
         os.chown(root, nobody.pw_uid, nobody.pw_gid)
-        as_user = ["setpriv", f"--reuid={nobody.pw_uid}", f"--regid={nobody.pw_gid}",
-                   "--clear-groups", "--"]  # fmt: skip
+        if shutil.which("setpriv"):
+            as_user = ["setpriv", f"--reuid={nobody.pw_uid}", f"--regid={nobody.pw_gid}",
+                       "--clear-groups", "--"]  # fmt: skip
+        elif shutil.which("runuser"):
+            as_user = ["runuser", "-u", "nobody", "--"]
+        else:
+            shutil.rmtree(root)
+            pytest.skip("tests run as root and neither setpriv nor runuser is there to run the "
+                        "server as nobody")  # fmt: skip
     pwfile = root / "pwfile"
     pwfile.write_text(PASSWORD + "\n")
     if as_user:

@@ -238,7 +238,12 @@ def storage_errors(url: str | None) -> Iterator[None]:
         text = str(exc)
         if url is None or scrub(text, url) == text:
             raise
-        raise RuntimeError(scrub(text, url).strip().splitlines()[0]) from None
+        clean = scrub(text, url).strip().splitlines()[0]
+        try:
+            again = type(exc)(clean)  # the same kind of error, for whoever catches it
+        except Exception:
+            again = RuntimeError(clean)
+        raise again from None
 
 
 __all__ = ["JOURNAL", "check_storage_url", "mask_url", "open_storage", "scrub", "storage_errors"]

@@ -39,7 +39,7 @@ from typing import Any
 from uavnav import config as C
 from uavnav.evaluate import Evaluation
 from uavnav.experiments.spaces import Space, as_sections, load_space
-from uavnav.experiments.storage import check_storage_url, open_storage
+from uavnav.experiments.storage import check_storage_url, open_storage, scrub
 
 #: held-out maps of the tuning evaluations: a seed of their own, so the tuned preset's final
 #: judgement (train.eval_seed's maps) is on maps no trial was scored on
@@ -399,7 +399,7 @@ def _work(study: Study, max_trials: int | None) -> int:
             _fail(s, trial, "interrupted")  # queued again: the next run trains it
             raise
         except BaseException as exc:
-            _fail(s, trial, f"error: {exc}", requeue=False)
+            _fail(s, trial, f"error: {scrub(str(exc), study.storage_url)}", requeue=False)
             raise
         else:
             s.tell(trial, result)

@@ -1,0 +1,223 @@
+"""``uavnav tune``'s storage and input: passwords masked everywhere, the missing database driver
+named, bad URLs, agents, spaces and budgets refused in one line with exit 2 and nothing written,
+and a study shorter than the default evaluation interval."""
+
+from __future__ import annotations
+
+import importlib.machinery
+import sys
+import types
+
+import optuna
+import pytest
+import sqlalchemy
+from optuna.trial import TrialState
+
+from uavnav.cli import main
+from uavnav.experiments import storage as S
+
+PASSWORD = "s3cretpw"
+URL = f"postgresql://alice:{PASSWORD}@127.0.0.1:5432/db"
+# a smoke budget: 8 episodes x 2 seeds per trial, evaluated every 4 episodes on 3 maps
+TINY = [
+    "--agent", "dqn", "--episodes", "8", "--eval-every", "4", "--eval-maps", "3",
+    "--set", "agent.learning_starts=16", "--no-progress",
+]  # fmt: skip
+
+
+def _refused(capsys, argv, out) -> str:
+    """Run ``uavnav tune ARGV --out OUT``: exit 2, one error line (a short run's warm-up note
+    may come before it), no traceback, nothing written; returns the line."""
+    assert main(["tune", *argv, "--out", str(out)]) == 2, "a bad input did not exit with 2"
+    printed = capsys.readouterr()
+    lines = [x for x in printed.err.splitlines() if not x.startswith("note:")]
+    assert len(lines) == 1, f"not one error line: {lines}"
+    assert lines[0].startswith("uavnav tune: error: ")
+    assert "Traceback" not in printed.err and printed.out == ""
+    assert not out.exists(), "a refused study wrote its folder"
+    return lines[0]
+
+
+# ---------------------------------------------------------------------------------- masking
+@pytest.mark.parametrize(
+    ("url", "shown"),
+    [
+        (URL, "postgresql://alice:***@127.0.0.1:5432/db"),
+        ("mysql+pymysql://bob:pw@db.example:3306/s", "mysql+pymysql://bob:***@db.example:3306/s"),
+        ("postgresql://alice:p%40ss@h/db", "postgresql://alice:***@h/db"),
+        ("postgresql://alice:a@b/c@h/db", "postgresql://alice:***@h/db"),  # an unescaped '@'
+        ("postgresql:/alice:pw@h", "postgresql:/alice:***@h"),  # malformed, masked all the same
+        ("postgresql://alice@h/db", "postgresql://alice@h/db"),  # no password
+        ("sqlite:////tmp/study.db", "sqlite:////tmp/study.db"),
+        ("journal:/tmp/a:b@c.log", "journal:/tmp/a:b@c.log"),  # a file name, not a password
+    ],
+)
+def test_mask_url_shows_the_password_as_stars(url, shown):
+    assert S.mask_url(url) == shown
+
+
+def test_scrub_removes_the_password_as_written_and_as_decoded():
+    url = "postgresql://alice:p%40ss@h/db"
+    text = f"connect {url} failed: password 'p@ss' (p%40ss) refused"
+    assert S.scrub(text, url) == (
+        "connect postgresql://alice:***@h/db failed: password '***' (***) refused"
+    )
+
+
+def test_database_errors_raised_inside_come_out_masked():
+    inner = Exception(f"server at {URL} closed the connection; password {PASSWORD}")
+    with pytest.raises(RuntimeError) as err, S.storage_errors(URL):
+        raise sqlalchemy.exc.OperationalError("SELECT 1", {}, inner)
+    assert PASSWORD not in str(err.value), "a database error printed the password"
+    assert str(err.value).startswith("--storage 'postgresql://alice:***@127.0.0.1:5432/db': ")
+    with pytest.raises(ValueError) as err, S.storage_errors(URL):
+        raise ValueError(f"bad {PASSWORD}")  # any other error holding the password, scrubbed
+    assert PASSWORD not in str(err.value)
+    with pytest.raises(KeyError), S.storage_errors(URL):
+        raise KeyError("x")  # nothing to scrub: the error as it was
+
+
+# ---------------------------------------------------------------------------------- drivers
+def _hide(monkeypatch, *modules):
+    """Make ``modules`` fail to import, as when they are not installed."""
+    for name in modules:
+        monkeypatch.setitem(sys.modules, name, None)
+
+
+def _fake_installed(monkeypatch, name):
+    module = types.ModuleType(name)
+    module.__spec__ = importlib.machinery.ModuleSpec(name, None)
+    monkeypatch.setitem(sys.modules, name, module)
+
+
+def test_postgresql_without_psycopg_names_the_package(tmp_path, capsys, monkeypatch):
+    # SQLAlchemy 2.1 (what the project asks for) opens postgresql:// with psycopg 3
+    assert sqlalchemy.__version__ >= "2.1"
+    _hide(monkeypatch, "psycopg")
+    err = _refused(capsys, [*TINY, "--trials", "1", "--storage", URL], tmp_path / "t")
+    assert "'postgresql://alice:***@127.0.0.1:5432/db'" in err
+    assert "opens postgresql:// with the psycopg driver" in err
+    assert "pip install 'psycopg[binary]'" in err and "postgresql+psycopg2://" in err
+    assert "None" not in err and PASSWORD not in err
+    # psycopg2 installed instead: the message says how to use it
+    _fake_installed(monkeypatch, "psycopg2")
+    err = _refused(capsys, [*TINY, "--trials", "1", "--storage", URL], tmp_path / "t")
+    assert "psycopg2 is installed: write postgresql+psycopg2://" in err
+
+
+@pytest.mark.parametrize(
+    ("url", "hidden", "says"),
+    [
+        (
+            f"postgresql+psycopg2://alice:{PASSWORD}@h/db",
+            "psycopg2",
+            "needs the psycopg2 driver, which is not installed: pip install 'psycopg2-binary'",
+        ),
+        (
+            f"mysql+pymysql://alice:{PASSWORD}@h/db",
+            "pymysql",
+            "needs the pymysql driver, which is not installed: pip install 'pymysql'",
+        ),
+        (
+            f"mysql://alice:{PASSWORD}@h/db",
+            "MySQLdb",
+            "pip install 'mysqlclient', or install pymysql and write mysql+pymysql://",
+        ),
+    ],
+)
+def test_a_missing_driver_is_named(tmp_path, capsys, monkeypatch, url, hidden, says):
+    _hide(monkeypatch, hidden)
+    err = _refused(capsys, [*TINY, "--trials", "1", "--storage", url], tmp_path / "t")
+    assert says in err and "alice:***@h/db" in err
+    assert "None" not in err and PASSWORD not in err
+
+
+def test_an_unreachable_server_is_one_masked_line(tmp_path, capsys):
+    pytest.importorskip(
+        "psycopg", reason='psycopg 3 is not installed: pip install "uavnav[database]"'
+    )
+    import socket
+
+    with socket.socket() as s:  # a loopback port nothing listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    url = f"postgresql://alice:{PASSWORD}@127.0.0.1:{port}/db"
+    err = _refused(capsys, [*TINY, "--trials", "1", "--storage", url], tmp_path / "t")
+    assert f"'postgresql://alice:***@127.0.0.1:{port}/db': cannot open the database" in err
+    assert PASSWORD not in err
+
+
+# ---------------------------------------------------------------------------------- bad input
+@pytest.mark.parametrize(
+    ("url", "message"),
+    [
+        (f"redis://alice:{PASSWORD}@localhost", "expected a database URL"),
+        ("/tmp/study.db", "expected a database URL"),
+        (f"postgresql:/alice:{PASSWORD}@h/db", "expected a database URL"),
+        (f"postgresql://alice:{PASSWORD}@h:port/db", "malformed URL"),
+        (f"postgresql://alice:{PASSWORD}@x@h/db", "an '@' in the password is written %40"),
+        ("sqlite://", "an in-memory database"),
+        (f"postgresql+nosuch://alice:{PASSWORD}@h/db", "no database driver 'postgresql+nosuch'"),
+        (f"postgresql+asyncpg://alice:{PASSWORD}@h/db", "Optuna needs a synchronous one"),
+        ("journal:", "give the journal file"),
+    ],
+)
+def test_bad_storage_url_is_one_line_naming_storage(tmp_path, capsys, url, message):
+    err = _refused(capsys, [*TINY, "--trials", "1", "--storage", url], tmp_path / "t")
+    assert "--storage" in err and message in err, err
+    assert PASSWORD not in err, "the password was printed"
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        (["--agent", "rainbow"], "--agent: unknown agent 'rainbow'"),
+        (["--agent", "dqnn"], "did you mean 'dqn'"),
+        (["--episodes", "0"], "--episodes: must be at least 1, got 0"),
+        (["--eval-every", "0"], "--eval-every: must be at least 1, got 0"),
+        (["--eval-maps", "0"], "--eval-maps: must be at least 1, got 0"),
+        (["--trials", "0"], "--trials: must be at least 1, got 0"),
+        (["--seeds", "1,1"], "--seeds '1,1': expected distinct non-negative seeds"),
+        (["--startup-trials", "-1"], "--startup-trials: must be at least 0, got -1"),
+    ],
+)
+def test_bad_agent_or_budget_is_one_line_naming_the_field(tmp_path, capsys, change, message):
+    argv = [*TINY, "--trials", "1", *change]  # the option given last is the one taken
+    assert message in _refused(capsys, argv, tmp_path / "t")
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ('["agent.lr"]\nfloat = [1e-3, 1e-3]\n', "agent.lr: low must be below high"),
+        ('["agent.batch_size"]\nint = [32, 32]\n', "agent.batch_size: low must be below high"),
+        ('["agent.gamma"]\nchoices = []\n', "agent.gamma: choices must be a non-empty list"),
+    ],
+)
+def test_a_space_with_an_empty_range_is_one_line_naming_the_field(tmp_path, capsys, text, message):
+    space = tmp_path / "space.toml"
+    space.write_text(text)
+    argv = [*TINY, "--trials", "1", "--space", str(space)]
+    assert message in _refused(capsys, argv, tmp_path / "t")
+
+
+# ---------------------------------------------------------------------------------- short studies
+def test_a_study_shorter_than_the_eval_interval_evaluates_once_at_its_end(tmp_path, capsys):
+    out = tmp_path / "t"
+    # the issue's command (fewer held-out maps, for time): the default interval is 250
+    argv = ["tune", "--agent", "dqn", "--trials", "2", "--episodes", "30", "--out", str(out),
+            "--eval-maps", "3", "--no-progress"]  # fmt: skip
+    assert main(argv) == 0
+    printed = capsys.readouterr()
+    notes = [x for x in printed.err.splitlines() if "--eval-every" in x]
+    assert notes == [
+        "note: --eval-every = 30, the episodes of a trial (250 is more than a trial trains)"
+    ]
+    assert "2 of 2 trials finished" in printed.out
+    study = optuna.load_study(study_name="dqn", storage=S.open_storage(None, out))
+    done = study.get_trials(states=(TrialState.COMPLETE,))
+    assert len(done) == 2 and all(sorted(t.intermediate_values) == [30] for t in done), (
+        "each trial is not scored by one evaluation at episode 30"
+    )
+    assert study.user_attrs["budget"]["eval_every"] == 30
+    assert main(argv) == 0, "the same command does not continue its own study"
