@@ -70,6 +70,12 @@ def test_database_errors_raised_inside_come_out_masked():
         raise sqlalchemy.exc.OperationalError("SELECT 1", {}, inner)
     assert PASSWORD not in str(err.value), "a database error printed the password"
     assert str(err.value).startswith("--storage 'postgresql://alice:***@127.0.0.1:5432/db': ")
+    with pytest.raises(RuntimeError) as err, S.storage_errors(URL):  # wrapped by Optuna
+        try:
+            raise sqlalchemy.exc.OperationalError("SELECT 1", {}, inner)
+        except sqlalchemy.exc.OperationalError as db:
+            raise optuna.exceptions.StorageInternalError("during the commit") from db
+    assert PASSWORD not in str(err.value) and "the database failed" in str(err.value)
     with pytest.raises(ValueError) as err, S.storage_errors(URL):
         raise ValueError(f"bad {PASSWORD}")  # any other error holding the password, scrubbed
     assert PASSWORD not in str(err.value)

@@ -2,8 +2,8 @@
 
 ``uavnav tune --storage URL`` takes a database (``sqlite:///FILE``,
 ``postgresql://USER:PASS@HOST:PORT/DB``, ``mysql+pymysql://...``) or an Optuna journal file
-(``journal:FILE``); without it a study lives in ``DIR/study.log``. Every message, progress line,
-report and file shows a URL with its password as ``***`` (:func:`mask_url`), and any error text
+(``journal:FILE``); without it a study lives in ``DIR/study.log``. The password is never printed
+or written: a message shows the URL with it as ``***`` (:func:`mask_url`), and any error text
 that passes through here (SQLAlchemy's and the drivers' included) is scrubbed of it
 (:func:`scrub`). A missing database driver is named before anything is written: SQLAlchemy
 picks the driver of a URL without one (``postgresql://`` is psycopg 3 from SQLAlchemy 2.1 on,
@@ -211,7 +211,9 @@ def open_storage(url: str | None, folder: Path):
         try:
             return optuna.storages.RDBStorage(url, engine_kwargs=kwargs)
         except ImportError as exc:  # a driver that imported for the check but not here
-            raise ValueError(f"--storage {shown}: needs a database driver ({exc})") from None
+            raise ValueError(
+                f"--storage {shown}: needs a database driver ({_first_line(exc, url)})"
+            ) from None
         except Exception as exc:  # a host, a password or a file not reachable
             if attempt < 4 and any(m in str(exc).lower() for m in _RACE):
                 time.sleep(0.5 + attempt)  # another worker is creating the tables at this moment
@@ -229,14 +231,19 @@ def storage_errors(url: str | None) -> Iterator[None]:
     try:
         yield
     except Exception as exc:
+        if url is None:  # the journal file: nothing to mask
+            raise
         from sqlalchemy.exc import SQLAlchemyError
 
-        if isinstance(exc, SQLAlchemyError):
+        cause = exc
+        while cause is not None and not isinstance(cause, SQLAlchemyError):
+            cause = cause.__cause__  # Optuna wraps some database errors in its own
+        if cause is not None:
             raise RuntimeError(
-                f"--storage {mask_url(url)!r}: the database failed ({_first_line(exc, url)})"
+                f"--storage {mask_url(url)!r}: the database failed ({_first_line(cause, url)})"
             ) from None
         text = str(exc)
-        if url is None or scrub(text, url) == text:
+        if scrub(text, url) == text:
             raise
         clean = scrub(text, url).strip().splitlines()[0]
         try:
