@@ -222,3 +222,13 @@ def test_a_wrong_password_is_one_masked_line_and_writes_nothing(tmp_path, postgr
     assert "alice:***@127.0.0.1" in errors[0] and "password authentication failed" in errors[0]
     assert "wr0ngPass" not in proc.stderr + proc.stdout, "the password was printed"
     assert not out.exists(), "a refused study wrote its folder"
+
+
+def test_the_password_can_stay_out_of_the_url(tmp_path, postgres, monkeypatch):
+    # libpq reads PGPASSWORD: the command line (seen by `ps`) then holds no password at all
+    url = postgres().replace(f":{PASSWORD}@", "@")
+    monkeypatch.setenv("PGPASSWORD", PASSWORD)
+    study = optuna.create_study(study_name="dqn", storage=open_storage(url, tmp_path))
+    assert optuna.load_study(study_name="dqn", storage=open_storage(url, tmp_path)).study_name == (
+        study.study_name
+    )
