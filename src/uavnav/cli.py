@@ -422,11 +422,37 @@ def build_parser() -> argparse.ArgumentParser:
         "sb3_dqn, sb3_qrdqn)",
     )
     p.add_argument(
+        "--max-trials",
         "--trials",
+        dest="trials",
         type=int,
         default=24,
-        help="finished (completed or pruned) trials the study runs to (default 24); rerun "
-        "with more to extend it",
+        help="finished (completed or pruned) trials the study runs to at most (default 24; "
+        "protocol v2: 72); rerun with more to extend it",
+    )
+    p.add_argument(
+        "--min-gain",
+        type=float,
+        default=0.0,
+        metavar="G",
+        help="stop the search once the expected best score of its trials (Dodge et al. 2019) "
+        "gains less than G over the last doubling of trials (default 0: run to --max-trials; "
+        "protocol v2: 0.02)",
+    )
+    p.add_argument(
+        "--min-trials",
+        type=int,
+        default=16,
+        metavar="N",
+        help="finished trials before --min-gain may stop the search (default 16)",
+    )
+    p.add_argument(
+        "--validation-seeds",
+        default="",
+        metavar="LIST",
+        help="seeds no trial trains on: the search's top 3 trials are re-scored on them and "
+        "best.toml is the best of those (default: none, best.toml is the search's best; "
+        "protocol v2: 3 seeds)",
     )
     p.add_argument(
         "--episodes", type=int, default=5000, help="the episode budget of a trial (default 5000)"
@@ -466,10 +492,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--pruner",
-        choices=("median", "halving", "none"),
-        default="median",
-        help="median: stop a trial below the median of earlier trials at the same episode, after "
-        "the first fifth of the budget (default); halving: successive halving; none",
+        choices=("late", "median", "halving", "none"),
+        default="late",
+        help="late: stop a trial clearly below the 25th percentile of the completed trials at "
+        "the same episode, in the second half of the budget, a tie not being worse (default; "
+        "docs/tuning.md); median: below the median after the first fifth; halving: successive "
+        "halving; none",
     )
     p.add_argument(
         "--startup-trials",
@@ -645,6 +673,9 @@ def cmd_tune(args: argparse.Namespace) -> int:
         sampler_seed=args.sampler_seed,
         config=read_config_file(args.config, args.agent) if args.config else None,
         overrides=args.set,
+        validation_seeds=_parse_seeds(args.validation_seeds) if args.validation_seeds else (),
+        min_gain=args.min_gain,
+        min_trials=args.min_trials,
     )
     backend = _backend(args) if args.backend == "ray" or args.workers else None
     result = tune(study, backend=backend, progress=not args.no_progress)
@@ -653,6 +684,11 @@ def cmd_tune(args: argparse.Namespace) -> int:
         f"tune {args.agent}: {result['finished']} of {args.trials} trials finished "
         f"({result['pruned']} pruned), {result['episodes_trained']:,} episodes trained"
     )
+    if result["stopped"] is not None:
+        rule = result["stopped"]
+        why = "the trial count" if rule["rule"] == "max-trials" else "the expected best's gain"
+        gain = "" if rule["gain"] is None else f" (gain over the last doubling {rule['gain']:.3f})"
+        print(f"stopped by {why} at {rule['trials']} trials{gain}")
     if best is not None:
         print(
             f"best: trial {best.number}, score {best.value:.4f} (success area "

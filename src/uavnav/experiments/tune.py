@@ -1,22 +1,26 @@
 """``uavnav tune``: an Optuna study of one agent's settings, the same budget for every agent.
 
 A study samples an agent's search space (:mod:`uavnav.experiments.spaces`) with a seeded TPE
-sampler; each trial trains the sampled config on the tuning seeds for the episode budget,
-evaluating the greedy policy on the tuning maps every ``eval_every`` episodes, and the pruner
-stops a trial whose curve so far falls behind. The objective (:func:`score`, ``docs/tuning.md``)
-is the area under the held-out success curve over the budget, so it rewards learning early and
-staying learnt::
+sampler, its first trial the agent's shipped defaults; each trial trains the sampled config on
+the tuning seeds for the episode budget, evaluating the greedy policy on the tuning maps every
+``eval_every`` episodes, and the pruner stops a trial whose curve so far is clearly behind. The
+objective (:func:`score`, ``docs/tuning.md``) is the area under the held-out success curve over
+the budget, so it rewards learning early and staying learnt. The search stops at ``--trials``
+finished trials, or earlier once the expected best score (:mod:`uavnav.experiments.expected_max`)
+gains less than ``--min-gain`` over the last doubling of trials; then its top 3 trials are
+re-scored on the validation seeds and the best of those is chosen::
 
     DIR/study.log                   Optuna's journal storage: every agent's study in one file
-    DIR/AGENT/best.toml             the best trial's settings (``uavnav train --config``)
+    DIR/AGENT/best.toml             the chosen trial's settings (``uavnav train --config``)
     DIR/AGENT/trials/NNNN/seed-S/   each trial's run folders (no checkpoints or TensorBoard)
-    DIR/report.md, DIR/figures/     the budget per agent, best trials, importances, histories
+    DIR/AGENT/validation/NNNN/      the top trials' runs on the validation seeds
+    DIR/report.md, DIR/figures/     the budget per agent, best trials, expected best, histories
 
-Rerunning the command continues the study until ``--trials`` trials have finished (completed
-or pruned). A trial whose worker died (killed, interrupted, the machine gone) is marked failed
-and queued again with the same settings; nothing else is lost. Several workers, local
-processes (``--workers``), Ray tasks (``--backend ray``) or processes on other machines given
-the same ``--storage`` database URL, share one study.
+Rerunning the command continues the study until its stopping rule holds (finished trials are
+completed or pruned ones). A trial whose worker died (killed, interrupted, the machine gone)
+is marked failed and queued again with the same settings; nothing else is lost. Several
+workers, local processes (``--workers``), Ray tasks (``--backend ray``) or processes on other
+machines given the same ``--storage`` database URL, share one study.
 """
 
 from __future__ import annotations
@@ -45,7 +49,7 @@ TUNING_EVAL_SEED = 20_000
 #: weight of the return term in :func:`score`: it orders trials that never reach the goal by
 #: how far their greedy policy gets, and moves a score by at most 1%
 RETURN_WEIGHT = 0.01
-PRUNERS = ("median", "halving", "none")
+PRUNERS = ("late", "median", "halving", "none")
 #: a running trial whose worker has not reported for this long is taken for dead (workers
 #: report at every held-out evaluation, a minute or two apart at the default cadence)
 STALE_AFTER_S = 30 * 60.0
@@ -110,16 +114,70 @@ class Budget:
     startup_trials: int
     sampler_seed: int
     overrides: tuple[str, ...] = ()
+    validation_seeds: tuple[int, ...] = ()
+    """Seeds no trial trains on: the top :data:`VALIDATED` trials are re-scored on them."""
+    min_gain: float = 0.0
+    """The stopping rule's least gain of the expected best score over the last doubling of
+    trials (0: the study runs to its trial count)."""
+    min_trials: int = 16
+    """Finished trials before the stopping rule may stop a study."""
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
         d["seeds"], d["overrides"] = list(self.seeds), list(self.overrides)
+        d["validation_seeds"] = list(self.validation_seeds)
         return d
+
+
+#: what a budget recorded before a field existed had (a study of then continues as it was)
+LEGACY_BUDGET = {"validation_seeds": [], "min_gain": 0.0, "min_trials": 16}
+#: the top trials of the search that are re-scored on the validation seeds
+VALIDATED = 3
+
+
+class LatePruner:
+    """Stop a trial whose score so far is clearly below the ``percentile``-th of the completed
+    trials' at the same episode: below it by more than ``margin``, once ``n_startup_trials``
+    have completed and from episode ``n_warmup_steps`` on. With ``margin`` twice the return
+    term's weight, two trials with the same success area are a tie, and a tie is not worse: the
+    return term, and so the trials' order, never decides a pruning."""
+
+    def __init__(
+        self, percentile: float, n_startup_trials: int, n_warmup_steps: int, margin: float
+    ) -> None:
+        self.percentile, self.margin = percentile, margin
+        self.n_startup_trials, self.n_warmup_steps = n_startup_trials, n_warmup_steps
+
+    def threshold(self, study_obj, step: int) -> float | None:
+        """The value a trial at ``step`` must reach not to be pruned; None: no pruning."""
+        import numpy as np
+        from optuna.trial import TrialState
+
+        done = study_obj.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
+        values = [t.intermediate_values[step] for t in done if step in t.intermediate_values]
+        if step < self.n_warmup_steps or len(values) < self.n_startup_trials:
+            return None
+        return float(np.percentile(values, self.percentile)) - self.margin
+
+    def prune(self, study_obj, trial) -> bool:
+        step = trial.last_step
+        if step is None:
+            return False
+        limit = self.threshold(study_obj, step)
+        return limit is not None and trial.intermediate_values[step] < limit
+
+
+def late_pruner(episodes: int) -> LatePruner:
+    """The default pruner (``docs/tuning.md``, "Pruning"): from the second half of the budget on,
+    below the 25th percentile of at least 8 completed trials by more than a tie."""
+    return LatePruner(25.0, 8, episodes // 2, 2 * RETURN_WEIGHT)
 
 
 def make_pruner(budget: Budget):
     import optuna
 
+    if budget.pruner == "late":
+        return _OptunaPruner(late_pruner(budget.episodes))
     if budget.pruner == "median":
         # no pruning in the first fifth of the budget, nor before 5 trials have finished
         return optuna.pruners.MedianPruner(n_startup_trials=5, n_warmup_steps=budget.episodes // 5)
@@ -128,6 +186,16 @@ def make_pruner(budget: Budget):
             min_resource=max(1, budget.episodes // 10), reduction_factor=3
         )
     return optuna.pruners.NopPruner()
+
+
+def _OptunaPruner(rule):  # noqa: N802 (a class built on first use: Optuna is imported lazily)
+    import optuna
+
+    class Pruner(optuna.pruners.BasePruner):
+        def prune(self, study, trial) -> bool:
+            return rule.prune(study, trial)
+
+    return Pruner()
 
 
 def make_sampler(budget: Budget, n_trials: int):
@@ -243,11 +311,14 @@ def prepare(
     storage: str | None = None,
     eval_every: int = 250,
     eval_maps: int = 30,
-    pruner: str = "median",
+    pruner: str = "late",
     startup_trials: int = 8,
     sampler_seed: int = 0,
     config: Mapping[str, Any] | None = None,
     overrides: Sequence[str] = (),
+    validation_seeds: Sequence[int] = (),
+    min_gain: float = 0.0,
+    min_trials: int = 16,
 ) -> Study:
     """Check everything a study needs and record its budget (refusing a different budget for a
     study that exists): every error here is one line, before any trial runs."""
@@ -263,9 +334,17 @@ def prepare(
         raise ValueError(f"--eval-every: must be in [1, --episodes = {episodes}], got {eval_every}")
     if storage is not None:
         check_storage_url(storage)
+    both = sorted(set(map(int, seeds)) & set(map(int, validation_seeds)))
+    if both:
+        raise ValueError(f"--validation-seeds: seed {both[0]} is a tuning seed (--seeds)")
+    if not 0.0 <= min_gain < 1.0:
+        raise ValueError(f"--min-gain: must be in [0, 1), got {min_gain}")
+    if min_trials < 2:
+        raise ValueError(f"--min-trials: must be at least 2, got {min_trials}")
     budget = Budget(
         episodes, tuple(int(s) for s in seeds), eval_every, eval_maps, pruner,
-        startup_trials, sampler_seed, tuple(overrides),
+        startup_trials, sampler_seed, tuple(overrides), tuple(int(s) for s in validation_seeds),
+        float(min_gain), int(min_trials),
     )  # fmt: skip
     data = C.merge({k: dict(v) for k, v in (config or {}).items()}, list(overrides))
     data.pop("reproduce", None)  # a preset's table: its runs are not a study's
@@ -276,16 +355,48 @@ def prepare(
     return study
 
 
+def default_values(study: Study, moved: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The study's base config (the agent's shipped defaults, ``--config``, ``--set``) as the
+    values of its space: the first trial of every study. A number outside its range is moved to
+    the nearest value the space holds (``moved`` collects those fields' defaults)."""
+    base = study.config({})
+    values: dict[str, Any] = {}
+    for p in study.space.params:
+        if p.active(values):
+            section, name = p.key.split(".", 1)
+            default = getattr(getattr(base, section), name)
+            values[p.key] = _nearest(p, default)
+            if moved is not None and values[p.key] != default:
+                moved[p.key] = default
+    return values
+
+
+def _nearest(p, value: Any) -> Any:
+    if p.kind == "choices":
+        if value in p.choices:
+            return value
+        numbers = [c for c in p.choices if isinstance(c, (int, float)) and not isinstance(c, bool)]
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not numbers:
+            raise ValueError(f"space: {p.key}: the default {value!r} is none of its choices")
+        return min(numbers, key=lambda c: (abs(c - value), c))
+    return type(value)(min(max(value, p.low), p.high))
+
+
 def _record_budget(study: Study) -> None:
     s = study.load()
     want = {**study.budget.to_dict(), "space": study.space.digest()}
     have = s.user_attrs.get("budget")
     if have is None:
+        moved: dict[str, Any] = {}
+        defaults = default_values(study, moved)  # checked before anything is written
         s.set_user_attr("budget", want)
         s.set_user_attr("space", study.space.to_dict())
+        if not s.get_trials(deepcopy=False):
+            attrs = {"defaults": True, "moved": moved}
+            s.enqueue_trial(defaults, user_attrs=attrs, skip_if_exists=True)
         return
     for key, value in want.items():
-        if have.get(key) != value:
+        if have.get(key, LEGACY_BUDGET.get(key)) != value:
             raise ValueError(
                 f"{study.folder}: the study of {study.agent} was run with {key} = "
                 f"{have.get(key)!r}; this command gives {value!r} (an equal budget needs the "
@@ -399,6 +510,8 @@ def _work(study: Study, max_trials: int | None) -> int:
         n = _counts(s)
         if n["waiting"] == 0 and n["finished"] + n["running"] >= study.trials:
             break
+        if n["waiting"] == 0 and stopped(study, s) is not None:
+            break
         s.sampler = make_sampler(study.budget, len(s.get_trials(deepcopy=False)) + salt)
         trial = s.ask()
         # what is drawn after asking (the random start-up trials, every independent draw) is
@@ -431,6 +544,46 @@ def _work(study: Study, max_trials: int | None) -> int:
             s.tell(trial, result)
         ran += 1
     return ran
+
+
+def trial_score(trial, episodes: int) -> float:
+    """A finished trial's score over the whole budget: a completed trial's value; a pruned one's
+    area so far over the budget (no area after it stopped, a lower bound of what it would have
+    scored)."""
+    if trial.state.name == "COMPLETE":
+        return float(trial.value)
+    if not trial.intermediate_values:
+        return 0.0
+    step = max(trial.intermediate_values)
+    return float(trial.intermediate_values[step]) * step / episodes
+
+
+def finished_scores(study_obj, episodes: int) -> list[float]:
+    """:func:`trial_score` of every finished trial, in trial order."""
+    return [
+        trial_score(t, episodes)
+        for t in study_obj.get_trials(deepcopy=False)
+        if t.state.name in ("COMPLETE", "PRUNED")
+    ]
+
+
+def stopped(study: Study, study_obj) -> dict[str, Any] | None:
+    """The stopping rule's verdict on the finished trials (``docs/tuning.md``, "Protocol"):
+    recorded in the study as ``stopped`` (rule, trials, gain) once it stops it; None while it
+    goes on."""
+    from uavnav.experiments.expected_max import stop_decision
+
+    b = study.budget
+    decision = stop_decision(
+        finished_scores(study_obj, b.episodes),
+        max_trials=study.trials,
+        min_gain=b.min_gain,
+        min_trials=b.min_trials,
+    )
+    record = decision.to_dict() if decision.stop else None
+    if study_obj.user_attrs.get("stopped") != record:
+        study_obj.set_user_attr("stopped", record)
+    return record
 
 
 def _others_running(study_obj, trial) -> bool:
@@ -501,30 +654,138 @@ def run_trial(study: Study, trial, values: Mapping[str, Any]) -> float:
     folder = study.agent_dir / "trials" / f"{trial.number:04d}"
     outs = [folder / f"seed-{s}" for s in study.budget.seeds]
     hook = _Pruning(trial, study)
+    clock = _CoreClock()
     try:
         train_runs(
             config, study.budget.seeds, outs, progress=False, tensorboard=False, on_evaluation=hook
         )
     finally:
+        trial.set_user_attr("core_s", clock())
         for out in outs:  # the logs stay; the weights are not needed to compare trials
             shutil.rmtree(out / "checkpoints", ignore_errors=True)
     return hook._record(study.budget.episodes)["value"]
 
 
-# ---------------------------------------------------------------------------------- results
-def best_trial(study_obj):
-    """The best finished trial: the highest score, ties by final held-out success."""
+class _CoreClock:
+    """Core-seconds (CPU time of this process's threads and its waited-for children) since
+    it was made."""
+
+    def __init__(self) -> None:
+        self.start = self._now()
+
+    @staticmethod
+    def _now() -> float:
+        import resource
+
+        children = resource.getrusage(resource.RUSAGE_CHILDREN)
+        return time.process_time() + children.ru_utime + children.ru_stime
+
+    def __call__(self) -> float:
+        return self._now() - self.start
+
+
+# ---------------------------------------------------------------------------------- validation
+def top_trials(study_obj, n: int = VALIDATED) -> list:
+    """The ``n`` best completed trials of the search, best first (ties by final held-out
+    success, then the earlier trial)."""
     from optuna.trial import TrialState
 
     done = study_obj.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
-    if not done:
+    key = lambda t: (t.value, t.user_attrs.get("final_success", 0.0), -t.number)  # noqa: E731
+    return sorted(done, key=key, reverse=True)[:n]
+
+
+def validation_key(number: int) -> str:
+    return f"validation:{number:04d}"
+
+
+def validations(study_obj) -> dict[int, dict[str, Any]]:
+    """Every trial re-scored on the validation seeds so far: ``{trial number: result}``."""
+    return {
+        int(k.split(":", 1)[1]): v
+        for k, v in study_obj.user_attrs.items()
+        if k.startswith("validation:")
+    }
+
+
+def validate_trial(study: Study, number: int) -> dict[str, Any]:
+    """Train trial ``number``'s settings on the validation seeds for the budget, score it as a
+    trial is scored, and record the result in the study (``validation:NNNN``); a trial already
+    re-scored is not trained again."""
+    s = study.load()
+    done = validations(s)
+    if number in done:
+        return done[number]
+    from uavnav.runs import train_runs
+
+    trial = s.get_trials(deepcopy=False)[number]
+    seeds = study.budget.validation_seeds
+    folder = study.agent_dir / "validation" / f"{number:04d}"
+    shutil.rmtree(folder, ignore_errors=True)  # an interrupted re-scoring starts again
+    outs = [folder / f"seed-{x}" for x in seeds]
+    curves: dict[int, list[tuple[int, Evaluation]]] = {x: [] for x in seeds}
+    clock = _CoreClock()
+    train_runs(
+        study.config(trial.params), seeds, outs, progress=False, tensorboard=False,
+        on_evaluation=lambda seed, episode, steps, ev: curves[seed].append((episode, ev)),
+    )  # fmt: skip
+    for out in outs:
+        shutil.rmtree(out / "checkpoints", ignore_errors=True)
+    result = {
+        **score(curves, study.budget.episodes),
+        "seeds": list(seeds),
+        "core_s": clock(),
+        "search_value": trial.value,
+    }
+    s.set_user_attr(validation_key(number), result)
+    return result
+
+
+def validate(study: Study, backend=None) -> dict[int, dict[str, Any]]:
+    """Re-score the search's top :data:`VALIDATED` trials on the validation seeds (on
+    ``backend``'s workers when given, side by side); ``{trial number: result}``."""
+    if not study.budget.validation_seeds:
+        return {}
+    s = study.load()
+    todo = [t.number for t in top_trials(s) if t.number not in validations(s)]
+    if backend is not None and len(todo) > 1:
+        from uavnav.experiments.backends import drive
+
+        drive(backend, _validate_job, [(study, n) for n in todo])
+    else:
+        for n in todo:
+            validate_trial(study, n)
+    return {n: v for n, v in validations(study.load()).items()}
+
+
+def _validate_job(job: tuple[Study, int]) -> dict[str, Any]:
+    return validate_trial(*job)
+
+
+# ---------------------------------------------------------------------------------- results
+def best_trial(study_obj):
+    """The chosen trial: of the search's top :data:`VALIDATED` trials, the best re-scored on
+    the validation seeds once all of them are (ties by their search score); until then, or
+    without validation seeds, the best of the search (ties by final held-out success)."""
+    top = top_trials(study_obj)
+    if not top:
         return None
-    return max(done, key=lambda t: (t.value, t.user_attrs.get("final_success", 0.0), -t.number))
+    checked = validations(study_obj)
+    if all(t.number in checked for t in top) and checked:
+        return max(top, key=lambda t: (checked[t.number]["value"], t.value, -t.number))
+    return top[0]
 
 
-def best_toml(study: Study, trial, finished: int | None = None) -> str:
-    """``best.toml``: the best trial's settings as a config ``uavnav train --config`` reads;
-    ``finished``: the trials finished so far (the header says when the study is not done)."""
+def best_toml(
+    study: Study,
+    trial,
+    finished: int | None = None,
+    validated: Mapping[str, Any] | None = None,
+    study_stopped: bool = False,
+) -> str:
+    """``best.toml``: the chosen trial's settings as a config ``uavnav train --config`` reads;
+    ``finished``: the trials finished so far (the header says when the study is not done,
+    unless ``study_stopped`` by its stopping rule); ``validated``: the trial's re-scoring."""
     sections: dict[str, dict[str, Any]] = {"agent": {"name": study.agent}}
     for section, fields in study.base.items():
         if section in ("agent", "sb3", "env"):
@@ -532,14 +793,22 @@ def best_toml(study: Study, trial, finished: int | None = None) -> str:
     as_sections(trial.params, sections)
     done = study.trials if finished is None else finished
     of = f"{done} trials" if done >= study.trials else f"{done} of {study.trials} trials so far"
+    if study_stopped:
+        of = f"{done} trials"
     lines = [
         f"# The best of {of} of `uavnav tune --agent {study.agent}`: trial "
         f"{trial.number}, score {trial.value:.4f}",
         f"# (held-out success area {trial.user_attrs.get('success_auc', float('nan')):.3f}, "
         f"final success {trial.user_attrs.get('final_success', float('nan')):.0%}; "
         f"{study.budget.episodes} episodes, seeds {list(study.budget.seeds)})",
-        "",
     ]
+    if validated is not None:
+        lines.append(
+            f"# chosen of the top {VALIDATED} by its score on validation seeds "
+            f"{validated['seeds']}: {validated['value']:.4f} (success area "
+            f"{validated['success_auc']:.3f}, final success {validated['final_success']:.0%})"
+        )
+    lines.append("")
     for section, fields in sections.items():
         lines.append(f"[{section}]")
         lines += [f"{k} = {C.toml_value(v)}" for k, v in fields.items()]
@@ -555,7 +824,13 @@ def write_best(study: Study, study_obj) -> Path | None:
     trial = best_trial(study_obj)
     if trial is None:
         return None
-    text = best_toml(study, trial, _counts(study_obj)["finished"])
+    text = best_toml(
+        study,
+        trial,
+        _counts(study_obj)["finished"],
+        validations(study_obj).get(trial.number),
+        study_obj.user_attrs.get("stopped") is not None,
+    )
     C.build(tomllib.loads(text))  # what train --config will read
     path = study.agent_dir / "best.toml"
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -588,6 +863,9 @@ def study_summary(study_obj) -> dict[str, Any]:
             if t.datetime_complete and t.datetime_start
         ),
         "best": best_trial(study_obj),
+        "core_s": sum(t.user_attrs.get("core_s", 0.0) for t in finished),
+        "stopped": study_obj.user_attrs.get("stopped"),
+        "validations": validations(study_obj),
     }
 
 
@@ -606,6 +884,10 @@ def tune(study: Study, workers: int = 1, backend=None, progress: bool = True) ->
             drive(backend, work, [study] * backend.slots, on_tick=bar, interval=5.0)
     finally:
         bar.close()
+    n = _counts(s)
+    if stopped(study, s) is not None and n["running"] + n["waiting"] == 0:  # the search is done
+        validate(study, backend if backend.slots > 1 else None)
+        s = study.load()  # the re-scorings were written by other workers or connections
     write_best(study, s)
     from uavnav.experiments.tune_report import write_tuning_report
 
@@ -651,6 +933,14 @@ class _Bar:
 
 __all__ = [
     "Budget",
+    "LatePruner",
+    "default_values",
+    "finished_scores",
+    "stopped",
+    "top_trials",
+    "trial_score",
+    "validate",
+    "validations",
     "RETURN_WEIGHT",
     "Study",
     "TUNING_EVAL_SEED",

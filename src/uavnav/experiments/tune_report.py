@@ -1,9 +1,12 @@
 """The report of a tuning folder: every agent's study in its storage, side by side.
 
 ``DIR/report.md`` opens with the budget each agent spent (trials finished and pruned, seeds,
-episodes, pruner, episodes trained, wall time), so an equal budget can be checked at a glance;
-then per agent its best trial's settings and three figures drawn by Optuna's matplotlib
-plots: the optimisation history, the parameter importances and the trials' score curves.
+episodes, pruner, episodes trained, core-hours, the rule that stopped its search), so an equal
+budget can be checked at a glance; then the expected best score of k trials (Dodge et al.
+2019) per agent, at equal trial counts and at equal core-hours, as a table and a figure; then
+per agent its top trials re-scored on the validation seeds, the chosen trial's settings and
+three figures drawn by Optuna's matplotlib plots: the optimisation history, the parameter
+importances and the trials' score curves.
 """
 
 from __future__ import annotations
@@ -12,7 +15,19 @@ import warnings
 from pathlib import Path
 from typing import Any
 
-from uavnav.experiments.tune import RETURN_WEIGHT, TUNING_EVAL_SEED, open_storage, study_summary
+from uavnav.experiments.expected_max import expected_max, expected_max_curve
+from uavnav.experiments.tune import (
+    RETURN_WEIGHT,
+    TUNING_EVAL_SEED,
+    VALIDATED,
+    finished_scores,
+    open_storage,
+    study_summary,
+    top_trials,
+)
+
+#: trial counts of the expected-best table
+KS = (1, 2, 4, 8, 16, 24, 32, 48, 72)
 
 
 def _studies(folder: Path, storage_url: str | None) -> list[Any]:
@@ -68,6 +83,86 @@ def _figures(study, out: Path) -> list[tuple[str, str]]:
     return made
 
 
+def trial_core_s(trial) -> float:
+    """A finished trial's core-seconds: recorded by the study, else (a study from before it
+    recorded them, whose trials ran on one thread) its wall time."""
+    if "core_s" in trial.user_attrs:
+        return float(trial.user_attrs["core_s"])
+    if trial.datetime_complete and trial.datetime_start:
+        return (trial.datetime_complete - trial.datetime_start).total_seconds()
+    return 0.0
+
+
+def expected_best(study) -> dict[str, Any]:
+    """The expected-best curve of one study: scores of its finished trials, the curve over
+    k = 1..n, and the mean core-hours of a trial."""
+    episodes = study.user_attrs.get("budget", {}).get("episodes", 1)
+    scores = finished_scores(study, episodes)
+    finished = [
+        t for t in study.get_trials(deepcopy=False) if t.state.name in ("COMPLETE", "PRUNED")
+    ]
+    core_h = sum(trial_core_s(t) for t in finished) / 3600
+    return {
+        "agent": study.study_name,
+        "scores": scores,
+        "curve": expected_max_curve(scores) if scores else [],
+        "core_h": core_h,
+        "per_trial_h": core_h / len(scores) if scores else 0.0,
+    }
+
+
+def equal_compute(curves: list[dict[str, Any]]) -> tuple[float, dict[str, int]]:
+    """The smallest agent's core-hours, and per agent the trials it affords in them at its mean
+    cost per trial (at least 1, at most its finished trials)."""
+    spent = [c["core_h"] for c in curves if c["scores"]]
+    if not spent:
+        return 0.0, {}
+    hours = min(spent)
+    return hours, {
+        c["agent"]: max(1, min(len(c["scores"]), int(hours // c["per_trial_h"] or 1)))
+        for c in curves
+        if c["scores"] and c["per_trial_h"] > 0
+    }
+
+
+def _expected_best_figure(curves: list[dict[str, Any]], out: Path) -> str | None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    shown = [c for c in curves if c["scores"]]
+    if not shown:
+        return None
+    out.mkdir(parents=True, exist_ok=True)
+    fig, (by_k, by_h) = plt.subplots(1, 2, figsize=(10, 4), sharey=True)
+    for c in shown:
+        k = range(1, len(c["curve"]) + 1)
+        by_k.plot(k, c["curve"], label=c["agent"])
+        by_h.plot([x * c["per_trial_h"] for x in k], c["curve"], label=c["agent"])
+    by_k.set_xscale("log", base=2)
+    by_h.set_xscale("log")
+    by_k.set_xlabel("trials k")
+    by_h.set_xlabel("core-hours (k x the mean trial's)")
+    by_k.set_ylabel("expected best score of k trials")
+    by_k.set_title("at equal trial counts", fontsize=10, loc="left")
+    by_h.set_title("at equal core-hours", fontsize=10, loc="left")
+    by_h.legend(fontsize=8)
+    fig.tight_layout()
+    path = out / "expected_best.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return f"figures/{path.name}"
+
+
+def _stop_cell(stopped: dict[str, Any] | None) -> str:
+    if not stopped:
+        return "-"
+    gain = "" if stopped.get("gain") is None else f", gain {stopped['gain']:.3f}"
+    rule = "gain < min" if stopped["rule"] == "gain" else "trial count"
+    return f"{rule} at {stopped['trials']}{gain}"
+
+
 def write_tuning_report(folder: str | Path, storage_url: str | None = None) -> Path:
     """Write ``DIR/report.md`` and ``DIR/figures/`` for every study in the folder's storage."""
     from uavnav.files import atomic_write_text
@@ -88,11 +183,12 @@ def write_tuning_report(folder: str | Path, storage_url: str | None = None) -> P
         "## The budget each agent spent",
         "",
         "| agent | trials finished | of which pruned | failed (re-run) | seeds | episodes | "
-        "pruner | episodes trained | wall time | best score | its success area | its final "
-        "success |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "pruner | episodes trained | wall time | core-hours | stopped by | best score | its "
+        "success area | its final success |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    for r in rows:
+    curves = [expected_best(s) for s in studies]
+    for r, c in zip(rows, curves, strict=True):
         b, best = r["budget"], r["best"]
         best_cells = (
             "-",
@@ -109,25 +205,26 @@ def write_tuning_report(folder: str | Path, storage_url: str | None = None) -> P
             f"| {r['agent']} | {r['finished']} | {r['pruned']} | {r['failed']} | "
             f"{', '.join(map(str, b.get('seeds', [])))} | {b.get('episodes', '-')} | "
             f"{b.get('pruner', '-')} | {r['episodes_trained']:,} | {r['wall_s'] / 3600:.1f} h | "
-            + " | ".join(best_cells)
-            + " |"
+            f"{c['core_h']:.1f} | {_stop_cell(r['stopped'])} | " + " | ".join(best_cells) + " |"
         )
     if any(r["running"] for r in rows):
         running = ", ".join(f"{r['agent']} {r['running']}" for r in rows if r["running"])
         lines += ["", f"Still running or queued: {running}."]
+    lines += _expected_best_section(curves, folder)
     for study, r in zip(studies, rows, strict=True):
         lines += ["", f"## {r['agent']}", ""]
         best = r["best"]
         if best is None:
             lines.append("No trial has completed yet.")
         else:
+            lines += _validation_lines(study, r)
             where = (
                 f" (`{r['agent']}/best.toml`)"
                 if (folder / r["agent"] / "best.toml").is_file()
                 else ""
             )
             lines += [
-                f"Best trial {best.number}: score {best.value:.4f}; settings{where}:",
+                f"Chosen trial {best.number}: score {best.value:.4f}; settings{where}:",
                 "",
                 "| field | value |",
                 "|---|---|",
@@ -138,3 +235,63 @@ def write_tuning_report(folder: str | Path, storage_url: str | None = None) -> P
     path = folder / "report.md"
     atomic_write_text(path, "\n".join(lines) + "\n")
     return path
+
+
+def _expected_best_section(curves: list[dict[str, Any]], folder: Path) -> list[str]:
+    """The expected best score of k trials per agent, at equal trial counts and equal
+    core-hours."""
+    shown = [c for c in curves if c["scores"]]
+    if not shown:
+        return []
+    n_max = max(len(c["scores"]) for c in shown)
+    ks = [k for k in KS if k <= n_max]
+    hours, afford = equal_compute(shown)
+    lines = [
+        "",
+        "## The expected best score of k trials",
+        "",
+        "The expected maximum score of k of an agent's finished trials drawn without "
+        "replacement (Dodge et al. 2019; a pruned trial counts with its area so far over the "
+        "budget). Equal core-hours: the trials each agent affords, at its mean cost per trial, "
+        f"in the {hours:.1f} core-hours of the agent that spent least.",
+        "",
+        "| agent | " + " | ".join(f"k = {k}" for k in ks)
+        + " | core-hours per trial | at equal core-hours |",
+        "|---|" + "---|" * (len(ks) + 2),
+    ]  # fmt: skip
+    for c in shown:
+        n = len(c["scores"])
+        cells = [f"{c['curve'][k - 1]:.3f}" if k <= n else "-" for k in ks]
+        k_h = afford.get(c["agent"])
+        at_h = f"{expected_max(c['scores'], k_h):.3f} (k = {k_h})" if k_h else "-"
+        lines.append(
+            f"| {c['agent']} | " + " | ".join(cells) + f" | {c['per_trial_h']:.2f} | {at_h} |"
+        )
+    path = _expected_best_figure(shown, folder / "figures")
+    if path:
+        caption = "expected best score of k trials, by trials and by core-hours"
+        lines += ["", f"![{caption}]({path})", "", f"*{caption[0].upper()}{caption[1:]}.*"]
+    return lines
+
+
+def _validation_lines(study, r: dict[str, Any]) -> list[str]:
+    """The search's top trials and their scores on the validation seeds, when re-scored."""
+    checked = r["validations"]
+    if not checked:
+        return []
+    lines = [
+        f"The search's top {VALIDATED} trials re-scored on validation seeds "
+        f"{next(iter(checked.values()))['seeds']} (the chosen one is the best there):",
+        "",
+        "| trial | search score | validation score | its success area | its final success |",
+        "|---|---|---|---|---|",
+    ]
+    for t in top_trials(study):
+        v = checked.get(t.number)
+        cells = (
+            (f"{v['value']:.4f}", f"{v['success_auc']:.3f}", f"{v['final_success']:.0%}")
+            if v
+            else ("not yet", "-", "-")
+        )
+        lines.append(f"| {t.number} | {t.value:.4f} | " + " | ".join(cells) + " |")
+    return lines + [""]

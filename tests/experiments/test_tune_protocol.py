@@ -1,0 +1,228 @@
+"""Protocol v2 of ``uavnav tune``: the expected best score of k trials and the stopping rule
+against hand-computed cases, the defaults as trial 0, the late pruner's ties, the top trials
+re-scored on validation seeds, and studies that stop and resume."""
+
+from __future__ import annotations
+
+import csv
+import tomllib
+
+import optuna
+import pytest
+from optuna.distributions import FloatDistribution
+from optuna.trial import TrialState, create_trial
+
+from uavnav import config as C
+from uavnav.cli import main
+from uavnav.evaluate import Evaluation
+from uavnav.experiments import tune as T
+from uavnav.experiments.expected_max import expected_max, expected_max_curve, stop_decision
+
+TINY = [
+    "--agent", "dqn", "--episodes", "8", "--eval-every", "4", "--eval-maps", "3",
+    "--set", "agent.learning_starts=16", "--no-progress",
+]  # fmt: skip
+
+
+def load(folder, name="dqn"):
+    return optuna.load_study(study_name=name, storage=T.open_storage(None, folder))
+
+
+# ---------------------------------------------------------------------------------- expected max
+def test_expected_max_of_k_trials_is_drawn_without_replacement():
+    # [1, 2, 3], k = 2: the pairs {1,2}, {1,3}, {2,3} have maxima 2, 3, 3: (2 + 3 + 3) / 3
+    assert expected_max([1, 2, 3], 2) == pytest.approx(8 / 3), "k=2 of 3 is the mean pair max"
+    assert expected_max([3, 1, 2], 1) == pytest.approx(2.0), "k=1 is the mean"
+    assert expected_max([1, 2, 3], 3) == pytest.approx(3.0), "k=n is the best"
+    # [0.1, 0.5, 0.2, 0.9], k = 2: six pairs, maxima .5 .2 .9 .5 .9 .9, sum 3.9
+    assert expected_max([0.1, 0.5, 0.2, 0.9], 2) == pytest.approx(0.65)
+    assert expected_max_curve([1, 2, 3]) == pytest.approx([2.0, 8 / 3, 3.0])
+    with pytest.raises(ValueError, match="k must be in"):
+        expected_max([1, 2], 3)
+
+
+def test_the_stopping_rule_flips_when_a_new_trial_raises_the_expected_best():
+    flat = [0.50, 0.50, 0.50, 0.51]
+    # n = 4: E[max of 4] = 0.51; E[max of 2] = (0.5*1 + 0.5*2 + 0.51*3) / C(4,2) = 3.03/6 = 0.505
+    d = stop_decision(flat, max_trials=72, min_gain=0.02, min_trials=4)
+    assert d.stop and d.rule == "gain", "a gain of 0.005 over the last doubling stops the search"
+    assert d.gain == pytest.approx(0.005)
+    # a fifth trial of 0.6: E[max of 5] = 0.6; E[max of 2] = (.5 + 1 + 1.53 + 2.4) / 10 = 0.543
+    d = stop_decision([*flat, 0.6], max_trials=72, min_gain=0.02, min_trials=4)
+    assert not d.stop and d.rule is None, "a gain of 0.057 keeps the search going"
+    assert d.gain == pytest.approx(0.057)
+    d = stop_decision([*flat, 0.6], max_trials=5, min_gain=0.02, min_trials=4)
+    assert d.stop and d.rule == "max-trials", "the trial count stops it whatever the gain"
+    d = stop_decision(flat, max_trials=72, min_gain=0.02, min_trials=5)
+    assert not d.stop and d.gain is None, "no rule on gain before min_trials"
+    d = stop_decision(flat, max_trials=72, min_gain=0.0, min_trials=4)
+    assert not d.stop, "min_gain 0 never stops on gain"
+
+
+# ---------------------------------------------------------------------------------- pruner
+def _study_with(values_at_500: list[float]):
+    study = optuna.create_study(direction="maximize")
+    dist = {"x": FloatDistribution(0.0, 1.0)}
+    for v in values_at_500:
+        study.add_trial(
+            create_trial(
+                params={"x": 0.5}, distributions=dist, value=v, intermediate_values={500: v}
+            )
+        )
+    return study
+
+
+def _pruned(pruner, study, step: int, value: float) -> bool:
+    trial = create_trial(
+        state=TrialState.RUNNING,
+        params={"x": 0.5},
+        distributions={"x": FloatDistribution(0.0, 1.0)},
+        intermediate_values={step: value},
+    )
+    return pruner.prune(study, trial)
+
+
+def test_late_pruner_treats_a_tie_as_not_worse_and_waits_for_half_the_budget():
+    pruner = T.late_pruner(1000)  # the 25th percentile from episode 500, of 8 completed trials
+    study = _study_with([0.0] * 8)  # eight trials that learnt nothing by episode 500
+    assert not _pruned(pruner, study, 500, -0.015), "0.015 below a tie at 0 is not worse"
+    assert _pruned(pruner, study, 500, -0.03), "0.03 below the 25th percentile is pruned"
+    assert not _pruned(pruner, study, 250, -0.5), "nothing is pruned in the first half"
+    assert not _pruned(pruner, _study_with([0.0] * 7), 500, -0.5), "nor before 8 completed"
+    # the 25th percentile of 0.1 .. 0.8 (linear): 0.1 + 0.25 * 7 * 0.1 = 0.275; less 0.02
+    spread = _study_with([0.1 * i for i in range(1, 9)])
+    assert pruner.threshold(spread, 500) == pytest.approx(0.255)
+    assert not _pruned(pruner, spread, 500, 0.26) and _pruned(pruner, spread, 500, 0.25)
+
+
+# ---------------------------------------------------------------------------------- trial 0
+def test_every_study_starts_with_the_agents_shipped_defaults(tmp_path):
+    out = tmp_path / "t"
+    assert main(["tune", *TINY, "--max-trials", "2", "--out", str(out)]) == 0
+    trials = load(out).get_trials()
+    # dqn's shipped defaults (docs/agents.md) for every field of its space
+    assert trials[0].params == {
+        "agent.lr": 3e-4, "agent.lr_schedule": "constant", "agent.batch_size": 64,
+        "agent.buffer_size": 50_000, "agent.train_every": 1, "agent.gamma": 0.99,
+        "agent.target_update": "hard", "agent.target_update_every": 1000,
+        "agent.eps_end": 0.05, "agent.eps_decay_steps": 50_000,
+    }, "trial 0 is the shipped defaults"  # fmt: skip
+    assert trials[0].user_attrs["defaults"] is True and trials[0].user_attrs["moved"] == {}
+    assert "defaults" not in trials[1].user_attrs and trials[1].params != trials[0].params
+    assert all(t.user_attrs["core_s"] > 0 for t in trials), "each trial records its core-seconds"
+    # resumed with more trials: the defaults are not queued again, the finished trials stay
+    assert main(["tune", *TINY, "--max-trials", "3", "--out", str(out)]) == 0
+    again = load(out).get_trials()
+    assert [t.state for t in again] == [TrialState.COMPLETE] * 3
+    assert [t.params for t in again[:2]] == [t.params for t in trials]
+    assert sum(bool(t.user_attrs.get("defaults")) for t in again) == 1
+    assert load(out).user_attrs["stopped"] == {"rule": "max-trials", "trials": 3, "gain": None}
+
+
+def test_a_default_outside_its_space_moves_to_the_nearest_value_it_holds(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    study = T.prepare("sb3_dqn", tmp_path, trials=1, episodes=8, seeds=[0], eval_every=4)
+    waiting = load(tmp_path, "sb3_dqn").get_trials()[0]
+    # SB3 DQN's learning_starts 100 is none of the space's choices 0, 1000, ...: 0 is nearest
+    assert waiting.system_attrs["fixed_params"]["agent.learning_starts"] == 0
+    assert waiting.user_attrs["moved"] == {"agent.learning_starts": 100}
+    assert T.default_values(study)["agent.buffer_size"] == 1_000_000
+
+
+# ---------------------------------------------------------------------------------- validation
+def test_best_trial_is_the_best_of_the_top_three_on_the_validation_seeds():
+    study = optuna.create_study(direction="maximize")
+    dist = {"x": FloatDistribution(0.0, 1.0)}
+    for v in (0.9, 0.8, 0.7, 0.1):
+        study.add_trial(create_trial(params={"x": v}, distributions=dist, value=v))
+    assert [t.number for t in T.top_trials(study)] == [0, 1, 2]
+    study.set_user_attr(T.validation_key(0), {"value": 0.2, "seeds": [9]})
+    study.set_user_attr(T.validation_key(1), {"value": 0.6, "seeds": [9]})
+    assert T.best_trial(study).number == 0, "until all three are re-scored: the search's best"
+    study.set_user_attr(T.validation_key(2), {"value": 0.5, "seeds": [9]})
+    assert T.best_trial(study).number == 1, "the best validation score of the top 3 is chosen"
+
+
+def _validation_score(folder, episodes):
+    curves = {}
+    for seed_dir in sorted(folder.iterdir()):
+        with (seed_dir / "evaluations.csv").open() as fh:
+            rows = list(csv.DictReader(fh))
+        curves[seed_dir.name] = [
+            (int(r["episode"]), Evaluation(
+                maps=3, success_rate=float(r["success_rate"]), collision_rate=0.0,
+                mean_steps=0.0, mean_return=float(r["mean_return"]),
+                optimality_gap=float("nan"), return_gap=float(r["return_gap"]),
+            ))
+            for r in rows
+        ]  # fmt: skip
+    return T.score(curves, episodes)["value"]
+
+
+def test_a_study_rescores_its_top_three_on_validation_seeds_and_chooses_among_them(tmp_path):
+    out = tmp_path / "t"
+    argv = ["tune", *TINY, "--max-trials", "4", "--validation-seeds", "7,8", "--out", str(out)]
+    assert main(argv) == 0
+    study = load(out)
+    top = [t.number for t in T.top_trials(study)]
+    checked = T.validations(study)
+    assert sorted(checked) == sorted(top), "exactly the top 3 are re-scored"
+    for n, v in checked.items():
+        assert v["seeds"] == [7, 8]
+        assert v["value"] == pytest.approx(
+            _validation_score(out / "dqn" / "validation" / f"{n:04d}", 8)
+        ), "the validation score is the objective of the validation runs' own evaluations"
+    chosen = max(top, key=lambda n: (checked[n]["value"], study.trials[n].value, -n))
+    text = (out / "dqn" / "best.toml").read_text()
+    assert text.startswith(f"# The best of 4 trials of `uavnav tune --agent dqn`: trial {chosen}")
+    assert "validation seeds [7, 8]" in text
+    cfg = C.build(tomllib.loads(text))
+    assert cfg.agent.lr == pytest.approx(study.trials[chosen].params["agent.lr"])
+    report = (out / "report.md").read_text()
+    assert "## The expected best score of k trials" in report and "re-scored on validation" in report
+    assert (out / "figures" / "expected_best.png").is_file()
+    # rerun: nothing is trained again
+    stamp = {n: (out / "dqn" / "validation" / f"{n:04d}").stat().st_mtime_ns for n in top}
+    assert main(argv) == 0
+    assert {n: (out / "dqn" / "validation" / f"{n:04d}").stat().st_mtime_ns for n in top} == stamp
+
+
+def test_validation_seeds_must_be_new_seeds(tmp_path, capsys):
+    argv = ["tune", *TINY, "--seeds", "0,1", "--validation-seeds", "1,2", "--out", str(tmp_path)]
+    assert main(argv) == 2
+    assert "--validation-seeds: seed 1 is a tuning seed" in capsys.readouterr().err
+    assert not (tmp_path / "dqn").exists()
+
+
+# ---------------------------------------------------------------------------------- stopping
+def test_a_search_that_stops_gaining_stops_and_says_why(tmp_path, capsys):
+    out = tmp_path / "t"
+    # 8-episode trials learn nothing: the expected best of 2 gains far less than 0.5 over 1
+    argv = ["tune", *TINY, "--max-trials", "6", "--min-gain", "0.5", "--min-trials", "2",
+            "--out", str(out)]  # fmt: skip
+    assert main(argv) == 0
+    assert "stopped by the expected best's gain at 2 trials" in capsys.readouterr().out
+    study = load(out)
+    assert len(study.get_trials(states=(TrialState.COMPLETE,))) == 2
+    stopped = study.user_attrs["stopped"]
+    assert stopped["rule"] == "gain" and stopped["trials"] == 2
+    values = [t.value for t in study.trials]
+    assert stopped["gain"] == pytest.approx(max(values) - sum(values) / 2)  # E[max of 2] - mean
+    # resumed with the same budget: still stopped, nothing more trained
+    assert main(argv) == 0
+    assert len(load(out).get_trials()) == 2
+    # the rule is part of the budget
+    capsys.readouterr()
+    argv[argv.index("0.5")] = "0.1"
+    assert main(argv) == 2
+    assert "was run with min_gain = 0.5" in capsys.readouterr().err
+
+
+def test_a_study_recorded_before_the_protocol_fields_continues(tmp_path):
+    T.prepare("dqn", tmp_path, trials=1, episodes=8, seeds=[0], eval_every=4)
+    s = load(tmp_path)
+    old = {k: v for k, v in s.user_attrs["budget"].items() if k not in T.LEGACY_BUDGET}
+    s.set_user_attr("budget", old)
+    T.prepare("dqn", tmp_path, trials=2, episodes=8, seeds=[0], eval_every=4)  # no error
+    with pytest.raises(ValueError, match="min_gain"):
+        T.prepare("dqn", tmp_path, trials=2, episodes=8, seeds=[0], eval_every=4, min_gain=0.02)
