@@ -492,12 +492,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--pruner",
-        choices=("late", "median", "halving", "none"),
-        default="late",
-        help="late: stop a trial clearly below the 25th percentile of the completed trials at "
-        "the same episode, in the second half of the budget, a tie not being worse (default; "
-        "docs/tuning.md); median: below the median after the first fifth; halving: successive "
-        "halving; none",
+        choices=("none", "late", "median", "halving"),
+        default="none",
+        help="none: every trial runs to the end (default: the replay of the study of record in "
+        "docs/tuning.md found no pruner that is safe and saves anything); late: stop a trial "
+        "clearly below the 25th percentile of the completed trials at the same episode, in the "
+        "second half of the budget, a tie not being worse; median: below the median after the "
+        "first fifth; halving: successive halving",
     )
     p.add_argument(
         "--startup-trials",

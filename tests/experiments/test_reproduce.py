@@ -35,7 +35,8 @@ def test_tuned_presets_judge_every_agent_on_seeds_and_maps_no_trial_saw():
     from uavnav.experiments.tune import TUNING_EVAL_SEED
 
     tuned, paper = load_preset("tuned"), load_preset("tuned-paper-reward")
-    assert tuned.agents == C.AGENT_NAMES and len(tuned.seeds) == 10 and tuned.episodes == 5000
+    assert tuned.agents == C.AGENT_NAMES and tuple(tuned.seeds) == tuple(range(100, 120))
+    assert tuned.episodes == 5000
     for agent in C.AGENT_NAMES:
         path = PRESET_DIR / "tuned" / f"{agent}.toml"
         tuning_seeds = re.search(r"seeds \[([\d, ]+)\]", path.read_text()).group(1)

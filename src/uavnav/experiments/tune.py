@@ -3,12 +3,13 @@
 A study samples an agent's search space (:mod:`uavnav.experiments.spaces`) with a seeded TPE
 sampler, its first trial the agent's shipped defaults; each trial trains the sampled config on
 the tuning seeds for the episode budget, evaluating the greedy policy on the tuning maps every
-``eval_every`` episodes, and the pruner stops a trial whose curve so far is clearly behind. The
-objective (:func:`score`, ``docs/tuning.md``) is the area under the held-out success curve over
-the budget, so it rewards learning early and staying learnt. The search stops at ``--trials``
-finished trials, or earlier once the expected best score (:mod:`uavnav.experiments.expected_max`)
-gains less than ``--min-gain`` over the last doubling of trials; then its top 3 trials are
-re-scored on the validation seeds and the best of those is chosen::
+``eval_every`` episodes (a pruner, when one is asked for, stops a trial whose curve so far is
+clearly behind). The objective (:func:`score`, ``docs/tuning.md``) is the area under the
+held-out success curve over the budget, so it rewards learning early and staying learnt. The
+search stops at ``--max-trials`` finished trials, or earlier once the expected best score
+(:mod:`uavnav.experiments.expected_max`) gains less than ``--min-gain`` over the last doubling
+of trials; then its top 3 trials are re-scored on the validation seeds and the best of those
+is chosen::
 
     DIR/study.log                   Optuna's journal storage: every agent's study in one file
     DIR/AGENT/best.toml             the chosen trial's settings (``uavnav train --config``)
@@ -168,7 +169,7 @@ class LatePruner:
 
 
 def late_pruner(episodes: int) -> LatePruner:
-    """The default pruner (``docs/tuning.md``, "Pruning"): from the second half of the budget on,
+    """``--pruner late`` (``docs/tuning.md``, "Pruning"): from the second half of the budget on,
     below the 25th percentile of at least 8 completed trials by more than a tie."""
     return LatePruner(25.0, 8, episodes // 2, 2 * RETURN_WEIGHT)
 
@@ -311,7 +312,7 @@ def prepare(
     storage: str | None = None,
     eval_every: int = 250,
     eval_maps: int = 30,
-    pruner: str = "late",
+    pruner: str = "none",
     startup_trials: int = 8,
     sampler_seed: int = 0,
     config: Mapping[str, Any] | None = None,
