@@ -57,6 +57,10 @@ def test_the_stopping_rule_flips_when_a_new_trial_raises_the_expected_best():
     assert not d.stop and d.gain is None, "no rule on gain before min_trials"
     d = stop_decision(flat, max_trials=72, min_gain=0.0, min_trials=4)
     assert not d.stop, "min_gain 0 never stops on gain"
+    nothing = [0.0, 0.01, 0.0, 0.02]  # gain 0.02 - (0.01*2 + 0.02*3)/6 = 0.0067, best < 0.05
+    d = stop_decision(nothing, max_trials=72, min_gain=0.02, min_trials=4)
+    assert not d.stop and d.gain == pytest.approx(0.02 - 0.08 / 6), "nothing learnt: go on"
+    assert stop_decision(nothing, max_trials=72, min_gain=0.02, min_trials=4, learnt=0.0).stop
 
 
 # ---------------------------------------------------------------------------------- pruner
@@ -179,7 +183,8 @@ def test_a_study_rescores_its_top_three_on_validation_seeds_and_chooses_among_th
     cfg = C.build(tomllib.loads(text))
     assert cfg.agent.lr == pytest.approx(study.trials[chosen].params["agent.lr"])
     report = (out / "report.md").read_text()
-    assert "## The expected best score of k trials" in report and "re-scored on validation" in report
+    assert "## The expected best score of k trials" in report
+    assert "re-scored on validation" in report
     assert (out / "figures" / "expected_best.png").is_file()
     # rerun: nothing is trained again
     stamp = {n: (out / "dqn" / "validation" / f"{n:04d}").stat().st_mtime_ns for n in top}
@@ -195,9 +200,11 @@ def test_validation_seeds_must_be_new_seeds(tmp_path, capsys):
 
 
 # ---------------------------------------------------------------------------------- stopping
-def test_a_search_that_stops_gaining_stops_and_says_why(tmp_path, capsys):
+def test_a_search_that_stops_gaining_stops_and_says_why(tmp_path, capsys, monkeypatch):
     out = tmp_path / "t"
     # 8-episode trials learn nothing: the expected best of 2 gains far less than 0.5 over 1
+    # (and with nothing learnt the rule would wait for the trial count: here the bar is lowered)
+    monkeypatch.setattr("uavnav.experiments.expected_max.LEARNT", -1.0)
     argv = ["tune", *TINY, "--max-trials", "6", "--min-gain", "0.5", "--min-trials", "2",
             "--out", str(out)]  # fmt: skip
     assert main(argv) == 0
