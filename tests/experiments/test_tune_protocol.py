@@ -233,3 +233,17 @@ def test_a_study_recorded_before_the_protocol_fields_continues(tmp_path):
     T.prepare("dqn", tmp_path, trials=2, episodes=8, seeds=[0], eval_every=4)  # no error
     with pytest.raises(ValueError, match="min_gain"):
         T.prepare("dqn", tmp_path, trials=2, episodes=8, seeds=[0], eval_every=4, min_gain=0.02)
+
+
+def test_a_trial_another_live_worker_is_rescoring_is_left_to_it(tmp_path):
+    import os
+    import socket
+    import time
+
+    study = T.prepare(
+        "dqn", tmp_path, trials=1, episodes=8, seeds=[0], eval_every=4, validation_seeds=[5]
+    )
+    other = f"{socket.gethostname()}:{os.getppid()}"  # a live process that is not this one
+    load(tmp_path).set_user_attr("validating:0000", {"worker": other, "at": time.time()})
+    assert T.validate_trial(study, 0) is None, "a live worker's claim is respected"
+    assert not (tmp_path / "dqn" / "validation").exists(), "nothing trained twice"

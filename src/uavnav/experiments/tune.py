@@ -709,15 +709,30 @@ def validations(study_obj) -> dict[int, dict[str, Any]]:
     }
 
 
-def validate_trial(study: Study, number: int) -> dict[str, Any]:
+def validate_trial(study: Study, number: int) -> dict[str, Any] | None:
     """Train trial ``number``'s settings on the validation seeds for the budget, score it as a
     trial is scored, and record the result in the study (``validation:NNNN``); a trial already
-    re-scored is not trained again."""
+    re-scored is not trained again, and one another live worker is re-scoring (its claim,
+    ``validating:NNNN``, renewed at every evaluation) is left to it (None)."""
     s = study.load()
     done = validations(s)
     if number in done:
         return done[number]
+    claim_key = f"validating:{number:04d}"
+    claim = s.user_attrs.get(claim_key)
+    if (
+        claim
+        and claim["worker"] != _worker_id()
+        and _alive(claim["worker"]) is not False
+        and time.time() - claim["at"] < STALE_AFTER_S
+    ):
+        return None
     from uavnav.runs import train_runs
+
+    def beat() -> None:
+        s.set_user_attr(claim_key, {"worker": _worker_id(), "at": time.time()})
+
+    beat()
 
     trial = s.get_trials(deepcopy=False)[number]
     seeds = study.budget.validation_seeds
@@ -726,9 +741,14 @@ def validate_trial(study: Study, number: int) -> dict[str, Any]:
     outs = [folder / f"seed-{x}" for x in seeds]
     curves: dict[int, list[tuple[int, Evaluation]]] = {x: [] for x in seeds}
     clock = _CoreClock()
+
+    def hook(seed: int, episode: int, env_steps: int, ev: Evaluation) -> None:
+        curves[seed].append((episode, ev))
+        beat()
+
     train_runs(
         study.config(trial.params), seeds, outs, progress=False, tensorboard=False,
-        on_evaluation=lambda seed, episode, steps, ev: curves[seed].append((episode, ev)),
+        on_evaluation=hook,
     )  # fmt: skip
     for out in outs:
         shutil.rmtree(out / "checkpoints", ignore_errors=True)
@@ -759,7 +779,7 @@ def validate(study: Study, backend=None) -> dict[int, dict[str, Any]]:
     return {n: v for n, v in validations(study.load()).items()}
 
 
-def _validate_job(job: tuple[Study, int]) -> dict[str, Any]:
+def _validate_job(job: tuple[Study, int]) -> dict[str, Any] | None:
     return validate_trial(*job)
 
 
