@@ -40,7 +40,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
 from uavnav.experiments.tune import (  # noqa: E402
     RETURN_WEIGHT,
     LatePruner,
-    _OptunaPruner,
+    _optuna_pruner,
     open_storage,
     top_trials,
 )
@@ -63,19 +63,19 @@ def candidates(episodes: int) -> dict[str, tuple]:
             None, 0, 0.0, False,
         ),
         "median from 1/5, ties not worse": (
-            lambda: _OptunaPruner(LatePruner(50.0, 5, episodes // 5, TIE)),
+            lambda: _optuna_pruner(LatePruner(50.0, 5, episodes // 5, TIE)),
             50.0, episodes // 5, TIE, False,
         ),
         "p25 from 1/5, ties not worse": (
-            lambda: _OptunaPruner(LatePruner(25.0, 8, episodes // 5, TIE)),
+            lambda: _optuna_pruner(LatePruner(25.0, 8, episodes // 5, TIE)),
             25.0, episodes // 5, TIE, False,
         ),
         "median from 1/2, ties not worse": (
-            lambda: _OptunaPruner(LatePruner(50.0, 8, episodes // 2, TIE)),
+            lambda: _optuna_pruner(LatePruner(50.0, 8, episodes // 2, TIE)),
             50.0, episodes // 2, TIE, False,
         ),
         "p25 from 1/2, ties not worse (late)": (
-            lambda: _OptunaPruner(LatePruner(25.0, 8, episodes // 2, TIE)),
+            lambda: _optuna_pruner(LatePruner(25.0, 8, episodes // 2, TIE)),
             25.0, episodes // 2, TIE, False,
         ),
         "none": (lambda: optuna.pruners.NopPruner(), None, 0, 0.0, False),

@@ -178,7 +178,7 @@ def make_pruner(budget: Budget):
     import optuna
 
     if budget.pruner == "late":
-        return _OptunaPruner(late_pruner(budget.episodes))
+        return _optuna_pruner(late_pruner(budget.episodes))
     if budget.pruner == "median":
         # no pruning in the first fifth of the budget, nor before 5 trials have finished
         return optuna.pruners.MedianPruner(n_startup_trials=5, n_warmup_steps=budget.episodes // 5)
@@ -189,7 +189,9 @@ def make_pruner(budget: Budget):
     return optuna.pruners.NopPruner()
 
 
-def _OptunaPruner(rule):  # noqa: N802 (a class built on first use: Optuna is imported lazily)
+def _optuna_pruner(rule):
+    """``rule`` (a :class:`LatePruner`) as an Optuna pruner (made here: Optuna is imported on
+    first use)."""
     import optuna
 
     class Pruner(optuna.pruners.BasePruner):
