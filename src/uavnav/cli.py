@@ -428,7 +428,8 @@ def build_parser() -> argparse.ArgumentParser:
         type=int,
         default=24,
         help="finished (completed or pruned) trials the study runs to at most (default 24; "
-        "protocol v2: 72); rerun with more to extend it",
+        "protocol v2: 72, cut to 32 by its compute budget, docs/tuning.md); rerun with more to "
+        "extend it",
     )
     p.add_argument(
         "--min-gain",
