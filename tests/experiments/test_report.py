@@ -1,6 +1,8 @@
 """The reproduction report: statistics helpers, verdict rules, report.md and its figures
 (SPEC 6, issue 4)."""
 
+import re
+
 import numpy as np
 import pytest
 
@@ -93,12 +95,29 @@ def iv(point, half=1.0, n=5):
     return Interval(point, point - half, point + half, n)
 
 
+def bound_run(seed, bound_episode, episodes=5000, solve_episode=None):
+    """A RunStats that holds only what the rank tests read: episodes and the bound's episode."""
+    nan = float("nan")
+    return R.RunStats(
+        seed, episodes, 100, 500, *[nan] * 5, bound_episode, *[nan] * 6, solve_episode
+    )
+
+
+SPREAD = (-50, -25, 0, 25, 50)
+"""Each seed's episodes to the bound around an agent's centre."""
+
+
 def agent(name, etb=None, reached=5, ret=50.0, var=10.0, near=0.2, n=5, episodes=5000):
+    runs = tuple(
+        bound_run(i, etb + SPREAD[i] if i < reached and etb is not None else None, episodes)
+        for i in range(n)
+    )
     return R.AgentStats(
         name,
         n=n,
         episodes=episodes,
         reached=reached,
+        runs=runs,
         episodes_to_bound=iv(etb if etb is not None else episodes + 1, 50.0, n),
         final_return=iv(ret, 1.0, n),
         return_variance=iv(var, 1.0, n),
@@ -129,30 +148,10 @@ def test_claim_1_not_reproduced_when_improved_never_reaches_or_another_is_faster
     assert v.verdict == "not reproduced" and "never reaches" in v.reason
     v = R.claim_bound_fastest(paper(noisy_dqn=agent("noisy_dqn", etb=400)), 28)
     assert v.verdict == "not reproduced"
+    # Improved 850..950 vs NoisyNet 900..1000 (steps of 25): 19 pairs Improved sooner, 3 later,
+    # 2 tied; far from the 25-of-25 a 5-seed test at 0.05 needs
     v = R.claim_bound_fastest(paper(noisy_dqn=agent("noisy_dqn", etb=950)), 28)
-    assert v.label == "inconclusive (CIs overlap)"
-
-
-def test_claim_1_on_the_time_to_solve_orders_improved_against_every_agent():
-    def solved(name, episodes, half=100.0):
-        return R.AgentStats(name, n=5, episodes=5000, solve_episodes=iv(episodes, half))
-
-    agents = {
-        "improved_noisy_dqn": solved("improved_noisy_dqn", 3000),
-        "dqn": solved("dqn", 1000),  # wholly below: Improved slower
-        "noisy_dqn": solved("noisy_dqn", 3150),  # 2900-3100 vs 3050-3250: overlap
-        "sb3_ppo": solved("sb3_ppo", 5001, half=0.0),  # never: Improved faster
-    }
-    notes = R.solve_order(agents)
-    assert notes == [
-        "episodes: Improved Noisy DQN 3,000 [2,900, 3,100] vs DQN 1,000 [900, 1,100] "
-        "(Improved slower)",
-        "episodes: Improved Noisy DQN 3,000 [2,900, 3,100] vs NoisyNet DQN 3,150 [3,050, 3,250] "
-        "(CIs overlap)",
-        "episodes: Improved Noisy DQN 3,000 [2,900, 3,100] vs PPO (SB3) 5,001 [5,001, 5,001] "
-        "(Improved faster)",
-    ]
-    assert R.solve_order({"dqn": agents["dqn"]}) == []  # no Improved agent: nothing to read
+    assert v.label == "inconclusive (not significant)"
 
 
 def test_claim_2_needs_both_highest_reward_and_smallest_variance():
@@ -173,7 +172,7 @@ def test_claim_3_similar_level_and_later():
     v = R.claim_noisy_later(paper(noisy_dqn=agent("noisy_dqn", etb=500, ret=57.0)), 70.0)
     assert v.verdict == "not reproduced"  # earlier, not later
     v = R.claim_noisy_later(paper(noisy_dqn=agent("noisy_dqn", etb=950, ret=57.0)), 70.0)
-    assert v.label == "inconclusive (CIs overlap)"
+    assert v.label == "inconclusive (not significant)"  # 900 +- 50 vs 950 +- 50
 
 
 def test_claim_4_most_episodes_near_the_step_limit():
@@ -233,27 +232,31 @@ def test_report_end_to_end(tmp_path):
     assert "uavnav reproduce --preset smoke" in text and "1 min 02 s" in text
     for claim in range(1, 5):
         assert f"### Claim {claim}:" in text
-    verdicts = {v.number: v for v in R.judge_claims(*_agents(tmp_path))}
-    assert verdicts[4].verdict == "reproduced"  # the DQNs never get below 36 steps
-    assert verdicts[1].verdict != "not reproduced"  # Improved is the fastest
-    for v in verdicts.values():
-        assert f"**{v.label}**" in text
+    # the labels, read from the fake runs (60 episodes, moving-average window 12, 2 seeds):
+    # 1: Improved reaches the bound at episodes 19 and 20, NoisyNet at 41 and 42, the DQNs
+    #    never (61, censored). Improved is sooner in every pair, but with 2 + 2 seeds the exact
+    #    permutation test has C(4, 2) = 6 relabellings, so its smallest two-sided p is 2/6:
+    #    not significant.
+    # 2: NoisyNet and Improved both fly the 28-step path in all 20 final episodes (return
+    #    100 - 28 plus N(0, 2) noise); these seeds' noise puts NoisyNet's final-return CI
+    #    (72.01 [72.00, 72.02]) wholly above Improved's (71.77 [71.69, 71.85]): contradicted.
+    # 3: NoisyNet is later in every pair, again p = 2/6: not significant.
+    # 4: the DQNs fly 40, 40, 40 or 36 steps at random: 3/4 of episodes at >= 38 steps, CIs
+    #    wholly above 50%.
+    expected = {
+        1: "inconclusive (not significant)",
+        2: "not reproduced",
+        3: "inconclusive (not significant)",
+        4: "reproduced",
+    }
+    for number, verdict in expected.items():
+        assert f"| {number} |" in text and f"**{verdict}**" in text, f"claim {number}: {verdict}"
+    labels = re.findall(r"^\| (\d) \| .* \| \*\*(.*)\*\* \|$", text, flags=re.M)
+    assert dict((int(n), v) for n, v in labels) == expected, "claim verdict labels"
+    assert "Gehan p = 0.333" in text  # 2/6, the smallest p of 2 + 2 seeds
     assert "never (0 of 2 seeds)" in text  # the DQNs never reach the bound
     # uavnav plot rebuilds the same report from the folder alone
     assert R.write_report(tmp_path, reps=200).read_text() == text
-
-
-def _agents(folder):
-    rep = R.read_reproduction(folder)
-    cfg = C.build(C.load_toml(rep.runs[0].path / "config.toml"))
-    oracle = R.oracle_reference(cfg, "test")
-    agents = {
-        a: R.agent_stats(
-            a, [R.run_stats(r, oracle.shortest_path, 40) for r in rep.runs_of(a)], reps=200
-        )
-        for a in rep.agents
-    }
-    return agents, oracle.shortest_path, 40, oracle.optimal_return
 
 
 def test_report_with_a_missing_agent_and_an_unfinished_run(tmp_path):

@@ -1,12 +1,19 @@
 """Learning statistics from run folders (README.md, "Reproducing the paper"): per-run numbers read
-from ``metrics.csv``,
-``evaluations.csv`` and ``summary.json``, and aggregates over seeds (the interquartile mean with
-rliable's stratified bootstrap CIs; a percentile-bootstrap band for learning curves)."""
+from ``metrics.csv``, ``evaluations.csv`` and ``summary.json``; aggregates over seeds (the
+interquartile mean with percentile-bootstrap CIs over seeds, from rliable; a bootstrap band for
+learning curves); and two agents compared on a time to solve in which unsolved seeds are
+censored (ratio intervals, probability of improvement, Gehan's rank test, Fisher's exact test
+on failures, Holm's adjustment).
+
+Every bootstrap here resamples seeds with replacement. rliable calls its bootstrap "stratified":
+its strata are tasks, and each metric here is a single task, so within a metric it is an ordinary
+percentile bootstrap over seeds; the reports call it that."""
 
 from __future__ import annotations
 
 import csv
 import json
+import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -115,8 +122,9 @@ def iqm(values: np.ndarray) -> float:
 def iqm_intervals(
     scores: np.ndarray, confidence: float = 0.95, reps: int = 2000, seed: int = 0
 ) -> list[Interval | None]:
-    """IQM and stratified-bootstrap CI (rliable, percentile method) of every column of
-    ``scores`` (``[seeds, metrics]``), each column its own task resampled over its seeds.
+    """IQM and percentile-bootstrap CI over seeds (rliable's ``get_interval_estimates``) of
+    every column of ``scores`` (``[seeds, metrics]``), each column its own task, so each
+    column's seeds are resampled independently.
 
     NaN entries (a metric a seed does not have) are left out of their column; a column with no
     value gives None. The bootstrap generator is seeded: the same data give the same CIs.
@@ -148,9 +156,6 @@ def iqm_interval(
 
 
 def _rliable_iqm(block: np.ndarray, confidence: float, reps: int, seed: int):
-    import warnings
-
-    from rliable import library
     from scipy import stats
 
     def per_column(s: np.ndarray) -> np.ndarray:
@@ -158,9 +163,22 @@ def _rliable_iqm(block: np.ndarray, confidence: float, reps: int, seed: int):
         # this ``reps`` times): aggregate_iqm is exactly trim_mean(scores, 0.25)
         return stats.trim_mean(s, proportiontocut=0.25, axis=0)
 
-    # rliable's StratifiedBootstrap draws its resamples from numpy's global generator (its
-    # update_indices calls np.random.choice; random_state seeds only arch's own draws), so the
-    # global generator is seeded here, and put back as it was afterwards
+    point, ci = _rliable_estimate(block, per_column, confidence, reps, seed)
+    # percentile ends can fall a rounding error outside a degenerate (one-value) sample
+    return point, np.minimum(ci[0], point), np.maximum(ci[1], point)
+
+
+def _rliable_estimate(data, func, confidence: float, reps: int, seed: int):
+    """rliable's ``get_interval_estimates`` (percentile method) of ``func`` on ``data``: one
+    ``[runs, tasks]`` array (runs resampled within each task), or a list of them (each
+    resampled independently); returns (point, [low, high])."""
+    import warnings
+
+    from rliable import library
+
+    # rliable's bootstraps draw their resamples from numpy's global generator (update_indices
+    # calls np.random.choice; random_state seeds only arch's own draws), so the global
+    # generator is seeded here, and put back as it was afterwards
     saved = np.random.get_state()  # noqa: NPY002
     np.random.seed(seed)  # noqa: NPY002
     try:
@@ -168,18 +186,15 @@ def _rliable_iqm(block: np.ndarray, confidence: float, reps: int, seed: int):
             # arch deprecates the RandomState that rliable hands it; the numbers are unaffected
             warnings.simplefilter("ignore", FutureWarning)
             point, ci = library.get_interval_estimates(
-                {"x": block},
-                per_column,
+                {"x": data},
+                func,
                 reps=reps,
                 confidence_interval_size=confidence,
                 random_state=np.random.RandomState(seed),  # noqa: NPY002
             )
     finally:
         np.random.set_state(saved)  # noqa: NPY002
-    # percentile ends can fall a rounding error outside a degenerate (one-value) sample
-    low = np.minimum(ci["x"][0], point["x"])
-    high = np.maximum(ci["x"][1], point["x"])
-    return point["x"], low, high
+    return np.asarray(point["x"], dtype=np.float64), np.asarray(ci["x"], dtype=np.float64)
 
 
 def bootstrap_band(
@@ -247,3 +262,217 @@ def difference_interval(
     return Interval(
         point, min(float(low), point), max(float(high), point), int(min(x.size, y.size))
     )
+
+
+# ------------------------------------------------------------------ censored times to solve
+def censored_order(x, x_censored, y, y_censored) -> np.ndarray:
+    """``[len(x), len(y)]`` of +1 where ``x[i]`` is surely below ``y[j]``, -1 where surely
+    above, 0 where the order is unknown (Gehan's pair scores).
+
+    A censored value ``c`` (a run that had not solved by ``c``) is above every observed value
+    below ``c`` and tied with every value at or above ``c`` and with every censored value: its
+    true time is somewhere past ``c``."""
+    x, y = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
+    xc, yc = np.asarray(x_censored, dtype=bool), np.asarray(y_censored, dtype=bool)
+    xi, yj = x[:, None], y[None, :]
+    below = ~xc[:, None] & (xi < yj)  # x observed, and before y's time (observed or censored)
+    above = ~yc[None, :] & (yj < xi)
+    return below.astype(np.int64) - above.astype(np.int64)
+
+
+def _gehan_scores(values: np.ndarray, censored: np.ndarray) -> np.ndarray:
+    """Mantel's score of each value of a pooled sample: how many others it is surely below,
+    minus how many it is surely above. Gehan's statistic is the sum over one group's scores."""
+    return censored_order(values, censored, values, censored).sum(axis=1)
+
+
+@dataclass(frozen=True)
+class RankTest:
+    """Gehan's generalised Wilcoxon test of two groups of censored times."""
+
+    statistic: int
+    """Pairs where x is surely sooner minus pairs where y is surely sooner."""
+    pvalue: float
+    """Two-sided permutation p-value."""
+    exact: bool
+    """Every relabelling of the pooled seeds enumerated (else a seeded Monte-Carlo sample)."""
+
+
+PERMUTATIONS = 200_000
+"""Relabellings a permutation test enumerates (exact up to C(N, n) of this many; 10 + 10
+seeds is 184,756), or samples beyond that."""
+
+
+def gehan_test(
+    x, x_censored, y, y_censored, resamples: int = PERMUTATIONS, seed: int = 0
+) -> RankTest:
+    """Gehan's generalised Wilcoxon (Mann-Whitney) test for censored times: two-sided, by
+    permutation of the pooled seeds' Mantel scores (scipy's ``permutation_test``).
+
+    With every censored value at one point past every observed value (unsolved runs of one
+    length, censored at ``episodes + 1``) it is the Mann-Whitney test with the censored seeds
+    tied at the end; it also stays right when runs differ in length. A permutation p-value
+    rather than the normal approximation: with 3 to 20 seeds per agent the approximation is
+    poor, and the exact distribution is cheap."""
+    from scipy import stats
+
+    x, y = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
+    xc, yc = np.asarray(x_censored, dtype=bool), np.asarray(y_censored, dtype=bool)
+    statistic = int(censored_order(x, xc, y, yc).sum())
+    scores = _gehan_scores(np.concatenate([x, y]), np.concatenate([xc, yc])).astype(np.float64)
+    if not scores.any():  # every pair tied: no evidence either way
+        return RankTest(statistic, 1.0, True)
+    hx, hy = scores[: len(x)], scores[len(x) :]
+    # the statistic of a relabelling is the sum of x's scores (Mantel 1967): a seed surely
+    # below others (sooner) scores positive, so this sum is Gehan's statistic
+    result = stats.permutation_test(
+        (hx, hy),
+        lambda a, b, axis: np.sum(a, axis=axis),
+        permutation_type="independent",
+        vectorized=True,
+        n_resamples=resamples,
+        alternative="two-sided",
+        rng=np.random.default_rng(seed),
+    )
+    exact = math.comb(len(x) + len(y), len(x)) <= resamples
+    return RankTest(statistic, float(min(result.pvalue, 1.0)), exact)
+
+
+def probability_sooner(x, x_censored, y, y_censored) -> float:
+    """P(a seed of x solves sooner than a seed of y), a pair of unknown order counting 1/2:
+    rliable's probability of improvement with censored pairs tied (on uncensored data it is
+    ``rliable.metrics.probability_of_improvement(-x, -y)``)."""
+    order = censored_order(x, x_censored, y, y_censored)
+    return 0.5 + float(order.mean()) / 2
+
+
+def probability_sooner_interval(
+    x, x_censored, y, y_censored, confidence: float = 0.95, reps: int = 2000, seed: int = 0
+) -> Interval:
+    """:func:`probability_sooner` and its percentile-bootstrap CI, the seeds of x and of y
+    resampled independently (rliable's ``StratifiedIndependentBootstrap``)."""
+    x, y = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
+    xs = np.stack([x, np.asarray(x_censored, dtype=np.float64)], axis=1)  # [seeds, 2]
+    ys = np.stack([y, np.asarray(y_censored, dtype=np.float64)], axis=1)
+
+    def func(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        return np.array([probability_sooner(a[:, 0], a[:, 1] > 0, b[:, 0], b[:, 1] > 0)])
+
+    return _interval(func, [xs, ys], confidence, reps, seed, min(len(x), len(y)))
+
+
+def ratio_interval(
+    x, y, statistic: str = "mean", confidence: float = 0.95, reps: int = 2000, seed: int = 0
+) -> Interval | None:
+    """``stat(y) / stat(x)`` (how many times sooner x solves than y when the values are times)
+    and its percentile-bootstrap CI, the seeds of x and of y resampled independently (rliable's
+    ``StratifiedIndependentBootstrap``). ``statistic``: ``mean`` or ``iqm``. None if either
+    group is empty or ``stat(x)`` is not positive."""
+    x, y = _finite(x), _finite(y)
+    if statistic not in ("mean", "iqm"):
+        raise ValueError(f"statistic: expected 'mean' or 'iqm', got {statistic!r}")
+    if x.size == 0 or y.size == 0:
+        return None
+
+    def stat(v: np.ndarray) -> float:
+        return float(np.mean(v)) if statistic == "mean" else _trimmed_mean(v)
+
+    if stat(x) <= 0:
+        return None
+
+    def func(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        low = stat(a)
+        return np.array([stat(b) / low if low > 0 else np.inf])
+
+    return _interval(func, [x[:, None], y[:, None]], confidence, reps, seed, min(x.size, y.size))
+
+
+def _trimmed_mean(v: np.ndarray) -> float:
+    """rliable's IQM of one sample (``scipy.stats.trim_mean(v, 0.25)``: ``int(n / 4)`` values
+    cut from each end), without SciPy's per-call overhead inside a bootstrap loop."""
+    v = np.sort(np.ravel(v))
+    k = int(0.25 * v.size)
+    return float(v[k : v.size - k].mean())
+
+
+def _interval(func, data, confidence: float, reps: int, seed: int, n: int) -> Interval:
+    point, ci = _rliable_estimate(data, func, confidence, reps, seed)
+    p = float(point[0])
+    return Interval(p, min(float(ci[0][0]), p), max(float(ci[1][0]), p), n)
+
+
+def fisher_failures(failed_x: int, n_x: int, failed_y: int, n_y: int) -> float:
+    """Two-sided p-value of Fisher's exact test that x and y fail at the same rate (SciPy)."""
+    from scipy import stats
+
+    table = [[failed_x, n_x - failed_x], [failed_y, n_y - failed_y]]
+    return float(stats.fisher_exact(table, alternative="two-sided").pvalue)
+
+
+def holm(pvalues) -> np.ndarray:
+    """Holm's step-down adjustment of a family of p-values (the family-wise error rate is
+    at most the level), in the order given: the k-th smallest times (m - k + 1), made
+    non-decreasing in that order, capped at 1. NaN entries are left out of the family."""
+    p = np.asarray(pvalues, dtype=np.float64)
+    out = np.full(p.shape, np.nan)
+    keep = np.flatnonzero(np.isfinite(p))
+    m = keep.size
+    if m == 0:
+        return out
+    order = keep[np.argsort(p[keep], kind="stable")]
+    scaled = p[order] * (m - np.arange(m))
+    out[order] = np.minimum(np.maximum.accumulate(scaled), 1.0)
+    return out
+
+
+def collapsed(success_rates, solved_at: float = 0.95, below: float = 0.5) -> bool:
+    """Whether a run's held-out success, after first reaching ``solved_at``, later falls
+    below ``below`` (it solved and then collapsed)."""
+    rates = np.asarray(success_rates, dtype=np.float64)
+    hit = np.flatnonzero(rates >= solved_at)
+    return bool(hit.size and (rates[hit[0] + 1 :] < below).any())
+
+
+def performance_profile(
+    times: dict[str, np.ndarray],
+    thresholds: np.ndarray,
+    confidence: float = 0.95,
+    reps: int = 2000,
+    seed: int = 0,
+) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Per group: the share of its seeds solved by each threshold (``time <= t``; a censored
+    time is past every threshold below it), with rliable's percentile-bootstrap band over
+    seeds (``create_performance_profile`` with a custom profile). Group -> (share, low, high)."""
+    import warnings
+
+    from rliable import library
+
+    thresholds = np.asarray(thresholds, dtype=np.float64)
+
+    def solved_by(scores: np.ndarray, taus: np.ndarray) -> np.ndarray:
+        return np.array([np.mean(scores <= t) for t in taus])
+
+    out = {}
+    for k, (group, values) in enumerate(times.items()):
+        values = _finite(values)
+        if values.size == 0:
+            continue
+        saved = np.random.get_state()  # noqa: NPY002
+        np.random.seed(seed + k)  # noqa: NPY002  (rliable draws from the global generator)
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", FutureWarning)  # arch's RandomState notice
+                profile, band = library.create_performance_profile(
+                    {"x": values[:, None]},
+                    thresholds,
+                    custom_profile_func=solved_by,
+                    reps=reps,
+                    confidence_interval_size=confidence,
+                )
+        finally:
+            np.random.set_state(saved)  # noqa: NPY002
+        share = np.asarray(profile["x"], dtype=np.float64)
+        low = np.minimum(band["x"][0], share)
+        high = np.maximum(band["x"][1], share)
+        out[group] = (share, low, high)
+    return out

@@ -10,10 +10,11 @@ and the paper's claims checked against the recorded runs.
 and writes ``DIR/report.md`` and PNG figures under ``DIR/figures/``: Fig. 1 the first held-out
 map with its signal field and the oracle's path, Fig. 2 the Improved Noisy DQN network as a
 layer table, Fig. 3 and 4 reward and steps per episode, Fig. 5 the held-out greedy success
-rate over training. Every number in them is computed from those files; the oracle's optimum
-(the reference lines) is recomputed from a run's ``config.toml``. A run folder without
-``summary.json`` is unfinished: the report lists it and leaves it out of every statistic and
-figure. Writing it twice from the same folder gives the same bytes of ``report.md``.
+rate over training, Fig. 7 performance profiles of the time to solve. Every number in them is
+computed from those files; the oracle's optimum (the reference lines) is recomputed from a
+run's ``config.toml``. A run folder without ``summary.json`` is unfinished: the report lists it
+and leaves it out of every statistic and figure. Writing it twice from the same folder gives the
+same bytes of ``report.md``.
 
 Numbers of one run (seed)
 -------------------------
@@ -38,34 +39,44 @@ Numbers of one run (seed)
   >= 95% success (``evaluations.csv``, and ``metrics.csv``'s wall time then); a run that never
   gets there counts with its whole run, censored like the bound.
 
-Aggregates over seeds: the interquartile mean (IQM) with a 95% stratified-bootstrap CI
-(rliable, percentile method, 2000 resamples, seeded). Fig. 3 and 4 show the mean over seeds of
-each seed's moving average (full windows only) with a 95% percentile-bootstrap band of that
-mean over seeds.
+Aggregates over seeds: the interquartile mean (IQM) with a 95% percentile-bootstrap CI over
+seeds (rliable's ``get_interval_estimates``, 2000 resamples, seeded; rliable calls it stratified,
+but each metric is one task, so it resamples the seeds of that metric alone). Fig. 3 and 4 show
+the mean over seeds of each seed's moving average (full windows only) with a 95%
+percentile-bootstrap band of that mean over seeds. The time to solve is also shown as a mean,
+with the failed (never solving) and collapsed seeds counted, as performance profiles (Fig. 7),
+and compared with Improved's (or a variant report's reference group's) by ratio intervals,
+probability of improvement, Gehan's censored rank test and Fisher's test on failures, Holm-
+adjusted (:mod:`~uavnav.experiments.report.comparisons`).
 
 Verdict rules
 -------------
-A comparison of two agents is decided only when their CIs are disjoint; with overlapping CIs,
-or fewer than 2 finished seeds on either side, it is *unsure*. Each claim is a set of checks;
-each check holds, is contradicted, is unsure, or lacks an agent (no finished run). The
-verdict is, in this order: "not reproduced" if any check is contradicted; "inconclusive
-(agent not run)" if an agent the claim names has no finished run; "inconclusive (CIs
-overlap / fewer than 2 seeds / ...)" if any check is unsure; else "reproduced".
+Every claim is *inconclusive (fewer than 2 seeds)* while an agent it names has a single finished
+seed: one seed says nothing about the spread. Episodes to the bound are censored: a seed that
+never gets there counts as ``episodes + 1``, a time known only to lie past that, and two agents
+are compared on them by Gehan's generalised Wilcoxon test (two-sided, by permutation; a censored
+seed ties with every seed at or past its censoring point and with every censored seed),
+Holm-adjusted over a claim's comparisons: decided when the adjusted p is below 0.05, else
+*unsure (not significant)*. Other numbers are compared by their CIs: decided only when disjoint,
+else *unsure (CIs overlap)*. Each claim is a set of checks; each check holds, is contradicted,
+is unsure, or lacks an agent (no finished run). The verdict is, in this order: "inconclusive
+(fewer than 2 seeds)"; "not reproduced" if any check is contradicted; "inconclusive (agent not
+run)" if an agent the claim names has no finished run; "inconclusive (...)" if any check is
+unsure; else "reproduced".
 
 1. *Improved reaches the bound fastest.* Contradicted if Improved reaches the bound in no
-   seed. Otherwise one check against each of DQN, Double DQN and NoisyNet: holds if
-   Improved's episodes-to-bound CI lies wholly below the other's, contradicted if wholly
-   above.
+   seed. Otherwise one rank test against each of DQN, Double DQN and NoisyNet: holds if
+   Improved is significantly sooner, contradicted if significantly later.
 2. *Improved ends with the highest reward and the smallest variance.* Two checks against each
    of the three others: final return (holds if Improved's CI lies wholly above the other's,
    contradicted if wholly below) and variance of the return over the final window (holds if
    wholly below, contradicted if wholly above).
 3. *NoisyNet reaches a similar level later.* (a) Contradicted if NoisyNet reaches the bound in
-   no seed. (b) Similar level: holds if the IQM final returns of NoisyNet and Improved differ
-   by at most 10% of the oracle's mean optimal return on the held-out maps; a larger
-   difference is contradicted when the CIs are disjoint, unsure when they overlap.
-   (c) Later: holds if NoisyNet's episodes-to-bound CI lies wholly above Improved's,
-   contradicted if wholly below.
+   no seed. (b) Similar level, judged alike in both directions: the range of IQM final-return
+   differences the two CIs allow lies wholly within +-10% (``SIMILAR_RETURN``) of the oracle's
+   mean optimal return on the held-out maps: holds; wholly outside it: contradicted; else
+   unsure. (c) Later: holds if NoisyNet's episodes to the bound are significantly later than
+   Improved's (rank test), contradicted if significantly sooner.
 4. *DQN and Double DQN spend most episodes near 40 steps.* One check each: holds if the CI of
    its share of episodes with ``steps >= T_max - 2`` lies wholly above 50%, contradicted if
    the CI's upper end is at most 50%, else unsure.
@@ -90,6 +101,7 @@ Modules
 - :mod:`~uavnav.experiments.report.load`: reproduce.json and the run folders.
 - :mod:`~uavnav.experiments.report.metrics`: the numbers of one run and aggregates over seeds.
 - :mod:`~uavnav.experiments.report.claims`: the paper's claims and their verdicts.
+- :mod:`~uavnav.experiments.report.comparisons`: agents compared on the time to solve.
 - :mod:`~uavnav.experiments.report.figures`: Fig. 1 and 3 to 6.
 - :mod:`~uavnav.experiments.report.architecture`: Fig. 2, the network's layer table.
 - :mod:`~uavnav.experiments.report.markdown`: the sections of report.md.

@@ -20,10 +20,12 @@ from uavnav.experiments.report.companions import (
 from uavnav.experiments.report.figures import (
     FIGURES,
     GENERALISATION_FIGURE,
+    PROFILE_FIGURE,
     figure_curves,
     figure_generalisation_groups,
     figure_heldout,
     figure_map,
+    figure_profiles,
 )
 from uavnav.experiments.report.load import (
     IMPROVED,
@@ -74,9 +76,34 @@ def _improved_group(rep: Reproduction, configs: Mapping[str, tuple[Any, Run]]) -
     return None
 
 
-def write_report(folder: str | os.PathLike, reps: int = BOOTSTRAP_REPS) -> Path:
+def git_commit() -> str:
+    """The git commit of the uavnav sources that run this, ``+ local changes`` when its
+    tracked sources differ from it; ``unknown`` outside a git checkout."""
+    import subprocess
+
+    src = Path(__file__).resolve().parents[2]
+    try:
+        head = subprocess.run(
+            ["git", "-C", str(src), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10
+        )
+        if head.returncode != 0:
+            return "unknown"
+        dirty = subprocess.run(
+            ["git", "-C", str(src), "diff", "--quiet", "HEAD", "--", "."],
+            capture_output=True,
+            timeout=10,
+        )
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return head.stdout.strip() + (" + local changes" if dirty.returncode == 1 else "")
+
+
+def write_report(
+    folder: str | os.PathLike, reps: int = BOOTSTRAP_REPS, command: str | None = None
+) -> Path:
     """Write ``folder/report.md`` and its figures under ``folder/figures/`` from the folder's
-    reproduce.json and run folders alone; returns the report's path."""
+    reproduce.json and run folders alone; returns the report's path. ``command``: the command
+    that wrote it, as the report records it (default ``uavnav plot FOLDER``)."""
     from uavnav import config as C
     from uavnav.files import atomic_write_text, json_text
 
@@ -170,6 +197,11 @@ def write_report(folder: str | os.PathLike, reps: int = BOOTSTRAP_REPS) -> Path:
         rep, "steps", figures / FIGURES["steps"], oracle, "Fig. 4: steps per episode", "steps"
     )
     figure_heldout(rep, figures / FIGURES["heldout"])
+    from uavnav.experiments.report.comparisons import solve_comparisons
+
+    figure_profiles(rep, agents, figures / PROFILE_FIGURE, reps)
+    solve_reference = rep.reference if rep.variants else IMPROVED
+    solve = solve_comparisons(agents, solve_reference, reps) if solve_reference else []
     general = _generalisation(rep, reps)
     if general:
         figure_generalisation_groups(rep, general, figures / GENERALISATION_FIGURE)
@@ -189,6 +221,9 @@ def write_report(folder: str | os.PathLike, reps: int = BOOTSTRAP_REPS) -> Path:
         notes,
         comparisons,
         general,
+        solve,
+        solve_reference,
+        {"command": command or f"uavnav plot {folder}", "commit": git_commit()},
     )
     companion_lines = section_companions(agents, group_configs, companions)
     out = rep.folder / "report.md"

@@ -6,12 +6,18 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
+from uavnav.experiments import stats
 from uavnav.experiments.report.load import DOUBLE, DQN, IMPROVED, NOISY, PAPER_AGENTS, label
 from uavnav.experiments.report.metrics import NEAR_LIMIT_MARGIN, AgentStats, _bound_text, _fmt
 from uavnav.experiments.stats import Interval
 
 SIMILAR_RETURN = 0.10
-"""'A similar level': final returns within this fraction of the oracle's optimal return."""
+"""'A similar level' (claim 3): final returns within this fraction of the oracle's optimal
+return."""
+SIGNIFICANCE = 0.05
+"""Level of the rank tests on episodes to the bound (Holm-adjusted within a claim)."""
+MIN_SEEDS = 2
+"""Finished seeds every agent a claim names needs before the claim is judged."""
 
 REPRODUCED, NOT_REPRODUCED, INCONCLUSIVE = "reproduced", "not reproduced", "inconclusive"
 
@@ -41,10 +47,25 @@ class Verdict:
         return f"{self.verdict} ({self.qualifier})" if self.qualifier else self.verdict
 
 
-def _combine(number: int, claim: str, checks: Sequence[Check], evidence: str) -> Verdict:
+def _combine(
+    number: int,
+    claim: str,
+    checks: Sequence[Check],
+    evidence: str,
+    agents: Mapping[str, AgentStats] | None = None,
+    names: Sequence[str] = (),
+) -> Verdict:
     def notes(status: str) -> list[Check]:
         return [c for c in checks if c.status == status]
 
+    few = [a for a in names if agents is not None and a in agents and 0 < agents[a].n < MIN_SEEDS]
+    if few:  # below two seeds an agent's spread is unknown: nothing is judged, either way
+        qualifier = f"fewer than {MIN_SEEDS} seeds" + (
+            ", agent not run" if notes("missing") else ""
+        )
+        reason = [f"{label(a)} has {_count_seeds(agents[a].n)}" for a in few]
+        reason += [c.note for c in notes("missing")]
+        return Verdict(number, claim, INCONCLUSIVE, qualifier, "; ".join(reason), evidence)
     if notes("contradicted"):
         return Verdict(
             number,
@@ -74,6 +95,10 @@ def _combine(number: int, claim: str, checks: Sequence[Check], evidence: str) ->
             evidence,
         )
     return Verdict(number, claim, REPRODUCED, "", "; ".join(c.note for c in checks), evidence)
+
+
+def _count_seeds(n: int) -> str:
+    return f"{n} finished seed" + ("" if n == 1 else "s")
 
 
 def _present(agents: Mapping[str, AgentStats], *names: str) -> list[Check]:
@@ -132,6 +157,50 @@ def _improved_against(
     ]
 
 
+def _bound_times(s: AgentStats) -> tuple[list[float], list[bool]]:
+    """Each finished seed's episodes to the bound and whether it is censored (never got there:
+    counted as ``episodes + 1``, a time known only to lie past that)."""
+    return [r.episodes_to_bound for r in s.runs], [r.bound_episode is None for r in s.runs]
+
+
+def _sooner_checks(
+    agents: Mapping[str, AgentStats], first: str, others: Sequence[str], want: int
+) -> list[Check]:
+    """Gehan's censored rank test of ``first``'s episodes to the bound against each of
+    ``others`` (two-sided, Holm-adjusted over them): holds when the adjusted p is below
+    SIGNIFICANCE and ``first`` is sooner (``want`` -1) or later (``want`` +1), contradicted
+    when it is significant the other way, unsure otherwise."""
+    others = [a for a in others if _has(agents, a)]
+    tests = []
+    for a in others:
+        x, xc = _bound_times(agents[first])
+        y, yc = _bound_times(agents[a])
+        enough = min(len(x), len(y)) >= MIN_SEEDS
+        tests.append(stats.gehan_test(x, xc, y, yc) if enough else None)
+    adjusted = stats.holm([t.pvalue if t else float("nan") for t in tests])
+    checks = []
+    for a, test, adj in zip(others, tests, adjusted, strict=True):
+        shown = (
+            f"episodes to the bound: {label(first)} {_fmt(agents[first].episodes_to_bound, 0)} "
+            f"vs {label(a)} {_fmt(agents[a].episodes_to_bound, 0)}"
+        )
+        if test is None:
+            checks.append(Check("unsure", f"{shown} (fewer than 2 seeds)", "fewer than 2 seeds"))
+            continue
+        shown += f", Gehan p = {test.pvalue:.3g}" + (
+            f" (Holm-adjusted {adj:.3g})" if len(others) > 1 else ""
+        )
+        if adj >= SIGNIFICANCE or test.statistic == 0:
+            checks.append(Check("unsure", f"{shown} (not significant)", "not significant"))
+            continue
+        side = -1 if test.statistic > 0 else 1  # -1: first sooner
+        word = "sooner" if side == -1 else "later"
+        checks.append(
+            Check("holds" if side == want else "contradicted", f"{shown}: {label(first)} {word}")
+        )
+    return checks
+
+
 def claim_bound_fastest(agents: Mapping[str, AgentStats], bound: float) -> Verdict:
     """Claim 1: Improved reaches the shortest-path bound fastest."""
     claim = f"{label(IMPROVED)} reaches the {bound:g}-step bound fastest."
@@ -150,22 +219,19 @@ def claim_bound_fastest(agents: Mapping[str, AgentStats], bound: float) -> Verdi
                 )
             )
         else:
-            checks += _improved_against(
-                agents, others, "episodes_to_bound", "episodes to the bound", 0, want=-1
-            )
-    return _combine(1, claim, checks, evidence)
+            checks += _sooner_checks(agents, IMPROVED, others, want=-1)
+    return _combine(1, claim, checks, evidence, agents, (IMPROVED, *others))
 
 
 def solve_order(agents: Mapping[str, AgentStats]) -> list[str]:
     """Claim 1 read on the time to solve (episodes to the first greedy held-out evaluation at
-    >= SOLVED_AT success) instead of the training curve: Improved against every other agent
-    that ran, each note saying whether Improved is faster, slower or the CIs overlap."""
+    >= SOLVED_AT success) instead of the training curve: every other agent that ran against
+    Improved, one sentence each (see :mod:`uavnav.experiments.report.comparisons`)."""
+    from uavnav.experiments.report.comparisons import solve_comparisons
+
     if not _has(agents, IMPROVED):
         return []
-    others = [a for a in agents if a != IMPROVED]
-    checks = _improved_against(agents, others, "solve_episodes", "episodes", 0, want=-1)
-    word = {"holds": " (Improved faster)", "contradicted": " (Improved slower)"}
-    return [c.note + word.get(c.status, "") for c in checks]
+    return [c.sentence for c in solve_comparisons(agents, IMPROVED)]
 
 
 def claim_highest_reward(agents: Mapping[str, AgentStats]) -> Verdict:
@@ -184,7 +250,7 @@ def claim_highest_reward(agents: Mapping[str, AgentStats]) -> Verdict:
         checks += _improved_against(
             agents, others, "return_variance", "return variance", 1, want=-1
         )
-    return _combine(2, claim, checks, evidence)
+    return _combine(2, claim, checks, evidence, agents, (IMPROVED, *others))
 
 
 def claim_noisy_later(
@@ -214,31 +280,27 @@ def claim_noisy_later(
             if optimal_return is not None
             else (f"{label(IMPROVED)}'s final return")
         )
-        gap = noisy.final_return.point - imp.final_return.point
-        note = (
-            f"final-return difference {gap:+.2f} (tolerance {tolerance:.2f}, "
-            f"{SIMILAR_RETURN:.0%} of {source})"
-        )
-        if abs(gap) <= tolerance:
-            checks.append(Check("holds", note))
-        elif min(noisy.n, imp.n) < 2:
-            checks.append(Check("unsure", note + " (fewer than 2 seeds)", "fewer than 2 seeds"))
-        elif noisy.final_return.overlaps(imp.final_return):
-            checks.append(Check("unsure", note + " (CIs overlap)", "CIs overlap"))
-        else:
-            checks.append(Check("contradicted", note + ": not a similar level"))
-        checks.append(
-            _compare(
-                noisy.episodes_to_bound,
-                imp.episodes_to_bound,
-                "episodes to the bound",
-                label(NOISY),
-                label(IMPROVED),
-                0,
-                want=1,
-            )
-        )
-    return _combine(3, claim, checks, evidence)
+        checks.append(_similar(noisy.final_return, imp.final_return, tolerance, source))
+        checks += _sooner_checks(agents, NOISY, [IMPROVED], want=1)
+    return _combine(3, claim, checks, evidence, agents, (NOISY, IMPROVED))
+
+
+def _similar(a: Interval | None, b: Interval | None, tolerance: float, source: str) -> Check:
+    """'A similar level', judged alike in both directions: the range of differences the two
+    CIs allow, ``[a.low - b.high, a.high - b.low]``, wholly within +-``tolerance``: holds;
+    wholly outside it: contradicted; else unsure."""
+    if a is None or b is None:
+        return Check("unsure", "final-return difference: no value", "no value")
+    low, high = a.low - b.high, a.high - b.low
+    note = (
+        f"final-return difference {a.point - b.point:+.2f} (range the CIs allow "
+        f"[{low:+.2f}, {high:+.2f}]; tolerance +-{tolerance:.2f}, {SIMILAR_RETURN:.0%} of {source})"
+    )
+    if -tolerance <= low and high <= tolerance:
+        return Check("holds", note)
+    if high < -tolerance or low > tolerance:
+        return Check("contradicted", note + ": not a similar level")
+    return Check("unsure", note + " (CIs straddle the tolerance)", "CIs straddle the tolerance")
 
 
 def claim_near_limit(agents: Mapping[str, AgentStats], max_steps: int) -> Verdict:
@@ -264,7 +326,7 @@ def claim_near_limit(agents: Mapping[str, AgentStats], max_steps: int) -> Verdic
         else:
             checks.append(Check("unsure", note + " (CI includes 50%)", "CI includes 50%"))
     evidence = f"share of all episodes with >= {near} steps: " + "; ".join(shares) if shares else ""
-    return _combine(4, claim, checks, evidence)
+    return _combine(4, claim, checks, evidence, agents, (DQN, DOUBLE))
 
 
 def judge_claims(

@@ -144,7 +144,7 @@ def section_companions(
             f"against this report's runs, agent by agent: final held-out success, episodes to "
             f"the bound, and the seeds whose held-out success reached {SOLVED_AT:.0%} with the "
             "env steps and wall seconds until then (never-solving seeds counted with their whole "
-            "run). IQM [95% stratified bootstrap CI].",
+            "run). IQM [95% percentile-bootstrap CI over seeds].",
             "",
         ]
         rows, notes = [], []

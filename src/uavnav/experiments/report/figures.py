@@ -289,3 +289,49 @@ def figure_generalisation_groups(
         trained=trained.pop() if len(trained) == 1 else None,
         oracle=[(r["n_random"], r["oracle_success"]) for r in first],
     )
+
+
+PROFILE_FIGURE = "fig7_profiles.png"
+"""Performance profiles of the time to solve; written when some agent has finished runs."""
+
+
+def figure_profiles(
+    rep: Reproduction, agents: Mapping[str, Any], path: Path, reps: int = 2000
+) -> Path:
+    """Fig. 7: per agent, the share of its seeds solved by each episode (a failed seed,
+    censored at episodes + 1, never counts) with rliable's 95% bootstrap band over seeds."""
+    import matplotlib.pyplot as plt
+
+    from uavnav.plots import save_figure
+
+    fig, ax = plt.subplots(figsize=(8.5, 4.0))
+    colours = group_colours(rep.agents)
+    done = {a: s for a, s in agents.items() if s.runs}
+    last = max((s.episodes for s in done.values()), default=1)
+    thresholds = np.linspace(0, last, 201)
+    times = {a: np.array([r.solve_episodes for r in s.runs]) for a, s in done.items()}
+    profiles = stats.performance_profile(times, thresholds, CONFIDENCE, reps)
+    for agent, (share, low, high) in profiles.items():
+        colour = colours[agent]
+        ax.step(
+            thresholds,
+            share,
+            where="post",
+            color=colour,
+            linewidth=_width(agent, rep),
+            label=_curve_label(agent, rep, len(times[agent])),
+        )
+        ax.fill_between(thresholds, low, high, step="post", color=colour, alpha=0.15, linewidth=0)
+    if not profiles:
+        _no_runs_note(ax)
+    _legend_below(ax)
+    ax.set_ylim(-0.03, 1.03)
+    ax.set_title(
+        "Fig. 7: share of seeds solved (held-out success >= 95%) by each episode "
+        "(95% bootstrap CI over seeds)",
+        fontsize=10,
+    )
+    ax.set_xlabel("episode")
+    ax.set_ylabel("share of seeds solved")
+    ax.grid(alpha=0.3)
+    return save_figure(fig, path)

@@ -8,10 +8,17 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from uavnav.experiments.report.architecture import Layer
-from uavnav.experiments.report.claims import Verdict, solve_order
+from uavnav.experiments.report.claims import Verdict
 from uavnav.experiments.report.figures import FIGURES, GENERALISATION_FIGURE
-from uavnav.experiments.report.load import Reproduction, Run, _seed_differences, label
+from uavnav.experiments.report.load import (
+    IMPROVED,
+    Reproduction,
+    Run,
+    _seed_differences,
+    label,
+)
 from uavnav.experiments.report.metrics import (
+    COLLAPSED_BELOW,
     NEAR_LIMIT_MARGIN,
     SOLVED_AT,
     TOLERANCE,
@@ -56,6 +63,12 @@ class _Context:
     """:class:`uavnav.experiments.compare.GroupComparison` per group (ablations, sweeps)."""
     generalisation: dict[str, list[dict[str, Any]]] = field(default_factory=dict)
     """Group -> per obstacle count, the seeds' generalisation numbers (see _generalisation)."""
+    solve: list[Any] = field(default_factory=list)
+    """:class:`uavnav.experiments.report.comparisons.SolveComparison` per compared agent."""
+    solve_reference: str | None = None
+    """The agent the others are compared with on the time to solve."""
+    provenance: dict[str, str] = field(default_factory=dict)
+    """``command`` that wrote this report and the ``commit`` of the code that ran it."""
 
 
 def _table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> list[str]:
@@ -278,8 +291,10 @@ def _section_figures(ctx: _Context) -> list[str]:
 
 
 def _section_time_to_solve(ctx: _Context) -> list[str]:
-    """Per agent: episodes, env steps and wall seconds to the first held-out evaluation at
-    >= 95% success."""
+    """Per agent: seeds solved, failed and collapsed; episodes to solve as mean and IQM; env
+    steps and wall seconds; then the comparisons with the reference agent."""
+    from uavnav.experiments.report.figures import PROFILE_FIGURE
+
     done = {a: s for a, s in ctx.agents.items() if s.n}
     if not done:
         return []
@@ -289,24 +304,114 @@ def _section_time_to_solve(ctx: _Context) -> list[str]:
         f"Until the first held-out greedy evaluation at >= {SOLVED_AT:.0%} success: its episode, "
         "the env steps and the run's own wall time then (one torch thread; a seed trained "
         "stacked with others is charged its share of their process's time). A seed that never "
-        "got there counts with its whole run (episodes + 1, all its env steps and seconds), so "
-        "an interval that includes such seeds is a lower bound. IQM [95% stratified bootstrap CI].",
+        "got there (failed) counts with its whole run (episodes + 1, all its env steps and "
+        "seconds): a censored value, so a mean or IQM that includes one is a lower bound. "
+        f"Collapsed: solved, then a later evaluation below {COLLAPSED_BELOW:.0%}. Mean and IQM "
+        "over seeds [95% percentile-bootstrap CI over seeds].",
         "",
     ]
-    rows = [
-        [label(agent), f"{s.solved} of {s.n}"]
-        + (
-            [_fmt(s.solve_episodes, 0), _fmt(s.solve_env_steps, 0), _fmt(s.solve_wall, 0)]
+    rows = []
+    for agent, s in done.items():
+        collapsed = "n/a" if s.collapsed is None else f"{s.collapsed} of {s.solved}"
+        numbers = (
+            [
+                _fmt(s.solve_mean, 0),
+                _fmt(s.solve_episodes, 0),
+                _fmt(s.solve_env_steps, 0),
+                _fmt(s.solve_wall, 0),
+            ]
             if s.solved
-            else ["never"] * 3
+            else ["never"] * 4
         )
-        for agent, s in done.items()
-    ]
+        rows.append(
+            [label(agent), f"{s.solved} of {s.n}", f"{s.n - s.solved}", collapsed, *numbers]
+        )
     lines += _table(
-        ["group" if ctx.rep.variants else "agent", "solved", "episodes", "env steps", "wall s"],
+        [
+            "group" if ctx.rep.variants else "agent",
+            "solved",
+            "failed",
+            "collapsed",
+            "episodes (mean)",
+            "episodes (IQM)",
+            "env steps (IQM)",
+            "wall s (IQM)",
+        ],
         rows,
     )
-    return lines + [""]
+    lines += [
+        "",
+        f"![Fig. 7: performance profiles](figures/{PROFILE_FIGURE})",
+        "",
+        "Fig. 7: performance profiles over seeds: the share of each agent's seeds that have "
+        "solved by each episode, with a 95% percentile-bootstrap band over seeds (rliable); a "
+        "failed seed never counts.",
+        "",
+    ]
+    return lines + _section_solve_comparisons(ctx)
+
+
+def _section_solve_comparisons(ctx: _Context) -> list[str]:
+    from uavnav.experiments.report.comparisons import SIGNIFICANCE
+
+    if not ctx.solve:
+        return []
+    ref = label(ctx.solve_reference)
+    lines = [
+        f"### Time to solve against {ref}",
+        "",
+        f"Each agent against {ref}. Ratios: {ref}'s episodes to solve over the agent's (above 1: "
+        "the agent solves sooner), of means and of IQMs, [95% percentile-bootstrap CI, the seeds "
+        "of each side resampled independently]; failed seeds count at episodes + 1, so with "
+        "failed seeds a ratio is a bound. P(sooner): the probability that a seed of the agent "
+        f"solves sooner than one of {ref} (rliable's probability of improvement; a pair of "
+        "unknown order, such as two failed seeds, counts 1/2) [95% CI]. Rank test: Gehan's "
+        "generalised Wilcoxon (Mann-Whitney for censored times: a failed seed ties with every "
+        "seed at or past its censoring point), two-sided, by permutation. Fisher: Fisher's "
+        "exact test on failed seeds, two-sided. Holm: each p-value adjusted by Holm's method "
+        "across the comparisons of this table (the rank tests as one family, the Fisher tests "
+        f"as another). An agent is called sooner or later only when the adjusted rank test is "
+        f"below {SIGNIFICANCE:g} and the ratio-of-means CI lies wholly on that side of 1; "
+        "failing more or less often only when the adjusted Fisher test is below "
+        f"{SIGNIFICANCE:g}.",
+        "",
+    ]
+    rows = []
+    for c in ctx.solve:
+        rank = c.rank
+        rows.append(
+            [
+                label(c.agent),
+                _fmt(c.mean_ratio, 2),
+                _fmt(c.iqm_ratio, 2),
+                _fmt(c.sooner, 2),
+                _pvalue(rank.pvalue if rank else None),
+                _pvalue(c.rank_adjusted),
+                f"{c.failed} of {c.n} vs {c.failed_reference} of {c.n_reference}",
+                _pvalue(c.fisher),
+                _pvalue(c.fisher_adjusted),
+            ]
+        )
+    lines += _table(
+        [
+            "agent",
+            "ratio of means",
+            "ratio of IQMs",
+            "P(sooner)",
+            "rank p",
+            "rank p (Holm)",
+            "failed",
+            "Fisher p",
+            "Fisher p (Holm)",
+        ],
+        rows,
+    )
+    lines += [""] + [f"- {c.sentence}." for c in ctx.solve] + [""]
+    return lines
+
+
+def _pvalue(p: float | None) -> str:
+    return "n/a" if p is None or not math.isfinite(p) else f"{p:.3g}"
 
 
 def _section_results(ctx: _Context) -> list[str]:
@@ -332,7 +437,7 @@ def _section_results(ctx: _Context) -> list[str]:
             f"moving average (how close a run came); near the limit = share of all "
             f"episodes with at least {ctx.max_steps - NEAR_LIMIT_MARGIN} steps; held-out = the "
             f"final greedy evaluation of `summary.json`. Across seeds: interquartile mean "
-            f"[95% stratified bootstrap CI] (rliable).",
+            f"[95% percentile-bootstrap CI over seeds] (rliable).",
             "",
         ]
     rows = []
@@ -401,9 +506,10 @@ def _section_claims(ctx: _Context) -> list[str]:
         "",
         "The paper's four claims, each checked against the runs with the rules "
         "of `uavnav.experiments.report` (its docstring): a claim is *reproduced* when every "
-        "comparison it makes holds with disjoint 95% CIs, *not reproduced* when the data "
-        "contradict it, *inconclusive* otherwise (CIs overlap, fewer than 2 seeds, or an "
-        "agent not run).",
+        "comparison it makes holds (episodes to the bound: Gehan's censored rank test, "
+        "Holm-adjusted, p < 0.05; other numbers: disjoint 95% CIs), *not reproduced* when the "
+        "data contradict it, *inconclusive* otherwise (not significant, CIs overlap, fewer "
+        "than 2 seeds of an agent it names, or an agent not run).",
         "",
     ]
     lines += _table(
@@ -424,7 +530,7 @@ def _section_claims(ctx: _Context) -> list[str]:
             never = [label(a) for a, s in ctx.agents.items() if s.n and s.reached == 0]
             if never:
                 lines += [f"- Never reach the bound in any seed: {', '.join(never)}.", ""]
-            order = solve_order(ctx.agents)
+            order = [c.sentence for c in ctx.solve] if ctx.solve_reference == IMPROVED else []
             if order:
                 lines += [
                     "- The same question on the time to solve (episodes to the first greedy "
@@ -467,7 +573,18 @@ def _section_reproduce(ctx: _Context, configs: Mapping[str, tuple[Any, Run]]) ->
     meta = ctx.rep.meta
     lines = ["## How this was produced", ""]
     command = meta.get("command") or "(not recorded)"
-    lines += ["Command:", "", "```sh", command, "```", ""]
+    made = meta.get("git_commit") or "not recorded"
+    lines += [f"Runs made by (git commit: {made}):", "", "```sh", command, "```", ""]
+    prov = ctx.provenance
+    if prov:
+        lines += [
+            f"This report written by (git commit: {prov.get('commit', 'unknown')}):",
+            "",
+            "```sh",
+            prov.get("command", "(not recorded)"),
+            "```",
+            "",
+        ]
     lines += [
         f"- Preset: `{meta.get('preset', 'unknown')}`; "
         f"{'groups' if ctx.rep.variants else 'agents'}: "

@@ -73,6 +73,8 @@ METRICS = (
 )
 #: the held-out success rate at which a run counts as solving the task (time to solve)
 SOLVED_AT = 0.95
+#: a run that solved and later falls below this held-out success rate has collapsed
+COLLAPSED_BELOW = 0.5
 
 
 @dataclass(frozen=True)
@@ -105,6 +107,9 @@ class RunStats:
     solve_wall: float = float("nan")
     """The run's wall time at that evaluation (metrics.csv); its total for a run that never got
     there."""
+    collapsed: bool | None = None
+    """Solved, then a later held-out evaluation below COLLAPSED_BELOW success; None: unknown
+    (a results.json written before this was recorded)."""
 
     @property
     def episodes_to_bound(self) -> float:
@@ -154,11 +159,13 @@ def _time_to_solve(run: Run, m: dict[str, np.ndarray]) -> dict[str, Any]:
     """The first held-out evaluation at >= SOLVED_AT success: episode, env steps, wall time
     (the run's end for a run that never got there)."""
     ev = stats.read_evaluations(run.path)
-    hit = np.nonzero(ev.get("success_rate", np.zeros(0)) >= SOLVED_AT)[0]
+    rates = ev.get("success_rate", np.zeros(0))
+    hit = np.nonzero(rates >= SOLVED_AT)[0]
     if not hit.size:
         return {
             "solve_env_steps": float(m["env_steps"][-1]),
             "solve_wall": float(m["wall_time"][-1]),
+            "collapsed": False,
         }
     episode = int(ev["episode"][hit[0]])
     row = np.nonzero(m["episode"] == episode)[0]
@@ -166,6 +173,7 @@ def _time_to_solve(run: Run, m: dict[str, np.ndarray]) -> dict[str, Any]:
         "solve_episode": episode,
         "solve_env_steps": float(ev["env_steps"][hit[0]]),
         "solve_wall": float(m["wall_time"][row[0]]) if row.size else float("nan"),
+        "collapsed": stats.collapsed(rates, SOLVED_AT, COLLAPSED_BELOW),
     }
 
 
@@ -175,7 +183,8 @@ def _number(value: Any) -> float:
 
 @dataclass(frozen=True)
 class AgentStats:
-    """An agent's finished runs and their aggregates over seeds (IQM, 95% stratified CI)."""
+    """An agent's finished runs and their aggregates over seeds (IQM, 95% percentile-bootstrap
+    CI over seeds)."""
 
     agent: str
     n: int = 0
@@ -201,6 +210,11 @@ class AgentStats:
     solve_wall: Interval | None = None
     solved: int = 0
     """Seeds with a held-out evaluation at >= SOLVED_AT success."""
+    solve_mean: Interval | None = None
+    """Mean episodes to solve (censored seeds at episodes + 1) [95% bootstrap CI]."""
+    collapsed: int | None = None
+    """Seeds that solved and later fell below COLLAPSED_BELOW held-out success; None: unknown
+    for some seed."""
 
 
 def agent_stats(agent: str, runs: Sequence[RunStats], reps: int = BOOTSTRAP_REPS) -> AgentStats:
@@ -217,6 +231,10 @@ def agent_stats(agent: str, runs: Sequence[RunStats], reps: int = BOOTSTRAP_REPS
         episodes=min(r.episodes for r in runs),
         reached=sum(r.bound_episode is not None for r in runs),
         solved=sum(r.solve_episode is not None for r in runs),
+        solve_mean=stats.mean_interval([r.solve_episodes for r in runs], CONFIDENCE, reps),
+        collapsed=(
+            None if any(r.collapsed is None for r in runs) else sum(bool(r.collapsed) for r in runs)
+        ),
         runs=tuple(runs),
         **dict(zip(METRICS, intervals, strict=True)),
     )
