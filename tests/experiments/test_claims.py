@@ -206,6 +206,44 @@ def test_solve_comparisons_with_three_seeds_cannot_be_significant():
     assert dqn.speed == "too few seeds" and "too few seeds" in dqn.sentence
 
 
+def test_sooner_needs_the_holm_adjusted_test():
+    # 4 + 4 seeds wholly separated: p = 2 / C(8, 4) = 2/70 = 0.0286 < 0.05 for one comparison;
+    # two such comparisons: Holm 2 * 0.0286 = 0.0571 >= 0.05 for both: inconclusive
+    improved = solver("improved_noisy_dqn", [300, 400, 500, 600])
+    fast = [100, 150, 200, 250]
+    pair = {"improved_noisy_dqn": improved, "dqn": solver("dqn", fast)}
+    (alone,) = solve_comparisons(pair, "improved_noisy_dqn", reps=200)
+    assert alone.rank.pvalue == pytest.approx(2 / 70) and alone.speed == "sooner", alone
+    two = solve_comparisons(
+        {
+            "improved_noisy_dqn": improved,
+            "dqn": solver("dqn", fast),
+            "double_dqn": solver("double_dqn", fast),
+        },
+        "improved_noisy_dqn",
+        reps=200,
+    )
+    assert [c.rank_adjusted for c in two] == pytest.approx([4 / 70, 4 / 70]), "Holm over 2"
+    assert [c.speed for c in two] == ["inconclusive", "inconclusive"], "adjusted p >= 0.05"
+
+
+def test_sooner_needs_the_ratio_interval_too():
+    # 10 + 10 seeds: the agent's 100..180 (9 seeds) and 4000; the reference's 200..290. Pairs
+    # where the agent is sooner: 9 * 10 = 90, later: 10 (its 4000): statistic 80, and the
+    # Mann-Whitney normal approximation puts the p near 0.0025 (U = 90 of 100, mean 50,
+    # sd sqrt(10 * 10 * 21 / 12) = 13.2, z = 3.0): significant. But the ratio of means is
+    # 245 / ((1260 + 4000) / 10) = 245 / 526 = 0.466: the interval does not carry "sooner"
+    ref = solver("improved_noisy_dqn", list(range(200, 300, 10)), 5000)
+    agents = {"improved_noisy_dqn": ref, "dqn": solver("dqn", [*range(100, 190, 10), 4000], 5000)}
+    (c,) = solve_comparisons(agents, "improved_noisy_dqn", reps=500)
+    assert c.rank.statistic == 80 and c.rank_adjusted < 0.05, c.rank
+    assert c.mean_ratio.point == pytest.approx(245 / 526), c.mean_ratio
+    assert c.speed == "inconclusive", f"a significant rank test alone is not 'sooner': {c}"
+    steady = {**agents, "dqn": solver("dqn", list(range(100, 200, 10)), 5000)}  # no 4000
+    (c,) = solve_comparisons(steady, "improved_noisy_dqn", reps=500)
+    assert c.mean_ratio.low > 1 and c.speed == "sooner", f"without the slow seed: {c}"
+
+
 def test_solve_order_is_the_comparisons_against_improved():
     agents = {
         "improved_noisy_dqn": solver("improved_noisy_dqn", [300, 400, 500, 600, 700]),

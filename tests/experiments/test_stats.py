@@ -161,9 +161,10 @@ def test_a_run_collapses_when_it_falls_below_half_after_solving():
 
 # ---------------------------------------------------------------- performance profiles
 def test_performance_profile_is_the_share_of_seeds_solved_by_each_episode():
-    # seeds solved at 10 and 20, two never (61): by 0: 0; by 15: 1/4; by 30: 2/4; by 60: 2/4
-    out = S.performance_profile({"a": np.array([10.0, 20.0, C, C])}, np.array([0, 15, 30, 60]))
-    share, low, high = out["a"]
-    np.testing.assert_allclose(share, [0.0, 0.25, 0.5, 0.5], err_msg="share solved by episode")
+    # seeds solved at 10 and 20, two never (61): by 0: 0; by 10 (solved at 10 counts): 1/4;
+    # by 15: 1/4; by 30: 2/4; by 60: 2/4
+    taus = np.array([0, 10, 15, 30, 60])
+    share, low, high = S.performance_profile({"a": np.array([10.0, 20.0, C, C])}, taus)["a"]
+    np.testing.assert_allclose(share, [0, 0.25, 0.25, 0.5, 0.5], err_msg="share solved by episode")
     assert np.all(low <= share) and np.all(share <= high)
     assert high[0] == 0.0, "no seed has solved by episode 0, in any resample"
