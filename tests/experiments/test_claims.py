@@ -187,7 +187,9 @@ def test_solve_comparisons_call_sooner_later_and_failures_only_when_carried():
     assert noisy.sentence.startswith(
         "NoisyNet DQN against Improved Noisy DQN: inconclusive on the time to solve"
     )
-    assert ppo.sentence.startswith("PPO (SB3) solves later than Improved Noisy DQN")
+    assert ppo.sentence.startswith(
+        "PPO (SB3) solves later than Improved Noisy DQN (it never solves in 5 seeds)"
+    )
     assert "(Fisher p 0.00794, Holm 0.0238; more often)" in ppo.sentence
 
 

@@ -230,6 +230,9 @@ def test_report_end_to_end(tmp_path):
         assert f"figures/{name}" in text
     assert text.count("```toml") == len(PROFILES)
     assert "uavnav reproduce --preset smoke" in text and "1 min 02 s" in text
+    # the report records the command that wrote it and the code's commit
+    assert f"```sh\nuavnav plot {tmp_path}\n```" in text, "the report's own command"
+    assert re.search(r"This report written by \(git commit: ([0-9a-f]{40}|unknown)", text)
     for claim in range(1, 5):
         assert f"### Claim {claim}:" in text
     # the labels, read from the fake runs (60 episodes, moving-average window 12, 2 seeds):

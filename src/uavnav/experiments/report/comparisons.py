@@ -96,7 +96,8 @@ class SolveComparison:
         )
         speed = {
             SOONER: f"{a} solves sooner than {ref}",
-            LATER: f"{a} solves later than {ref}",
+            LATER: f"{a} solves later than {ref}"
+            + (f" (it never solves in {self.n} seeds)" if self.failed == self.n else ""),
             INCONCLUSIVE: f"{a} against {ref}: inconclusive on the time to solve",
             TOO_FEW: f"{a} against {ref}: too few seeds to compare",
         }[self.speed]
