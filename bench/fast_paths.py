@@ -4,13 +4,13 @@
         [--agents dqn improved_noisy_dqn] [--skip-runs]
 
 Cases, per agent on its shipped config (the ``local`` encoding), one torch thread and
-subnormals flushed (``uavnav.train.configure_torch(1)``):
+subnormals flushed (``uavnav.training.loop.configure_torch(1)``):
 
 - ``learn S=1`` / ``learn S=5``: ``EnsembleAgent.learn`` on one fixed replay batch of random
   env transitions, ``agent.fast_path = false`` (autograd) against ``true`` (the hand-written
   gradients, ``uavnav.agents.handgrad``), at 1 member (single-seed training) and 5 (the
   reproduction presets' stacked seeds); us per call;
-- ``train``: ``uavnav.train.train`` of seed 0 for ``--episodes`` episodes (the final evaluation
+- ``train``: ``uavnav.training.loop.train_run`` of seed 0 for ``--episodes`` episodes (the final evaluation
   only, on 2 maps, no checkpoints, TensorBoard or progress bar), fast path off against on; us
   per env step (env-steps/s beside it); ``--skip-runs`` leaves these out;
 - ``LocalView N rows``: ``LocalView.features_torch`` (the reference) against
@@ -39,7 +39,7 @@ from uavnav import config as C
 from uavnav.agents.buffer import ReplayBufferSamples
 from uavnav.agents.encoders import LocalView, make_encoder
 from uavnav.agents.variants import EnsembleAgent
-from uavnav.train import configure_torch, train
+from uavnav.training.loop import configure_torch, train_run
 
 ROUND_SECONDS = 0.2  # the length of one timing round of a micro case
 STACKED = 5  # the reproduction presets' stacked seeds
@@ -110,7 +110,7 @@ def train_case(agent: str, episodes: int, rounds: int) -> tuple[float, float, li
     for _ in range(rounds):
         for fast_path, out in zip((False, True), times, strict=True):
             with tempfile.TemporaryDirectory() as tmp:
-                result = train(
+                result = train_run(
                     run_config(agent, episodes, fast_path), tmp, progress=False, tensorboard=False
                 )
             out.append(result.wall_time / result.env_steps * 1e6)

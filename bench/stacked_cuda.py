@@ -5,7 +5,7 @@ S = 1 and 8, in agent-steps/s (members x loop iterations / s).
         [--cpu-only]
 
 Per agent (its shipped config, ``agent.device`` set) and S: an ``EnsembleAgent`` and an
-``EnsembleReplayBuffer`` filled first with random env transitions; ``--steps`` iterations of
+``ReplayBuffer`` (one row per member) filled first with random env transitions; ``--steps`` iterations of
 act + after_step + sample + learn (no env: acting reads the stored observations), timed after
 a warm-up, from the step where epsilon reaches its floor. Ratios are to S = 1 on the same
 device. Without a CUDA device it says so and runs the CPU rows only.
@@ -22,10 +22,10 @@ import numpy as np
 import torch
 
 from uavnav import config as C
-from uavnav.agents.buffer import EnsembleReplayBuffer
+from uavnav.agents.buffer import ReplayBuffer
 from uavnav.agents.variants import EnsembleAgent
 from uavnav.env import UAVNavEnv
-from uavnav.train import configure_torch
+from uavnav.training.loop import configure_torch
 
 TRANSITIONS = 1000  # per member's buffer
 WARM_UP = 20  # untimed iterations first
@@ -58,10 +58,10 @@ def agent_steps(config: C.RunConfig, device: str, members: int, steps: int) -> f
     cfg, dim = dataclasses.replace(config.agent, device=device), obs.shape[1]
     seeds = list(range(members))  # also the members' rows of the buffer
     agent = EnsembleAgent(cfg, dim, n_actions, config.total_steps, seeds, config.env.grid_size)
-    buffer = EnsembleReplayBuffer(members, (dim,), capacity=TRANSITIONS)
+    buffer = ReplayBuffer((dim,), capacity=TRANSITIONS, rows=members)
     arrays = (obs, actions, rewards, nxt, term)
     for k in range(TRANSITIONS):  # every member's buffer holds the same transitions
-        buffer.add(seeds, *(np.broadcast_to(a[k], (members, *a.shape[1:])) for a in arrays))
+        buffer.add(*(np.broadcast_to(a[k], (members, *a.shape[1:])) for a in arrays))
     rngs = [np.random.default_rng(s + 3) for s in seeds]
     rates, offsets = [0.5] * members, 7 * np.arange(members)
     first = cfg.eps_decay_steps  # epsilon at its floor: eps-greedy agents act through the net
@@ -73,7 +73,7 @@ def agent_steps(config: C.RunConfig, device: str, members: int, steps: int) -> f
             start = time.perf_counter()
         agent.act(obs[(k + offsets) % TRANSITIONS])
         agent.after_step(first + k, rates)
-        agent.learn(buffer.sample(seeds, cfg.batch_size, rngs))  # its .tolist() syncs
+        agent.learn(buffer.sample(cfg.batch_size, rngs))  # its .tolist() syncs
     return members * steps / (time.perf_counter() - start)
 
 

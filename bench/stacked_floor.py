@@ -35,7 +35,7 @@ from train_throughput import random_batches, sb3
 from train_throughput_batched import GOAL, run_config
 from uavnav.agents.buffer import ReplayBufferSamples
 from uavnav.agents.variants import EnsembleAgent
-from uavnav.train import configure_torch
+from uavnav.training.loop import configure_torch
 
 GEMM_OPS = ("aten::mm", "aten::addmm", "aten::bmm", "aten::baddbmm")
 

@@ -4,7 +4,7 @@ agent, with a timer around each call it makes.
     .venv/bin/python bench/stacked_loop_parts.py [--agent improved_noisy_dqn] [--seeds 5]
         [--episodes 600] [--skip 4000] [--set agent.fast_path=false ...]
 
-Runs ``uavnav.train_batched.train_seeds`` unchanged on the agent's shipped config (the
+Runs ``uavnav.training.loop.train_seeds`` unchanged on the agent's shipped config (the
 ``local`` encoding, one torch thread, no periodic evaluation: ``train.eval_every=0``; ``--set``:
 any override) and wraps the ensemble agent's ``act``, ``after_step``, ``learn`` (and, inside
 it, the gradients), the replay buffer's ``add`` and ``sample``, the envs' ``step`` and
@@ -26,21 +26,21 @@ from unittest import mock
 import torch
 
 from uavnav import config as C
-from uavnav import train_batched
-from uavnav.agents.buffer import EnsembleReplayBuffer
+from uavnav.agents.buffer import ReplayBuffer
 from uavnav.agents.variants import EnsembleAgent
 from uavnav.env.uavnav_env import UAVNavEnv
+from uavnav.training import loop
 
 #: (owner, attribute, row name, the row it is part of): the calls timed
 PARTS = [
     (EnsembleAgent, "act", "act", None),
     (UAVNavEnv, "step", "env steps", None),
-    (EnsembleReplayBuffer, "add", "buffer add", None),
+    (ReplayBuffer, "add", "buffer add", None),
     (EnsembleAgent, "after_step", "after_step (schedules, noise)", None),
-    (EnsembleReplayBuffer, "sample", "sample", None),
+    (ReplayBuffer, "sample", "sample", None),
     (EnsembleAgent, "learn", "learn", None),
     (EnsembleAgent, "_gradients", "  of which the gradients", "learn"),
-    (train_batched, "_end_episode", "episode ends (metrics, final evaluation)", None),
+    (loop, "_end_episode", "episode ends (metrics, final evaluation)", None),
     (UAVNavEnv, "reset", "env resets", None),
 ]
 
@@ -115,7 +115,7 @@ def main() -> None:
         seeds = list(range(args.seeds))
         outs = [Path(tmp) / f"seed{s}" for s in seeds]
         start = time.perf_counter()
-        train_batched.train_seeds(config, seeds, outs, progress=False, tensorboard=False)
+        loop.train_seeds(config, seeds, outs, progress=False, tensorboard=False)
         wall = time.perf_counter() - start
     counted = timers.iterations - args.skip
     if counted <= 0:

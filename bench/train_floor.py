@@ -38,7 +38,7 @@ from uavnav import config as C
 from uavnav.agents import make_agent
 from uavnav.agents.optim import fused_adam_update
 from uavnav.env import UAVNavEnv
-from uavnav.train import configure_torch
+from uavnav.training.loop import configure_torch
 
 BATCH = 64
 

@@ -4,7 +4,7 @@ then PyTorch's profiler over the gradient steps.
     .venv/bin/python bench/train_step_profile.py [--agent improved_noisy_dqn] [--episodes 300]
         [--skip 20] [--bench2] [--set agent.fast_path=false ...]
 
-Runs ``train.py``'s loop body (act, env step, buffer add, schedules, sample, learn) with a
+Runs the training loop's body (act, env step, buffer add, schedules, sample, learn) with a
 timer around each call, on the default env and the agent's shipped config (``--bench2``:
 benchmark 2's settings; ``--set``: any override), one torch thread. The first ``--skip``
 episodes run untimed (the warm-up).
@@ -23,7 +23,7 @@ from uavnav import config as C
 from uavnav.agents import make_agent
 from uavnav.agents.buffer import ReplayBuffer
 from uavnav.env import UAVNavEnv
-from uavnav.train import configure_torch
+from uavnav.training.loop import configure_torch
 
 
 def main() -> None:

@@ -26,7 +26,7 @@ import numpy as np
 from uavnav import config as C
 from uavnav.agents.buffer import ReplayBuffer
 from uavnav.env import ENV_ID, UAVNavEnv
-from uavnav.train import configure_torch, train
+from uavnav.training.loop import configure_torch, train_run
 
 GOALS = {"dqn": 3.0, "double_dqn": 2.5, "noisy_dqn": 2.5, "improved_noisy_dqn": 2.5}
 
@@ -67,7 +67,7 @@ def ours(agent: str, episodes: int) -> tuple[float, int]:
     """(env-steps/s, env steps) of one run of our ``agent``."""
     cfg = bench_config(agent, episodes)
     with tempfile.TemporaryDirectory() as out:
-        result = train(cfg, out, progress=False, tensorboard=False)
+        result = train_run(cfg, out, progress=False, tensorboard=False)
     return result.env_steps / result.wall_time, result.env_steps
 
 

@@ -1,4 +1,4 @@
-"""Training throughput of ``train_seeds`` (S seeds in one batch) against ``train.train``
+"""Training throughput of ``train_seeds`` (S seeds in one batch) against ``train_run``
 (one seed) and Stable-Baselines3's ``DQN``, all measured in this run, in env steps per second.
 
     .venv/bin/pip install -e ".[bench]"      # stable-baselines3
@@ -23,8 +23,8 @@ from pathlib import Path
 
 from train_throughput import sb3  # benchmark 2's SB3 run (this script's folder is on sys.path)
 from uavnav import config as C
-from uavnav.train import configure_torch, train
-from uavnav.train_batched import train_seeds
+from uavnav.training.loop import configure_torch, train_run
+from uavnav.training.loop import train_seeds
 
 GOAL = 6.0  # aggregate agent-steps/s at S = 8 over SB3's env-steps/s
 
@@ -46,8 +46,8 @@ def run_config(agent: str, episodes: int, threads: int, encoding: str) -> C.RunC
 
 
 def single_rate(config: C.RunConfig, root: Path) -> float:
-    """Env steps per second of ``train.train`` for seed 0."""
-    result = train(config, root / "single", progress=False, tensorboard=False)
+    """Env steps per second of ``train_run`` for seed 0 (a stack of one)."""
+    result = train_run(config, root / "single", progress=False, tensorboard=False)
     return result.env_steps / result.wall_time
 
 

@@ -1,6 +1,8 @@
-"""Exact resume after a kill (issue 6): SIGKILL a training process, resume, compare."""
+"""Exact resume after a kill, for one seed and for stacked seeds: SIGKILL a training process,
+resume, compare with an uninterrupted run; damaged and older resume checkpoints are refused."""
 
 import csv
+import hashlib
 import os
 import signal
 import subprocess
@@ -12,7 +14,8 @@ import torch
 
 from uavnav import config as C
 from uavnav.cli import main
-from uavnav.train import train
+from uavnav.training.loop import train_seeds
+from uavnav.training.runfolder import RESUME_FILE
 
 SETTINGS = [
     "train.episodes=16",
@@ -41,21 +44,39 @@ def start_training(out, agent, extra=(), seeds=("--seed", "5")):
     return cli_process("--agent", agent, *seeds, "--out", str(out), *settings)
 
 
-def reference_run(tmp_path, agent, seed, extra=()):
-    """The uninterrupted run a resumed one must equal."""
+def reference_run(tmp_path, agent, seeds, extra=()):
+    """The uninterrupted run a resumed one must equal: ``reference`` for one seed, its
+    ``seed-S`` folders for several (stacked, as ``--seeds`` trains them)."""
     out = tmp_path / "reference"
-    cfg = C.build({}, [*SETTINGS, *extra, f"train.seed={seed}"], agent=agent)
-    train(cfg, out, progress=False, tensorboard=False)
+    cfg = C.build({}, [*SETTINGS, *extra], agent=agent)
+    outs = [out] if len(seeds) == 1 else [out / f"seed-{s}" for s in seeds]
+    train_seeds(cfg, seeds, outs, progress=False, tensorboard=False)
     return out
 
 
-def resume_matches(out, reference):
-    """``uavnav train --resume`` on ``out``; True if its logs then equal the reference's."""
-    assert main(["train", "--resume", "--out", str(out), "--no-progress", "--no-tensorboard"]) == 0
+def same_logs(out, reference, runs=("",)):
+    """Whether every run's metrics.csv and evaluations.csv equal the reference's (wall-time
+    columns aside)."""
     return all(
-        rows_without_wall_time(out / name) == rows_without_wall_time(reference / name)
+        rows_without_wall_time(out / run / name) == rows_without_wall_time(reference / run / name)
+        for run in runs
         for name in ("metrics.csv", "evaluations.csv")
     )
+
+
+def resume_matches(out, reference, runs=("",)):
+    """``uavnav train --resume`` on ``out``; True if its logs then equal the reference's."""
+    assert main(["train", "--resume", "--out", str(out), "--no-progress", "--no-tensorboard"]) == 0
+    return same_logs(out, reference, runs)
+
+
+def snapshot(folder):
+    """Every file under ``folder`` with its bytes' hash and modification time."""
+    return {
+        p: (hashlib.sha256(p.read_bytes()).hexdigest(), p.stat().st_mtime_ns)
+        for p in sorted(folder.rglob("*"))
+        if p.is_file()
+    }
 
 
 def kill_after(proc, out, episodes, timeout=120, delay=0.0):
@@ -75,7 +96,7 @@ def kill_after(proc, out, episodes, timeout=120, delay=0.0):
 
 @pytest.mark.parametrize(("agent", "kill_at"), [("improved_noisy_dqn", 6), ("dqn", 10)])
 def test_killed_run_resumes_to_the_uninterrupted_metrics(agent, kill_at, tmp_path):
-    reference = reference_run(tmp_path, agent, seed=5)
+    reference = reference_run(tmp_path, agent, [5])
     out = tmp_path / "killed"
     kill_after(start_training(out, agent), out, kill_at)
     assert not (out / "summary.json").exists()  # really interrupted
@@ -84,7 +105,7 @@ def test_killed_run_resumes_to_the_uninterrupted_metrics(agent, kill_at, tmp_pat
 
 
 def test_resume_before_the_first_checkpoint_starts_again(tmp_path):
-    reference = reference_run(tmp_path, "dqn", seed=5)
+    reference = reference_run(tmp_path, "dqn", [5])
     out = tmp_path / "early"
     kill_after(start_training(out, "dqn"), out, 1)
     assert resume_matches(out, reference)
@@ -97,14 +118,57 @@ def test_resume_errors(tmp_path, capsys):
     assert "drop --episodes" in capsys.readouterr().err
 
 
-def test_batched_run_killed_then_resumed_seed_by_seed(tmp_path):
-    reference = reference_run(tmp_path, "improved_noisy_dqn", seed=6)
-    out = tmp_path / "batch"
-    proc = start_training(out, "improved_noisy_dqn", seeds=("--seeds", "5,6"))
-    kill_after(proc, out / "seed-6", 9)
-    assert not (out / "seed-6" / "summary.json").exists()
-    assert (out / "seed-6" / "checkpoints" / "resume.pt").exists()
-    assert resume_matches(out / "seed-6", reference)
+@pytest.mark.parametrize(("agent", "kill_at"), [("improved_noisy_dqn", 6), ("dqn", 11)])
+def test_killed_stack_resumes_every_seed_to_the_uninterrupted_metrics(agent, kill_at, tmp_path):
+    """Three stacked seeds, killed while each is inside an episode of its own: the resumed stack
+    writes the logs of the uninterrupted one for every seed."""
+    seeds = [5, 6, 7]
+    runs = [f"seed-{s}" for s in seeds]
+    reference = reference_run(tmp_path, agent, seeds)
+    out = tmp_path / "stack"
+    # the first seed writes the stack's resume points (after its episodes 4, 8, 12)
+    kill_after(start_training(out, agent, seeds=("--seeds", "5,6,7")), out / "seed-5", kill_at)
+    assert not any((out / run / "summary.json").exists() for run in runs)
+    states = [
+        torch.load(out / run / "checkpoints" / RESUME_FILE, weights_only=True) for run in runs
+    ]
+    assert len({s["env_steps"] for s in states}) == 1  # one resume point for the stack
+    assert any(s["env"]["step"] > 0 for s in states)  # a seed was stopped mid-episode
+    assert resume_matches(out, reference, runs)
+    assert not any((out / run / "checkpoints" / RESUME_FILE).exists() for run in runs)
+
+
+def test_a_stack_stopped_after_a_seed_finished_resumes_the_others(tmp_path):
+    """Seeds finish at different steps: a stack stopped after one has finished leaves that
+    seed's files as they are, and the resumed stack goes on with the others only."""
+    seeds, runs = [5, 6], ["seed-5", "seed-6"]
+    every = ["train.eval_every=1"]  # the hook below sees every episode end
+    reference = reference_run(tmp_path, "dqn", seeds, extra=every)
+    ends = [
+        int(rows_without_wall_time(reference / r / "metrics.csv")[-1]["env_steps"]) for r in runs
+    ]
+    first, last = sorted(range(2), key=lambda k: ends[k])
+    assert ends[first] < ends[last]  # the seeds finish at different steps
+
+    class Stop(Exception):
+        pass
+
+    def stop_once_a_seed_finished(seed, episode, env_steps, ev):
+        if seed == seeds[last] and env_steps > ends[first] and episode < 16:
+            raise Stop
+
+    out = tmp_path / "stack"
+    cfg = C.build({}, [*SETTINGS, *every], agent="dqn")
+    with pytest.raises(Stop):
+        train_seeds(
+            cfg, seeds, [out / r for r in runs], progress=False, tensorboard=False,
+            on_evaluation=stop_once_a_seed_finished,
+        )  # fmt: skip
+    assert (out / runs[first] / "summary.json").exists()
+    assert not (out / runs[last] / "summary.json").exists()
+    finished = snapshot(out / runs[first])
+    assert resume_matches(out, reference, runs)
+    assert snapshot(out / runs[first]) == finished  # the finished seed is left as it was
 
 
 def test_reproduce_plans_interrupted_runs_as_resume_jobs(tmp_path):
@@ -114,17 +178,67 @@ def test_reproduce_plans_interrupted_runs_as_resume_jobs(tmp_path):
     run = run_dir(tmp_path, "dqn", 1)
     (run / "checkpoints").mkdir(parents=True)
     (run / "checkpoints" / "resume.pt").write_bytes(b"x")
-    # an interrupted run holds the config.toml train() wrote first (the plan checks it)
+    # an interrupted run holds the config.toml train_run() wrote first (the plan checks it)
     cfg = C.build(preset.config("dqn").to_dict(), ["train.seed=1"])
     (run / "config.toml").write_text(C.to_toml(cfg))
     jobs = plan_jobs(tmp_path, preset, workers=2)
     assert [(j.seeds, j.resume) for j in jobs] == [((1,), True), ((0,), False)]
 
 
+def interrupted_run(tmp_path):
+    """A killed single-seed run, with its resume checkpoint."""
+    out = tmp_path / "killed"
+    kill_after(start_training(out, "dqn"), out, 9)
+    assert (out / "checkpoints" / RESUME_FILE).is_file()
+    return out
+
+
+def test_an_older_resume_checkpoint_is_refused_in_one_line_leaving_the_folder_untouched(
+    tmp_path, capsys
+):
+    out = interrupted_run(tmp_path)
+    path = out / "checkpoints" / RESUME_FILE
+    state = torch.load(path, weights_only=True)
+    torch.save({**state, "format": "uavnav-resume-1"}, path)  # as an older uavnav wrote it
+    before = snapshot(out)
+    assert main(["train", "--resume", "--out", str(out), "--no-progress"]) == 2
+    captured = capsys.readouterr()
+    err = captured.err.strip().splitlines()
+    assert len(err) == 1 and "older uavnav (resume format 1" in err[0], err
+    assert "without --resume" in err[0] and str(path) in err[0]
+    assert captured.out == ""
+    assert snapshot(out) == before
+
+
+def test_a_cut_off_resume_checkpoint_is_refused_in_one_line_leaving_the_folder_untouched(
+    tmp_path, capsys
+):
+    out = interrupted_run(tmp_path)
+    path = out / "checkpoints" / RESUME_FILE
+    path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+    before = snapshot(out)
+    assert main(["train", "--resume", "--out", str(out), "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "damaged or cut off" in err[0] and str(path) in err[0], err
+    assert snapshot(out) == before
+
+
+def test_one_damaged_seed_refuses_the_whole_stack_before_anything_is_written(tmp_path, capsys):
+    out = tmp_path / "stack"
+    kill_after(start_training(out, "dqn", seeds=("--seeds", "5,6")), out / "seed-5", 9)
+    path = out / "seed-6" / "checkpoints" / RESUME_FILE
+    path.write_bytes(b"PK\x03\x04 not a whole checkpoint")
+    before = snapshot(out)
+    assert main(["train", "--resume", "--out", str(out), "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(path) in err[0], err
+    assert snapshot(out) == before
+
+
 def test_a_kill_during_writes_leaves_the_last_good_state(tmp_path):
     """A half-written metrics row and a temp file from an interrupted checkpoint write (what a
     SIGKILL inside CsvLog.write or save_checkpoint leaves) do not disturb the resume."""
-    reference = reference_run(tmp_path, "dqn", seed=5)
+    reference = reference_run(tmp_path, "dqn", [5])
     out = tmp_path / "killed"
     kill_after(start_training(out, "dqn"), out, 9)
     with open(out / "metrics.csv", "a") as fh:
@@ -137,7 +251,7 @@ def test_repeated_kills_with_a_checkpoint_every_episode(tmp_path):
     """Killed three times, at staggered moments of runs that checkpoint after every episode
     (so a kill can land inside a checkpoint write), resumed each time: still the same logs."""
     every = ["train.checkpoint_every=1"]
-    reference = reference_run(tmp_path, "dqn", seed=5, extra=every)
+    reference = reference_run(tmp_path, "dqn", [5], extra=every)
     out = tmp_path / "killed"
     proc = start_training(out, "dqn", extra=every)
     for kill_at, delay in ((3, 0.0), (7, 0.02), (12, 0.05)):
@@ -154,7 +268,7 @@ def test_repeated_kills_with_a_checkpoint_every_episode(tmp_path):
 
 def test_resume_of_a_checkpoint_written_before_a_config_field_existed(tmp_path):
     """A field added to the config since the checkpoint was written takes its default."""
-    reference = reference_run(tmp_path, "dqn", seed=5)
+    reference = reference_run(tmp_path, "dqn", [5])
     out = tmp_path / "older"
     kill_after(start_training(out, "dqn"), out, 9)
     path = out / "checkpoints" / "resume.pt"

@@ -32,18 +32,14 @@ for _id, _kwargs in ENV_IDS.items():
         )
 
 #: the API functions, imported from uavnav.api on first use
-_API = ("evaluate_policy", "export_policy", "load_policy")
+_API = ("evaluate_policy", "export_policy", "load_policy", "train")
 
 
 def __getattr__(name: str):
     if name in _API:
-        from uavnav import api
+        from uavnav import api  # on first use: ``import uavnav`` stays light (no torch)
 
         return getattr(api, name)
-    if name == "train":  # the module uavnav.train, which is callable as uavnav.api.train
-        import importlib
-
-        return importlib.import_module("uavnav.train")
     raise AttributeError(f"module 'uavnav' has no attribute {name!r}")
 
 

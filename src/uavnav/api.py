@@ -20,8 +20,8 @@ from uavnav.policies import Policy, as_policy, export_policy, load_policy
 if TYPE_CHECKING:
     from uavnav.config import RunConfig
     from uavnav.env.config import EnvConfig
-    from uavnav.evaluate import Evaluation
-    from uavnav.runfolder import RunResult
+    from uavnav.training.evaluate import Evaluation
+    from uavnav.training.runfolder import RunResult
 
 #: the tables of a reproduce preset that only ``uavnav reproduce`` reads
 PRESET_TABLES = ("reproduce", "variants")
@@ -47,10 +47,10 @@ def train(
     ``episodes=10`` (``train.episodes``) or ``lr=1e-3`` (``agent.lr``), or
     ``**{"env.n_random": 8}``. With ``seeds`` (e.g. ``[0, 1, 2]``) each seed trains into
     ``out/seed-S`` and a list of results is returned; otherwise one
-    :class:`~uavnav.runfolder.RunResult`. A folder that already holds a run is refused unless
-    ``overwrite``.
+    :class:`~uavnav.training.runfolder.RunResult`. A folder that already holds a run is refused
+    unless ``overwrite``.
     """
-    from uavnav.runs import train_runs
+    from uavnav.training.runs import train_runs
 
     cfg = resolve_config(config, agent=agent, fields=fields)
     if out is None:
@@ -74,8 +74,9 @@ def evaluate_policy(
     gamma: float = 0.99,
 ) -> Evaluation:
     """Run ``policy`` once on each of ``n_maps`` held-out maps (drawn by an env seeded ``seed``)
-    and compare it with the oracle's optimum on each: an :class:`~uavnav.evaluate.Evaluation`
-    (success and collision rates, mean steps and return, the gaps to the oracle).
+    and compare it with the oracle's optimum on each: an
+    :class:`~uavnav.training.evaluate.Evaluation` (success and collision rates, mean steps and
+    return, the gaps to the oracle).
 
     ``policy`` is any callable ``obs -> action`` (a :class:`~uavnav.policies.Policy` from
     :func:`load_policy` too) or a Stable-Baselines3 model (its
@@ -83,7 +84,7 @@ def evaluate_policy(
     its config) or the default one, with ``env_kwargs`` (EnvConfig fields, or an EnvConfig)
     applied; ``gamma`` is the discount the oracle's optimal policy maximises.
     """
-    from uavnav.evaluate import evaluate, held_out_maps
+    from uavnav.training.evaluate import evaluate, held_out_maps
 
     if isinstance(n_maps, bool) or not isinstance(n_maps, int) or n_maps < 1:
         raise ValueError(f"n_maps: must be a positive integer, got {n_maps!r}")

@@ -194,8 +194,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--resume",
         action="store_true",
-        help="continue the run in --out from its last checkpoint with its own config.toml; "
-        "the result equals an uninterrupted run",
+        help="continue the run in --out (or the unfinished seed-S runs of --seeds in it) from "
+        "its last resume point with its own config.toml; the result equals an uninterrupted run",
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--no-tensorboard", action="store_true", help="no TensorBoard event files")
@@ -733,7 +733,7 @@ def cmd_train(args: argparse.Namespace) -> int:
 
     from uavnav import config as C
     from uavnav.api import prepare_run_folders
-    from uavnav.runs import train_runs
+    from uavnav.training.runs import train_runs
 
     if args.resume:
         return _resume_train(args)
@@ -776,11 +776,14 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 def _resume_train(args: argparse.Namespace) -> int:
-    """``uavnav train --resume --out DIR``: go on from DIR's last resume checkpoint."""
+    """``uavnav train --resume --out DIR``: go on from the last resume point of the run in DIR,
+    or of the unfinished ``seed-S`` runs in it (``--seeds``), stacked again."""
     from pathlib import Path
 
     from uavnav import config as C
-    from uavnav.train import RESUME_FILE, train
+    from uavnav.policies import seed_runs
+    from uavnav.training.loop import seed_config
+    from uavnav.training.runs import train_runs
 
     given = [
         flag
@@ -801,29 +804,40 @@ def _resume_train(args: argparse.Namespace) -> int:
             f"--resume continues with the run's own config.toml; drop {', '.join(given)}"
         )
     out = Path(args.out)
-    if not (out / "config.toml").is_file():
+    runs = [out] if (out / "config.toml").is_file() else seed_runs(out) if out.is_dir() else []
+    if not runs:
         raise UsageError(f"--resume: {out} holds no run (no config.toml)")
-    if (out / "summary.json").is_file():
+    unfinished = [run for run in runs if not (run / "summary.json").is_file()]
+    if not unfinished:
         print(f"{out}: the run is finished; nothing to resume")
         return 0
-    cfg = C.build(C.load_toml(out / "config.toml"))
-    kwargs = dict(progress=not args.no_progress, tensorboard=not args.no_tensorboard, resume=True)
-    if C.is_sb3(cfg.agent.name):  # no exact resume: train_sb3 says it starts again
-        from uavnav.baselines.sb3 import train_sb3
-
-        result = train_sb3(cfg, out, **kwargs)
-    else:
-        where = out / "checkpoints" / RESUME_FILE
-        print(
-            f"resuming {out} from {where}"
-            if where.is_file()
-            else f"{out}: no resume checkpoint yet; starting again from episode 1"
-        )
-        result = train(cfg, out, **kwargs)
-    print(
-        f"{cfg.agent.name} seed {cfg.train.seed}: {result.episodes} episodes done; "
-        f"run folder: {out}"
+    configs = [C.build(C.load_toml(run / "config.toml")) for run in unfinished]
+    first = configs[0]
+    for run, cfg in zip(unfinished, configs, strict=True):
+        if seed_config(cfg, 0) != seed_config(first, 0):
+            raise UsageError(
+                f"--resume: {run} was run with another config than {unfinished[0]}; resume "
+                "each with --resume --out on its own folder"
+            )
+    seeds = [cfg.train.seed for cfg in configs]
+    results = train_runs(
+        first,
+        seeds,
+        unfinished,
+        progress=not args.no_progress,
+        tensorboard=not args.no_tensorboard,
+        resume=True,
     )
+    for seed, run, result in zip(seeds, unfinished, results, strict=True):
+        went_on = (
+            f"resumed after episode {result.first_episode - 1}"
+            if result.first_episode > 1
+            else "no resume point yet, trained again from episode 1"
+        )
+        print(
+            f"{first.agent.name} seed {seed}: {went_on}; {result.episodes} episodes done; "
+            f"run folder: {run}"
+        )
     return 0
 
 

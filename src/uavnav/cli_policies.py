@@ -59,8 +59,8 @@ def _evaluate(args: argparse.Namespace, policy, json_path, prefix: str = "") -> 
     """Print one policy's evaluation table; write it to ``json_path`` and draw ``--render``;
     the evaluation as written."""
     from uavnav.api import env_config
-    from uavnav.evaluate import evaluate, held_out_maps
     from uavnav.files import atomic_write_text, json_text
+    from uavnav.training.evaluate import evaluate, held_out_maps
 
     cfg = policy.config
     env = _env_with_sets(env_config(None, cfg), args.set)
@@ -215,8 +215,8 @@ def enjoy_command(args: argparse.Namespace) -> int:
     animated GIF of the rendered frames with --gif. The last line says how the episode ended."""
     from uavnav.api import env_config
     from uavnav.enjoy import play, print_frames, with_step_bar, write_gif
-    from uavnav.evaluate import held_out_maps
     from uavnav.policies import load_policy
+    from uavnav.training.evaluate import held_out_maps
 
     if not args.fps > 0:
         raise UsageError(f"--fps: must be positive, got {args.fps}")

@@ -25,7 +25,7 @@ from typing import Any
 
 from uavnav.env.config import EnvConfig
 
-#: the paper's four agents (docs/agents.md), trained by uavnav.train
+#: the paper's four agents (docs/agents.md), trained by uavnav.training.loop
 PAPER_AGENTS = ("dqn", "double_dqn", "noisy_dqn", "improved_noisy_dqn")
 #: external baselines, trained by Stable-Baselines3 / sb3-contrib (uavnav.baselines.sb3)
 SB3_AGENTS = ("sb3_ppo", "sb3_dqn", "sb3_qrdqn")
@@ -39,7 +39,8 @@ def is_sb3(name: str) -> bool:
 
 def stacks_seeds(agent: str) -> bool:
     """Whether several seeds of ``agent`` train stacked in one process (our agents) rather than
-    one after another (the SB3 baselines): :func:`uavnav.runs.train_runs` and reproduce's plan."""
+    one after another (the SB3 baselines): :func:`uavnav.training.runs.train_runs` and
+    reproduce's plan."""
     return not is_sb3(agent)
 
 

@@ -204,8 +204,8 @@ def plot_run_curves(runs: list[Path], title: str = "") -> plt.Figure:
     (the report's window, :func:`uavnav.experiments.stats.curve_window`), and the greedy
     held-out success; the oracle's optimum on the run's held-out maps dashed."""
     from uavnav import config as C
-    from uavnav.evaluate import held_out_maps
     from uavnav.experiments import stats
+    from uavnav.training.evaluate import held_out_maps
 
     cfg = C.build(C.load_toml(runs[0] / "config.toml"))
     tc = cfg.train

@@ -153,7 +153,7 @@ def run_policy(
 ) -> Policy:
     """The greedy policy of a run folder written by ``uavnav train`` (any agent)."""
     from uavnav import config as C
-    from uavnav.evaluate import load_run_agent
+    from uavnav.training.evaluate import load_run_agent
 
     cfg = C.build(C.load_toml(run / "config.toml"))
     name = cfg.agent.name
@@ -253,7 +253,7 @@ def exported_policy(path: Path) -> Policy:
     from uavnav import config as C
     from uavnav.agents.variants import make_network
     from uavnav.files import load_checkpoint
-    from uavnav.runfolder import CHECKPOINT_FORMAT
+    from uavnav.training.runfolder import CHECKPOINT_FORMAT
 
     with path.open("rb") as fh:
         zipped = fh.read(4) == b"PK\x03\x04"

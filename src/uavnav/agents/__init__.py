@@ -7,7 +7,7 @@ the optimiser (:mod:`.optim`) and one learner (:mod:`.variants`), which trains `
 once through the networks' stacked form (:mod:`.stacked`).
 """
 
-from uavnav.agents.buffer import EnsembleReplayBuffer, ReplayBuffer, ReplayBufferSamples
+from uavnav.agents.buffer import ReplayBuffer, ReplayBufferSamples
 from uavnav.agents.networks import (
     ImprovedNoisyQNetwork,
     MLPQNetwork,
@@ -43,7 +43,6 @@ __all__ = [
     "Agent",
     "EnsembleAgent",
     "EnsembleQNetwork",
-    "EnsembleReplayBuffer",
     "ImprovedNoisyQNetwork",
     "MLPQNetwork",
     "NoisyLinear",

@@ -1,7 +1,7 @@
 """The Stable-Baselines3 baselines ``sb3_ppo``, ``sb3_dqn`` and ``sb3_qrdqn``: SB3's PPO and DQN
 and sb3-contrib's QR-DQN, trained on the same env, for the same number of episodes, into the
-same run folder as our agents (:class:`~uavnav.runfolder.RunFolder`; the checkpoints are SB3
-model files, ``checkpoints/final.zip`` loads with ``DQN.load``/``PPO.load``/``QRDQN.load``).
+same run folder as our agents (:class:`~uavnav.training.runfolder.RunFolder`; the checkpoints
+are SB3 model files, ``checkpoints/final.zip`` loads with ``DQN.load``/``PPO.load``/``QRDQN.load``).
 
 SB3 runs its own loop over a ``DummyVecEnv`` of ``UAVNavEnv(config=config.env)``: the env's own
 ``truncated`` at ``max_steps`` reaches SB3 as ``TimeLimit.truncated`` with the
@@ -39,10 +39,10 @@ import torch
 
 from uavnav.config import SB3_AGENTS, RunConfig
 from uavnav.env.uavnav_env import UAVNavEnv
-from uavnav.evaluate import evaluate, held_out_maps
 from uavnav.files import atomic_write
-from uavnav.runfolder import EvaluationHook, RunFolder, RunResult, metrics_row
-from uavnav.train import progress_bar, progress_of, seed_everything, torch_settings
+from uavnav.training.evaluate import evaluate, held_out_maps
+from uavnav.training.loop import progress_bar, progress_of, seed_everything, torch_settings
+from uavnav.training.runfolder import EvaluationHook, RunFolder, RunResult, metrics_row
 
 #: the info key under which :class:`EpisodeStats` hands over a finished episode
 STATS_KEY = "uavnav_episode"
@@ -216,8 +216,8 @@ def train_sb3(
     resume: bool = False,
 ) -> RunResult:
     """Train the SB3 baseline ``config.agent.name`` for ``config.train.episodes`` episodes into
-    the run folder ``out``; ``on_evaluation`` as in :func:`uavnav.train.train`. ``resume`` only
-    says (on stderr) that the run starts again from episode 1."""
+    the run folder ``out``; ``on_evaluation`` as in :func:`uavnav.training.loop.train_seeds`.
+    ``resume`` only says (on stderr) that the run starts again from episode 1."""
     require_sb3(config.agent.name)
     if resume:
         restart_notice(out)

@@ -292,6 +292,32 @@ class UAVNavEnv(gym.Env):
                 )
         return sorted(cells)
 
+    # ------------------------------------------------------------------ state
+    def state_dict(self) -> dict[str, Any]:
+        """The episode in progress and the generator that draws the next maps, in plain types
+        (for checkpoints that load with ``torch.load(weights_only=True)``); the env must have
+        been reset."""
+        if self.tables is None:
+            raise RuntimeError("state_dict() before the first reset(): there is no episode yet")
+        return {
+            "np_random": self.np_random.bit_generator.state,
+            "random_obstacles": [list(c) for c in self.random_obstacles],
+            "cell": self._cell,
+            "step": self._step,
+            "done": self._done,
+            "trajectory": [list(c) for c in self._trajectory],
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> np.ndarray:
+        """Go on from a :meth:`state_dict` of an env of the same config; returns the current
+        observation."""
+        self.reset(options={"random_obstacles": state["random_obstacles"]})  # the map's tables
+        self.np_random.bit_generator.state = state["np_random"]
+        self._cell, self._step = int(state["cell"]), int(state["step"])
+        self._done = bool(state["done"])
+        self._trajectory = [(int(x), int(y)) for x, y in state["trajectory"]]
+        return self._observe()
+
     # ------------------------------------------------------------------ render
     @property
     def trajectory(self) -> list[Cell]:

@@ -49,7 +49,7 @@ def evaluate_generalisation(
     checkpoint: str | os.PathLike | None = None,
 ) -> dict[str, Any]:
     """The greedy policy of ``run`` on ``maps`` held-out maps per random-obstacle count."""
-    from uavnav.evaluate import evaluate, held_out_maps, load_run_agent
+    from uavnav.training.evaluate import evaluate, held_out_maps, load_run_agent
 
     run = Path(run)
     cfg, agent, path = load_run_agent(run, checkpoint)

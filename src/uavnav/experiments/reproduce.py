@@ -345,11 +345,11 @@ class Job:
     config: dict[str, Any]
     outs: tuple[str, ...]
     resume: bool = False
-    """Continue one run from its resume checkpoint (single-seed loop)."""
+    """Continue the runs from their resume checkpoints."""
 
 
 def is_resumable(run: Path) -> bool:
-    from uavnav.train import RESUME_FILE
+    from uavnav.training.runfolder import RESUME_FILE
 
     return not is_finished(run) and (run / "checkpoints" / RESUME_FILE).is_file()
 
@@ -392,6 +392,7 @@ def plan_jobs(
     slow_first = sorted(order, key=lambda g: (-AGENT_COST.get(g.agent, 1.0), order.index(g)))
     jobs: list[Job] = []
     todo: dict[str, list[int]] = {}
+    resumed: dict[str, list[int]] = {}
     configs = {g.name: preset.config(g.name, overrides).to_dict() for g in slow_first}
     for g in slow_first:
         todo[g.name] = []
@@ -399,10 +400,14 @@ def plan_jobs(
             run = run_dir(folder, g.name, seed)
             if is_finished(run) or is_resumable(run):
                 check_run_config(run, configs[g.name], seed)
-            if is_resumable(run):  # interrupted: goes on where it stopped, a job of its own
-                jobs.append(Job(g.name, g.agent, (seed,), configs[g.name], (str(run),), True))
+            if is_resumable(run):  # interrupted: goes on where it stopped
+                resumed.setdefault(g.name, []).append(seed)
             elif not is_finished(run):
                 todo[g.name].append(seed)
+        if g.name in resumed:  # one job: the seeds of one stack go on together
+            seeds = tuple(resumed[g.name])
+            outs = tuple(str(run_dir(folder, g.name, s)) for s in seeds)
+            jobs.append(Job(g.name, g.agent, seeds, configs[g.name], outs, True))
     n_groups = max(1, sum(1 for seeds in todo.values() if seeds))
     split = max(1, -(-workers // n_groups))
     for g in slow_first:
@@ -419,13 +424,11 @@ def plan_jobs(
 
 def _run_job(job: Job) -> str:
     """Worker: train one job's seeds (one process, one torch thread); returns its group."""
-    from uavnav.runs import train_runs
+    from uavnav.training.runs import train_runs
 
-    if job.resume:
-        from uavnav.train import train
-
+    if job.resume:  # the seeds' resume points say which of them go on stacked together
         cfg = C.build(C.load_toml(Path(job.outs[0]) / "config.toml"))
-        train(cfg, job.outs[0], progress=False, resume=True)
+        train_runs(cfg, job.seeds, [Path(o) for o in job.outs], progress=False, resume=True)
         return job.group
     for out in job.outs:  # a run without a resume checkpoint starts again from episode 1
         if C.is_sb3(job.agent) and (Path(out) / "metrics.csv").is_file():

@@ -36,8 +36,8 @@ from pathlib import Path
 from typing import Any
 
 from uavnav import config as C
-from uavnav.evaluate import Evaluation
 from uavnav.experiments.spaces import Space, as_sections, load_space
+from uavnav.training.evaluate import Evaluation
 
 #: held-out maps of the tuning evaluations: a seed of their own, so the tuned preset's final
 #: judgement (train.eval_seed's maps) is on maps no trial was scored on
@@ -495,7 +495,7 @@ class _Pruning:
 def run_trial(study: Study, trial, values: Mapping[str, Any]) -> float:
     """Train the config of one trial's ``values`` on the tuning seeds; its score over the whole
     budget."""
-    from uavnav.runs import train_runs
+    from uavnav.training.runs import train_runs
 
     config = study.config(values)
     folder = study.agent_dir / "trials" / f"{trial.number:04d}"

@@ -13,9 +13,12 @@ from pathlib import Path
 
 import numpy as np
 
+from uavnav import config as C
 from uavnav import oracle
+from uavnav.agents.variants import Agent, make_agent
 from uavnav.env.config import Cell, EnvConfig
 from uavnav.env.uavnav_env import UAVNavEnv
+from uavnav.files import load_checkpoint
 
 Policy = Callable[[np.ndarray], int]
 
@@ -100,19 +103,21 @@ def evaluate(
     )
 
 
-def load_run_agent(run: str | os.PathLike, checkpoint: str | os.PathLike | None = None):
-    """``(RunConfig, Agent, checkpoint path)`` of a run folder written by ``uavnav train``."""
-    from uavnav import config as C
-    from uavnav.agents.variants import make_agent
-    from uavnav.files import load_checkpoint
+def load_run_agent(
+    run: str | os.PathLike, checkpoint: str | os.PathLike | None = None
+) -> tuple[C.RunConfig, Agent, Path]:
+    """``(RunConfig, Agent, checkpoint path)`` of a run folder written by ``uavnav train``.
 
+    The agent's networks come from the checkpoint; where the rest of its training state (the
+    optimiser's, the schedules') is of an older uavnav, the networks alone are loaded, which is
+    all a greedy policy reads."""
     run = Path(run)
     if not (run / "config.toml").is_file():
         raise ValueError(f"{run}: not a run folder (no config.toml)")
     cfg = C.build(C.load_toml(run / "config.toml"))
     path = Path(checkpoint) if checkpoint is not None else run / "checkpoints" / "final.pt"
     state = load_checkpoint(path)
-    if not isinstance(state, dict) or "agent" not in state:
+    if not isinstance(state, dict) or not isinstance(state.get("agent"), dict):
         raise ValueError(f"checkpoint {path}: not a uavnav checkpoint (no agent state)")
     env = UAVNavEnv(config=cfg.env)
     agent = make_agent(
@@ -123,8 +128,16 @@ def load_run_agent(run: str | os.PathLike, checkpoint: str | os.PathLike | None 
         seed=cfg.train.seed,
         grid_size=cfg.env.grid_size,
     )
+    saved = state["agent"]
     try:
-        agent.load_state_dict(state["agent"])
-    except (KeyError, RuntimeError) as exc:
-        raise ValueError(f"checkpoint {path}: does not match the run's config ({exc})") from None
+        agent.load_state_dict(saved)
+    except (KeyError, RuntimeError, TypeError, ValueError):
+        networks = {k: saved[k] for k in ("online", "target") if k in saved}
+        try:
+            agent.load_state_dict({**agent.state_dict(), **networks})
+        except (KeyError, RuntimeError, TypeError, ValueError) as exc:
+            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            raise ValueError(
+                f"checkpoint {path}: does not match the run's config ({first})"
+            ) from None
     return cfg, agent, path

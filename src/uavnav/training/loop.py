@@ -1,61 +1,105 @@
-"""The training loop of :mod:`uavnav.train` for ``S`` seeds of one config in one process.
+"""The training loop of the four DQN agents (Algorithm 1 of the paper; README.md, "Training and
+evaluating"), for ``S`` seeds of one config at once: one seed is a stack of one.
 
-:func:`train_seeds` trains every seed exactly as ``train.train`` would train it alone, but
-with the ``S`` networks stacked (:mod:`uavnav.agents.stacked`), so each op of a gradient step
-runs once for all seeds. Each seed keeps everything that is its own in ``train.train``: its env
-(a :class:`~uavnav.env.uavnav_env.UAVNavEnv` reset with its seed), its replay buffer and buffer
-generator, its network initialisation, noise and eps-greedy generators, its success window and
-``alpha(n)``, its smoothed loss, its gradient clipping, and its run folder, written by the
-same :class:`~uavnav.runfolder.RunFolder` as ``train.train``'s: the same ``config.toml`` (with
-its seed), ``metrics.csv``, ``evaluations.csv``, ``tb/``, ``checkpoints/`` (``Agent.state_dict``
-of the member) and ``summary.json``.
+Each seed keeps everything that is its own: its env (reset with its seed), its row of the replay
+buffer and its buffer generator, its member of the :class:`~uavnav.agents.variants.EnsembleAgent`
+(network initialisation, noise and eps-greedy generators, alpha(n), smoothed loss, gradient
+clipping), its success window and its run folder (:class:`~uavnav.training.runfolder.RunFolder`).
+Seeds step together, one env step each per iteration, so every seed still running has taken the
+same number of env steps and updates; a seed's episodes end whenever its own do, and a seed whose
+run is over is finalised at once and leaves the stack.
 
-Seeds step together, one env step each per iteration, so every seed that is still running has
-taken the same number of env steps and updates. A seed's episodes end whenever its own do; a
-seed whose run is over (``train.episodes`` episodes) is finalised at once and dropped from the
-batch, the others go on.
+Resume points: whenever the first running seed ends a periodic-checkpoint episode, and whenever a
+seed finishes while others go on, every running seed writes its ``checkpoints/resume.pt``: its
+member state, buffer row and generator, env (mid-episode), the episode's accumulators, the global
+step and its clock. ``resume=True`` goes on from them, so a killed run's final metrics.csv and
+evaluations.csv are those of an uninterrupted one (wall-time columns aside). Seeds whose resume
+points differ (a kill between two of the seeds' writes) go on as separate stacks.
 
-Where it differs from running ``train.train`` once per seed (the numbers do not):
-
-- ``wall_time`` in ``metrics.csv`` and ``summary.json`` is the seed's share of the process's
-  clock (each stretch of it split evenly among the seeds running then), so that the seeds'
-  times add up to the process's and compare with a run trained alone on one core; and
-  ``env_steps_per_s`` is the seed's steps over that share;
-- the global ``random`` / ``numpy`` / ``torch`` generators are not reseeded (``train.train``
-  seeds them with its seed; neither loop draws from them);
-- one process holds all ``S`` replay buffers (``S`` x about 39 MB at the defaults), one
-  progress bar counts every seed's episodes, and an error in any seed stops them all;
-- member ``i`` reproduces ``train.train`` of its seed bit for bit on CPU with
-  ``train.torch_threads = 1`` (the default; tested); with more threads, kernels split work at
-  different points and the last bits can differ (:mod:`uavnav.agents.stacked` says why the
-  stacked ops round as the single-seed ones).
+``wall_time`` is a seed's share of the process's clock (each stretch split evenly among the seeds
+running then), so the seeds' times add up to the process's.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
+import random
 import time
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 
-from uavnav.agents.buffer import EnsembleReplayBuffer
+from uavnav.agents.buffer import ReplayBuffer
 from uavnav.agents.variants import EnsembleAgent
 from uavnav.config import RunConfig
+from uavnav.env.config import EnvConfig
 from uavnav.env.uavnav_env import UAVNavEnv
-from uavnav.evaluate import evaluate, held_out_maps
-from uavnav.runfolder import EvaluationHook, RunFolder, RunResult, metrics_row
-from uavnav.train import progress_bar, progress_of, torch_settings
+from uavnav.training.evaluate import HeldOutMaps, evaluate, held_out_maps
+from uavnav.training.runfolder import EvaluationHook, RunFolder, RunResult, metrics_row
+
+
+def progress_of(position: tuple[int, int], env: EnvConfig) -> int:
+    """How far towards the goal a cell is: d(start) - d(position), d the Manhattan distance to
+    the goal (0 at the start, the shortest-path bound at the goal on a free grid). Its maximum
+    over an episode (``max_progress``) shows how deep exploration reaches."""
+    (sx, sy), (gx, gy) = env.start, env.goal
+    return abs(gx - sx) + abs(gy - sy) - abs(gx - position[0]) - abs(gy - position[1])
+
+
+def configure_torch(threads: int) -> None:
+    """The process-wide torch settings of a training run: ``threads`` intra-op threads, and
+    subnormal floats flushed to zero. Adam's moments of weights that stop getting gradient (the
+    one-hot columns of cells a policy no longer visits) decay through the subnormal range, where
+    CPU arithmetic is much slower; a flushed value is below 1.2e-38 (docs/decisions.md)."""
+    torch.set_num_threads(threads)
+    torch.set_flush_denormal(True)
+
+
+@contextlib.contextmanager
+def torch_settings(threads: int) -> Iterator[None]:
+    """:func:`configure_torch` for the length of a run: afterwards the thread count is restored
+    and the flush is off again (torch's default), so nothing else in the process inherits it."""
+    previous = torch.get_num_threads()
+    configure_torch(threads)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(previous)
+        torch.set_flush_denormal(False)
+
+
+def seed_everything(seed: int) -> None:
+    """The global ``random``, numpy and torch generators (for any library drawing from them)."""
+    random.seed(seed)
+    np.random.seed(seed)  # noqa: NPY002  (the legacy global generator, for any library using it)
+    torch.manual_seed(seed)
+
+
+def seed_config(config: RunConfig, seed: int) -> RunConfig:
+    """``config`` with ``train.seed = seed`` (validated)."""
+    return dataclasses.replace(config, train=dataclasses.replace(config.train, seed=seed))
+
+
+def progress_bar(total: int, name: str, enabled: bool, initial: int = 0):
+    if not enabled:
+        return None
+    from tqdm import tqdm  # only with a progress bar: library callers run without one
+
+    return tqdm(
+        total=total, initial=initial, desc=name, unit="ep", dynamic_ncols=True, mininterval=0.5
+    )
 
 
 @dataclass
 class _Seed:
-    """One seed's run: its config, run folder, env and per-episode state."""
+    """One seed's run: its config, run folder, env and the state of its episode in progress."""
 
     config: RunConfig
     folder: RunFolder
@@ -69,15 +113,45 @@ class _Seed:
     max_progress: int = 0
     losses: list[float] = field(default_factory=list)
     smoothed: list[float] = field(default_factory=list)
-    p_success: float = 0.0
     clock: float = 0.0
     """Seconds of the process's clock charged to this seed (its ``wall_time``)."""
     result: RunResult | None = None
 
+    @property
+    def p_success(self) -> float:
+        """P_n for g(P): the success rate over the last episodes, fixed within an episode."""
+        return sum(self.successes) / len(self.successes) if self.successes else 0.0
 
-def seed_config(config: RunConfig, seed: int) -> RunConfig:
-    """``config`` with ``train.seed = seed`` (validated)."""
-    return dataclasses.replace(config, train=dataclasses.replace(config.train, seed=seed))
+    def new_episode(self, info: dict[str, Any]) -> None:
+        self.ep_return, self.min_signal, self.max_progress = 0.0, info["signal"], 0
+        self.losses, self.smoothed = [], []
+
+    def state(self) -> dict[str, Any]:
+        """The episode in progress and the success window, in plain types."""
+        return {
+            "env": self.env.state_dict(),
+            "clock": self.clock,
+            "episode_return": self.ep_return,
+            "min_signal": self.min_signal,
+            "max_progress": self.max_progress,
+            "losses": list(self.losses),
+            "smoothed": list(self.smoothed),
+            "successes": [bool(v) for v in self.successes],
+            "recent_return": [float(v) for v in self.recent_return],
+            "recent_steps": [int(v) for v in self.recent_steps],
+        }
+
+    def restore(self, state: dict[str, Any]) -> np.ndarray:
+        """Go on from :meth:`state` (after episode ``state["episode"]``); returns the obs."""
+        self.episode = int(state["episode"]) + 1
+        self.clock = float(state["clock"])
+        self.ep_return, self.min_signal = float(state["episode_return"]), state["min_signal"]
+        self.max_progress = int(state["max_progress"])
+        self.losses, self.smoothed = list(state["losses"]), list(state["smoothed"])
+        self.successes.extend(state["successes"])
+        self.recent_return.extend(state["recent_return"])
+        self.recent_steps.extend(state["recent_steps"])
+        return self.env.load_state_dict(state["env"])
 
 
 def train_seeds(
@@ -87,12 +161,16 @@ def train_seeds(
     progress: bool = True,
     tensorboard: bool = True,
     on_evaluation: EvaluationHook | None = None,
+    resume: bool = False,
 ) -> list[RunResult]:
     """Train ``config`` once per seed in ``seeds``, seed ``seeds[i]`` into ``out_dirs[i]``.
 
     ``config.train.seed`` is ignored; each run folder's ``config.toml`` holds its own seed.
-    Returns one :class:`~uavnav.runfolder.RunResult` per seed, in order. ``on_evaluation`` is
-    called after every seed's held-out evaluations (:data:`~uavnav.runfolder.EvaluationHook`).
+    With ``resume=True`` every folder goes on from its ``checkpoints/resume.pt`` (a folder
+    without one starts again from episode 1); every resume state is read and checked before
+    anything is written. Returns one :class:`~uavnav.training.runfolder.RunResult` per seed, in
+    order. ``on_evaluation`` is called after every held-out evaluation
+    (:data:`~uavnav.training.runfolder.EvaluationHook`).
     """
     seeds = [int(s) for s in seeds]
     outs = [Path(p) for p in out_dirs]
@@ -102,53 +180,90 @@ def train_seeds(
         raise ValueError(f"train_seeds: got {len(seeds)} seeds but {len(outs)} out_dirs")
     if len({p.resolve() for p in outs}) != len(outs):
         raise ValueError("train_seeds: out_dirs must be distinct")
-    configs = [seed_config(config, s) for s in seeds]
     with torch_settings(config.train.torch_threads):
-        return _train_seeds(config, seeds, outs, configs, progress, tensorboard, on_evaluation)
-
-
-def _train_seeds(
-    config: RunConfig,
-    seeds: list[int],
-    outs: list[Path],
-    configs: list[RunConfig],
-    progress: bool,
-    tensorboard: bool,
-    on_evaluation: EvaluationHook | None,
-) -> list[RunResult]:
-    tc, ac = config.train, config.agent
-    folders = [
-        RunFolder(out, cfg, tensorboard=tensorboard, on_evaluation=on_evaluation)
-        for out, cfg in zip(outs, configs, strict=True)
-    ]
-
-    runs: list[_Seed] = []
-    bar = None
-    try:
-        for folder, cfg in zip(folders, configs, strict=True):
-            runs.append(
-                _Seed(
-                    config=cfg,
-                    env=UAVNavEnv(config=config.env),
-                    folder=folder.open(),
-                    successes=deque(maxlen=tc.success_window),
-                    recent_return=deque(maxlen=tc.success_window),
-                    recent_steps=deque(maxlen=tc.success_window),
-                )
+        folders = [
+            RunFolder(
+                out, seed_config(config, s), resume=resume, tensorboard=tensorboard,
+                on_evaluation=on_evaluation,
             )
-        env0 = runs[0].env
-        obs_dim, n_actions = env0.observation_space.shape[0], int(env0.action_space.n)
-        agent = EnsembleAgent(
-            ac, obs_dim, n_actions, config.total_steps, seeds, config.env.grid_size
+            for s, out in zip(seeds, outs, strict=True)
+        ]  # fmt: skip
+        results: list[RunResult | None] = [None] * len(seeds)
+        for stack in _stacks(folders):
+            done = _train_stack(config, [folders[i] for i in stack], progress)
+            for i, result in zip(stack, done, strict=True):
+                results[i] = result
+    return results
+
+
+def train_run(
+    config: RunConfig,
+    out: str | os.PathLike,
+    progress: bool = True,
+    tensorboard: bool = True,
+    on_evaluation: EvaluationHook | None = None,
+    resume: bool = False,
+) -> RunResult:
+    """:func:`train_seeds` of the one seed ``config.train.seed`` into ``out``: a stack of one."""
+    seed = config.train.seed
+    return train_seeds(config, [seed], [out], progress, tensorboard, on_evaluation, resume)[0]
+
+
+def _stacks(folders: list[RunFolder]) -> list[list[int]]:
+    """The folders that go on together: those whose resume states were written at the same
+    step by the same stack (fresh runs together, first)."""
+    groups: dict[tuple, list[int]] = {}
+    for i, folder in enumerate(folders):
+        saved = folder.resumed
+        key = () if saved is None else (int(saved["env_steps"]), tuple(saved["stack"]))
+        groups.setdefault(key, []).append(i)
+    return [groups[key] for key in sorted(groups)]
+
+
+def _train_stack(config: RunConfig, folders: list[RunFolder], progress: bool) -> list[RunResult]:
+    tc, ac = config.train, config.agent
+    seeds = [f.config.train.seed for f in folders]
+    seed_everything(seeds[0])  # nothing draws from the global generators; pinned all the same
+    runs = [
+        _Seed(
+            config=f.config,
+            folder=f,
+            env=UAVNavEnv(config=config.env),
+            successes=deque(maxlen=tc.success_window),
+            recent_return=deque(maxlen=tc.success_window),
+            recent_steps=deque(maxlen=tc.success_window),
         )
-        buffer = EnsembleReplayBuffer(len(seeds), (obs_dim,), capacity=ac.buffer_size)
-        buffer_rngs = [np.random.default_rng(s + 3) for s in seeds]
-        maps = held_out_maps(config.env, tc.eval_maps, tc.eval_seed, ac.gamma)
-        bar = progress_bar(tc.episodes * len(seeds), f"{ac.name} x{len(seeds)}", progress)
-        _loop(runs, agent, buffer, buffer_rngs, maps, bar)
+        for f in folders
+    ]
+    env0 = runs[0].env
+    obs_dim, n_actions = env0.observation_space.shape[0], int(env0.action_space.n)
+    agent = EnsembleAgent(ac, obs_dim, n_actions, config.total_steps, seeds, config.env.grid_size)
+    buffer = ReplayBuffer((obs_dim,), capacity=ac.buffer_size, rows=len(runs))
+    buffer_rngs = [np.random.default_rng(s + 3) for s in seeds]
+    obs = np.zeros((len(runs), obs_dim), dtype=np.float32)
+    step = 0
+    for i, run in enumerate(runs):
+        saved = run.folder.resumed
+        if saved is None:
+            obs[i], info = run.env.reset(seed=run.config.train.seed)
+            run.new_episode(info)
+            continue
+        obs[i] = run.restore(saved)
+        agent.load_member_state(i, saved["agent"])
+        buffer.load_row_state(i, saved["buffer"])
+        buffer_rngs[i].bit_generator.state = saved["buffer_rng"]
+        step = int(saved["env_steps"])
+    maps = held_out_maps(config.env, tc.eval_maps, tc.eval_seed, ac.gamma)
+    name = ac.name if len(runs) == 1 else f"{ac.name} x{len(runs)}"
+    initial = sum(run.episode - 1 for run in runs)
+    bar = progress_bar(tc.episodes * len(runs), name, progress, initial=initial)
+    try:
+        for run in runs:
+            run.folder.open()
+        _loop(runs, agent, buffer, buffer_rngs, obs, step, maps, bar)
     finally:
-        for folder in folders:
-            folder.close()
+        for run in runs:
+            run.folder.close()
         if bar is not None:
             bar.close()
     return [run.result for run in runs]
@@ -157,109 +272,89 @@ def _train_seeds(
 def _loop(
     runs: list[_Seed],
     agent: EnsembleAgent,
-    buffer: EnsembleReplayBuffer,
+    buffer: ReplayBuffer,
     buffer_rngs: list[np.random.Generator],
-    maps,
+    obs: np.ndarray,
+    step: int,
+    maps: HeldOutMaps,
     bar,
 ) -> None:
     config = runs[0].config
     tc, ac = config.train, config.agent
-    obs = np.zeros((len(runs), buffer.obs_shape[0]), dtype=np.float32)
-    for i, run in enumerate(runs):
-        obs[i], info = run.env.reset(seed=run.config.train.seed)
-        run.min_signal = info["signal"]
-    # the runs still going, in member order: member j of the ensemble is run active[j]
+    # the runs still going, in member order: member j of the agent is run active[j]
     active = list(range(len(runs)))
-    step = 0
     start = charged = time.perf_counter()
     next_postfix = start + 0.5  # the postfix summarises every seed: refresh it twice a second
     while active:
         actions = agent.act(obs[active])
         n = len(active)
         next_obs = np.empty((n, obs.shape[1]), dtype=np.float32)
-        rewards = np.empty(n)
-        terminated = np.zeros(n, dtype=bool)
+        rewards, terminated = np.empty(n), np.zeros(n, dtype=bool)
         done = np.zeros(n, dtype=bool)
         infos = []
-        for k, i in enumerate(active):
-            o, reward, term, trunc, info = runs[i].env.step(int(actions[k]))
-            next_obs[k], rewards[k], terminated[k], done[k] = o, reward, term, term or trunc
+        for j, i in enumerate(active):
             run = runs[i]
+            o, reward, term, trunc, info = run.env.step(int(actions[j]))
+            next_obs[j], rewards[j], terminated[j], done[j] = o, reward, term, term or trunc
             run.ep_return += reward
             run.min_signal = min(run.min_signal, info["signal"])
             run.max_progress = max(run.max_progress, progress_of(info["position"], config.env))
             infos.append(info)
-        buffer.add(active, obs[active], actions, rewards, next_obs, terminated)
+        buffer.add(obs[active], actions, rewards, next_obs, terminated, rows=active)
         obs[active] = next_obs
         step += 1
         agent.after_step(step, [runs[i].p_success for i in active])
         if buffer.size[active[0]] > ac.learning_starts and step % ac.train_every == 0:
             for _ in range(ac.gradient_steps):
-                batch = buffer.sample(active, ac.batch_size, [buffer_rngs[i] for i in active])
+                batch = buffer.sample(ac.batch_size, [buffer_rngs[i] for i in active], active)
                 losses, smoothed = agent.learn(batch)
                 for j, i in enumerate(active):
                     runs[i].losses.append(losses[j])
                     runs[i].smoothed.append(smoothed[j])
+        if not done.any():
+            continue
 
+        now = time.perf_counter()  # the clock since the last charge, split among the seeds
+        for i in active:
+            runs[i].clock += (now - charged) / n
+        charged = now
         running = list(range(n))  # members whose runs go on after this step
-        if done.any():  # the clock since the last charge, split among the seeds that ran
-            now = time.perf_counter()
-            for i in active:
-                runs[i].clock += (now - charged) / n
-            charged = now
+        resume_now = False
         for j, i in enumerate(active):
             if not done[j]:
                 continue
             run = runs[i]
-            _end_episode(
-                run,
-                agent,
-                j,
-                infos[j],
-                step,
-                run.clock,
-                maps,
-                (buffer, i, buffer_rngs[i]),
-            )
+            _end_episode(run, agent, j, infos[j], step, maps)
+            resume_now |= j == 0 and run.folder.resume_due(run.episode)
             if bar is not None:
                 bar.update(1)
             if run.episode == tc.episodes:
-                _finish(run, agent, j, step, run.clock)
+                run.result = run.folder.finish(agent.member_agent(j), step, run.clock)
                 running.remove(j)
             else:
                 run.episode += 1
                 obs[i], info = run.env.reset()
-                run.ep_return, run.min_signal, run.max_progress = 0.0, info["signal"], 0
-                run.losses, run.smoothed = [], []
-        if len(running) < n:  # finished seeds leave the ensemble at once
+                run.new_episode(info)
+        if len(running) < n:  # finished seeds leave the stack at once
             active = [active[j] for j in running]
+            resume_now = bool(active)
             if active:
                 agent.select_members(running)
-        now = time.perf_counter()
+        if resume_now:
+            _resume_point(runs, active, agent, buffer, buffer_rngs, step)
         if bar is not None and active and now >= next_postfix:
-            seeds = [runs[i] for i in active]
-            bar.set_postfix_str(_postfix(seeds, agent, step, now - start), refresh=False)
+            bar.set_postfix_str(_postfix([runs[i] for i in active], agent, step, now - start))
             next_postfix = now + 0.5
 
 
 def _end_episode(
-    run: _Seed,
-    agent: EnsembleAgent,
-    member: int,
-    info: dict[str, Any],
-    step: int,
-    elapsed: float,
-    maps,
-    replay: tuple[EnsembleReplayBuffer, int, np.random.Generator],
+    run: _Seed, agent: EnsembleAgent, member: int, info: dict[str, Any], step: int, maps
 ) -> None:
-    """``train.train``'s end of an episode, for one seed: metrics row, evaluation, checkpoint
-    (and the same resume state ``train.train`` writes, so ``uavnav train --resume`` goes on
-    from it exactly)."""
+    """A seed's end of an episode: its metrics row, then any evaluation and checkpoint due."""
     folder, episode = run.folder, run.episode
     run.successes.append(bool(info["is_success"]))
     run.recent_return.append(run.ep_return)
     run.recent_steps.append(info["step"])
-    run.p_success = sum(run.successes) / len(run.successes)
     folder.episode(
         metrics_row(
             episode=episode,
@@ -275,7 +370,7 @@ def _end_episode(
             losses=run.losses,
             smoothed=run.smoothed,
             env_steps=step,
-            wall_time=elapsed,
+            wall_time=run.clock,
         )
     )
     evaluate_now, checkpoint_now = folder.evaluation_due(episode), folder.checkpoint_due(episode)
@@ -286,25 +381,28 @@ def _end_episode(
         folder.evaluation(episode, step, evaluate(single.greedy, run.config.env, maps))
     if checkpoint_now:
         folder.checkpoint(single, episode, step)
-    if folder.resume_due(episode):
-        buffer, index, buffer_rng = replay
-        folder.resume_checkpoint(
-            single,
-            episode,
-            step,
-            buffer.member_state_dict(index),
-            buffer_rng,
-            run.env.np_random,
-            run.successes,
-            run.recent_return,
-            run.recent_steps,
-            elapsed,
-        )
 
 
-def _finish(run: _Seed, agent: EnsembleAgent, member: int, step: int, wall: float) -> None:
-    """``train.train``'s end of a run, for one seed: final checkpoint, summary.json."""
-    run.result = run.folder.finish(agent.member_agent(member), step, wall)
+def _resume_point(
+    runs: list[_Seed],
+    active: list[int],
+    agent: EnsembleAgent,
+    buffer: ReplayBuffer,
+    buffer_rngs: list[np.random.Generator],
+    step: int,
+) -> None:
+    """Every running seed's ``resume.pt`` at this step (after its episode ends and resets)."""
+    stack = [runs[i].config.train.seed for i in active]
+    for j, i in enumerate(active):
+        run = runs[i]
+        state = {
+            "stack": stack,
+            "agent": agent.member_state_dict(j),
+            "buffer": buffer.row_state_dict(i),
+            "buffer_rng": buffer_rngs[i].bit_generator.state,
+            **run.state(),
+        }
+        run.folder.resume_checkpoint(step, state)
 
 
 def _postfix(runs: list[_Seed], agent: EnsembleAgent, step: int, elapsed: float) -> str:
@@ -316,10 +414,20 @@ def _postfix(runs: list[_Seed], agent: EnsembleAgent, step: int, elapsed: float)
     steps = np.mean([np.mean(r.recent_steps) for r in finished])
     explore = f"alpha {np.mean(agent.alpha):.2f}" if agent.noisy else f"eps {agent.epsilon:.2f}"
     rate = step / elapsed if elapsed > 0 else 0.0
+    running = f"{len(runs)} seeds running, " if len(runs) > 1 else ""
     return (
         f"return {returns:7.2f} steps {steps:4.1f} success {success:4.0%} {explore} "
-        f"{len(runs)} seeds running, {rate:,.0f} steps/s each"
+        f"{running}{rate:,.0f} steps/s"
     )
 
 
-__all__ = ["seed_config", "train_seeds"]
+__all__ = [
+    "configure_torch",
+    "progress_bar",
+    "progress_of",
+    "seed_config",
+    "seed_everything",
+    "torch_settings",
+    "train_run",
+    "train_seeds",
+]

@@ -1,5 +1,5 @@
-"""The run folder of a training run, written by one :class:`RunFolder` for both training loops
-(:func:`uavnav.train.train` and :func:`uavnav.train_batched.train_seeds`).
+"""The run folder of a training run, written by one :class:`RunFolder` for the training loop
+(:func:`uavnav.training.loop.train_seeds`) and the Stable-Baselines3 baselines.
 
 A run folder holds: ``config.toml`` (the resolved config), ``metrics.csv`` (one row per
 episode), ``evaluations.csv`` (periodic greedy held-out evaluations), ``tb/`` (TensorBoard
@@ -12,17 +12,16 @@ from __future__ import annotations
 
 import csv
 import os
-from collections.abc import Callable, Iterable
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import torch
 
 from uavnav.config import RunConfig, build, to_toml
-from uavnav.evaluate import Evaluation
 from uavnav.files import CsvLog, atomic_write_text, json_text, load_checkpoint, save_checkpoint
+from uavnav.training.evaluate import Evaluation
 
 if TYPE_CHECKING:
     from uavnav.agents.variants import Agent
@@ -57,7 +56,9 @@ EVAL_FIELDS = (
     "return_gap",
 )
 RESUME_FILE = "resume.pt"
-RESUME_FORMAT = "uavnav-resume-1"
+#: the resume state's format: 2 holds each seed mid-episode (env, buffer row, accumulators), so
+#: stacked seeds resume exactly; 1 (older uavnav) held one seed at an episode end
+RESUME_FORMAT = "uavnav-resume-2"
 CHECKPOINT_FORMAT = "uavnav-checkpoint-1"
 
 
@@ -68,6 +69,8 @@ class RunResult:
     env_steps: int
     wall_time: float
     final_evaluation: Evaluation
+    first_episode: int = 1
+    """The first episode this call trained: 1, or the one after the resume point it went on from."""
 
 
 def metrics_row(
@@ -116,9 +119,10 @@ class RunFolder:
     """Every file of one run's folder: the CSV logs, the TensorBoard writer, the checkpoints and
     the summary. The training loops only run the algorithm and hand their results to it.
 
-    Constructing it writes ``config.toml``; with ``resume=True`` it first reads and checks the
-    folder's resume state (:attr:`resumed`, None when there is none yet), so a config mismatch
-    is refused before anything is written. :meth:`open` then starts the logs.
+    Constructing it writes ``config.toml``; with ``resume=True`` it instead reads and checks the
+    folder's resume state (:attr:`resumed`, None when there is none yet) and writes nothing, so a
+    damaged, older or mismatched resume state is refused with the folder untouched. :meth:`open`
+    then starts the logs.
     """
 
     def __init__(
@@ -141,10 +145,13 @@ class RunFolder:
         #: the first episode this run trains (after the resumed one, else 1)
         self.first_episode = self.resumed["episode"] + 1 if self.resumed is not None else 1
         self.last_evaluation: Evaluation | None = None
+        #: the last episode logged (the one before :attr:`first_episode` until one is)
+        self.last_episode = self.first_episode - 1
         self.metrics: CsvLog | None = None
         self.evals: CsvLog | None = None
         self.writer = None
-        atomic_write_text(self.out / "config.toml", to_toml(config))
+        if not resume:  # a resumed run's config.toml is the one its resume state was checked with
+            atomic_write_text(self.out / "config.toml", to_toml(config))
 
     @property
     def checkpoints(self) -> Path:
@@ -187,6 +194,7 @@ class RunFolder:
     def episode(self, row: dict[str, Any]) -> None:
         """Log one :func:`metrics_row` to ``metrics.csv`` and TensorBoard (``train/*``)."""
         self.metrics.write(row)
+        self.last_episode = row["episode"]
         if self.writer is not None:
             for key in TB_SCALARS:
                 self.writer.add_scalar(f"train/{key}", float(row[key]), row["episode"])
@@ -218,39 +226,22 @@ class RunFolder:
         self.save_model(agent, path, episode, env_steps)
         return path
 
-    def resume_checkpoint(
-        self,
-        agent: Agent,
-        episode: int,
-        env_steps: int,
-        buffer_state: dict[str, Any],
-        buffer_rng: np.random.Generator,
-        env_rng: np.random.Generator,
-        successes: Iterable[bool],
-        recent_return: Iterable[float],
-        recent_steps: Iterable[int],
-        elapsed: float,
-    ) -> Path:
-        """Write ``checkpoints/resume.pt`` (:func:`resume_state`), after syncing the logs so
-        that every row up to ``episode`` is on disk before the state that follows it."""
+    def resume_checkpoint(self, env_steps: int, state: dict[str, Any]) -> Path:
+        """Write ``checkpoints/resume.pt``: ``state`` (tensors and plain types) with the format,
+        the config, the last finished episode and the global step, after syncing the logs so that
+        every row up to that episode is on disk before the state that follows it."""
         self.metrics.sync()
         self.evals.sync()
         path = self.checkpoints / RESUME_FILE
         save_checkpoint(
             path,
-            resume_state(
-                agent,
-                self.config,
-                episode,
-                env_steps,
-                buffer_state,
-                buffer_rng,
-                env_rng,
-                successes,
-                recent_return,
-                recent_steps,
-                elapsed,
-            ),
+            {
+                "format": RESUME_FORMAT,
+                "config": self.config.to_dict(),
+                "episode": self.last_episode,
+                "env_steps": env_steps,
+                **state,
+            },
         )
         return path
 
@@ -274,7 +265,9 @@ class RunFolder:
             "final_evaluation": self.last_evaluation.to_dict(),
         }
         atomic_write_text(self.out / "summary.json", json_text(summary))
-        return RunResult(self.out, tc.episodes, env_steps, wall_time, self.last_evaluation)
+        return RunResult(
+            self.out, tc.episodes, env_steps, wall_time, self.last_evaluation, self.first_episode
+        )
 
     def close(self) -> None:
         """Close the logs and the TensorBoard writer (again: a no-op)."""
@@ -286,64 +279,34 @@ class RunFolder:
             self.writer = None
 
 
-def resume_state(
-    agent: Agent,
-    config: RunConfig,
-    episode: int,
-    step: int,
-    buffer_state: dict[str, Any],
-    buffer_rng: np.random.Generator,
-    env_rng: np.random.Generator,
-    successes,
-    recent_return,
-    recent_steps,
-    elapsed: float,
-) -> dict[str, Any]:
-    """Everything a run needs to go on exactly after ``episode`` (tensors and plain types
-    only, so it loads with ``torch.load(weights_only=True)``)."""
-    return {
-        "format": RESUME_FORMAT,
-        "config": config.to_dict(),
-        "episode": episode,
-        "env_steps": step,
-        "elapsed": elapsed,
-        "agent": agent.state_dict(),
-        "buffer": arrays_to_tensors(buffer_state),
-        "buffer_rng": buffer_rng.bit_generator.state,
-        "env_rng": env_rng.bit_generator.state,
-        "successes": [bool(v) for v in successes],
-        "recent_return": [float(v) for v in recent_return],
-        "recent_steps": [int(v) for v in recent_steps],
-    }
-
-
 def load_resume_state(out: Path, config: RunConfig) -> dict[str, Any] | None:
     """The run's resume state, checked against ``config``; None when the run has none yet
-    (killed before its first checkpoint: it starts again from episode 1)."""
+    (killed before its first resume point: it starts again from episode 1). A damaged file, one
+    of an older format or of another config is refused in one line (``ValueError``)."""
     path = out / "checkpoints" / RESUME_FILE
     if not path.is_file():
         return None
     state = load_checkpoint(path)
-    if not isinstance(state, dict) or state.get("format") != RESUME_FORMAT:
-        raise ValueError(f"checkpoint {path}: not a uavnav resume checkpoint")
+    found = state.get("format") if isinstance(state, dict) else None
+    if isinstance(found, str) and found.startswith("uavnav-resume-") and found != RESUME_FORMAT:
+        version = found.removeprefix("uavnav-resume-")
+        raise ValueError(
+            f"{path}: written by an older uavnav (resume format {version}, this one reads "
+            f"{RESUME_FORMAT.removeprefix('uavnav-resume-')}); its run cannot go on exactly: "
+            "rerun without --resume into a new folder"
+        )
+    if found != RESUME_FORMAT:
+        raise ValueError(f"{path}: not a uavnav resume checkpoint")
     try:  # rebuilt, so fields added since the checkpoint was written take their defaults
         saved = build(state["config"]).to_dict()
     except (TypeError, ValueError):
         saved = state["config"]
     if saved != config.to_dict():
         raise ValueError(
-            f"checkpoint {path}: was written with another config than "
-            f"{out / 'config.toml'}; resume with the run's own config"
+            f"{path}: was written with another config than {out / 'config.toml'}; resume with "
+            "the run's own config"
         )
     return state
-
-
-def arrays_to_tensors(state: dict[str, Any]) -> dict[str, Any]:
-    return {k: torch.from_numpy(v) if isinstance(v, np.ndarray) else v for k, v in state.items()}
-
-
-def tensors_to_arrays(state: dict[str, Any]) -> dict[str, Any]:
-    return {k: v.numpy() if isinstance(v, torch.Tensor) else v for k, v in state.items()}
 
 
 def keep_rows(path: Path, keep: Callable[[dict[str, str]], bool]) -> None:
@@ -390,12 +353,9 @@ __all__ = [
     "TB_SCALARS",
     "RunFolder",
     "RunResult",
-    "arrays_to_tensors",
     "keep_rows",
     "load_resume_state",
     "metrics_row",
-    "resume_state",
     "summary_writer",
-    "tensors_to_arrays",
     "write_checkpoint",
 ]

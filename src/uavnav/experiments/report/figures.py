@@ -29,8 +29,8 @@ def figure_map(cfg, path: Path, source: str) -> Path:
     """Fig. 1: the first held-out map with its signal field and the oracle's optimal path."""
     from uavnav import oracle
     from uavnav.env.uavnav_env import UAVNavEnv
-    from uavnav.evaluate import held_out_maps
     from uavnav.plots import plot_map, save_figure
+    from uavnav.training.evaluate import held_out_maps
 
     maps = held_out_maps(cfg.env, 1, cfg.train.eval_seed, cfg.agent.gamma)
     env = UAVNavEnv(config=cfg.env)

@@ -40,7 +40,7 @@ class OracleReference:
 
 
 def oracle_reference(cfg, source: str) -> OracleReference:
-    from uavnav.evaluate import held_out_maps
+    from uavnav.training.evaluate import held_out_maps
 
     maps = held_out_maps(cfg.env, cfg.train.eval_maps, cfg.train.eval_seed, cfg.agent.gamma)
     return OracleReference(
