@@ -10,9 +10,9 @@ subnormals flushed (``uavnav.training.loop.configure_torch(1)``):
   env transitions, ``agent.fast_path = false`` (autograd) against ``true`` (the hand-written
   gradients, ``uavnav.agents.handgrad``), at 1 member (single-seed training) and 5 (the
   reproduction presets' stacked seeds); us per call;
-- ``train``: ``uavnav.training.loop.train_run`` of seed 0 for ``--episodes`` episodes (the final evaluation
-  only, on 2 maps, no checkpoints, TensorBoard or progress bar), fast path off against on; us
-  per env step (env-steps/s beside it); ``--skip-runs`` leaves these out;
+- ``train``: ``uavnav.training.loop.train_run`` of seed 0 for ``--episodes`` episodes (the final
+  evaluation only, on 2 maps, no checkpoints, TensorBoard or progress bar), fast path off against
+  on; us per env step (env-steps/s beside it); ``--skip-runs`` leaves these out;
 - ``LocalView N rows``: ``LocalView.features_torch`` (the reference) against
   ``LocalView.forward`` (its NumPy path) on 1 row (acting), 128 (a single-seed learn step's
   obs and next_obs) and 640 (the same at S = 5); us per call.

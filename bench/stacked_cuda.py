@@ -4,11 +4,11 @@ S = 1 and 8, in agent-steps/s (members x loop iterations / s).
     .venv/bin/python bench/stacked_cuda.py [--agents dqn improved_noisy_dqn] [--steps 2000]
         [--cpu-only]
 
-Per agent (its shipped config, ``agent.device`` set) and S: an ``EnsembleAgent`` and an
-``ReplayBuffer`` (one row per member) filled first with random env transitions; ``--steps`` iterations of
-act + after_step + sample + learn (no env: acting reads the stored observations), timed after
-a warm-up, from the step where epsilon reaches its floor. Ratios are to S = 1 on the same
-device. Without a CUDA device it says so and runs the CPU rows only.
+Per agent (its shipped config, ``agent.device`` set) and S: an ``EnsembleAgent`` and a
+``ReplayBuffer`` (one row per member) filled first with random env transitions; ``--steps``
+iterations of act + after_step + sample + learn (no env: acting reads the stored observations),
+timed after a warm-up, from the step where epsilon reaches its floor. Ratios are to S = 1 on the
+same device. Without a CUDA device it says so and runs the CPU rows only.
 """
 
 from __future__ import annotations

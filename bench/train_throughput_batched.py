@@ -23,8 +23,7 @@ from pathlib import Path
 
 from train_throughput import sb3  # benchmark 2's SB3 run (this script's folder is on sys.path)
 from uavnav import config as C
-from uavnav.training.loop import configure_torch, train_run
-from uavnav.training.loop import train_seeds
+from uavnav.training.loop import configure_torch, train_run, train_seeds
 
 GOAL = 6.0  # aggregate agent-steps/s at S = 8 over SB3's env-steps/s
 

@@ -11,7 +11,7 @@ from uavnav import config as C
 from uavnav.agents.encoders import ENCODINGS
 from uavnav.agents.stacked import EnsembleQNetwork
 from uavnav.agents.variants import make_network
-from uavnav.runfolder import EVAL_FIELDS, METRICS
+from uavnav.training.runfolder import EVAL_FIELDS, METRICS
 
 OBS_DIM, N_ACTIONS, GRID = 97, 5, 15  # 97 = the paper vector with 47 obstacles
 

@@ -14,8 +14,8 @@ import pytest
 import uavnav
 from uavnav import config as C
 from uavnav.api import field_section, resolve_config
-from uavnav.evaluate import Evaluation, evaluate, held_out_maps, load_run_agent
 from uavnav.policies import Policy
+from uavnav.training.evaluate import Evaluation, evaluate, held_out_maps, load_run_agent
 
 
 def same(a, b):
@@ -35,12 +35,10 @@ def test_import_uavnav_registers_the_envs_and_does_not_import_torch():
     assert out.stdout.strip() == "False"
 
 
-def test_uavnav_train_is_the_api_and_uavnav_train_train_the_loop():
-    import uavnav.train as loop
+def test_uavnav_train_is_the_api_function():
     from uavnav.api import train as api_train
 
-    assert uavnav.train is loop and callable(uavnav.train)
-    assert loop.train.__module__ == "uavnav.train" and api_train.__module__ == "uavnav.api"
+    assert uavnav.train is api_train and api_train.__module__ == "uavnav.api"
 
 
 def test_field_keywords_go_to_their_sections():

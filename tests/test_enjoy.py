@@ -9,7 +9,7 @@ import uavnav
 from uavnav.cli import main
 from uavnav.enjoy import play, with_step_bar, write_gif
 from uavnav.env.config import EnvConfig
-from uavnav.evaluate import held_out_maps
+from uavnav.training.evaluate import held_out_maps
 
 
 def first_map(seed=10_000):

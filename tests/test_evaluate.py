@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from uavnav.env.config import EnvConfig
-from uavnav.evaluate import evaluate, held_out_maps
 from uavnav.files import json_text
 from uavnav.oracle import bfs_path
+from uavnav.training.evaluate import evaluate, held_out_maps
 
 U, R, D, L, H = 0, 1, 2, 3, 4
 MOVES = {(0, 1): U, (1, 0): R, (0, -1): D, (-1, 0): L}

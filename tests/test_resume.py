@@ -3,6 +3,7 @@ resume, compare with an uninterrupted run; damaged and older resume checkpoints 
 
 import csv
 import hashlib
+import io
 import os
 import signal
 import subprocess
@@ -14,6 +15,7 @@ import torch
 
 from uavnav import config as C
 from uavnav.cli import main
+from uavnav.env import UAVNavEnv
 from uavnav.training.loop import train_seeds
 from uavnav.training.runfolder import RESUME_FILE
 
@@ -92,6 +94,33 @@ def kill_after(proc, out, episodes, timeout=120, delay=0.0):
     if proc.poll() is None:
         os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
+
+
+def test_an_env_goes_on_from_its_state_mid_episode():
+    """UAVNavEnv.state_dict mid-episode: a fresh env loaded with it takes the same steps, and
+    draws the same next maps, as the env it came from."""
+    env, copy = UAVNavEnv(), UAVNavEnv()
+    env.reset(seed=3)
+    env.reset()
+    for action in (1, 1, 4):
+        env.step(action)
+    state = torch.load(_saved(env.state_dict()), weights_only=True)  # as a checkpoint holds it
+    obs = copy.load_state_dict(state)
+    assert copy.trajectory == env.trajectory and copy.position == env.position
+    for action in (4, 4, 1):  # hover twice, then right into the wall at (3, 0): a collision
+        a, b = env.step(action), copy.step(action)
+        assert (a[0] == b[0]).all() and a[1:4] == b[1:4], action
+        assert a[4]["position"] == b[4]["position"] and a[4]["signal"] == b[4]["signal"]
+    assert obs.shape == env.observation_space.shape
+    assert (env.reset()[0] == copy.reset()[0]).all()  # the generator went on alike
+    assert env.random_obstacles == copy.random_obstacles
+
+
+def _saved(state):
+    buffer = io.BytesIO()
+    torch.save(state, buffer)
+    buffer.seek(0)
+    return buffer
 
 
 @pytest.mark.parametrize(("agent", "kill_at"), [("improved_noisy_dqn", 6), ("dqn", 10)])

@@ -1,4 +1,4 @@
-"""The run-folder writer shared by both training loops, tested without training."""
+"""The run-folder writer of the training loop and the SB3 baselines, tested without training."""
 
 import csv
 import json
@@ -9,10 +9,10 @@ import pytest
 import torch
 
 from uavnav import config as C
-from uavnav import runfolder
-from uavnav.evaluate import Evaluation
 from uavnav.files import load_checkpoint
-from uavnav.runfolder import (
+from uavnav.training import runfolder
+from uavnav.training.evaluate import Evaluation
+from uavnav.training.runfolder import (
     EVAL_FIELDS,
     METRICS,
     RESUME_FILE,
@@ -80,18 +80,15 @@ def read_rows(path):
 
 
 def resume_checkpoint(folder, agent, episode):
-    rng = np.random.default_rng(episode)
-    folder.resume_checkpoint(
-        agent,
-        episode,
+    """A resume state as the loop writes one: tensors and plain types, after ``episode``."""
+    return folder.resume_checkpoint(
         100 * episode,
-        {"obs": np.arange(6, dtype=np.float32).reshape(2, 3), "size": 2},
-        rng,
-        rng,
-        [True, False],
-        [-1.0, -2.0],
-        [11, 12],
-        elapsed=1.5,
+        {
+            "agent": agent.state_dict(),
+            "buffer": {"obs": torch.arange(6.0).reshape(2, 3), "size": 2},
+            "successes": [True, False],
+            "clock": 1.5,
+        },
     )
 
 
@@ -180,7 +177,8 @@ def test_resume_keeps_the_rows_up_to_the_resume_checkpoint(tmp_path):
 
     again = RunFolder(tmp_path, cfg, resume=True, tensorboard=False)
     assert again.first_episode == 4 and again.resumed["format"] == RESUME_FORMAT
-    assert again.resumed["successes"] == [True, False] and again.resumed["elapsed"] == 1.5
+    assert again.resumed["episode"] == 3 and again.resumed["env_steps"] == 300
+    assert again.resumed["successes"] == [True, False] and again.resumed["clock"] == 1.5
     assert torch.equal(again.resumed["agent"]["weight"], agent.weight)
     assert isinstance(again.resumed["buffer"]["obs"], torch.Tensor)
     again.open()
@@ -203,10 +201,25 @@ def test_resume_with_another_config_is_refused_before_anything_is_written(tmp_pa
     folder.episode(row(1))
     resume_checkpoint(folder, FakeAgent(), 1)
     folder.close()
+    before = {p: p.read_bytes() for p in tmp_path.rglob("*") if p.is_file()}
     with pytest.raises(ValueError, match="another config"):
         RunFolder(tmp_path, config("agent.lr=0.5"), resume=True, tensorboard=False)
-    assert (tmp_path / "config.toml").read_text() == C.to_toml(cfg)
-    assert len(read_rows(tmp_path / "metrics.csv")) == 1
+    assert {p: p.read_bytes() for p in tmp_path.rglob("*") if p.is_file()} == before
+
+
+def test_a_resume_checkpoint_of_an_older_format_is_refused_naming_it(tmp_path):
+    cfg = config()
+    folder = RunFolder(tmp_path, cfg, tensorboard=False).open()
+    folder.episode(row(1))
+    path = resume_checkpoint(folder, FakeAgent(), 1)
+    folder.close()
+    torch.save({**load_checkpoint(path), "format": "uavnav-resume-1"}, path)
+    with pytest.raises(ValueError, match=r"older uavnav \(resume format 1") as error:
+        RunFolder(tmp_path, cfg, resume=True, tensorboard=False)
+    assert str(path) in str(error.value) and "\n" not in str(error.value)
+    torch.save({"format": "something else"}, path)
+    with pytest.raises(ValueError, match="not a uavnav resume checkpoint"):
+        RunFolder(tmp_path, cfg, resume=True, tensorboard=False)
 
 
 def test_finish_without_an_evaluation_is_an_error(tmp_path):

@@ -1,4 +1,4 @@
-"""The one training loop: run folders, determinism, checkpoints, evaluation (SPEC 5)."""
+"""Training one seed: run folders, determinism, checkpoints, evaluation, the CLI."""
 
 import csv
 import json
@@ -10,8 +10,9 @@ from conftest import TINY
 from uavnav import config as C
 from uavnav.cli import main
 from uavnav.env import UAVNavEnv
-from uavnav.evaluate import load_run_agent
-from uavnav.train import METRICS, train
+from uavnav.training.evaluate import load_run_agent
+from uavnav.training.loop import train_run
+from uavnav.training.runfolder import METRICS
 
 AGENTS = ["dqn", "double_dqn", "noisy_dqn", "improved_noisy_dqn"]
 
@@ -27,7 +28,7 @@ def read_rows(path):
 
 @pytest.mark.parametrize("agent", AGENTS)
 def test_run_folder_holds_everything(agent, tmp_path):
-    result = train(tiny(agent), tmp_path, progress=False)
+    result = train_run(tiny(agent), tmp_path, progress=False)
     rows = read_rows(tmp_path / "metrics.csv")
     assert len(rows) == 6 and tuple(rows[0]) == METRICS
     assert int(rows[-1]["env_steps"]) == result.env_steps == sum(int(r["steps"]) for r in rows)
@@ -48,7 +49,9 @@ def test_run_folder_holds_everything(agent, tmp_path):
 def test_same_seed_same_metrics(agent, tmp_path):
     runs = []
     for name, seed in (("a", 3), ("b", 3), ("c", 4)):
-        train(tiny(agent, f"train.seed={seed}"), tmp_path / name, progress=False, tensorboard=False)
+        train_run(
+            tiny(agent, f"train.seed={seed}"), tmp_path / name, progress=False, tensorboard=False
+        )
         rows = read_rows(tmp_path / name / "metrics.csv")
         runs.append([{k: v for k, v in r.items() if k != "wall_time"} for r in rows])
     assert runs[0] == runs[1]
@@ -62,7 +65,7 @@ def test_grid_observation_trains_exactly_as_the_paper_vector(tmp_path):
     runs = {}
     for mode in ("paper", "grid"):
         cfg = tiny("improved_noisy_dqn", "train.episodes=12", f"env.obs_mode={mode}")
-        train(cfg, tmp_path / mode, progress=False, tensorboard=False)
+        train_run(cfg, tmp_path / mode, progress=False, tensorboard=False)
         rows = read_rows(tmp_path / mode / "metrics.csv")
         runs[mode] = [{k: v for k, v in r.items() if k != "wall_time"} for r in rows]
     assert runs["paper"] == runs["grid"]
@@ -80,10 +83,26 @@ def test_grid_observation_trains_exactly_as_the_paper_vector(tmp_path):
 
 
 def test_checkpoint_restores_the_greedy_policy(tmp_path):
-    result = train(tiny("improved_noisy_dqn"), tmp_path, progress=False, tensorboard=False)
+    result = train_run(tiny("improved_noisy_dqn"), tmp_path, progress=False, tensorboard=False)
     cfg, agent, path = load_run_agent(tmp_path)
     assert path.name == "final.pt"
-    from uavnav.evaluate import evaluate, held_out_maps
+    from uavnav.training.evaluate import evaluate, held_out_maps
+
+    maps = held_out_maps(cfg.env, cfg.train.eval_maps, cfg.train.eval_seed, cfg.agent.gamma)
+    again = evaluate(agent.greedy, cfg.env, maps).to_dict()
+    assert again == pytest.approx(result.final_evaluation.to_dict(), nan_ok=True)
+
+
+def test_a_checkpoint_whose_training_state_is_older_still_gives_its_policy(tmp_path):
+    """Only the networks matter to a greedy policy: a final.pt whose optimiser state this uavnav
+    cannot read (an older one's) still loads, with the same held-out evaluation."""
+    result = train_run(tiny("dqn"), tmp_path, progress=False, tensorboard=False)
+    path = tmp_path / "checkpoints" / "final.pt"
+    state = torch.load(path, weights_only=True)
+    state["agent"]["optimizer"] = {"written by": "an older optimiser"}
+    torch.save(state, path)
+    cfg, agent, _ = load_run_agent(tmp_path)
+    from uavnav.training.evaluate import evaluate, held_out_maps
 
     maps = held_out_maps(cfg.env, cfg.train.eval_maps, cfg.train.eval_seed, cfg.agent.gamma)
     again = evaluate(agent.greedy, cfg.env, maps).to_dict()
@@ -147,7 +166,7 @@ class _noop:
 
 
 def test_corrupt_checkpoint_is_one_clear_error(tmp_path, capsys):
-    train(tiny("dqn"), tmp_path, progress=False, tensorboard=False)
+    train_run(tiny("dqn"), tmp_path, progress=False, tensorboard=False)
     (tmp_path / "checkpoints" / "final.pt").write_bytes(b"not a checkpoint")
     assert main(["evaluate", str(tmp_path)]) == 2
     err = capsys.readouterr().err
@@ -182,8 +201,8 @@ def test_cli_trains_several_seeds_into_seed_folders(tmp_path, capsys):
     assert "share" not in capsys.readouterr().out  # one seed: the process's own time
     batched_rows = read_rows(out / "seed-1" / "metrics.csv")
     single_rows = read_rows(single / "metrics.csv")
-    strip = lambda rows: [{k: v for k, v in r.items() if k != "wall_time"} for r in rows]  # noqa: E731
-    assert strip(batched_rows) == strip(single_rows)
+    steps = lambda rows: [(r["episode"], r["steps"], r["env_steps"]) for r in rows]  # noqa: E731
+    assert steps(batched_rows) == steps(single_rows)  # a stacked seed takes its own run's steps
     assert main(["train", "--out", str(out), "--seeds", "1,1"]) == 2
     assert "distinct" in capsys.readouterr().err
 
@@ -191,11 +210,11 @@ def test_cli_trains_several_seeds_into_seed_folders(tmp_path, capsys):
 def test_training_leaves_the_process_torch_settings_as_it_found_them(tmp_path):
     """The one thread and the subnormal flush hold for the run only (a later test or library
     call in the same process sees torch's defaults)."""
-    from uavnav.train_batched import train_seeds
+    from uavnav.training.loop import train_seeds
 
     threads = torch.get_num_threads()
     subnormal = torch.tensor(1e-39)
-    train(tiny("dqn", "train.episodes=2"), tmp_path / "single", progress=False)
+    train_run(tiny("dqn", "train.episodes=2"), tmp_path / "single", progress=False)
     assert torch.get_num_threads() == threads
     assert float(subnormal * 2.0) > 0.0  # not flushed to zero
     train_seeds(
@@ -219,7 +238,7 @@ def test_performance_gain_reads_the_success_rate_of_the_last_window_episodes(tmp
         ],
         agent="improved_noisy_dqn",
     )  # fmt: skip
-    train(cfg, tmp_path / "run", progress=False, tensorboard=False)
+    train_run(cfg, tmp_path / "run", progress=False, tensorboard=False)
     with (tmp_path / "run" / "metrics.csv").open() as fh:
         rows = list(csv.DictReader(fh))
     success = [int(r["success"]) for r in rows]
@@ -261,7 +280,9 @@ def test_replay_buffer_stores_truncation_as_not_terminal(tmp_path):
             raise Stop
 
     with pytest.raises(Stop):
-        train(cut, out, progress=False, tensorboard=False, on_evaluation=stop_after_resume_state)
+        train_run(
+            cut, out, progress=False, tensorboard=False, on_evaluation=stop_after_resume_state
+        )
     state = load_checkpoint(out / "checkpoints" / "resume.pt")
     terminated = state["buffer"]["terminated"].reshape(-1)[: state["env_steps"]].tolist()
     with (out / "metrics.csv").open() as fh:

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from uavnav.agents import EnsembleAgent, EnsembleReplayBuffer
+from uavnav.agents import EnsembleAgent, ReplayBuffer
 from uavnav.config import build
 
 DEVICES = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
@@ -27,18 +27,18 @@ def _tensors(agent: EnsembleAgent):
 def test_every_tensor_stays_on_the_agents_device(name, device):
     cfg = build({}, [f'agent.device="{device}"'], agent=name).agent
     agent = EnsembleAgent(cfg, 57, 5, total_steps=10_000, seeds=[0, 1])
-    buffer = EnsembleReplayBuffer(2, (57,), capacity=100)
+    buffer = ReplayBuffer((57,), capacity=100, rows=2)
     rng = np.random.default_rng(0)
     obs = rng.random((2, 57), dtype=np.float32)
     for step in range(1, 80):
         actions = agent.act(obs)
         assert actions.shape == (2,) and actions.dtype == np.int64
         nxt = rng.random((2, 57), dtype=np.float32)
-        buffer.add([0, 1], obs, actions, rng.random(2), nxt, np.zeros(2))
+        buffer.add(obs, actions, rng.random(2), nxt, np.zeros(2))
         agent.after_step(step, [0.5, 0.1])
         obs = nxt
         if step > 8:
-            agent.learn(buffer.sample([0, 1], 8, [rng, rng]))
+            agent.learn(buffer.sample(8, [rng, rng]))
     want = torch.device(device)
     assert agent.device.type == want.type
     assert all(t.device.type == want.type for t in _tensors(agent))

@@ -13,8 +13,7 @@ from uavnav.agents import QNetwork, ReplayBufferSamples, register_network
 from uavnav.agents.targets import bootstrap_discount, double_q_target, td_loss
 from uavnav.agents.variants import NETWORKS, Agent, EnsembleAgent, make_network
 from uavnav.config import NETWORK_NAMES, build
-from uavnav.train import train
-from uavnav.train_batched import train_seeds
+from uavnav.training.loop import train_run, train_seeds
 
 
 class DuelingQNetwork(QNetwork):
@@ -64,7 +63,7 @@ def test_a_registered_network_is_the_one_every_path_trains(tmp_path):
     agent = Agent(cfg.agent, 57, 5, cfg.total_steps, seed=0)
     assert isinstance(agent.online.body, DuelingQNetwork)  # behind the local encoder
     assert agent.core.hand is None  # not an affine chain: the module trains through autograd
-    train(cfg, tmp_path / "single", progress=False, tensorboard=False)
+    train_run(cfg, tmp_path / "single", progress=False, tensorboard=False)
     train_seeds(cfg, [0, 1], [tmp_path / "s0", tmp_path / "s1"], progress=False, tensorboard=False)
 
     def rows(path):

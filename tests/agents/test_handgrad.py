@@ -17,7 +17,7 @@ from conftest import (
     stacked_network,
 )
 from uavnav.agents import networks, variants
-from uavnav.agents.buffer import EnsembleReplayBuffer, ReplayBufferSamples
+from uavnav.agents.buffer import ReplayBuffer, ReplayBufferSamples
 from uavnav.agents.handgrad import HandGrad, affine_chain, td_loss_grad
 from uavnav.agents.networks import MLPQNetwork
 from uavnav.agents.stacked import EnsembleQNetwork
@@ -280,20 +280,20 @@ def test_agent_steps_by_hand_equal_autograd_steps(agent, extra):
     ens_auto = EnsembleAgent(cfg_auto, OBS_DIM, N_ACTIONS, 200, [4, 5])
     assert hand.core.hand is not None and ens_hand.hand is not None
     assert auto.core.hand is None and ens_auto.hand is None
-    buffer = EnsembleReplayBuffer(2, (OBS_DIM,), capacity=64)
+    buffer = ReplayBuffer((OBS_DIM,), capacity=64, rows=2)
     data = np.random.default_rng(5)
     for step in range(1, 41):
         obs, rewards, next_obs, terminated = _transition(data, (2,))
         actions = ens_hand.act(obs)
         assert actions.tolist() == ens_auto.act(obs).tolist()
         assert hand.act(obs[0]) == auto.act(obs[0])
-        buffer.add([0, 1], obs, actions, rewards, next_obs, terminated)
+        buffer.add(obs, actions, rewards, next_obs, terminated)
         for a in (hand, auto):
             a.after_step(step, 0.3)
         for a in (ens_hand, ens_auto):
             a.after_step(step, [0.2, 0.8])
         if step > 8:
-            batch = buffer.sample([0, 1], 8, [np.random.default_rng(step)] * 2)
+            batch = buffer.sample(8, [np.random.default_rng(step)] * 2)
             single = type(batch)(*(t[0] for t in batch))
             assert hand.learn(single) == auto.learn(single)
             assert ens_hand.learn(batch) == ens_auto.learn(batch)

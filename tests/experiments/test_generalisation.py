@@ -8,11 +8,11 @@ import pytest
 
 from uavnav import config as C
 from uavnav.cli import main
-from uavnav.evaluate import evaluate, held_out_maps, load_run_agent
 from uavnav.experiments import report as R
 from uavnav.experiments.generalisation import evaluate_generalisation
 from uavnav.files import json_text
-from uavnav.train import train
+from uavnav.training.evaluate import evaluate, held_out_maps, load_run_agent
+from uavnav.training.loop import train_run
 
 TINY = [
     "train.episodes=2",
@@ -30,7 +30,7 @@ def grid_run(tmp_path_factory):
     folder = tmp_path_factory.mktemp("gen")
     cfg = C.build({}, [*TINY, "env.obs_mode=grid"], agent="dqn")
     run = folder / "runs" / "grid" / "seed-0"
-    train(cfg, run, progress=False, tensorboard=False)
+    train_run(cfg, run, progress=False, tensorboard=False)
     meta = {
         "kind": "ablation",
         "preset": "test",
@@ -99,7 +99,7 @@ def test_report_adds_a_generalisation_section(grid_run):
 
 def test_paper_observation_runs_are_refused_in_one_line(tmp_path, capsys):
     run = tmp_path / "paper"
-    train(C.build({}, TINY, agent="dqn"), run, progress=False, tensorboard=False)
+    train_run(C.build({}, TINY, agent="dqn"), run, progress=False, tensorboard=False)
     assert main(["evaluate", str(run), "--n-random", "6,10"]) == 2
     err = capsys.readouterr().err.strip()
     assert "\n" not in err and "env.obs_mode=grid" in err

@@ -9,7 +9,7 @@ from uavnav import config as C
 from uavnav.experiments import report as R
 from uavnav.experiments import stats as S
 from uavnav.experiments.stats import Interval
-from uavnav.train import train
+from uavnav.training.loop import train_run
 
 PNG = b"\x89PNG\r\n\x1a\n"
 
@@ -286,7 +286,7 @@ def test_report_reads_real_run_folders(tmp_path):
         ],
         agent="improved_noisy_dqn",
     )
-    train(
+    train_run(
         cfg, tmp_path / "runs" / "improved_noisy_dqn" / "seed-0", progress=False, tensorboard=False
     )
     text = R.write_report(tmp_path, reps=50).read_text()
@@ -328,7 +328,7 @@ def test_time_to_solve_is_the_first_held_out_evaluation_at_95_percent(tmp_path):
     from conftest import write_csv
     from uavnav.experiments.report.load import Run
     from uavnav.experiments.report.metrics import agent_stats, run_stats
-    from uavnav.runfolder import EVAL_FIELDS
+    from uavnav.training.runfolder import EVAL_FIELDS
 
     solved = fake_run(tmp_path, "dqn", 0, learned_from=10)
     rows = [

@@ -16,9 +16,9 @@ from optuna.trial import TrialState
 
 from uavnav import config as C
 from uavnav.cli import main
-from uavnav.evaluate import Evaluation
 from uavnav.experiments import tune as T
 from uavnav.experiments.spaces import as_sections, load_space
+from uavnav.training.evaluate import Evaluation
 
 # a smoke budget: 8 episodes x 2 seeds per trial, evaluated every 4 episodes on 3 maps
 TINY = [
