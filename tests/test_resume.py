@@ -5,6 +5,7 @@ import csv
 import hashlib
 import io
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -27,6 +28,7 @@ SETTINGS = [
     "agent.learning_starts=32",
     "agent.batch_size=16",
     "agent.warmup_steps=50",
+    "agent.buffer_size=1000",  # more than a run's steps, and resume states of a few hundred kB
 ]
 
 
@@ -96,6 +98,26 @@ def kill_after(proc, out, episodes, timeout=120, delay=0.0):
     proc.wait()
 
 
+@pytest.fixture(scope="module")
+def killed_dqn(tmp_path_factory):
+    """A dqn run of seed 5 killed after episode 9 (resumable from episode 8), and the run it
+    must become: ``(killed, reference)``, copied per test."""
+    root = tmp_path_factory.mktemp("dqn")
+    reference = reference_run(root, "dqn", [5])
+    out = root / "killed"
+    kill_after(start_training(out, "dqn"), out, 9)
+    assert (out / "checkpoints" / RESUME_FILE).is_file() and not (out / "summary.json").exists()
+    return out, reference
+
+
+@pytest.fixture
+def interrupted(killed_dqn, tmp_path):
+    """This test's copy of the killed run; the reference (read only)."""
+    out = tmp_path / "killed"
+    shutil.copytree(killed_dqn[0], out)
+    return out, killed_dqn[1]
+
+
 def test_an_env_goes_on_from_its_state_mid_episode():
     """UAVNavEnv.state_dict mid-episode: a fresh env loaded with it takes the same steps, and
     draws the same next maps, as the env it came from."""
@@ -123,8 +145,9 @@ def _saved(state):
     return buffer
 
 
-@pytest.mark.parametrize(("agent", "kill_at"), [("improved_noisy_dqn", 6), ("dqn", 10)])
-def test_killed_run_resumes_to_the_uninterrupted_metrics(agent, kill_at, tmp_path):
+def test_killed_run_resumes_to_the_uninterrupted_metrics(tmp_path):
+    """One seed, killed after episode 6 (dqn's kill is in the tests below)."""
+    agent, kill_at = "improved_noisy_dqn", 6
     reference = reference_run(tmp_path, agent, [5])
     out = tmp_path / "killed"
     kill_after(start_training(out, agent), out, kill_at)
@@ -133,8 +156,8 @@ def test_killed_run_resumes_to_the_uninterrupted_metrics(agent, kill_at, tmp_pat
     assert not (out / "checkpoints" / "resume.pt").exists()  # removed once finished
 
 
-def test_resume_before_the_first_checkpoint_starts_again(tmp_path):
-    reference = reference_run(tmp_path, "dqn", [5])
+def test_resume_before_the_first_checkpoint_starts_again(killed_dqn, tmp_path):
+    reference = killed_dqn[1]
     out = tmp_path / "early"
     kill_after(start_training(out, "dqn"), out, 1)
     assert resume_matches(out, reference)
@@ -147,10 +170,10 @@ def test_resume_errors(tmp_path, capsys):
     assert "drop --episodes" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize(("agent", "kill_at"), [("improved_noisy_dqn", 6), ("dqn", 11)])
-def test_killed_stack_resumes_every_seed_to_the_uninterrupted_metrics(agent, kill_at, tmp_path):
+def test_killed_stack_resumes_every_seed_to_the_uninterrupted_metrics(tmp_path):
     """Three stacked seeds, killed while each is inside an episode of its own: the resumed stack
     writes the logs of the uninterrupted one for every seed."""
+    agent, kill_at = "improved_noisy_dqn", 6
     seeds = [5, 6, 7]
     runs = [f"seed-{s}" for s in seeds]
     reference = reference_run(tmp_path, agent, seeds)
@@ -214,18 +237,10 @@ def test_reproduce_plans_interrupted_runs_as_resume_jobs(tmp_path):
     assert [(j.seeds, j.resume) for j in jobs] == [((1,), True), ((0,), False)]
 
 
-def interrupted_run(tmp_path):
-    """A killed single-seed run, with its resume checkpoint."""
-    out = tmp_path / "killed"
-    kill_after(start_training(out, "dqn"), out, 9)
-    assert (out / "checkpoints" / RESUME_FILE).is_file()
-    return out
-
-
 def test_an_older_resume_checkpoint_is_refused_in_one_line_leaving_the_folder_untouched(
-    tmp_path, capsys
+    interrupted, capsys
 ):
-    out = interrupted_run(tmp_path)
+    out = interrupted[0]
     path = out / "checkpoints" / RESUME_FILE
     state = torch.load(path, weights_only=True)
     torch.save({**state, "format": "uavnav-resume-1"}, path)  # as an older uavnav wrote it
@@ -240,9 +255,9 @@ def test_an_older_resume_checkpoint_is_refused_in_one_line_leaving_the_folder_un
 
 
 def test_a_cut_off_resume_checkpoint_is_refused_in_one_line_leaving_the_folder_untouched(
-    tmp_path, capsys
+    interrupted, capsys
 ):
-    out = interrupted_run(tmp_path)
+    out = interrupted[0]
     path = out / "checkpoints" / RESUME_FILE
     path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
     before = snapshot(out)
@@ -264,42 +279,37 @@ def test_one_damaged_seed_refuses_the_whole_stack_before_anything_is_written(tmp
     assert snapshot(out) == before
 
 
-def test_a_kill_during_writes_leaves_the_last_good_state(tmp_path):
+def test_a_kill_during_writes_leaves_the_last_good_state(interrupted):
     """A half-written metrics row and a temp file from an interrupted checkpoint write (what a
     SIGKILL inside CsvLog.write or save_checkpoint leaves) do not disturb the resume."""
-    reference = reference_run(tmp_path, "dqn", [5])
-    out = tmp_path / "killed"
-    kill_after(start_training(out, "dqn"), out, 9)
+    out, reference = interrupted
     with open(out / "metrics.csv", "a") as fh:
         fh.write("1")  # the start of a row, cut off: episode "1..." must not be kept
     (out / "checkpoints" / ".resume.abc123.pt").write_bytes(b"\x80\x02partial")
     assert resume_matches(out, reference)
 
 
-def test_repeated_kills_with_a_checkpoint_every_episode(tmp_path):
-    """Killed three times, at staggered moments of runs that checkpoint after every episode
-    (so a kill can land inside a checkpoint write), resumed each time: still the same logs."""
+def test_repeated_kills_of_a_stack_with_a_resume_point_every_episode(tmp_path):
+    """A stack of two seeds killed twice, at staggered moments, with a resume point at
+    each of the first seed's episode ends (so a kill can land inside a resume write), resumed each
+    time: still the logs of the uninterrupted stack."""
     every = ["train.checkpoint_every=1"]
-    reference = reference_run(tmp_path, "dqn", [5], extra=every)
+    runs = ["seed-5", "seed-6"]
+    reference = reference_run(tmp_path, "dqn", [5, 6], extra=every)
     out = tmp_path / "killed"
-    proc = start_training(out, "dqn", extra=every)
-    for kill_at, delay in ((3, 0.0), (7, 0.02), (12, 0.05)):
-        kill_after(proc, out, kill_at, delay=delay)
-        assert not (out / "summary.json").exists()
+    proc = start_training(out, "dqn", extra=every, seeds=("--seeds", "5,6"))
+    for kill_at, delay in ((4, 0.0), (10, 0.03)):
+        kill_after(proc, out / "seed-5", kill_at, delay=delay)
+        assert not (out / "seed-5" / "summary.json").exists()
         proc = cli_process("--resume", "--out", str(out))
     proc.wait()
     assert proc.returncode == 0
-    assert all(
-        rows_without_wall_time(out / name) == rows_without_wall_time(reference / name)
-        for name in ("metrics.csv", "evaluations.csv")
-    )
+    assert same_logs(out, reference, runs)
 
 
-def test_resume_of_a_checkpoint_written_before_a_config_field_existed(tmp_path):
+def test_resume_of_a_checkpoint_written_before_a_config_field_existed(interrupted):
     """A field added to the config since the checkpoint was written takes its default."""
-    reference = reference_run(tmp_path, "dqn", [5])
-    out = tmp_path / "older"
-    kill_after(start_training(out, "dqn"), out, 9)
+    out, reference = interrupted
     path = out / "checkpoints" / "resume.pt"
     state = torch.load(path, weights_only=True)
     del state["config"]["agent"]["learn_sigma"]  # as written before learn_sigma existed

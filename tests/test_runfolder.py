@@ -104,9 +104,10 @@ def test_metrics_row_means_the_losses_and_is_nan_without_updates():
 def test_a_run_writes_rows_checkpoints_and_summary_last(tmp_path, monkeypatch):
     cfg = config()
     folder = RunFolder(tmp_path, cfg, tensorboard=True)
-    assert (tmp_path / "config.toml").read_text() == C.to_toml(cfg)
+    assert not (tmp_path / "config.toml").exists()  # nothing is written before open()
     assert folder.resumed is None and folder.first_episode == 1
     folder.open()
+    assert (tmp_path / "config.toml").read_text() == C.to_toml(cfg)
     agent = FakeAgent()
     for episode in range(1, 6):
         folder.episode(row(episode, losses=() if episode == 1 else (0.5, 1.5)))

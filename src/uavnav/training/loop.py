@@ -283,6 +283,7 @@ def _loop(
     tc, ac = config.train, config.agent
     # the runs still going, in member order: member j of the agent is run active[j]
     active = list(range(len(runs)))
+    first_step = step  # the steps this call takes, for the progress bar's rate
     start = charged = time.perf_counter()
     next_postfix = start + 0.5  # the postfix summarises every seed: refresh it twice a second
     while active:
@@ -343,7 +344,8 @@ def _loop(
         if resume_now:
             _resume_point(runs, active, agent, buffer, buffer_rngs, step)
         if bar is not None and active and now >= next_postfix:
-            bar.set_postfix_str(_postfix([runs[i] for i in active], agent, step, now - start))
+            rate = (step - first_step) / max(now - start, 1e-9)
+            bar.set_postfix_str(_postfix([runs[i] for i in active], agent, rate))
             next_postfix = now + 0.5
 
 
@@ -405,7 +407,7 @@ def _resume_point(
         run.folder.resume_checkpoint(step, state)
 
 
-def _postfix(runs: list[_Seed], agent: EnsembleAgent, step: int, elapsed: float) -> str:
+def _postfix(runs: list[_Seed], agent: EnsembleAgent, rate: float) -> str:
     finished = [r for r in runs if r.successes]  # seeds with at least one episode
     if not finished:
         return ""
@@ -413,7 +415,6 @@ def _postfix(runs: list[_Seed], agent: EnsembleAgent, step: int, elapsed: float)
     returns = np.mean([np.mean(r.recent_return) for r in finished])
     steps = np.mean([np.mean(r.recent_steps) for r in finished])
     explore = f"alpha {np.mean(agent.alpha):.2f}" if agent.noisy else f"eps {agent.epsilon:.2f}"
-    rate = step / elapsed if elapsed > 0 else 0.0
     running = f"{len(runs)} seeds running, " if len(runs) > 1 else ""
     return (
         f"return {returns:7.2f} steps {steps:4.1f} success {success:4.0%} {explore} "

@@ -119,10 +119,10 @@ class RunFolder:
     """Every file of one run's folder: the CSV logs, the TensorBoard writer, the checkpoints and
     the summary. The training loops only run the algorithm and hand their results to it.
 
-    Constructing it writes ``config.toml``; with ``resume=True`` it instead reads and checks the
-    folder's resume state (:attr:`resumed`, None when there is none yet) and writes nothing, so a
-    damaged, older or mismatched resume state is refused with the folder untouched. :meth:`open`
-    then starts the logs.
+    Constructing it writes nothing; with ``resume=True`` it reads and checks the folder's resume
+    state (:attr:`resumed`, None when there is none yet), so a damaged, older or mismatched one
+    is refused with the folder untouched. :meth:`open` then writes ``config.toml`` (a fresh run)
+    and starts the logs.
     """
 
     def __init__(
@@ -150,18 +150,18 @@ class RunFolder:
         self.metrics: CsvLog | None = None
         self.evals: CsvLog | None = None
         self.writer = None
-        if not resume:  # a resumed run's config.toml is the one its resume state was checked with
-            atomic_write_text(self.out / "config.toml", to_toml(config))
 
     @property
     def checkpoints(self) -> Path:
         return self.out / "checkpoints"
 
     def open(self) -> RunFolder:
-        """Start the logs: a resumed run keeps only the rows before :attr:`first_episode` (the
-        later ones are recomputed) and purges those TensorBoard events; a fresh run starts them
-        empty."""
+        """Start the run's files: a resumed run keeps only the rows before :attr:`first_episode`
+        (the later ones are recomputed) and purges those TensorBoard events; a fresh run writes
+        ``config.toml`` and starts the logs empty."""
         first = self.first_episode
+        if self.resumed is None:  # a resumed run keeps the config.toml its state was checked with
+            atomic_write_text(self.out / "config.toml", to_toml(self.config))
         for name in ("metrics.csv", "evaluations.csv"):
             if self.resumed is not None:
                 keep_rows(self.out / name, lambda row: int(row["episode"]) < first)
