@@ -57,7 +57,7 @@ def configure_torch(threads: int) -> None:
     """The process-wide torch settings of a training run: ``threads`` intra-op threads, and
     subnormal floats flushed to zero. Adam's moments of weights that stop getting gradient (the
     one-hot columns of cells a policy no longer visits) decay through the subnormal range, where
-    CPU arithmetic is much slower; a flushed value is below 1.2e-38 (docs/decisions.md)."""
+    CPU arithmetic is much slower; a flushed value is below 1.2e-38 (bench/README.md)."""
     torch.set_num_threads(threads)
     torch.set_flush_denormal(True)
 
