@@ -42,9 +42,9 @@ from pathlib import Path
 from typing import Any
 
 from uavnav import config as C
-from uavnav.evaluate import Evaluation
 from uavnav.experiments.spaces import Space, as_sections, load_space
 from uavnav.experiments.storage import check_storage_url, open_storage, scrub
+from uavnav.training.evaluate import Evaluation
 
 #: held-out maps of the tuning evaluations: a seed of their own, so the tuned preset's final
 #: judgement (train.eval_seed's maps) is on maps no trial was scored on
@@ -625,7 +625,7 @@ class _Pruning:
 def run_trial(study: Study, trial, values: Mapping[str, Any]) -> float:
     """Train the config of one trial's ``values`` on the tuning seeds; its score over the whole
     budget."""
-    from uavnav.runs import train_runs
+    from uavnav.training.runs import train_runs
 
     config = study.config(values)
     folder = study.agent_dir / "trials" / f"{trial.number:04d}"
@@ -703,7 +703,7 @@ def validate_trial(study: Study, number: int) -> dict[str, Any] | None:
         and time.time() - claim["at"] < STALE_AFTER_S
     ):
         return None
-    from uavnav.runs import train_runs
+    from uavnav.training.runs import train_runs
 
     def beat() -> None:
         s.set_user_attr(claim_key, {"worker": _worker_id(), "at": time.time()})
