@@ -1,6 +1,6 @@
 """The cost of one tuning trial-seed: a trial's seeds as single runs against the same seeds
-stacked in one run (``uavnav.training.runs.train_runs``, as ``uavnav tune`` trains a trial), all in this
-run, in core-seconds (process CPU time) and wall seconds per trial-seed.
+stacked in one run (``uavnav.training.runs.train_runs``, as ``uavnav tune`` trains a trial), all
+in this run, in core-seconds (process CPU time) and wall seconds per trial-seed.
 
     .venv/bin/python bench/trial_cost.py [--config src/uavnav/configs/tuned/dqn.toml]
         [--episodes 600] [--stacks 3 6] [--profile PROFILE.txt]

@@ -14,9 +14,9 @@ from optuna.trial import TrialState, create_trial
 
 from uavnav import config as C
 from uavnav.cli import main
-from uavnav.training.evaluate import Evaluation
 from uavnav.experiments import tune as T
 from uavnav.experiments.expected_max import expected_max, expected_max_curve, stop_decision
+from uavnav.training.evaluate import Evaluation
 
 TINY = [
     "--agent", "dqn", "--episodes", "8", "--eval-every", "4", "--eval-maps", "3",
