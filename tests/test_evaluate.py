@@ -1,5 +1,6 @@
 """``uavnav.training.evaluate.evaluate`` against scripted policies whose every number is known:
-a policy that hovers, and one that flies the BFS shortest path on some maps and hovers on the others."""
+a policy that hovers, and one that flies the BFS shortest path on some maps and hovers on the
+others."""
 
 from __future__ import annotations
 
