@@ -84,8 +84,8 @@ def test_version_from_the_script_and_python_m_uavnav(how):
 def test_a_closed_pipe_ends_the_command_quietly():
     """`uavnav ... | head -1`: no "Broken pipe" error, exit 0."""
     code = (
-        "import sys, uavnav.cli as c\n"
-        "c.cmd_map = lambda args: [print('x' * 100) for _ in range(100_000)] and 0\n"
+        "import sys, uavnav.cli as c, uavnav.cli.env as m\n"
+        "m.cmd_map = lambda args: [print('x' * 100) for _ in range(100_000)] and 0\n"
         "sys.exit(c.main(['map']))\n"
     )
     proc = subprocess.Popen(

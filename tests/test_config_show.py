@@ -1,5 +1,5 @@
 """uavnav config show: every field of every section of an agent's config, with its value and
-its doc line, as TOML that --config reads back (uavnav.config_show)."""
+its doc line, as TOML that --config reads back (uavnav.cli.config)."""
 
 import dataclasses
 import tomllib

@@ -1,5 +1,5 @@
 """docs/cli.md is generated from the uavnav parser, and every option has a help string
-(uavnav.docs_cli)."""
+(uavnav.cli.docs)."""
 
 import argparse
 import re
@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from uavnav.cli import build_parser
-from uavnav.docs_cli import cli_markdown, commands, main
+from uavnav.cli.docs import cli_markdown, commands, main
 
 PAGE = Path(__file__).resolve().parents[1] / "docs" / "cli.md"
 
@@ -20,7 +20,7 @@ def test_docs_cli_md_is_what_the_parser_prints():
     assert recorded, "docs/cli.md does not say which Python wrote it"
     if tuple(map(int, recorded.groups())) != sys.version_info[:2]:
         pytest.skip(f"docs/cli.md was written by Python {'.'.join(recorded.groups())}")
-    assert text == cli_markdown(), "docs/cli.md is out of date: run python -m uavnav.docs_cli"
+    assert text == cli_markdown(), "docs/cli.md is out of date: run python -m uavnav.cli.docs"
 
 
 def test_every_command_and_option_has_a_help_string():

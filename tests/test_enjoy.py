@@ -1,5 +1,5 @@
 """uavnav enjoy: one greedy episode on a held-out map as text frames or an animated GIF
-(uavnav.enjoy)."""
+(uavnav.cli.enjoy)."""
 
 import numpy as np
 import pytest
@@ -7,7 +7,7 @@ from PIL import Image
 
 import uavnav
 from uavnav.cli import main
-from uavnav.enjoy import play, with_step_bar, write_gif
+from uavnav.cli.enjoy import play, with_step_bar, write_gif
 from uavnav.env.config import EnvConfig
 from uavnav.evaluate import held_out_maps
 
@@ -70,7 +70,7 @@ def test_bad_fps_is_one_line(trained_run, capsys):
 def test_in_a_terminal_the_frames_replace_each_other_at_fps(monkeypatch):
     import io
 
-    from uavnav import enjoy
+    from uavnav.cli import enjoy
 
     class Terminal(io.StringIO):
         def isatty(self):

@@ -1,8 +1,9 @@
-"""One episode of a greedy policy on a held-out map, watched: text frames in a terminal or an
-animated GIF (``uavnav enjoy``). Frames are the env's own renders (:mod:`uavnav.env.render`)."""
+"""``uavnav enjoy``: one episode of a greedy policy on a held-out map, watched: text frames in
+a terminal or an animated GIF. Frames are the env's own renders (:mod:`uavnav.env.render`)."""
 
 from __future__ import annotations
 
+import argparse
 import os
 import sys
 import time
@@ -13,9 +14,75 @@ from typing import Any, TextIO
 
 import numpy as np
 
+from uavnav.api import env_config
+from uavnav.cli.common import UsageError
+from uavnav.cli.evaluate import eval_seed
 from uavnav.env.config import Cell, EnvConfig
 from uavnav.env.grid import ACTION_NAMES
 from uavnav.env.uavnav_env import UAVNavEnv
+from uavnav.evaluate import held_out_maps
+from uavnav.files import atomic_write
+from uavnav.policies import load_policy
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    """``uavnav enjoy``."""
+    p = subparsers.add_parser(
+        "enjoy",
+        help="watch one episode of a run's greedy policy on a held-out map (text or GIF)",
+        description=enjoy_command.__doc__,
+    )
+    p.add_argument(
+        "run",
+        metavar="DIR",
+        help="a run folder, a policy file written by uavnav export, or an SB3 .zip",
+    )
+    p.add_argument(
+        "--seed",
+        type=int,
+        default=None,
+        help="the map is the first that an env seeded S draws (default: the run's "
+        "train.eval_seed, the first map its evaluations score; else 10000)",
+    )
+    p.add_argument(
+        "--gif", default=None, metavar="GIF", help="write an animated GIF here instead of text"
+    )
+    p.add_argument(
+        "--fps", type=float, default=4.0, help="frames per second of the GIF and the terminal (4)"
+    )
+    p.add_argument(
+        "--checkpoint",
+        default=None,
+        metavar="PT",
+        help="the checkpoint to watch (default: DIR/checkpoints/final.pt, final.zip for SB3)",
+    )
+    p.set_defaults(func=enjoy_command)
+
+
+def enjoy_command(args: argparse.Namespace) -> int:
+    """Watch one episode of a greedy policy on a held-out map: the text map after every step
+    (one frame every 1/FPS seconds in a terminal, all at once into a pipe or file), or an
+    animated GIF of the rendered frames with --gif. The last line says how the episode ended."""
+    if not args.fps > 0:
+        raise UsageError(f"--fps: must be positive, got {args.fps}")
+    policy = load_policy(args.run, checkpoint=args.checkpoint)
+    cfg = policy.config
+    env = env_config(None, cfg)
+    seed = args.seed if args.seed is not None else eval_seed(cfg)
+    maps = held_out_maps(env, 1, seed, cfg.agent.gamma if cfg else 0.99)
+    episode = play(policy, env, maps.random_obstacles[0], "rgb_array" if args.gif else "ansi")
+    print(
+        f"{policy.name}, {policy.source}: held-out map of seed {seed} (the oracle's optimal "
+        f"policy takes {int(maps.oracle_steps[0])} steps)"
+    )
+    if args.gif:
+        frames = with_step_bar(episode.frames, env.max_steps)
+        path = write_gif(frames, args.gif, args.fps)
+        print(f"{len(frames)} frames (the start and {episode.steps} steps) written to {path}")
+        print(episode.outcome)
+    else:
+        print_frames(episode, args.fps)
+    return 0
 
 
 @dataclass
@@ -117,9 +184,7 @@ def with_step_bar(frames: list[np.ndarray], max_steps: int) -> list[np.ndarray]:
 def write_gif(frames: list[np.ndarray], path: str | os.PathLike, fps: float) -> Path:
     """An animated GIF of ``frames`` (RGB arrays), one every ``1/fps`` seconds, the last held
     for a second more; written atomically."""
-    from PIL import Image
-
-    from uavnav.files import atomic_write
+    from PIL import Image  # Pillow (matplotlib's image library): only to write a GIF
 
     images = [Image.fromarray(f) for f in frames]
     frame_ms = max(round(100 / fps), 2) * 10  # GIF timing is in 10 ms units, 20 ms the least
@@ -135,6 +200,3 @@ def write_gif(frames: list[np.ndarray], path: str | os.PathLike, fps: float) -> 
             loop=0,
         ),
     )
-
-
-__all__ = ["Episode", "play", "print_frames", "with_step_bar", "write_gif"]

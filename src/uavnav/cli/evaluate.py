@@ -1,15 +1,101 @@
-"""The commands that take a trained policy: ``uavnav evaluate`` (a run, a folder of seeds, an
-exported file, an SB3 model or a Python function), ``uavnav enjoy`` and ``uavnav export``;
-:mod:`uavnav.cli` builds their parsers and reports their errors."""
+"""``uavnav evaluate``: a greedy policy (a run, a folder of seeds, an exported file, an SB3
+model or a Python function) scored on held-out maps against the oracle; ``--n-random``, the
+generalisation table."""
 
 from __future__ import annotations
 
 import argparse
+import importlib
+import importlib.util
 import math
 import os
 import sys
+from functools import reduce
+from pathlib import Path
 
-from uavnav.cli import UsageError
+from uavnav import config as C
+from uavnav.api import env_config
+from uavnav.cli.common import UsageError
+from uavnav.config import TrainConfig
+from uavnav.evaluate import evaluate, held_out_maps
+from uavnav.experiments.generalisation import evaluate_generalisation, write_generalisation
+from uavnav.files import atomic_write_text, json_text
+from uavnav.policies import Policy, as_policy, load_policy, seed_runs
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    """``uavnav evaluate``."""
+    p = subparsers.add_parser(
+        "evaluate",
+        help="score a run, an exported policy, an SB3 model or a function on held-out maps "
+        "against the oracle",
+        description=evaluate_command.__doc__,
+    )
+    p.add_argument(
+        "run",
+        metavar="DIR",
+        nargs="?",
+        default=None,
+        help="a run folder written by uavnav train, a folder of seed-S run folders "
+        "(train --seeds: one table per seed and their mean), a policy file written by "
+        "uavnav export, or an SB3 .zip",
+    )
+    p.add_argument(
+        "--policy",
+        default=None,
+        metavar="MODULE:FUNCTION",
+        help="evaluate FUNCTION(obs) -> action of MODULE (imported as python -m would, from "
+        "the current folder), or of a file: path/to/file.py:FUNCTION",
+    )
+    p.add_argument(
+        "--sb3",
+        default=None,
+        metavar="ZIP",
+        help="evaluate a Stable-Baselines3 model file's deterministic policy",
+    )
+    p.add_argument(
+        "--algo",
+        default=None,
+        choices=("ppo", "a2c", "dqn", "qrdqn", "trpo"),
+        help="the algorithm of the SB3 model (default: read from the file)",
+    )
+    p.add_argument("--maps", type=int, default=100, help="held-out maps (default 100)")
+    p.add_argument(
+        "--seed",
+        type=int,
+        default=None,
+        help="seed of the held-out maps (default: the run's train.eval_seed, else 10000)",
+    )
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="env.FIELD=VALUE",
+        help="with --policy, --sb3 or a file: change the env, e.g. --set env.n_random=8 "
+        "(repeatable; a run folder is evaluated on its own env)",
+    )
+    p.add_argument(
+        "--checkpoint",
+        default=None,
+        metavar="PT",
+        help="checkpoint to evaluate (default: DIR/checkpoints/final.pt, final.zip for SB3)",
+    )
+    p.add_argument(
+        "--render",
+        default=None,
+        metavar="PNG",
+        help="draw the greedy trajectories on the first held-out maps into this PNG",
+    )
+    p.add_argument(
+        "--n-random",
+        default=None,
+        metavar="LIST",
+        help="generalisation: evaluate on held-out maps with each of these numbers of random "
+        "obstacles (e.g. 6,10,14,18; only reachability of the goal is required) and write "
+        "DIR/generalisation.json and DIR/generalisation.png; needs a run trained with "
+        "env.obs_mode=grid",
+    )
+    p.set_defaults(func=evaluate_command)
 
 
 def evaluate_command(args: argparse.Namespace) -> int:
@@ -17,10 +103,6 @@ def evaluate_command(args: argparse.Namespace) -> int:
     and print a table: a run's (any agent; DIR/evaluation.json is written), each seed's of a
     train --seeds folder and their mean, an exported policy file's, an SB3 model file's
     (--sb3) or any Python function's (--policy)."""
-    from pathlib import Path
-
-    from uavnav.policies import load_policy, seed_runs
-
     given = [n for n, v in (("DIR", args.run), ("--policy", args.policy), ("--sb3", args.sb3)) if v]
     if len(given) != 1:
         got = f"; got {' and '.join(given)}" if given else ""
@@ -45,8 +127,6 @@ def evaluate_command(args: argparse.Namespace) -> int:
             raise UsageError(f"{flag}: needs a run folder")
     _env_sets(args.set)  # refused before a policy is loaded
     if args.policy:
-        from uavnav.policies import Policy, as_policy
-
         spec = args.policy
         policy = Policy(as_policy(import_policy(spec)), spec, Path(spec.rpartition(":")[0]))
     else:
@@ -58,13 +138,9 @@ def evaluate_command(args: argparse.Namespace) -> int:
 def _evaluate(args: argparse.Namespace, policy, json_path, prefix: str = "") -> dict:
     """Print one policy's evaluation table; write it to ``json_path`` and draw ``--render``;
     the evaluation as written."""
-    from uavnav.api import env_config
-    from uavnav.evaluate import evaluate, held_out_maps
-    from uavnav.files import atomic_write_text, json_text
-
     cfg = policy.config
     env = _env_with_sets(env_config(None, cfg), args.set)
-    seed = args.seed if args.seed is not None else _eval_seed(cfg)
+    seed = args.seed if args.seed is not None else eval_seed(cfg)
     maps = held_out_maps(env, args.maps, seed, cfg.agent.gamma if cfg else 0.99)
     trajectories: list = []
     ev = evaluate(policy, env, maps, trajectories)
@@ -76,7 +152,7 @@ def _evaluate(args: argparse.Namespace, policy, json_path, prefix: str = "") -> 
         if not prefix:
             print(f"written to {json_path}")
     if args.render:
-        from uavnav.plots import plot_trajectories, save_figure
+        from uavnav.plots import plot_trajectories, save_figure  # matplotlib: only to draw
 
         fig = plot_trajectories(
             env,
@@ -91,12 +167,6 @@ def _evaluate(args: argparse.Namespace, policy, json_path, prefix: str = "") -> 
 def _evaluate_seeds(args: argparse.Namespace, runs: list) -> int:
     """``uavnav evaluate DIR`` on a ``train --seeds`` folder: each seed's table, then the mean
     over the seeds; each run's evaluation.json and DIR/evaluation.json with all of them."""
-    import math
-    from pathlib import Path
-
-    from uavnav.files import atomic_write_text, json_text
-    from uavnav.policies import load_policy
-
     for flag, value in (
         ("--render", args.render),
         ("--checkpoint", args.checkpoint),
@@ -143,18 +213,14 @@ def _print_table(ev) -> None:
         print(f"  {key:<{width}}  {value:>8}")
 
 
-def _eval_seed(cfg) -> int:
+def eval_seed(cfg) -> int:
     """The run's held-out maps' seed, or TrainConfig's default for a policy without a run."""
-    from uavnav.config import TrainConfig
-
     return cfg.train.eval_seed if cfg is not None else TrainConfig.eval_seed
 
 
 def _env_sets(sets: list[str]) -> dict:
     """The ``--set env.FIELD=VALUE`` overrides as ``{field: value}``; another section is
     refused."""
-    from uavnav import config as C
-
     values = {}
     for item in sets:
         section, name, value = C.parse_override(item)
@@ -166,8 +232,6 @@ def _env_sets(sets: list[str]) -> dict:
 
 def _env_with_sets(env, sets: list[str]):
     """``env`` with the ``--set env.FIELD=VALUE`` overrides applied, validated."""
-    from uavnav import config as C
-
     values = _env_sets(sets)
     return C.build({"env": {**env.to_dict(), **values}}).env if values else env
 
@@ -175,11 +239,6 @@ def _env_with_sets(env, sets: list[str]):
 def import_policy(spec: str):
     """The function ``MODULE:FUNCTION`` names (``FUNCTION`` may be dotted, ``MODULE`` a .py
     file): MODULE is imported as ``python -m`` would, with the current folder on the path."""
-    import importlib
-    import importlib.util
-    from functools import reduce
-    from pathlib import Path
-
     module_name, sep, attr = spec.rpartition(":")
     if not sep or not module_name or not attr:
         raise UsageError(
@@ -209,59 +268,8 @@ def import_policy(spec: str):
     return function
 
 
-def enjoy_command(args: argparse.Namespace) -> int:
-    """Watch one episode of a greedy policy on a held-out map: the text map after every step
-    (one frame every 1/FPS seconds in a terminal, all at once into a pipe or file), or an
-    animated GIF of the rendered frames with --gif. The last line says how the episode ended."""
-    from uavnav.api import env_config
-    from uavnav.enjoy import play, print_frames, with_step_bar, write_gif
-    from uavnav.evaluate import held_out_maps
-    from uavnav.policies import load_policy
-
-    if not args.fps > 0:
-        raise UsageError(f"--fps: must be positive, got {args.fps}")
-    policy = load_policy(args.run, checkpoint=args.checkpoint)
-    cfg = policy.config
-    env = env_config(None, cfg)
-    seed = args.seed if args.seed is not None else _eval_seed(cfg)
-    maps = held_out_maps(env, 1, seed, cfg.agent.gamma if cfg else 0.99)
-    episode = play(policy, env, maps.random_obstacles[0], "rgb_array" if args.gif else "ansi")
-    print(
-        f"{policy.name}, {policy.source}: held-out map of seed {seed} (the oracle's optimal "
-        f"policy takes {int(maps.oracle_steps[0])} steps)"
-    )
-    if args.gif:
-        frames = with_step_bar(episode.frames, env.max_steps)
-        path = write_gif(frames, args.gif, args.fps)
-        print(f"{len(frames)} frames (the start and {episode.steps} steps) written to {path}")
-        print(episode.outcome)
-    else:
-        print_frames(episode, args.fps)
-    return 0
-
-
-def export_command(args: argparse.Namespace) -> int:
-    """Write a run's greedy policy into one file that uavnav.load_policy, uavnav evaluate and
-    uavnav enjoy read without the run folder: for our agents a .pt file (the network's
-    state_dict and the resolved config, loadable with torch.load(..., weights_only=True)), for
-    an SB3 baseline a copy of its SB3 model file."""
-    from uavnav.policies import export_policy
-
-    path = export_policy(args.run, args.out, args.checkpoint)
-    print(f"{args.run}: greedy policy written to {path}")
-    print(f"load it with uavnav.load_policy({str(path)!r}), or: uavnav evaluate {path}")
-    return 0
-
-
 def _evaluate_generalisation(args: argparse.Namespace) -> int:
     """``uavnav evaluate DIR --n-random 6,10,14``: success and gap to the oracle per count."""
-    from pathlib import Path
-
-    from uavnav.experiments.generalisation import (
-        evaluate_generalisation,
-        write_generalisation,
-    )
-
     if args.render:
         raise UsageError("--render: draws the ordinary evaluation; drop it with --n-random")
     counts = _parse_counts(args.n_random)

@@ -8,14 +8,49 @@ field in :mod:`uavnav.config` and :mod:`uavnav.env.config`), read by
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import inspect
 import textwrap
 
 from uavnav import config as C
+from uavnav.cli.common import AGENT_CHOICES, Parser, config_options, run_config
 from uavnav.docs import field_docs
 
 WIDTH = 100
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    """``uavnav config show``."""
+    p = subparsers.add_parser(
+        "config",
+        help="show an agent's resolved config: every field, its value and what it is",
+        description="Inspect configs.",
+    )
+    config_sub = p.add_subparsers(
+        dest="config_command", required=True, parser_class=Parser, metavar="ACTION"
+    )
+    p = config_sub.add_parser(
+        "show",
+        help="every field of every section, its value and its doc line, as TOML",
+        description=cmd_config_show.__doc__,
+    )
+    p.add_argument(
+        "--agent",
+        choices=AGENT_CHOICES,
+        default=None,
+        help="which agent (default: agent.name of --config, else improved_noisy_dqn)",
+    )
+    config_options(p)
+    p.set_defaults(func=cmd_config_show)
+
+
+def cmd_config_show(args: argparse.Namespace) -> int:
+    """Print an agent's resolved config (defaults, then --config, then --set): every field of
+    every section with its value and, above it, what it is; the output is a TOML file that
+    --config reads back."""
+    print(show(run_config(args, agent=args.agent)), end="")
+    return 0
 
 
 def show(config: C.RunConfig) -> str:
@@ -61,6 +96,3 @@ def _toml_lines(config: C.RunConfig) -> dict[tuple[str, str], str]:
 
 def _comment(text: str) -> list[str]:
     return textwrap.wrap(text, WIDTH, initial_indent="# ", subsequent_indent="# ") if text else []
-
-
-__all__ = ["show"]

@@ -1,0 +1,172 @@
+"""``uavnav train``: one agent, one seed or several, into a run folder; ``--resume``."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from uavnav import config as C
+from uavnav.api import prepare_run_folders
+from uavnav.cli.common import (
+    AGENT_CHOICES,
+    UsageError,
+    config_options,
+    parse_seeds,
+    run_config,
+)
+from uavnav.cli.evaluate import gap_text
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    """``uavnav train``."""
+    p = subparsers.add_parser(
+        "train",
+        help="train one agent on UAVNav-v0 and write a run folder",
+        description=cmd_train.__doc__,
+    )
+    p.add_argument(
+        "--agent",
+        choices=AGENT_CHOICES,
+        default=None,
+        help="which agent (default: agent.name of --config, else improved_noisy_dqn)",
+    )
+    p.add_argument(
+        "--episodes",
+        type=int,
+        default=None,
+        help="training episodes (train.episodes, default 5000)",
+    )
+    p.add_argument(
+        "--seed",
+        type=int,
+        default=None,
+        help="the one seed of numpy, torch, the env and the buffer (train.seed, default 0)",
+    )
+    p.add_argument("--out", required=True, metavar="DIR", help="the run folder to write")
+    p.add_argument(
+        "--seeds",
+        default=None,
+        metavar="LIST",
+        help="train these seeds (0,1,2 or 0-4) of the same config in one process, each "
+        "bit-identical to its own single-seed run, into DIR/seed-S (overrides --seed)",
+    )
+    p.add_argument(
+        "--checkpoint-every",
+        type=int,
+        default=None,
+        metavar="E",
+        help="episodes between checkpoints (train.checkpoint_every, default 500; 0: final only)",
+    )
+    p.add_argument(
+        "--eval-every",
+        type=int,
+        default=None,
+        metavar="E",
+        help="episodes between greedy held-out evaluations (train.eval_every, "
+        "default 250; 0: final only)",
+    )
+    p.add_argument(
+        "--overwrite", action="store_true", help="replace a run folder that already holds a run"
+    )
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the run in --out from its last checkpoint with its own config.toml; "
+        "the result equals an uninterrupted run",
+    )
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--no-tensorboard", action="store_true", help="no TensorBoard event files")
+    config_options(p)
+    p.set_defaults(func=cmd_train)
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    """Train one agent and write its run folder: config.toml, metrics.csv, evaluations.csv,
+    TensorBoard events in tb/, checkpoints/ and summary.json."""
+    from uavnav.runs import train_runs  # torch: imported only when a command trains
+
+    if args.resume:
+        return _resume_train(args)
+    sets = list(args.set)
+    for flag, key in (
+        (args.episodes, "train.episodes"),
+        (args.seed, "train.seed"),
+        (args.checkpoint_every, "train.checkpoint_every"),
+        (args.eval_every, "train.eval_every"),
+    ):
+        if flag is not None:
+            sets.append(f"{key}={flag}")
+    args.set = sets
+    cfg = run_config(args, agent=args.agent)
+    out = Path(args.out)
+    if args.seeds is not None:
+        seeds = parse_seeds(args.seeds)
+        outs = [out / f"seed-{s}" for s in seeds]
+    else:
+        seeds, outs = [cfg.train.seed], [out]
+    prepare_run_folders(outs, args.overwrite)
+    results = train_runs(
+        cfg, seeds, outs, progress=not args.no_progress, tensorboard=not args.no_tensorboard
+    )
+    stacked = len(seeds) > 1 and C.stacks_seeds(cfg.agent.name)  # a share of one process's time
+    for seed, folder, result in zip(seeds, outs, results, strict=True):
+        ev = result.final_evaluation
+        print(
+            f"{cfg.agent.name} seed {seed}: {result.episodes} episodes, "
+            f"{result.env_steps} env steps in {result.wall_time:.0f} s"
+            f"{' (its share of the stacked seeds)' if stacked else ''} "
+            f"({result.env_steps / max(result.wall_time, 1e-9):,.0f} steps/s); held-out greedy: "
+            f"success {ev.success_rate:.0%}, mean steps {ev.mean_steps:.1f}, "
+            f"optimality gap {gap_text(ev.optimality_gap)}, collisions {ev.collision_rate:.0%}"
+        )
+        print(f"run folder: {folder}")
+    return 0
+
+
+def _resume_train(args: argparse.Namespace) -> int:
+    """``uavnav train --resume --out DIR``: go on from DIR's last resume checkpoint."""
+    from uavnav.train import RESUME_FILE, train  # torch: imported only when a command trains
+
+    given = [
+        flag
+        for flag, value in (
+            ("--agent", args.agent),
+            ("--episodes", args.episodes),
+            ("--seed", args.seed),
+            ("--seeds", args.seeds),
+            ("--config", args.config),
+            ("--set", args.set or None),
+            ("--checkpoint-every", args.checkpoint_every),
+            ("--eval-every", args.eval_every),
+        )
+        if value
+    ]
+    if given:
+        raise UsageError(
+            f"--resume continues with the run's own config.toml; drop {', '.join(given)}"
+        )
+    out = Path(args.out)
+    if not (out / "config.toml").is_file():
+        raise UsageError(f"--resume: {out} holds no run (no config.toml)")
+    if (out / "summary.json").is_file():
+        print(f"{out}: the run is finished; nothing to resume")
+        return 0
+    cfg = C.build(C.load_toml(out / "config.toml"))
+    kwargs = dict(progress=not args.no_progress, tensorboard=not args.no_tensorboard, resume=True)
+    if C.is_sb3(cfg.agent.name):  # no exact resume: train_sb3 says it starts again
+        from uavnav.baselines.sb3 import train_sb3  # torch, and SB3 (optional)
+
+        result = train_sb3(cfg, out, **kwargs)
+    else:
+        where = out / "checkpoints" / RESUME_FILE
+        print(
+            f"resuming {out} from {where}"
+            if where.is_file()
+            else f"{out}: no resume checkpoint yet; starting again from episode 1"
+        )
+        result = train(cfg, out, **kwargs)
+    print(
+        f"{cfg.agent.name} seed {cfg.train.seed}: {result.episodes} episodes done; "
+        f"run folder: {out}"
+    )
+    return 0

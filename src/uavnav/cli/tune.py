@@ -1,0 +1,138 @@
+"""``uavnav tune``: an Optuna study of one agent's settings under a fixed budget."""
+
+from __future__ import annotations
+
+import argparse
+
+from uavnav.api import read_config_file
+from uavnav.cli.common import (
+    UsageError,
+    backend_options,
+    check_backend_options,
+    chosen_backend,
+    config_options,
+    parse_seeds,
+)
+from uavnav.experiments.tune import prepare, tune
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    """``uavnav tune``."""
+    p = subparsers.add_parser(
+        "tune",
+        help="tune one agent's settings with Optuna (the same budget for every agent)",
+        description=cmd_tune.__doc__,
+    )
+    p.add_argument(
+        "--agent",
+        required=True,
+        metavar="AGENT",
+        help="the agent to tune (dqn, double_dqn, noisy_dqn, improved_noisy_dqn, sb3_ppo, "
+        "sb3_dqn, sb3_qrdqn)",
+    )
+    p.add_argument(
+        "--trials",
+        type=int,
+        default=24,
+        help="finished (completed or pruned) trials the study runs to (default 24); rerun "
+        "with more to extend it",
+    )
+    p.add_argument(
+        "--episodes", type=int, default=5000, help="the episode budget of a trial (default 5000)"
+    )
+    p.add_argument(
+        "--seeds", default="0,1", metavar="LIST", help="tuning seeds of every trial (default 0,1)"
+    )
+    p.add_argument(
+        "--out",
+        required=True,
+        metavar="DIR",
+        help="the tuning folder: study.log, AGENT/best.toml, AGENT/trials/, report.md",
+    )
+    p.add_argument(
+        "--space",
+        default=None,
+        metavar="TOML",
+        help="the search space (default: the agent's packaged one, uavnav/configs/spaces/)",
+    )
+    p.add_argument(
+        "--storage",
+        default=None,
+        metavar="URL",
+        help="where the study lives (default DIR/study.log, Optuna's journal file): "
+        "sqlite:///FILE, postgresql://USER:PASS@HOST/DB or mysql://... (every worker given "
+        "the same URL joins the study), or journal:FILE",
+    )
+    p.add_argument(
+        "--eval-every",
+        type=int,
+        default=250,
+        metavar="N",
+        help="episodes between the held-out evaluations that score and prune (default 250)",
+    )
+    p.add_argument(
+        "--eval-maps", type=int, default=30, help="held-out maps per evaluation (default 30)"
+    )
+    p.add_argument(
+        "--pruner",
+        choices=("median", "halving", "none"),
+        default="median",
+        help="median: stop a trial below the median of earlier trials at the same episode, after "
+        "the first fifth of the budget (default); halving: successive halving; none",
+    )
+    p.add_argument(
+        "--startup-trials",
+        type=int,
+        default=8,
+        metavar="N",
+        help="random trials before TPE starts modelling (default 8)",
+    )
+    p.add_argument(
+        "--sampler-seed", type=int, default=0, metavar="S", help="seed of the sampler (default 0)"
+    )
+    backend_options(p)
+    config_options(p)
+    p.add_argument("--no-progress", action="store_true", help="no progress display")
+    p.set_defaults(func=cmd_tune)
+
+
+def cmd_tune(args: argparse.Namespace) -> int:
+    """Tune one agent's settings: an Optuna study (seeded TPE, a pruner fed by the held-out
+    evaluations) whose every trial trains the sampled config on the tuning seeds for the episode
+    budget. Writes DIR/AGENT/best.toml (a config train --config reads) and DIR/report.md with
+    every agent's study in the folder. Rerunning continues the study; a killed trial is run
+    again."""
+    check_backend_options(args)
+    if args.episodes < 1:
+        raise UsageError(f"--episodes: must be at least 1, got {args.episodes}")
+    study = prepare(
+        args.agent,
+        args.out,
+        trials=args.trials,
+        episodes=args.episodes,
+        seeds=parse_seeds(args.seeds),
+        space=args.space,
+        storage=args.storage,
+        eval_every=args.eval_every,
+        eval_maps=args.eval_maps,
+        pruner=args.pruner,
+        startup_trials=args.startup_trials,
+        sampler_seed=args.sampler_seed,
+        config=read_config_file(args.config, args.agent) if args.config else None,
+        overrides=args.set,
+    )
+    backend = chosen_backend(args) if args.backend == "ray" or args.workers else None
+    result = tune(study, backend=backend, progress=not args.no_progress)
+    best = result["best"]
+    print(
+        f"tune {args.agent}: {result['finished']} of {args.trials} trials finished "
+        f"({result['pruned']} pruned), {result['episodes_trained']:,} episodes trained"
+    )
+    if best is not None:
+        print(
+            f"best: trial {best.number}, score {best.value:.4f} (success area "
+            f"{best.user_attrs['success_auc']:.3f}, final success "
+            f"{best.user_attrs['final_success']:.0%}); config: {study.agent_dir / 'best.toml'}"
+        )
+    print(f"report: {study.folder}/report.md")
+    return 0
