@@ -18,7 +18,7 @@ import numbers
 import re
 import sys
 import tomllib
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -56,22 +56,40 @@ NETWORK_NAMES = ["mlp", "noisy", "improved"]
 _DEVICE = re.compile(r"cpu|mps|cuda(:\d+)?")
 
 
-def _check_fields(obj: Any, section: str, rules: Mapping[str, tuple]) -> None:
-    """Type-coerce and range-check the fields named in ``rules``.
+def setting(
+    default: Any,
+    *,
+    low: float | None = None,
+    high: float | None = None,
+    choices: Sequence[str] | None = None,
+) -> Any:
+    """A config field's default and the values it may take: inclusive bounds ``low``/``high``
+    for a number, ``choices`` for a string (read when checked, so a list that grows, such as
+    :data:`NETWORK_NAMES`, is seen whole). The field's annotation gives its type."""
+    return field(default=default, metadata={"low": low, "high": high, "choices": choices})
 
-    A rule is ``(kind, low, high)``: kind ``int``/``float``/``bool``/``str`` (the allowed
-    strings as ``low``, a tuple); ``low``/``high`` inclusive bounds or None.
-    """
-    for name, (kind, low, high) in rules.items():
-        value = getattr(obj, name)
-        where = f"{section}.{name}"
+
+#: the annotations :func:`_check_fields` knows (strings: the module has postponed annotations)
+_KINDS = {"bool": bool, "int": int, "float": float, "str": str}
+
+
+def _check_fields(obj: Any, section: str) -> None:
+    """Type-coerce and range-check every field of the dataclass ``obj`` by its annotation and
+    its :func:`setting`: a bool must be a bool, an int an integer, a float a finite number (both
+    within ``low``/``high``), a str one of ``choices``. A str field without choices is left to
+    its class to check."""
+    for f in dataclasses.fields(obj):
+        kind = _KINDS[f.type]
+        low, high, choices = (f.metadata.get(k) for k in ("low", "high", "choices"))
+        value = getattr(obj, f.name)
+        where = f"{section}.{f.name}"
         if kind is bool:
             if not isinstance(value, bool):
                 raise TypeError(f"{where}: expected true or false, got {value!r}")
             continue
         if kind is str:
-            if value not in low:
-                raise ValueError(f"{where}: must be one of {', '.join(low)}; got {value!r}")
+            if choices is not None and value not in choices:
+                raise ValueError(f"{where}: must be one of {', '.join(choices)}; got {value!r}")
             continue
         if kind is int:
             if not _is_int(value):
@@ -87,27 +105,27 @@ def _check_fields(obj: Any, section: str, rules: Mapping[str, tuple]) -> None:
             raise ValueError(f"{where}: must be at least {low}, got {value}")
         if high is not None and value > high:
             raise ValueError(f"{where}: must be at most {high}, got {value}")
-        object.__setattr__(obj, name, value)
+        object.__setattr__(obj, f.name, value)
 
 
 @dataclass(frozen=True)
 class AgentConfig:
     """The agent: network, exploration, target, target sync, loss, optimiser (docs/agents.md)."""
 
-    name: str = "improved_noisy_dqn"
+    name: str = setting("improved_noisy_dqn", choices=AGENT_NAMES)
     """One of dqn, double_dqn, noisy_dqn, improved_noisy_dqn, or a Stable-Baselines3 baseline:
     sb3_ppo, sb3_dqn, sb3_qrdqn."""
-    network: str = "improved"
+    network: str = setting("improved", choices=NETWORK_NAMES)
     """mlp (2 hidden ReLU layers), noisy (every layer NoisyLinear) or improved (feature
     extractor, residual NoisyLinear blocks, value head)."""
-    encoding: str = "local"
+    encoding: str = setting("local", choices=("raw", "onehot", "local", "raw_window"))
     """How the network reads the paper's vector: raw; onehot (UAV x and y one-hot, the
     obstacle coordinates as an occupancy image); local (UAV cell one-hot and the 5x5 obstacle
     window around it); raw_window (the raw vector followed by that window); see
     uavnav.agents.encoders."""
-    hidden: int = 128
+    hidden: int = setting(128, low=1)
     """Width of every hidden layer."""
-    n_residual_blocks: int = 2
+    n_residual_blocks: int = setting(2, low=0)
     """Residual NoisyLinear blocks of the improved network."""
     residual: bool = True
     """h = h + relu(noisy(h)) in the improved network's blocks (False: h = relu(noisy(h)))."""
@@ -116,64 +134,64 @@ class AgentConfig:
     learn_sigma: bool = True
     """Train the NoisyLinear sigmas with the rest of the network (NoisyNet). False: they stay
     at their initial values, so the noise is exactly sigma x alpha(n), the schedule's."""
-    head_bias_sigma: float = 0.0
+    head_bias_sigma: float = setting(0.0, low=0.0)
     """Initial sigma of the noisy value head's bias noise (the improved network with
     noisy_head, or the NoisyNet head); one draw shifts each action's Q by the same amount in
     every state, a consistent per-action bias while the noise is held. 0: the NoisyLinear
     default, sigma0 / sqrt(hidden)."""
-    exploration: str = "noise"
+    exploration: str = setting("noise", choices=("epsilon", "noise"))
     """epsilon (eps-greedy) or noise (parameter noise of the NoisyLinear layers)."""
-    eps_start: float = 1.0
+    eps_start: float = setting(1.0, low=0.0, high=1.0)
     """Epsilon at step 0 of the eps-greedy schedule."""
-    eps_end: float = 0.05
+    eps_end: float = setting(0.05, low=0.0, high=1.0)
     """Final epsilon."""
-    eps_decay_steps: int = 50_000
+    eps_decay_steps: int = setting(50_000, low=1)
     """Steps over which epsilon decays linearly."""
-    sigma0: float = 0.5
+    sigma0: float = setting(0.5, low=0.0)
     """NoisyLinear initial noise sigma0 (sigma = sigma0 / sqrt(fan_in))."""
     adaptive_alpha: bool = True
     """Scale the noise by alpha(n) (else alpha = 1)."""
-    alpha_max: float = 1.0
+    alpha_max: float = setting(1.0, low=0.0)
     """alpha at step 0."""
-    alpha_min: float = 0.1
+    alpha_min: float = setting(0.1, low=0.0)
     """alpha after alpha_decay_steps."""
-    alpha_decay_steps: int = 50_000
+    alpha_decay_steps: int = setting(50_000, low=1)
     """T_decay of alpha(n)."""
     performance_gain: bool = True
     """Multiply alpha by g(P): 1.2 if P < 0.3, 0.9 if P > 0.8, else 1.0."""
-    noise_reset_every: int = 10
+    noise_reset_every: int = setting(10, low=1)
     """k: resample the noise every k environment steps."""
     double: bool = True
     """Double-DQN target (select with the online network, evaluate with the target)."""
-    target_update: str = "soft"
+    target_update: str = setting("soft", choices=("hard", "soft"))
     """hard (copy every target_update_every steps) or soft (Polyak tau every update)."""
-    target_update_every: int = 1000
+    target_update_every: int = setting(1000, low=1)
     """C: steps between hard target copies."""
-    tau: float = 0.005
+    tau: float = setting(0.005, low=0.0, high=1.0)
     """Soft-update rate."""
-    loss: str = "mse"
+    loss: str = setting("mse", choices=("mse", "huber"))
     """mse or huber."""
-    loss_smoothing: float = 0.1
+    loss_smoothing: float = setting(0.1, low=0.0, high=1.0)
     """lambda of the smoothed loss L_hat = lambda L + (1 - lambda) L_hat_prev (1: off)."""
-    lr: float = 3e-4
+    lr: float = setting(3e-4, low=0.0)
     """Adam learning rate."""
-    lr_schedule: str = "warmup_cosine"
+    lr_schedule: str = setting("warmup_cosine", choices=("constant", "warmup_cosine"))
     """constant, or warmup_cosine (linear warm-up, cosine to 0 at T_total)."""
-    warmup_steps: int = 1000
+    warmup_steps: int = setting(1000, low=0)
     """Linear warm-up steps of the warmup_cosine schedule."""
-    gamma: float = 0.99
+    gamma: float = setting(0.99, low=0.0, high=1.0)
     """Discount factor."""
-    batch_size: int = 64
+    batch_size: int = setting(64, low=1)
     """Minibatch size."""
-    buffer_size: int = 50_000
+    buffer_size: int = setting(50_000, low=1)
     """Replay capacity."""
-    learning_starts: int = 64
+    learning_starts: int = setting(64, low=0)
     """Gradient steps begin once the buffer holds more than this many transitions."""
-    train_every: int = 1
+    train_every: int = setting(1, low=1)
     """Env steps between gradient updates."""
-    gradient_steps: int = 1
+    gradient_steps: int = setting(1, low=1)
     """Gradient steps per update."""
-    grad_clip: float = 10.0
+    grad_clip: float = setting(10.0, low=0.0)
     """Gradient-norm clip (0: off)."""
     fast_path: bool = True
     """Compute gradients with the hand-written backward pass (uavnav.agents.handgrad) where it
@@ -183,49 +201,7 @@ class AgentConfig:
     stay NumPy; runs on another device round differently from CPU runs)."""
 
     def __post_init__(self) -> None:
-        _check_fields(
-            self,
-            "agent",
-            {
-                "name": (str, AGENT_NAMES, None),
-                "network": (str, tuple(NETWORK_NAMES), None),
-                "encoding": (str, ("raw", "onehot", "local", "raw_window"), None),
-                "hidden": (int, 1, None),
-                "n_residual_blocks": (int, 0, None),
-                "residual": (bool, None, None),
-                "noisy_head": (bool, None, None),
-                "learn_sigma": (bool, None, None),
-                "head_bias_sigma": (float, 0.0, None),
-                "exploration": (str, ("epsilon", "noise"), None),
-                "eps_start": (float, 0.0, 1.0),
-                "eps_end": (float, 0.0, 1.0),
-                "eps_decay_steps": (int, 1, None),
-                "sigma0": (float, 0.0, None),
-                "adaptive_alpha": (bool, None, None),
-                "alpha_max": (float, 0.0, None),
-                "alpha_min": (float, 0.0, None),
-                "alpha_decay_steps": (int, 1, None),
-                "performance_gain": (bool, None, None),
-                "noise_reset_every": (int, 1, None),
-                "double": (bool, None, None),
-                "target_update": (str, ("hard", "soft"), None),
-                "target_update_every": (int, 1, None),
-                "tau": (float, 0.0, 1.0),
-                "loss": (str, ("mse", "huber"), None),
-                "loss_smoothing": (float, 0.0, 1.0),
-                "lr": (float, 0.0, None),
-                "lr_schedule": (str, ("constant", "warmup_cosine"), None),
-                "warmup_steps": (int, 0, None),
-                "gamma": (float, 0.0, 1.0),
-                "batch_size": (int, 1, None),
-                "buffer_size": (int, 1, None),
-                "learning_starts": (int, 0, None),
-                "train_every": (int, 1, None),
-                "gradient_steps": (int, 1, None),
-                "grad_clip": (float, 0.0, None),
-                "fast_path": (bool, None, None),
-            },
-        )
+        _check_fields(self, "agent")
         if not isinstance(self.device, str) or not _DEVICE.fullmatch(self.device):
             raise ValueError(f"agent.device: must be cpu, cuda, cuda:N or mps; got {self.device!r}")
         if is_sb3(self.name):  # before the checks of fields it does not read
@@ -412,38 +388,25 @@ class TrainConfig:
     """The run: length, seed, evaluation and checkpoint cadence (README.md, "Training and
     evaluating")."""
 
-    episodes: int = 5000
+    episodes: int = setting(5000, low=1)
     """Training episodes (T_total = episodes * max_steps for the learning-rate schedule)."""
-    seed: int = 0
+    seed: int = setting(0, low=0)
     """One seed drives numpy, torch, the env and the buffer."""
-    eval_every: int = 250
+    eval_every: int = setting(250, low=0)
     """Episodes between greedy evaluations on the held-out maps (0: only at the end)."""
-    eval_maps: int = 50
+    eval_maps: int = setting(50, low=1)
     """Held-out maps per evaluation."""
-    eval_seed: int = 10_000
+    eval_seed: int = setting(10_000, low=0)
     """Seed of the held-out maps, disjoint from training seeds."""
-    checkpoint_every: int = 500
+    checkpoint_every: int = setting(500, low=0)
     """Episodes between checkpoints (0: only the final one)."""
-    success_window: int = 100
+    success_window: int = setting(100, low=1)
     """Episodes in the success rate P_n of g(P) and in the progress display."""
-    torch_threads: int = 1
+    torch_threads: int = setting(1, low=1)
     """torch.set_num_threads for the run."""
 
     def __post_init__(self) -> None:
-        _check_fields(
-            self,
-            "train",
-            {
-                "episodes": (int, 1, None),
-                "seed": (int, 0, None),
-                "eval_every": (int, 0, None),
-                "eval_maps": (int, 1, None),
-                "eval_seed": (int, 0, None),
-                "checkpoint_every": (int, 0, None),
-                "success_window": (int, 1, None),
-                "torch_threads": (int, 1, None),
-            },
-        )
+        _check_fields(self, "train")
 
 
 @dataclass(frozen=True)
@@ -452,39 +415,26 @@ class Sb3Config:
     with our agents are [agent] fields). Each field names the baseline that reads it; the other
     agents ignore it, so that one preset's [sb3] table can serve several agents."""
 
-    ppo_n_envs: int = 8
+    ppo_n_envs: int = setting(8, low=1)
     """sb3_ppo: envs stepped in turn (a DummyVecEnv; rl-zoo's usual 8, SB3 takes what it is
     given). sb3_dqn and sb3_qrdqn step one env."""
-    n_steps: int = 2048
+    n_steps: int = setting(2048, low=2)
     """sb3_ppo: steps per env in each rollout (a rollout is n_steps x ppo_n_envs steps)."""
-    n_epochs: int = 10
+    n_epochs: int = setting(10, low=1)
     """sb3_ppo: passes over each rollout."""
-    ent_coef: float = 0.0
+    ent_coef: float = setting(0.0, low=0.0)
     """sb3_ppo: weight of the entropy bonus."""
-    clip_range: float = 0.2
+    clip_range: float = setting(0.2, low=0.0)
     """sb3_ppo: clip of the probability ratio."""
-    gae_lambda: float = 0.95
+    gae_lambda: float = setting(0.95, low=0.0, high=1.0)
     """sb3_ppo: lambda of the generalised advantage estimate."""
-    vf_coef: float = 0.5
+    vf_coef: float = setting(0.5, low=0.0)
     """sb3_ppo: weight of the value loss."""
-    n_quantiles: int = 200
+    n_quantiles: int = setting(200, low=1)
     """sb3_qrdqn: quantiles of the return distribution."""
 
     def __post_init__(self) -> None:
-        _check_fields(
-            self,
-            "sb3",
-            {
-                "ppo_n_envs": (int, 1, None),
-                "n_steps": (int, 2, None),
-                "n_epochs": (int, 1, None),
-                "ent_coef": (float, 0.0, None),
-                "clip_range": (float, 0.0, None),
-                "gae_lambda": (float, 0.0, 1.0),
-                "vf_coef": (float, 0.0, None),
-                "n_quantiles": (int, 1, None),
-            },
-        )
+        _check_fields(self, "sb3")
         if self.clip_range == 0.0:
             raise ValueError("sb3.clip_range: must be positive (0 would never move the policy)")
 
