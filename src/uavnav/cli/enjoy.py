@@ -184,7 +184,8 @@ def with_step_bar(frames: list[np.ndarray], max_steps: int) -> list[np.ndarray]:
 def write_gif(frames: list[np.ndarray], path: str | os.PathLike, fps: float) -> Path:
     """An animated GIF of ``frames`` (RGB arrays), one every ``1/fps`` seconds, the last held
     for a second more; written atomically."""
-    from PIL import Image  # Pillow (matplotlib's image library): only to write a GIF
+    # Pillow (with matplotlib), slow to import: only for a GIF
+    from PIL import Image
 
     images = [Image.fromarray(f) for f in frames]
     frame_ms = max(round(100 / fps), 2) * 10  # GIF timing is in 10 ms units, 20 ms the least

@@ -79,7 +79,8 @@ def cmd_map(args: argparse.Namespace) -> int:
             end="",
         )
     if args.out:
-        from uavnav.plots import plot_map, save_figure  # matplotlib: only when drawing
+        # matplotlib is slow to import: only to draw
+        from uavnav.plots import plot_map, save_figure
 
         a = cfg.grid_size
         fig = plot_map(

@@ -152,7 +152,8 @@ def _evaluate(args: argparse.Namespace, policy, json_path, prefix: str = "") -> 
         if not prefix:
             print(f"written to {json_path}")
     if args.render:
-        from uavnav.plots import plot_trajectories, save_figure  # matplotlib: only to draw
+        # matplotlib is slow to import: only to draw
+        from uavnav.plots import plot_trajectories, save_figure
 
         fig = plot_trajectories(
             env,

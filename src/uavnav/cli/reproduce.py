@@ -187,7 +187,8 @@ def cmd_plot(args: argparse.Namespace) -> int:
             f"{folder}: not a reproduction folder (no reproduce.json), a tuning folder (no "
             "study.log) or a run folder (no config.toml and metrics.csv)"
         )
-    from uavnav.plots import write_run_figures  # matplotlib: only to draw
+    # matplotlib is slow to import: only to draw
+    from uavnav.plots import write_run_figures
 
     print(f"learning curves: {write_run_figures(folder, runs)}")
     return 0

@@ -83,7 +83,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 def cmd_train(args: argparse.Namespace) -> int:
     """Train one agent and write its run folder: config.toml, metrics.csv, evaluations.csv,
     TensorBoard events in tb/, checkpoints/ and summary.json."""
-    from uavnav.runs import train_runs  # torch: imported only when a command trains
+    # torch is slow to import: only to train
+    from uavnav.runs import train_runs
 
     if args.resume:
         return _resume_train(args)
@@ -125,7 +126,8 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 def _resume_train(args: argparse.Namespace) -> int:
     """``uavnav train --resume --out DIR``: go on from DIR's last resume checkpoint."""
-    from uavnav.train import RESUME_FILE, train  # torch: imported only when a command trains
+    # torch is slow to import: only to train
+    from uavnav.train import RESUME_FILE, train
 
     given = [
         flag
@@ -154,7 +156,8 @@ def _resume_train(args: argparse.Namespace) -> int:
     cfg = C.build(C.load_toml(out / "config.toml"))
     kwargs = dict(progress=not args.no_progress, tensorboard=not args.no_tensorboard, resume=True)
     if C.is_sb3(cfg.agent.name):  # no exact resume: train_sb3 says it starts again
-        from uavnav.baselines.sb3 import train_sb3  # torch, and SB3 (optional)
+        # torch, and SB3 (optional): only for SB3
+        from uavnav.baselines.sb3 import train_sb3
 
         result = train_sb3(cfg, out, **kwargs)
     else:
