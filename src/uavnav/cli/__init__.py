@@ -2,7 +2,7 @@
 ``evaluate``, ``enjoy``, ``export``, ``reproduce``/``sweep``/``plot``, ``tune``, ``config``),
 each with ``add_parser(subparsers)`` and its handler; :mod:`~uavnav.cli.common` holds what they
 share and :mod:`~uavnav.cli.docs` writes docs/cli.md from the parser. It may import every other
-part of uavnav; nothing in uavnav imports it.
+part of uavnav; only ``python -m uavnav`` imports it.
 
 Bad input ends in one line on stderr naming the problem and exit code 2, never a traceback
 (set ``UAVNAV_DEBUG=1`` to see the traceback).
