@@ -1,7 +1,8 @@
-"""The UAVNav environment: grid, layouts, signal model, reward terms, the Gymnasium env and
-its numpy-batched vector env."""
+"""The UAVNav environment: grid, layouts, signal model, reward terms, the Gymnasium env, its
+numpy-batched vector env and the local observation's wrappers."""
 
 from uavnav.env.config import EnvConfig
+from uavnav.env.encodings import LocalObservation, LocalVectorObservation, local_features
 from uavnav.env.layouts import PAPER_LAYOUT, default_layout, generate_layout
 from uavnav.env.uavnav_env import UAVNavEnv
 from uavnav.env.vector import UAVNavVectorEnv
@@ -12,8 +13,11 @@ __all__ = [
     "ENV_ID",
     "PAPER_LAYOUT",
     "EnvConfig",
+    "LocalObservation",
+    "LocalVectorObservation",
     "UAVNavEnv",
     "UAVNavVectorEnv",
     "default_layout",
     "generate_layout",
+    "local_features",
 ]

@@ -66,11 +66,13 @@ else:
         :class:`~uavnav.env.config.EnvConfig` field, or ``config=``, and ``draws``, as
         :class:`~uavnav.env.vector.UAVNavVectorEnv` takes them);
         ``UAVNavVecEnv(gymnasium.make_vec("uavnav/UAVNav-v0", num_envs=8,
-        vectorization_mode="vector_entry_point"))`` adapts one made already.
+        vectorization_mode="vector_entry_point"))`` adapts one made already, wrapped or not
+        (``uavnav/UAVNav-local-v0`` gives the local observation,
+        :class:`~uavnav.env.encodings.LocalVectorObservation`).
 
         ``seed(s)`` seeds sub-env ``i`` with ``s + i`` at the next ``reset`` (SB3's rule);
         ``set_options`` passes ``{"random_obstacles": ...}`` per sub-env. ``get_attr`` reads
-        the vector env's attributes (indexed per sub-env for :data:`PER_SUB_ENV`);
+        the (unwrapped) vector env's attributes (indexed per sub-env for :data:`PER_SUB_ENV`);
         ``env_method`` calls a method of the vector env once and repeats its result per
         index; ``set_attr`` sets one on the vector env, for every sub-env at once. No
         rendering: the vector env does not render.
@@ -87,21 +89,22 @@ else:
                 venv = UAVNavVectorEnv(num_envs, config=config, draws=draws, **env_kwargs)
             else:
                 venv = num_envs
-                if not isinstance(venv, UAVNavVectorEnv):
+                if not isinstance(getattr(venv, "unwrapped", None), UAVNavVectorEnv):
                     raise TypeError(
-                        "num_envs: expected a number of envs or a UAVNavVectorEnv (without "
-                        f"wrappers), got {type(venv).__name__}"
+                        "num_envs: expected a number of envs or a UAVNavVectorEnv (wrapped or "
+                        f"not), got {type(venv).__name__}"
                     )
                 if config is not None or env_kwargs:
                     raise TypeError("pass either a UAVNavVectorEnv or env arguments, not both")
-            self.venv = venv  # get_attr, which VecEnv.__init__ calls, reads it
+            self.venv = venv  # steps and resets, through its wrappers
+            self.base = venv.unwrapped  # get_attr, which VecEnv.__init__ calls, reads it
             self._actions: np.ndarray | None = None
             super().__init__(venv.num_envs, venv.single_observation_space, venv.single_action_space)
 
         @property
         def config(self):
             """The :class:`~uavnav.env.config.EnvConfig` of every sub-env."""
-            return self.venv.config
+            return self.base.config
 
         def reset(self):
             n = self.num_envs
@@ -146,7 +149,7 @@ else:
             self.venv.close()
 
         def get_attr(self, attr_name: str, indices=None) -> list[Any]:
-            value = getattr(self.venv, attr_name)
+            value = getattr(self.base, attr_name)
             ids = list(self._get_indices(indices))
             per_sub_env = (
                 isinstance(value, (tuple, list, np.ndarray)) and len(value) == self.num_envs
@@ -160,12 +163,12 @@ else:
                 raise ValueError(
                     f"set_attr({attr_name!r}): the sub-envs are one vector env; set it for all"
                 )
-            setattr(self.venv, attr_name, value)
+            setattr(self.base, attr_name, value)
 
         def env_method(
             self, method_name: str, *method_args, indices=None, **method_kwargs
         ) -> list[Any]:
-            result = getattr(self.venv, method_name)(*method_args, **method_kwargs)
+            result = getattr(self.base, method_name)(*method_args, **method_kwargs)
             return [result for _ in self._get_indices(indices)]
 
         def env_is_wrapped(self, wrapper_class: type, indices=None) -> list[bool]:
