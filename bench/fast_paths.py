@@ -12,10 +12,10 @@ subnormals flushed (``uavnav.train.configure_torch(1)``):
   reproduction presets' stacked seeds); us per call;
 - ``train``: ``uavnav.train.train`` of seed 0 for ``--episodes`` episodes (the final evaluation
   only, on 2 maps, no checkpoints, TensorBoard or progress bar), fast path off against on; us
-  per env step (env-steps/s beside it); ``--skip-runs`` leaves these out;
-- ``LocalView N rows``: ``LocalView.features_torch`` (the reference) against
-  ``LocalView.forward`` (its NumPy path) on 1 row (acting), 128 (a single-seed learn step's
-  obs and next_obs) and 640 (the same at S = 5); us per call.
+  per env step (env-steps/s beside it); ``--skip-runs`` leaves these out.
+
+The ``local`` encoding has one definition, the env's NumPy one (``bench/local_encoding.py``
+times it).
 
 Reference and fast run alternately, A B A B, for ``--rounds`` rounds after a warm-up; each
 case prints the median of each and the ratio reference / fast (over 1: the fast path is
@@ -37,7 +37,6 @@ import torch
 from train_throughput import random_batches
 from uavnav import config as C
 from uavnav.agents.buffer import ReplayBufferSamples
-from uavnav.agents.encoders import LocalView, make_encoder
 from uavnav.agents.variants import EnsembleAgent
 from uavnav.train import configure_torch, train
 
@@ -118,21 +117,6 @@ def train_case(agent: str, episodes: int, rounds: int) -> tuple[float, float, li
     return float(np.median(times[0])), float(np.median(times[1])), steps
 
 
-def encoder_cases(config: C.RunConfig, rounds: int) -> list[tuple[str, float, float]]:
-    batch, _ = stacked_batch(config, STACKED)
-    every = torch.cat((batch.observations, batch.next_observations), dim=1)  # [5, 128, dim]
-    enc, _ = make_encoder("local", config.env.grid_size, every.shape[-1])
-    if type(enc) is not LocalView:
-        raise SystemExit(f"error: the local encoder is {type(enc).__name__}, not LocalView")
-    rows = []
-    for n, obs in ((1, every[0, :1]), (128, every[0]), (640, every.reshape(-1, every.shape[-1]))):
-        if not torch.equal(enc(obs), enc.features_torch(obs)):
-            raise SystemExit(f"error: LocalView.forward disagrees with features_torch at {n} rows")
-        ref, fast = interleaved(lambda o=obs: enc.features_torch(o), lambda o=obs: enc(o), rounds)
-        rows.append((f"LocalView {n} row{'s' * (n > 1)}", ref, fast))
-    return rows
-
-
 def show(name: str, ref: float, fast: float, unit: str, note: str = "") -> None:
     print(
         f"{name:<34} reference {ref:9,.1f} fast {fast:9,.1f} {unit}  ratio {ref / fast:5.2f}x"
@@ -179,9 +163,6 @@ def main() -> None:
             note += f"-{max(steps):,})" if min(steps) != max(steps) else ")"
             show(name, ref, fast, "us/step", note)
             table.append((name, ref, fast, "us/step"))
-    for name, ref, fast in encoder_cases(C.build({}, [], agent=args.agents[0]), args.rounds):
-        show(name, ref, fast, "us/call")
-        table.append((name, ref, fast, "us/call"))
 
     print(f"\nmedians of {args.rounds} interleaved round(s); ratio = reference / fast")
     print(f"{'case':<34} {'reference':>10} {'fast':>10} {'unit':>8} {'ratio':>7}")

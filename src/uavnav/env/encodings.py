@@ -5,7 +5,7 @@ The paper's vector gives each obstacle as two scalar coordinates; an MLP fed it 
 walls out of smooth functions of them. The local features say the same thing about the UAV's
 surroundings directly: ``[onehot(UAV cell, A*A, index x*A + y), the 5 x 5 window of obstacles
 centred on the UAV (index (dx + 2) * 5 + (dy + 2), cells off the grid count as blocked),
-sigma]``, ``A*A + 26`` values in ``{0, 1}`` and sigma, whatever the number of obstacles.
+sigma]``: ``A*A + 25`` values in ``{0, 1}``, then sigma, whatever the number of obstacles.
 
 :func:`local_features` reads the paper observation (``n_obstacles`` given) or the grid
 observation (``n_obstacles=None``) and gives the same features for the same state.
