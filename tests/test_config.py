@@ -84,18 +84,19 @@ def test_bad_values_name_the_field(overrides, error, message):
         C.build({}, overrides)
 
 
-def test_removed_compile_field_false_is_dropped_true_is_refused(tmp_path):
-    """Run folders written while agent.compile existed hold ``compile = false``: it is
-    accepted and dropped; ``true`` asked for the removed compiled step and stops the build."""
+def test_removed_speed_fields_are_accepted_and_ignored_with_one_note(tmp_path, capsys, monkeypatch):
+    """Old configs and run folders hold ``agent.fast_path`` / ``agent.compile``: they build as
+    without the field, with one line on stderr, once per field."""
+    monkeypatch.setattr(C, "_NOTED", set())
     path = tmp_path / "old.toml"
-    path.write_text('[agent]\nname = "dqn"\ncompile = false\n')
-    assert C.build(C.load_toml(path)) == C.build(agent="dqn")
-    assert C.build({}, ["agent.compile=false"]) == C.build()
-    assert not hasattr(C.build().agent, "compile") and C.build().agent.fast_path is True
-    for data, overrides in (({"agent": {"compile": True}}, []), ({}, ["agent.compile=true"])):
-        with pytest.raises(ValueError, match=r"^agent\.compile: ") as err:
-            C.build(data, overrides)
-        assert "\n" not in str(err.value)
+    path.write_text('[agent]\nname = "improved_noisy_dqn"\nfast_path = true\ncompile = false\n')
+    assert C.build(C.load_toml(path)) == C.build(agent="improved_noisy_dqn")
+    assert C.build({}, ["agent.fast_path=false", "agent.compile=true"]) == C.build()
+    notes = capsys.readouterr().err.splitlines()
+    assert len(notes) == 2, notes
+    assert notes[0].startswith("note: agent.fast_path is ignored") and "autograd" in notes[0]
+    assert notes[1].startswith("note: agent.compile is ignored")
+    assert not hasattr(C.build().agent, "fast_path") and "fast_path" not in C.to_toml(C.build())
 
 
 def test_unreadable_and_malformed_files(tmp_path):

@@ -175,9 +175,6 @@ class AgentConfig:
     """Gradient steps per update."""
     grad_clip: float = 10.0
     """Gradient-norm clip (0: off)."""
-    fast_path: bool = True
-    """Compute gradients with the hand-written backward pass (uavnav.agents.handgrad) where it
-    is checked at build time to match the network's autograd gradients; false: autograd."""
     device: str = "cpu"
     """Where the agent's tensors live: cpu, cuda, cuda:N or mps (the env and the replay buffer
     stay NumPy; runs on another device round differently from CPU runs)."""
@@ -223,7 +220,6 @@ class AgentConfig:
                 "train_every": (int, 1, None),
                 "gradient_steps": (int, 1, None),
                 "grad_clip": (float, 0.0, None),
-                "fast_path": (bool, None, None),
             },
         )
         if not isinstance(self.device, str) or not _DEVICE.fullmatch(self.device):
@@ -617,15 +613,26 @@ def merge(data: dict[str, dict[str, Any]], overrides: list[str]) -> dict[str, di
     return out
 
 
+#: fields of removed speed machinery: old configs and run folders still hold them
+REMOVED_FIELDS = {
+    "fast_path": "the hand-written gradients were removed; every network trains through autograd",
+    "compile": "the compiled gradient step was removed; every network trains through autograd",
+}
+_NOTED: set[str] = set()
+
+
 def _drop_removed(agent: dict[str, Any]) -> None:
-    """Accept ``agent.compile = false`` from run folders written while the field existed."""
-    if agent.get("compile") is False:
-        del agent["compile"]
-    elif "compile" in agent:
-        raise ValueError(
-            "agent.compile: the compiled gradient step was removed (it was a second definition "
-            "of the update); drop the field"
-        )
+    """Accept and ignore :data:`REMOVED_FIELDS` (a one-line note, once per field), so old
+    configs and old run folders' config.toml keep loading."""
+    for key, why in REMOVED_FIELDS.items():
+        if key not in agent:
+            continue
+        value = agent.pop(key)
+        if not isinstance(value, bool):
+            raise TypeError(f"agent.{key}: expected true or false, got {value!r}")
+        if key not in _NOTED:
+            _NOTED.add(key)
+            print(f"note: agent.{key} is ignored ({why})", file=sys.stderr)
 
 
 def build(

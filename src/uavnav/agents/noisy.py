@@ -5,7 +5,7 @@ docs/agents.md, "Networks").
 ``eps_w = f(eps_out) f(eps_in)^T``, ``eps_b = f(eps_out)`` and ``f(x) = sign(x) sqrt(|x|)``.
 
 The drawn noise lives in registered buffers, so ``state_dict`` (and therefore a checkpoint)
-carries it, and new noise is drawn only by :meth:`NoisyLinear.reset_noise`, from a
+carries it, and new noise is drawn only through :func:`draw_noise`, from a
 ``torch.Generator`` the caller owns: noise is reproducible and checkpointable.
 """
 
@@ -21,6 +21,28 @@ from torch import nn
 def signed_sqrt(x: torch.Tensor) -> torch.Tensor:
     """The factorised-noise transform ``f(x) = sign(x) * sqrt(|x|)`` (paper, Fortunato et al. 3)."""
     return x.sign() * x.abs().sqrt()
+
+
+def draw_noise(
+    in_features: int,
+    out_features: int,
+    generator: torch.Generator | None = None,
+    device: torch.device | str | None = None,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """One layer's raw draws ``(eps_in, eps_out)`` ~ N(0, 1), in that order, from ``generator``
+    (on its device, so a CPU generator drives a GPU layer reproducibly). The one definition of
+    a noise draw: every noisy layer, single or stacked, draws through it."""
+    eps_in = torch.randn(in_features, generator=generator, device=device)
+    eps_out = torch.randn(out_features, generator=generator, device=device)
+    return eps_in, eps_out
+
+
+def factorised_noise(
+    eps_in: torch.Tensor, eps_out: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(eps_w, eps_b) = (f(eps_out) f(eps_in)^T, f(eps_out))`` over any leading axes."""
+    f_in, f_out = signed_sqrt(eps_in), signed_sqrt(eps_out)
+    return f_out.unsqueeze(-1) * f_in.unsqueeze(-2), f_out
 
 
 class NoisyLinear(nn.Module):
@@ -88,24 +110,19 @@ class NoisyLinear(nn.Module):
 
     @torch.no_grad()
     def reset_noise(self, generator: torch.Generator | None = None) -> None:
-        """Draw new ``eps_in``, ``eps_out`` ~ N(0, 1) and refresh the factorised noise.
-
-        The draw happens on the generator's device (so a CPU generator drives a GPU layer
-        reproducibly) and is then copied into the buffers.
-        """
+        """Draw new ``eps_in``, ``eps_out`` ~ N(0, 1) (:func:`draw_noise`) and refresh the
+        factorised noise."""
         device = generator.device if generator is not None else self.eps_in.device
-        eps_in = torch.randn(self.in_features, generator=generator, device=device)
-        eps_out = torch.randn(self.out_features, generator=generator, device=device)
-        self.set_noise(eps_in, eps_out)
+        self.set_noise(*draw_noise(self.in_features, self.out_features, generator, device))
 
     @torch.no_grad()
     def set_noise(self, eps_in: torch.Tensor, eps_out: torch.Tensor) -> None:
         """Use the given raw draws: ``eps_w = f(eps_out) f(eps_in)^T``, ``eps_b = f(eps_out)``."""
         self.eps_in.copy_(eps_in)
         self.eps_out.copy_(eps_out)
-        f_in, f_out = signed_sqrt(self.eps_in), signed_sqrt(self.eps_out)
-        self.weight_epsilon.copy_(torch.outer(f_out, f_in))
-        self.bias_epsilon.copy_(f_out)
+        weight_epsilon, bias_epsilon = factorised_noise(self.eps_in, self.eps_out)
+        self.weight_epsilon.copy_(weight_epsilon)
+        self.bias_epsilon.copy_(bias_epsilon)
 
     @property
     def alpha(self) -> float:

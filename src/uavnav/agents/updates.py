@@ -50,15 +50,15 @@ def trained_pairs(target: Params, online: Params) -> tuple[list[torch.Tensor], l
 @torch.no_grad()
 def soft_update(target: Params, online: Params, tau: float) -> None:
     """Polyak update ``theta_target <- tau * theta + (1 - tau) * theta_target``, in place
-    (paper's soft update, ``tau = 0.005``), as one fused ``torch._foreach_lerp_``."""
+    (paper's soft update, ``tau = 0.005``)."""
     if not 0.0 <= tau <= 1.0:
         raise ValueError(f"soft_update: tau must lie in [0, 1], got {tau}")
-    target_params, online_params = _paired_parameters(target, online)
-    torch._foreach_lerp_(target_params, online_params, tau)
+    for t, o in zip(*_paired_parameters(target, online), strict=True):
+        t.lerp_(o, tau)
 
 
 @torch.no_grad()
 def hard_update(target: Params, online: Params) -> None:
     """``theta_target <- theta``, in place (DQN's periodic target replacement)."""
-    target_params, online_params = _paired_parameters(target, online)
-    torch._foreach_copy_(target_params, online_params)
+    for t, o in zip(*_paired_parameters(target, online), strict=True):
+        t.copy_(o)

@@ -6,15 +6,16 @@ their :class:`~uavnav.config.AgentConfig`: which network, which exploration, whi
 which target sync, which loss and which learning-rate schedule. :class:`EnsembleAgent` wires
 those parts together once for ``S`` seeds trained as one batch (:mod:`uavnav.agents.stacked`);
 :class:`Agent` is the single-seed agent, an ensemble of one member with a single-seed interface.
-There is one ``learn``, one TD loss, one optimiser step and one network definition.
+There is one ``learn``, one TD loss, one optimiser step and one network definition; every
+gradient comes from ``loss.backward()`` and the optimiser is ``torch.optim.Adam``.
 
 Member ``i`` is initialised, explores, draws noise and learns as the single-seed agent of its
 seed: its network from ``torch.manual_seed(seed)``, its noise from its own
 ``torch.Generator(seed + 1)``, its eps-greedy draws from its own numpy generator ``(seed + 2)``,
 its ``alpha(n)`` from its own success rate. All members take the same env-step count and
 updates (the caller steps them together), so epsilon, the lr schedule and the hard-update
-clock are shared. With ``torch.set_num_threads(1)`` on CPU member ``i`` is bit for bit the
-single-seed agent of its seed (tested end to end).
+clock are shared. Member ``i`` equals the single-seed agent of its seed to float rounding
+(batched products may add in another order).
 """
 
 from __future__ import annotations
@@ -27,7 +28,6 @@ import torch
 
 from uavnav.agents.buffer import ReplayBufferSamples
 from uavnav.agents.encoders import make_encoder
-from uavnav.agents.handgrad import HandGrad, td_gradients
 from uavnav.agents.networks import (
     EncodedQNetwork,
     ImprovedNoisyQNetwork,
@@ -36,7 +36,12 @@ from uavnav.agents.networks import (
     QNetwork,
 )
 from uavnav.agents.noisy import NoisyLinear, freeze_sigmas
-from uavnav.agents.optim import EnsembleAdam, clip_grad_norm_per_member_
+from uavnav.agents.optim import (
+    clip_grad_norm_per_member_,
+    load_member_adam_state,
+    member_adam_state,
+    select_adam_members,
+)
 from uavnav.agents.schedules import (
     adaptive_alpha,
     constant_scheduler,
@@ -44,13 +49,7 @@ from uavnav.agents.schedules import (
     noise_reset_due,
     warmup_cosine_scheduler,
 )
-from uavnav.agents.stacked import (
-    EnsembleQNetwork,
-    NoiseRows,
-    check_stacked,
-    probe_features,
-    redraw_members,
-)
+from uavnav.agents.stacked import EnsembleQNetwork, check_seeds_apart
 from uavnav.agents.targets import (
     SmoothedLoss,
     bootstrap_discount,
@@ -79,7 +78,8 @@ NETWORKS: dict[str, Callable[[AgentConfig, int, int], QNetwork]] = {
 
 def register_network(name: str, build: Callable[[AgentConfig, int, int], QNetwork]) -> None:
     """Make ``agent.network = name`` build ``build(cfg, in_dim, n_actions)`` (docs/extending.md):
-    single-seed and stacked training, acting and evaluation all use that module."""
+    single-seed and stacked training, acting and evaluation all use that module, through
+    autograd."""
     NETWORKS[name] = build
     if name not in NETWORK_NAMES:
         NETWORK_NAMES.append(name)
@@ -127,32 +127,26 @@ class EnsembleAgent:
             for seed in seeds:
                 torch.manual_seed(seed)  # the network initialisation of this seed
                 singles.append(make_network(cfg, obs_dim, n_actions, grid_size))
+        body = singles[0].body if isinstance(singles[0], EncodedQNetwork) else singles[0]
+        check_seeds_apart(body, make_encoder(cfg.encoding, grid_size, obs_dim)[1])
         self.device = torch.device(cfg.device)
-        self.online = EnsembleQNetwork(singles)
-        check_stacked(self.online, singles)
-        self.online.to(self.device)
+        self.online = EnsembleQNetwork(singles).to(self.device)
         self.target = EnsembleQNetwork(singles).to(self.device)
         self.target.train()  # the target's noise is active too (resampled with the online's)
         self.noise_generators = [torch.Generator(self.device).manual_seed(s + 1) for s in seeds]
         self.rngs = [np.random.default_rng(s + 2) for s in seeds]
-        # parameter lists kept once: the hot path would otherwise walk the module tree per step
-        self._online_params = list(self.online.parameters())
-        self._target_params = list(self.target.parameters())
         # the online parameters the optimiser trains, and their targets for the soft update
-        self._soft_target, self.trained_params = trained_pairs(
-            self._target_params, self._online_params
-        )
-        self.optimizer = EnsembleAdam(self.trained_params, lr=cfg.lr)
+        self._soft_target, self.trained_params = trained_pairs(self.target, self.online)
+        self.optimizer = torch.optim.Adam(self.trained_params, lr=cfg.lr, fused=True)
         if cfg.lr_schedule == "warmup_cosine":
             self.scheduler = warmup_cosine_scheduler(self.optimizer, cfg.warmup_steps, total_steps)
         else:
             self.scheduler = constant_scheduler(self.optimizer)
         self.smoothed = SmoothedLoss(cfg.loss_smoothing) if cfg.loss_smoothing < 1.0 else None
-        self.hand = self._hand_pair() if cfg.fast_path else None
+        self._owners = self.online.param_owners()
         self.noisy = cfg.exploration == "noise"
         self.updates = 0
         self.alpha = [1.0 if self.noisy else float("nan")] * len(seeds)
-        self._noise_rows = NoiseRows()
         self.epsilon = cfg.eps_start if not self.noisy else 0.0
         if self.noisy:
             self._resample_noise()
@@ -175,16 +169,9 @@ class EnsembleAgent:
             if min(explore) >= 0:
                 return actions
         with torch.no_grad():
-            q = self._q_online(self._tensor(obs).unsqueeze(1))
+            q = self.online(self._tensor(obs).unsqueeze(1))
         greedy = q.argmax(dim=2).squeeze(1).numpy(force=True)
         return greedy if actions is None else np.where(actions >= 0, actions, greedy)
-
-    def _q_online(self, obs: torch.Tensor) -> torch.Tensor:
-        """``self.online(obs)`` (no autograd), through the hand-written chain where there is one."""
-        if self.hand is None:
-            return self.online(obs)
-        online = self.hand[0]
-        return online.forward(self.online.encode(obs), online.weights())
 
     def greedy_actions(self, obs: np.ndarray) -> np.ndarray:
         """``[S]`` evaluation actions: mean weights, no noise, no epsilon."""
@@ -207,6 +194,7 @@ class EnsembleAgent:
         if not self.noisy:
             self.epsilon = linear_epsilon(step, cfg.eps_start, cfg.eps_end, cfg.eps_decay_steps)
             return
+        alpha = [1.0] * self.n_members
         if cfg.adaptive_alpha:
             alpha = [
                 adaptive_alpha(
@@ -218,21 +206,18 @@ class EnsembleAgent:
                 )
                 for p in success_rates
             ]
-        else:
-            alpha = [1.0] * self.n_members
         if alpha != self.alpha:
             self.alpha = alpha
-            scale = torch.tensor(alpha, dtype=torch.float32)
-            self.online.set_noise_scale(scale)
-            self.target.set_noise_scale(scale)
+            self.online.set_noise_scale(alpha)
+            self.target.set_noise_scale(alpha)
         if noise_reset_due(step, cfg.noise_reset_every):
             self._resample_noise()
 
     def _resample_noise(self) -> None:
-        # per member, the online network's draws, then the target's (docs/agents.md, "Exploration"),
-        # from its generator
-        layers = self.online.noisy_layers + self.target.noisy_layers
-        redraw_members(layers, self.noise_generators, self._noise_rows)
+        # per member, the online network's draws, then the target's (docs/agents.md,
+        # "Exploration"), from its generator
+        self.online.reset_noise(self.noise_generators)
+        self.target.reset_noise(self.noise_generators)
 
     # ---------------------------------------------------------------- learning
     def learn(self, batch: ReplayBufferSamples) -> tuple[list[float], list[float]]:
@@ -241,43 +226,36 @@ class EnsembleAgent:
         cfg = self.cfg
         if self.device.type != "cpu":
             batch = ReplayBufferSamples(*(t.to(self.device, non_blocking=True) for t in batch))
-        grad_scale = 1.0 if self.smoothed is None else self.smoothed.grad_scale
-        loss = self._gradients(batch, grad_scale)
+        loss = self.td_loss(batch)
         objective = self.smoothed(loss) if self.smoothed is not None else loss
+        self.optimizer.zero_grad(set_to_none=True)
+        objective.sum().backward()  # the members' losses are independent: each its own gradient
         if cfg.grad_clip > 0:
-            clip_grad_norm_per_member_(self._online_params, cfg.grad_clip)
-        self.optimizer.update()
+            clip_grad_norm_per_member_(self._owners, self.n_members, cfg.grad_clip)
+        self.optimizer.step()
         self.scheduler.step()
         self.updates += 1
         if cfg.target_update == "soft":  # trained parameters only (updates.trained_pairs)
             soft_update(self._soft_target, self.trained_params, cfg.tau)
         elif self.updates % cfg.target_update_every == 0:
-            hard_update(self._target_params, self._online_params)
-        self._drop_kept_weights()  # Adam and the target updates leave version counters alone
+            hard_update(self.target, self.online)
         return loss.tolist(), objective.detach().tolist()
 
-    def _gradients(
-        self, batch: ReplayBufferSamples, grad_scale: float, hand: bool = True
-    ) -> torch.Tensor:
-        """Set every trained parameter's ``.grad`` for the objective ``grad_scale * loss``;
-        returns the raw loss ``[S]``. The fast path where there is one, else autograd."""
+    def td_loss(self, batch: ReplayBufferSamples) -> torch.Tensor:
+        """Each member's TD loss ``[S]`` on its batch (differentiable in the online network)."""
         obs, actions, rewards, next_obs, terminated = batch
         # [obs; next_obs] encoded once (parameter-free, row-wise), read by both networks
         now, nxt = self._encode_pair(obs, next_obs)
-        if hand and self.hand is not None:
-            return td_gradients(self.hand, now, nxt, batch, self._td_target, grad_scale, self.cfg)
         q_tm1 = self.online.from_features(now)
-        with torch.no_grad():
-            # the online net only selects the next actions: no autograd, so the backward
-            # pass skips these rows
+        with torch.no_grad():  # the next state's values are targets: no gradient
             q_t_selector = self.online.from_features(nxt) if self.cfg.double else None
             q_t_target = self.target.from_features(nxt)
-            target = self._td_target(rewards, terminated, q_t_target, q_t_selector)
-        loss = td_loss(q_tm1, actions, target, kind=self.cfg.loss)
-        self.optimizer.zero_grad(set_to_none=True)
-        # member i's gradient is that of its own objective; lam * loss is SmoothedLoss's
-        (loss * grad_scale if grad_scale != 1.0 else loss).sum().backward()
-        return loss.detach()
+            discount_t = bootstrap_discount(terminated, self.cfg.gamma)
+            if self.cfg.double:
+                target = double_q_target(rewards, discount_t, q_t_target, q_t_selector)
+            else:
+                target = q_learning_target(rewards, discount_t, q_t_target)
+        return td_loss(q_tm1, actions, target, kind=self.cfg.loss)
 
     def _encode_pair(self, obs: torch.Tensor, next_obs: torch.Tensor):
         if not self.online.encodes:
@@ -286,70 +264,24 @@ class EnsembleAgent:
         n = obs.shape[1]
         return features[:, :n], features[:, n:]
 
-    def _td_target(self, rewards, terminated, q_t_target, q_t_selector) -> torch.Tensor:
-        discount_t = bootstrap_discount(terminated, self.cfg.gamma)
-        if self.cfg.double:
-            return double_q_target(rewards, discount_t, q_t_target, q_t_selector)
-        return q_learning_target(rewards, discount_t, q_t_target)
-
-    def _drop_kept_weights(self) -> None:
-        """Forget the noisy weights :meth:`HandGrad.weights` keeps (they may be stale now)."""
-        if self.hand is not None:
-            for hand in self.hand:
-                hand.clear()
-
-    def _hand_pair(self) -> tuple[HandGrad, HandGrad] | None:
-        """The hand-written gradients of both networks, checked against autograd on a probe
-        batch (no random draws, nothing kept), or None where the networks are not chains."""
-        pair = HandGrad.of(self.online), HandGrad.of(self.target)
-        if None in pair:
-            return None
-        self.hand = pair
-        s, b = self.n_members, 8
-        obs = probe_features((s, b, self.obs_dim)).abs()
-        index = torch.arange(s * b).reshape(s, b)
-        probe = ReplayBufferSamples(
-            obs,
-            index % self.n_actions,
-            probe_features((s, b)),
-            obs.flip(1),
-            (index % 3 == 0).float(),
-        )
-        probe = ReplayBufferSamples(*(t.to(self.device) for t in probe))
-        found = []
-        for hand in (True, False):
-            loss = self._gradients(probe, 0.5, hand=hand)
-            found.append([loss] + [p.grad for p in self.trained_params])
-            self.optimizer.zero_grad(set_to_none=True)
-        self._drop_kept_weights()
-        for got, want in zip(*found, strict=True):
-            same = (got is None and want is None) or (
-                got is not None
-                and want is not None
-                and torch.allclose(got, want, rtol=1e-4, atol=1e-6)
-            )
-            if not same:
-                body = self.online.module
-                name = type(getattr(body, "body", body)).__name__
-                raise ValueError(
-                    f"agent.fast_path: the hand-written gradients of {name} disagree with its "
-                    "module's autograd gradients (was its forward edited?); set "
-                    "agent.fast_path = false to train it through autograd"
-                )
-        return pair
-
     @property
     def lr(self) -> float:
         return float(self.optimizer.param_groups[0]["lr"])
 
     # ---------------------------------------------------------------- members
+    def _trained_entries(self, i: int) -> list[tuple[torch.Tensor, bool]]:
+        """Member ``i``'s trained parameters in its own network's order (the optimiser's view)."""
+        entries = self.online.member_entries(i)
+        template = self.online._template
+        return [entries[name] for name, p in template.named_parameters() if p.requires_grad]
+
     def select_members(self, index: Sequence[int]) -> None:
         """Keep only the members ``index`` (e.g. drop seeds whose runs have ended)."""
         index = list(index)
         self.online.select_members(index)
         self.target.select_members(index)
-        self._drop_kept_weights()  # new tensors; the kept noisy weights belong to the old
-        self.optimizer.select_members(index)
+        select_adam_members(self.optimizer, [p for p, k in self._owners if k is None], index)
+        self._owners = self.online.param_owners()
         if self.smoothed is not None:
             self.smoothed.select_members(index)
         self.seeds = [self.seeds[i] for i in index]
@@ -364,7 +296,7 @@ class EnsembleAgent:
         return {
             "online": self.online.member_state_dict(i),
             "target": self.target.member_state_dict(i),
-            "optimizer": self.optimizer.member_state_dict(i),
+            "optimizer": member_adam_state(self.optimizer, self._trained_entries(i), i),
             "scheduler": self.scheduler.state_dict(),
             "smoothed_loss": None if smoothed is None else smoothed[i],
             "updates": self.updates,
@@ -379,8 +311,7 @@ class EnsembleAgent:
         updates, epsilon and the lr schedule, are the state's)."""
         self.online.load_member(i, state["online"])
         self.target.load_member(i, state["target"])
-        self._drop_kept_weights()  # new weights, whatever their version counters say
-        self.optimizer.load_member(i, state["optimizer"])
+        load_member_adam_state(self.optimizer, self._trained_entries(i), i, state["optimizer"])
         self.scheduler.load_state_dict(state["scheduler"])
         if self.smoothed is not None:
             self.smoothed.load_member(i, self.n_members, state["smoothed_loss"], self.device)
@@ -393,6 +324,22 @@ class EnsembleAgent:
         self.noise_generators[i].set_state(state["noise_generator"])
         if "rng" in state:  # checkpoints from before the eps-greedy state was kept lack it
             self.rngs[i].bit_generator.state = state["rng"]
+
+    def state_dict(self) -> dict[str, Any]:
+        """Every member's :meth:`member_state_dict` and the seeds (to resume all at once)."""
+        return {
+            "seeds": list(self.seeds),
+            "members": [self.member_state_dict(i) for i in range(self.n_members)],
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Load :meth:`state_dict`'s members; its seeds must be this agent's."""
+        if list(state["seeds"]) != self.seeds:
+            raise ValueError(
+                f"agent state: holds seeds {list(state['seeds'])}, this agent trains {self.seeds}"
+            )
+        for i, member in enumerate(state["members"]):
+            self.load_member_state(i, member)
 
     def member_agent(self, i: int) -> Agent:
         """Member ``i`` as a single-seed :class:`Agent` (a copy): for checkpoints and greedy
