@@ -2,7 +2,7 @@
 agent, with a timer around each call it makes.
 
     .venv/bin/python bench/stacked_loop_parts.py [--agent improved_noisy_dqn] [--seeds 5]
-        [--episodes 600] [--skip 4000] [--set agent.fast_path=false ...]
+        [--episodes 600] [--skip 4000] [--set agent.lr=1e-3 ...]
 
 Runs ``uavnav.train_batched.train_seeds`` unchanged on the agent's shipped config (the
 ``local`` encoding, one torch thread, no periodic evaluation: ``train.eval_every=0``; ``--set``:
@@ -39,7 +39,7 @@ PARTS = [
     (EnsembleAgent, "after_step", "after_step (schedules, noise)", None),
     (EnsembleReplayBuffer, "sample", "sample", None),
     (EnsembleAgent, "learn", "learn", None),
-    (EnsembleAgent, "_gradients", "  of which the gradients", "learn"),
+    (EnsembleAgent, "td_loss", "  of which the TD loss (forward)", "learn"),
     (train_batched, "_end_episode", "episode ends (metrics, final evaluation)", None),
     (UAVNavEnv, "reset", "env resets", None),
 ]
@@ -90,7 +90,7 @@ def main() -> None:
         action="append",
         default=[],
         metavar="KEY=VALUE",
-        help="a config override, as for uavnav train (repeat it), e.g. agent.fast_path=false",
+        help="a config override, as for uavnav train (repeat it), e.g. agent.lr=1e-3",
     )
     args = parser.parse_args()
     if args.seeds < 1 or args.episodes < 1 or args.skip < 0:

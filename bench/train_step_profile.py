@@ -2,7 +2,7 @@
 then PyTorch's profiler over the gradient steps.
 
     .venv/bin/python bench/train_step_profile.py [--agent improved_noisy_dqn] [--episodes 300]
-        [--skip 20] [--bench2] [--set agent.fast_path=false ...]
+        [--skip 20] [--bench2] [--set agent.lr=1e-3 ...]
 
 Runs ``train.py``'s loop body (act, env step, buffer add, schedules, sample, learn) with a
 timer around each call, on the default env and the agent's shipped config (``--bench2``:
@@ -44,7 +44,7 @@ def main() -> None:
         action="append",
         default=[],
         metavar="KEY=VALUE",
-        help="a config override, as for uavnav train (repeat it), e.g. agent.fast_path=false",
+        help="a config override, as for uavnav train (repeat it), e.g. agent.lr=1e-3",
     )
     args = parser.parse_args()
     if args.episodes < 1 or args.profile_steps < 1 or args.skip < 0:

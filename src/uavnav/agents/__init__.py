@@ -3,8 +3,9 @@
 The agents differ only in which of these parts they compose: network (:mod:`.networks`,
 :mod:`.noisy`, :mod:`.encoders`), exploration schedule (:mod:`.schedules`), target and loss
 (:mod:`.targets`), target sync (:mod:`.updates`); all share the replay buffer (:mod:`.buffer`),
-the optimiser (:mod:`.optim`) and one learner (:mod:`.variants`), which trains ``S`` seeds at
-once through the networks' stacked form (:mod:`.stacked`).
+one ``torch.optim.Adam`` (each seed's view of it: :mod:`.optim`) and one learner
+(:mod:`.variants`), which trains ``S`` seeds at once through the networks' stacked form
+(:mod:`.stacked`), every gradient from autograd.
 """
 
 from uavnav.agents.buffer import EnsembleReplayBuffer, ReplayBuffer, ReplayBufferSamples
