@@ -34,6 +34,16 @@ def member_grads(ens, i, step):
     }
 
 
+def set_member_grads(ens, grad):
+    """Each trained parameter's ``.grad``: member ``i``'s view is ``grad(i, name)``."""
+    for i in range(ens.n_members):
+        for name, (p, view) in ens.member_entries(i).items():
+            if isinstance(p, torch.nn.Parameter) and p.requires_grad:
+                if i == 0:
+                    p.grad = torch.zeros_like(p)
+                view(p.grad).copy_(grad(i, name))
+
+
 @pytest.mark.parametrize("kind", ["mlp", "improved"])
 def test_stacked_adam_is_each_members_own_adam(kind):
     cfg = network_config(kind)
@@ -49,9 +59,7 @@ def test_stacked_adam_is_each_members_own_adam(kind):
             grads = member_grads(ens, i, step)
             for name, p in net.named_parameters():
                 p.grad = grads[name].clone() if p.requires_grad else None
-        for name, (p, _) in ens.member_entries(0).items():
-            if isinstance(p, torch.nn.Parameter) and p.requires_grad:
-                p.grad = torch.stack([member_grads(ens, i, step)[name] for i in range(3)])
+        set_member_grads(ens, lambda i, name, step=step: member_grads(ens, i, step)[name])
         stacked_adam.step()
         for opt in own:
             opt.step()
@@ -60,7 +68,7 @@ def test_stacked_adam_is_each_members_own_adam(kind):
             got = ens.member_state_dict(i)[name]
             assert torch.allclose(got, value, rtol=1e-6, atol=1e-7), f"member {i} {name}"
         # member i's slice of the state is what its own Adam holds, and continues as it does
-        state = member_adam_state(stacked_adam, entries(ens, net, i), i)
+        state = member_adam_state(stacked_adam, entries(ens, net, i))
         want = own[i].state_dict()["state"]
         assert state["state"].keys() == want.keys()
         for index, s in want.items():
@@ -79,12 +87,12 @@ def test_load_member_adam_state_puts_a_single_state_in_one_members_slice():
         p.grad = torch.full_like(p, 0.5)
     single_adam.step()
     stacked_adam = torch.optim.Adam(ens.parameters(), lr=1e-3)
-    load_member_adam_state(stacked_adam, entries(ens, net, 1), 1, single_adam.state_dict())
+    load_member_adam_state(stacked_adam, entries(ens, net, 1), single_adam.state_dict())
     assert stacked_adam.param_groups[0]["lr"] == 5e-3
-    state = member_adam_state(stacked_adam, entries(ens, net, 1), 1)["state"]
+    state = member_adam_state(stacked_adam, entries(ens, net, 1))["state"]
     for index, s in single_adam.state_dict()["state"].items():
         assert torch.equal(state[index]["exp_avg"], s["exp_avg"])
-    untouched = member_adam_state(stacked_adam, entries(ens, net, 0), 0)["state"]
+    untouched = member_adam_state(stacked_adam, entries(ens, net, 0))["state"]
     assert all(float(s["exp_avg"].abs().sum()) == 0.0 for s in untouched.values())
 
 
@@ -121,16 +129,14 @@ def test_a_member_under_the_clip_is_left_alone():
 def test_per_seed_clipping_equals_clip_grad_norm_on_each_members_network():
     cfg = network_config("improved")
     ens, singles = stacked_network(cfg, [0, 1])
-    for name, (p, _) in ens.member_entries(0).items():
-        if isinstance(p, torch.nn.Parameter) and p.requires_grad:
-            p.grad = torch.stack([member_grads(ens, i, 0)[name] * (i + 1) for i in range(2)])
+    set_member_grads(ens, lambda i, name: member_grads(ens, i, 0)[name] * (i + 1))
     clip_grad_norm_per_member_([(p, None) for p in ens.parameters()], 2, max_norm=3.0)
     for i, net in enumerate(singles):
         grads = member_grads(ens, i, 0)
         for name, p in net.named_parameters():
             p.grad = grads[name] * (i + 1) if p.requires_grad else None
         torch.nn.utils.clip_grad_norm_(net.parameters(), 3.0)
-        for name, (p, _) in ens.member_entries(i).items():
+        for name, (p, view) in ens.member_entries(i).items():
             if isinstance(p, torch.nn.Parameter) and p.requires_grad:
                 want = dict(net.named_parameters())[name].grad
-                assert torch.allclose(p.grad[i], want, rtol=1e-5, atol=1e-7), f"{i} {name}"
+                assert torch.allclose(view(p.grad), want, rtol=1e-5, atol=1e-7), f"{i} {name}"

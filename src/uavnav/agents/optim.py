@@ -8,13 +8,14 @@ what ``torch.optim.Adam.state_dict()`` of that seed's own network holds.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import torch
 
-#: a parameter as the optimiser sees it, and whether a member's share is its slice ``[i]``
-Entry = tuple[torch.Tensor, bool]
+#: a parameter as the optimiser sees it, and the function giving a member's view of it (or of
+#: its state tensors, shaped alike): ``EnsembleQNetwork.member_entries``
+Entry = tuple[torch.Tensor, Callable[[torch.Tensor], torch.Tensor]]
 
 
 def adam_state(optimizer: torch.optim.Adam, p: torch.Tensor) -> dict[str, torch.Tensor]:
@@ -29,35 +30,33 @@ def adam_state(optimizer: torch.optim.Adam, p: torch.Tensor) -> dict[str, torch.
     return state
 
 
-def member_adam_state(
-    optimizer: torch.optim.Adam, entries: Sequence[Entry], i: int
-) -> dict[str, Any]:
-    """Member ``i``'s state as ``torch.optim.Adam(...).state_dict()`` of its own network, whose
-    trained parameters are ``entries`` (in the network's order)."""
+def member_adam_state(optimizer: torch.optim.Adam, entries: Sequence[Entry]) -> dict[str, Any]:
+    """A member's state as ``torch.optim.Adam(...).state_dict()`` of its own network, whose
+    trained parameters are ``entries`` (the member's, in the network's order)."""
     state = {}
-    for index, (p, sliced) in enumerate(entries):
+    for index, (p, view) in enumerate(entries):
         s = optimizer.state.get(p)
         if s:
-            state[index] = {
-                "step": s["step"].clone(),
-                **{k: (s[k][i] if sliced else s[k]).clone() for k in ("exp_avg", "exp_avg_sq")},
-            }
+            state[index] = {"step": s["step"].clone()}
+            for key in ("exp_avg", "exp_avg_sq"):
+                state[index][key] = view(s[key]).clone(memory_format=torch.contiguous_format)
     group = {k: v for k, v in optimizer.param_groups[0].items() if k != "params"}
     return {"state": state, "param_groups": [{**group, "params": list(range(len(entries)))}]}
 
 
 @torch.no_grad()
 def load_member_adam_state(
-    optimizer: torch.optim.Adam, entries: Sequence[Entry], i: int, saved: dict[str, Any]
+    optimizer: torch.optim.Adam, entries: Sequence[Entry], saved: dict[str, Any]
 ) -> None:
-    """Load a single network's Adam state dict into member ``i`` (the lr too: it is shared)."""
+    """Load a single network's Adam state dict into the member whose ``entries`` these are
+    (the lr too: it is shared)."""
     if set(saved["state"]) - set(range(len(entries))):
         raise ValueError("optimizer state: parameter indices do not match the network")
     for index, s in saved["state"].items():
-        p, sliced = entries[index]
+        p, view = entries[index]
         own = adam_state(optimizer, p)
         for key in ("exp_avg", "exp_avg_sq"):
-            (own[key][i] if sliced else own[key]).copy_(s[key])
+            view(own[key]).copy_(s[key])
         own["step"].copy_(s["step"])
     optimizer.param_groups[0]["lr"] = float(saved["param_groups"][0]["lr"])
 

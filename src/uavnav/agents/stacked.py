@@ -1,21 +1,23 @@
 """``S`` seeds of one Q-network as one module, derived from the network's own definition.
 
 :class:`EnsembleQNetwork` deep-copies the user's module and swaps its layers for stacked forms
-whose tensors carry a leading seed axis: ``nn.Linear`` becomes :class:`StackedLinear` (a weight
-``[S, out, in]``, its forward one ``baddbmm``), ``NoisyLinear`` :class:`StackedNoisyLinear`
+whose tensors carry a leading seed axis: ``nn.Linear`` becomes :class:`StackedLinear` (its
+forward one ``baddbmm``), ``NoisyLinear`` :class:`StackedNoisyLinear`
 (``mu + alpha[s] * sigma * eps``), and any other module holding parameters or saved buffers
 :class:`PerMember` (``S`` copies, each run on its seed's slice: slow but right). Every other
 ``forward`` is the user's own and runs on ``[S, B, ...]`` as on ``[B, ...]``; autograd
 differentiates it all. :func:`check_seeds_apart` refuses, in one line naming the module, a
 forward that mixes seeds or reads the stacked axis as its own.
 
-Member ``i``'s slice of the state dict is an ordinary network's state dict.
+Member ``i``'s slice of the state dict is an ordinary network's state dict. Weights are stored
+transposed, ``[S, in, out]`` (names ending ``_t``): autograd's gradient of ``x @ w_t`` then
+comes in the parameter's own layout, with no copy per step.
 """
 
 from __future__ import annotations
 
 import copy
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import torch
 from torch import nn
@@ -30,21 +32,21 @@ class StackedLinear(nn.Module):
     def __init__(self, n_members: int, in_features: int, out_features: int, bias: bool = True):
         super().__init__()
         self.in_features, self.out_features = in_features, out_features
-        self.weight = nn.Parameter(torch.zeros(n_members, out_features, in_features))
+        self.weight_t = nn.Parameter(torch.zeros(n_members, in_features, out_features))
         self.bias = nn.Parameter(torch.zeros(n_members, out_features)) if bias else None
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return stacked_linear(x, self.weight, self.bias)
+        return stacked_linear(x, self.weight_t, self.bias)
 
 
-def stacked_linear(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None):
-    """Member ``i``'s ``F.linear(x[i], weight[i], bias[i])`` for every ``i``, in one product."""
+def stacked_linear(x: torch.Tensor, weight_t: torch.Tensor, bias: torch.Tensor | None):
+    """Member ``i``'s ``F.linear(x[i], weight_t[i].T, bias[i])`` for every ``i``, one product."""
     flat = x.reshape(x.shape[0], -1, x.shape[-1])  # [S, rows, in]
     if bias is None:
-        out = torch.bmm(flat, weight.transpose(1, 2))
+        out = torch.bmm(flat, weight_t)
     else:
-        out = torch.baddbmm(bias.unsqueeze(1), flat, weight.transpose(1, 2))
-    return out.reshape(*x.shape[:-1], weight.shape[1])
+        out = torch.baddbmm(bias.unsqueeze(1), flat, weight_t)
+    return out.reshape(*x.shape[:-1], weight_t.shape[2])
 
 
 class StackedNoisyLinear(nn.Module):
@@ -55,13 +57,13 @@ class StackedNoisyLinear(nn.Module):
         super().__init__()
         self.in_features, self.out_features, self.sigma0 = in_features, out_features, sigma0
         s = n_members
-        self.weight_mu = nn.Parameter(torch.zeros(s, out_features, in_features))
-        self.weight_sigma = nn.Parameter(torch.zeros(s, out_features, in_features))
+        self.weight_mu_t = nn.Parameter(torch.zeros(s, in_features, out_features))
+        self.weight_sigma_t = nn.Parameter(torch.zeros(s, in_features, out_features))
         self.bias_mu = nn.Parameter(torch.zeros(s, out_features))
         self.bias_sigma = nn.Parameter(torch.zeros(s, out_features))
         self.register_buffer("eps_in", torch.zeros(s, in_features))
         self.register_buffer("eps_out", torch.zeros(s, out_features))
-        self.register_buffer("weight_epsilon", torch.zeros(s, out_features, in_features))
+        self.register_buffer("weight_epsilon_t", torch.zeros(s, in_features, out_features))
         self.register_buffer("bias_epsilon", torch.zeros(s, out_features))
         self.register_buffer("noise_scale", torch.ones(s))
 
@@ -72,13 +74,14 @@ class StackedNoisyLinear(nn.Module):
             device = generator.device if generator is not None else self.eps_in.device
             eps_in, eps_out = draw_noise(self.in_features, self.out_features, generator, device)
             self.eps_in[i], self.eps_out[i] = eps_in, eps_out
-        self.weight_epsilon[:], self.bias_epsilon[:] = factorised_noise(self.eps_in, self.eps_out)
+        weight_epsilon, self.bias_epsilon[:] = factorised_noise(self.eps_in, self.eps_out)
+        self.weight_epsilon_t.copy_(weight_epsilon.transpose(1, 2))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if not self.training:
-            return stacked_linear(x, self.weight_mu, self.bias_mu)
+            return stacked_linear(x, self.weight_mu_t, self.bias_mu)
         alpha = self.noise_scale.view(-1, 1, 1)
-        weight = torch.addcmul(self.weight_mu, self.weight_sigma, self.weight_epsilon * alpha)
+        weight = torch.addcmul(self.weight_mu_t, self.weight_sigma_t, self.weight_epsilon_t * alpha)
         bias = torch.addcmul(self.bias_mu, self.bias_sigma, self.bias_epsilon * alpha[:, 0])
         return stacked_linear(x, weight, bias)
 
@@ -208,9 +211,9 @@ class EnsembleQNetwork(nn.Module):
                     noisy_layers(member)[slot[1]].set_noise_scale(a)
 
     # ------------------------------------------------------------ members
-    def member_entries(self, i: int) -> dict[str, tuple[torch.Tensor, bool]]:
+    def member_entries(self, i: int) -> dict[str, tuple[torch.Tensor, Callable]]:
         """Each key of a single network's state dict -> (the tensor holding member ``i``'s value,
-        whether that value is the tensor's slice ``[i]`` rather than the whole tensor)."""
+        the function giving member ``i``'s view of that tensor, or of a tensor shaped like it)."""
         if not -self.n_members <= i < self.n_members:
             raise IndexError(f"member {i} out of range for {self.n_members} members")
         entries = {}
@@ -218,19 +221,25 @@ class EnsembleQNetwork(nn.Module):
             prefix = f"{name}." if name else ""
             if isinstance(module, STACKED):
                 for key, value in module.state_dict(keep_vars=True).items():
-                    entries[prefix + key] = (value, True)
+                    if key.endswith("_t"):  # stored [S, in, out]
+                        entries[prefix + key[:-2]] = (value, lambda t, i=i: t[i].t())
+                    else:
+                        entries[prefix + key] = (value, lambda t, i=i: t[i])
             elif isinstance(module, PerMember):
                 for key, value in module.members[i].state_dict(keep_vars=True).items():
-                    entries[prefix + key] = (value, False)
+                    entries[prefix + key] = (value, lambda t: t)
         return entries
 
     def member_views(self, i: int) -> dict[str, torch.Tensor]:
         """Member ``i``'s state dict as views of this network's tensors."""
-        return {k: t[i] if sliced else t for k, (t, sliced) in self.member_entries(i).items()}
+        return {key: view(t) for key, (t, view) in self.member_entries(i).items()}
 
     def member_state_dict(self, i: int) -> dict[str, torch.Tensor]:
-        """Member ``i``'s state dict: an ordinary network's (copies)."""
-        return {key: view.detach().clone() for key, view in self.member_views(i).items()}
+        """Member ``i``'s state dict: an ordinary network's (contiguous copies)."""
+        return {
+            key: view.detach().clone(memory_format=torch.contiguous_format)
+            for key, view in self.member_views(i).items()
+        }
 
     def member(self, i: int) -> QNetwork:
         """Member ``i`` as an ordinary network (a copy), in this ensemble's train/eval mode."""

@@ -269,7 +269,7 @@ class EnsembleAgent:
         return float(self.optimizer.param_groups[0]["lr"])
 
     # ---------------------------------------------------------------- members
-    def _trained_entries(self, i: int) -> list[tuple[torch.Tensor, bool]]:
+    def _trained_entries(self, i: int) -> list:
         """Member ``i``'s trained parameters in its own network's order (the optimiser's view)."""
         entries = self.online.member_entries(i)
         template = self.online._template
@@ -296,7 +296,7 @@ class EnsembleAgent:
         return {
             "online": self.online.member_state_dict(i),
             "target": self.target.member_state_dict(i),
-            "optimizer": member_adam_state(self.optimizer, self._trained_entries(i), i),
+            "optimizer": member_adam_state(self.optimizer, self._trained_entries(i)),
             "scheduler": self.scheduler.state_dict(),
             "smoothed_loss": None if smoothed is None else smoothed[i],
             "updates": self.updates,
@@ -311,7 +311,7 @@ class EnsembleAgent:
         updates, epsilon and the lr schedule, are the state's)."""
         self.online.load_member(i, state["online"])
         self.target.load_member(i, state["target"])
-        load_member_adam_state(self.optimizer, self._trained_entries(i), i, state["optimizer"])
+        load_member_adam_state(self.optimizer, self._trained_entries(i), state["optimizer"])
         self.scheduler.load_state_dict(state["scheduler"])
         if self.smoothed is not None:
             self.smoothed.load_member(i, self.n_members, state["smoothed_loss"], self.device)
