@@ -66,6 +66,15 @@ class StackedNoisyLinear(nn.Module):
         self.register_buffer("weight_epsilon_t", torch.zeros(s, in_features, out_features))
         self.register_buffer("bias_epsilon", torch.zeros(s, out_features))
         self.register_buffer("noise_scale", torch.ones(s))
+        # alpha * eps, kept between draws and alpha changes (not saved: derived)
+        self.register_buffer("weight_noise_t", torch.zeros(s, in_features, out_features), False)
+        self.register_buffer("bias_noise", torch.zeros(s, out_features), False)
+
+    @torch.no_grad()
+    def rescale(self) -> None:
+        """Refresh ``alpha * eps`` after the noise or ``alpha`` changed."""
+        self.weight_noise_t.copy_(self.weight_epsilon_t * self.noise_scale.view(-1, 1, 1))
+        self.bias_noise.copy_(self.bias_epsilon * self.noise_scale.view(-1, 1))
 
     @torch.no_grad()
     def reset_noise(self, generators: Sequence[torch.Generator | None]) -> None:
@@ -76,13 +85,13 @@ class StackedNoisyLinear(nn.Module):
             self.eps_in[i], self.eps_out[i] = eps_in, eps_out
         weight_epsilon, self.bias_epsilon[:] = factorised_noise(self.eps_in, self.eps_out)
         self.weight_epsilon_t.copy_(weight_epsilon.transpose(1, 2))
+        self.rescale()
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if not self.training:
             return stacked_linear(x, self.weight_mu_t, self.bias_mu)
-        alpha = self.noise_scale.view(-1, 1, 1)
-        weight = torch.addcmul(self.weight_mu_t, self.weight_sigma_t, self.weight_epsilon_t * alpha)
-        bias = torch.addcmul(self.bias_mu, self.bias_sigma, self.bias_epsilon * alpha[:, 0])
+        weight = torch.addcmul(self.weight_mu_t, self.weight_sigma_t, self.weight_noise_t)
+        bias = torch.addcmul(self.bias_mu, self.bias_sigma, self.bias_noise)
         return stacked_linear(x, weight, bias)
 
 
@@ -206,6 +215,7 @@ class EnsembleQNetwork(nn.Module):
         for slot in _noise_slots(self.module):
             if isinstance(slot, StackedNoisyLinear):
                 slot.noise_scale.copy_(torch.tensor(alpha))
+                slot.rescale()
             else:
                 for member, a in zip(slot[0].members, alpha, strict=True):
                     noisy_layers(member)[slot[1]].set_noise_scale(a)
@@ -262,6 +272,9 @@ class EnsembleQNetwork(nn.Module):
                     f"expected {tuple(views[key].shape)}"
                 )
             views[key].copy_(value)
+        for slot in _noise_slots(self.module):
+            if isinstance(slot, StackedNoisyLinear):
+                slot.rescale()
 
     def param_owners(self) -> list[tuple[nn.Parameter, int | None]]:
         """Each parameter and the member it belongs to (None: stacked, member ``i`` is ``[i]``)."""
