@@ -66,15 +66,14 @@ class StackedNoisyLinear(nn.Module):
         self.register_buffer("weight_epsilon_t", torch.zeros(s, in_features, out_features))
         self.register_buffer("bias_epsilon", torch.zeros(s, out_features))
         self.register_buffer("noise_scale", torch.ones(s))
-        # alpha * eps, kept between draws and alpha changes (not saved: derived)
+        # alpha * eps, computed by the first forward after the noise or alpha changed (derived)
         self.register_buffer("weight_noise_t", torch.zeros(s, in_features, out_features), False)
         self.register_buffer("bias_noise", torch.zeros(s, out_features), False)
+        self.stale = True
 
-    @torch.no_grad()
     def rescale(self) -> None:
-        """Refresh ``alpha * eps`` after the noise or ``alpha`` changed."""
-        self.weight_noise_t.copy_(self.weight_epsilon_t * self.noise_scale.view(-1, 1, 1))
-        self.bias_noise.copy_(self.bias_epsilon * self.noise_scale.view(-1, 1))
+        """Mark ``alpha * eps`` stale (the noise or ``alpha`` changed)."""
+        self.stale = True
 
     @torch.no_grad()
     def reset_noise(self, generators: Sequence[torch.Generator | None]) -> None:
@@ -90,6 +89,13 @@ class StackedNoisyLinear(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if not self.training:
             return stacked_linear(x, self.weight_mu_t, self.bias_mu)
+        if self.stale:
+            with torch.no_grad():
+                torch.mul(
+                    self.weight_epsilon_t, self.noise_scale.view(-1, 1, 1), out=self.weight_noise_t
+                )
+                torch.mul(self.bias_epsilon, self.noise_scale.view(-1, 1), out=self.bias_noise)
+            self.stale = False
         weight = torch.addcmul(self.weight_mu_t, self.weight_sigma_t, self.weight_noise_t)
         bias = torch.addcmul(self.bias_mu, self.bias_sigma, self.bias_noise)
         return stacked_linear(x, weight, bias)
@@ -302,6 +308,8 @@ class EnsembleQNetwork(nn.Module):
                     param.grad = None
                 for name, buf in list(module.named_buffers(recurse=False)):
                     setattr(module, name, buf[rows.to(buf.device)].clone())
+                if isinstance(module, StackedNoisyLinear):
+                    module.rescale()
             elif isinstance(module, PerMember):
                 module.members = nn.ModuleList([module.members[i] for i in idx])
         self.n_members = len(idx)
