@@ -7,7 +7,7 @@ For each ``--obs``: ``DQN("MlpPolicy", env)`` with a 128-128 network and no cust
 extractor, on ``gymnasium.make("uavnav/UAVNav-local-v0")`` (``local``) or
 ``gymnasium.make("uavnav/UAVNav-v0")`` (``raw``, the paper vector), one torch thread, CPU.
 Every ``--every`` env steps its greedy policy flies ``--maps`` held-out maps
-(``uavnav.evaluate.held_out_maps``, seed 10,000, as the runs' evaluation; the training env
+(``uavnav.training.evaluate.held_out_maps``, seed 10,000, as the runs' evaluation; the training env
 draws its maps from ``--seed``); each line prints success, collision and steps over the
 shortest path. ``--hyper tuned`` (default): the hyperparameters of our tuned ``sb3_dqn``
 (``src/uavnav/configs/tuned/sb3_dqn.toml``, tuned with our features extractor on the same
@@ -32,7 +32,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 import uavnav  # registers the ids
 from uavnav import config as C
 from uavnav.env import EnvConfig, LocalObservation, UAVNavEnv
-from uavnav.evaluate import evaluate, held_out_maps
+from uavnav.training.evaluate import evaluate, held_out_maps
 
 ENV_IDS = {"local": "uavnav/UAVNav-local-v0", "raw": "uavnav/UAVNav-v0"}
 HAND = {

@@ -124,9 +124,8 @@ class ImprovedNoisyQNetwork(QNetwork):
 
     A plain feature extractor (``n_feature_layers`` x ``Linear-ReLU`` of width ``hidden_size``),
     then ``n_residual_blocks`` blocks ``h = h + relu(noisy(h))``, then a value head that is
-    linear by default (the paper's) or a NoisyLinear with ``noisy_head=True`` (the noise-free head
-    explored least in early experiments, docs/learning.md; this is the switch to test that, and
-    the Improved agent's default).
+    linear by default (the paper's) or a NoisyLinear with ``noisy_head=True`` (the Improved
+    agent's default: docs/decisions.md, "A noisy value head").
     """
 
     def __init__(
