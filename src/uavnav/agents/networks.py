@@ -125,7 +125,7 @@ class ImprovedNoisyQNetwork(QNetwork):
     A plain feature extractor (``n_feature_layers`` x ``Linear-ReLU`` of width ``hidden_size``),
     then ``n_residual_blocks`` blocks ``h = h + relu(noisy(h))``, then a value head that is
     linear by default (the paper's) or a NoisyLinear with ``noisy_head=True`` (the Improved
-    agent's default: docs/decisions.md, "A noisy value head").
+    agent's default: docs/decisions.md, "A noisy value head: `noisy_head = true`").
     """
 
     def __init__(
