@@ -15,6 +15,9 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
+from uavnav.env.grid import UNREACHABLE, occupancy, shortest_path_length
+from uavnav.env.layouts import default_layout, random_candidates
+
 Cell = tuple[int, int]
 
 #: The seven reward weights nu_1..nu_7 (docs/environment.md, "Reward"): phi6 (safety) highest.
@@ -211,9 +214,6 @@ class EnvConfig:
 
     def _check_layout(self) -> None:
         """Cross-field rules that need the layout in use (resolved once, kept as ``layout``)."""
-        from uavnav.env.grid import UNREACHABLE, occupancy, shortest_path_length
-        from uavnav.env.layouts import default_layout, random_candidates
-
         a = self.grid_size
         cells = self.fixed_obstacles
         if cells is None:

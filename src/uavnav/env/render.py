@@ -1,18 +1,18 @@
 """Rendering of UAVNav-v0 with numpy only: ``rgb_array`` frames and ``ansi`` text.
 
 Pictures draw ``y = A-1`` at the top (docs/environment.md, "Grid and coordinates"). The
-publication figure with a colour bar and legend is :func:`uavnav.plots.plot_map`; this module
-stays dependency-free for the env.
+publication figure with a colour bar and legend is :func:`uavnav.experiments.plots.plot_map`;
+this module stays dependency-free for the env, and draws what it is given: the env passes its
+state (:meth:`uavnav.env.uavnav_env.UAVNavEnv.render`).
 """
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from collections.abc import Iterable, Sequence
 
 import numpy as np
 
-if TYPE_CHECKING:
-    from uavnav.env.uavnav_env import UAVNavEnv
+from uavnav.env.grid import Cell
 
 # colours (RGB)
 LOW_SIGNAL = np.array([26, 35, 86], dtype=np.float64)  # weak link: dark blue
@@ -38,12 +38,20 @@ def _centre(cell: tuple[int, int], a: int, px: int) -> tuple[int, int]:
     return (a - 1 - y) * px + px // 2, x * px + px // 2
 
 
-def rgb_array(env: UAVNavEnv) -> np.ndarray:
-    """``[A*px, A*px, 3]`` uint8: signal heat map, obstacles, start, goal, trajectory, UAV."""
-    a = env.grid_size
-    px = env.config.render_cell_pixels
-    cfg = env.config
-    sigma = env.tables.signal.reshape(a, a) if env.tables is not None else np.zeros((a, a))
+def rgb_array(
+    a: int,
+    fixed: Iterable[Cell],
+    random: Iterable[Cell],
+    start: Cell,
+    goal: Cell,
+    path: Sequence[Cell] = (),
+    signal: np.ndarray | None = None,
+    px: int = 16,
+) -> np.ndarray:
+    """``[A*px, A*px, 3]`` uint8: the signal heat map (``signal[x, y]``, dark where None),
+    obstacles, start, goal, the trajectory ``path`` and the UAV at its last cell; ``px`` pixels
+    per cell."""
+    sigma = signal if signal is not None else np.zeros((a, a))
     # the heat map, one colour per cell: [x, y] -> picture rows (top = y = A-1), columns x
     t = np.clip(sigma, 0.0, 1.0).T[::-1, :, None]
     cells = (LOW_SIGNAL + t * (HIGH_SIGNAL - LOW_SIGNAL)).astype(np.uint8)
@@ -59,15 +67,14 @@ def rgb_array(env: UAVNavEnv) -> np.ndarray:
             rows.start + margin : rows.stop - margin, cols.start + margin : cols.stop - margin
         ] = colour
 
-    for c in env.fixed_obstacles:
+    for c in fixed:
         fill(c, FIXED, inset)
-    for c in env.random_obstacles:
+    for c in random:
         fill(c, RANDOM, inset)
-    fill(cfg.start, START, inset)
-    fill(cfg.goal, GOAL, inset)
+    fill(start, START, inset)
+    fill(goal, GOAL, inset)
 
     half = max(px // 10, 1)
-    path = env.trajectory
     for p, q in zip(path[:-1], path[1:], strict=False):
         (r0, c0), (r1, c1) = _centre(p, a, px), _centre(q, a, px)
         frame[
@@ -98,16 +105,3 @@ def ascii_map(a: int, fixed, random, start, goal, uav=None, path=()) -> str:
         chars[y][x] = "X" if chars[y][x] in "#o" else "U"
     width = len(str(a - 1))
     return "\n".join("".join(chars[y]) + f" {y:>{width}}" for y in range(a - 1, -1, -1)) + "\n"
-
-
-def ansi(env: UAVNavEnv) -> str:
-    cfg = env.config
-    return ascii_map(
-        env.grid_size,
-        env.fixed_obstacles,
-        env.random_obstacles,
-        cfg.start,
-        cfg.goal,
-        uav=env.position,
-        path=env.trajectory,
-    )

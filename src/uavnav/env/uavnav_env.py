@@ -12,6 +12,7 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.envs.registration import EnvSpec
 
+from uavnav.env import render
 from uavnav.env.config import Cell, EnvConfig
 from uavnav.env.dynamics import MapTables, tabulator
 from uavnav.env.grid import N_ACTIONS, UNREACHABLE, chebyshev_mask, occupancy, shortest_path_length
@@ -328,11 +329,14 @@ class UAVNavEnv(gym.Env):
         if self.render_mode is None:
             gym.logger.warn("render() called without a render_mode; pass render_mode= to make()")
             return None
-        from uavnav.env import render
-
+        a, cfg = self.grid_size, self.config
+        layout = (a, self.fixed_obstacles, self.random_obstacles, cfg.start, cfg.goal)
         if self.render_mode == "ansi":
-            return render.ansi(self)
-        return render.rgb_array(self)
+            return render.ascii_map(*layout, uav=self.position, path=self.trajectory)
+        signal = self.tables.signal.reshape(a, a) if self.tables is not None else None
+        return render.rgb_array(
+            *layout, path=self.trajectory, signal=signal, px=cfg.render_cell_pixels
+        )
 
 
 def _is_whole(value: Any) -> bool:
