@@ -1,5 +1,5 @@
 """The cost of one tuning trial-seed: a trial's seeds as single runs against the same seeds
-stacked in one run (``uavnav.training.runs.train_runs``, as ``uavnav tune`` trains a trial), all
+stacked in one run (``uavnav.api.runs.train_runs``, as ``uavnav tune`` trains a trial), all
 in this run, in core-seconds (process CPU time) and wall seconds per trial-seed.
 
     .venv/bin/python bench/trial_cost.py [--config src/uavnav/configs/tuned/dqn.toml]
@@ -21,8 +21,8 @@ import time
 from pathlib import Path
 
 from uavnav import config as C
+from uavnav.api.runs import train_runs
 from uavnav.experiments.tune import TUNING_EVAL_SEED
-from uavnav.training.runs import train_runs
 
 
 def trial_config(path: str, episodes: int) -> C.RunConfig:

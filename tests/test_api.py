@@ -14,7 +14,7 @@ import pytest
 import uavnav
 from uavnav import config as C
 from uavnav.api import field_section, resolve_config
-from uavnav.policies import Policy
+from uavnav.api.policies import Policy
 from uavnav.training.evaluate import Evaluation, evaluate, held_out_maps, load_run_agent
 
 

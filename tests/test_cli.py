@@ -126,8 +126,11 @@ def test_evaluate_a_function_by_module_and_by_file(tmp_path, capsys, monkeypatch
         (["evaluate"], "give one of DIR, --policy MODULE:FUNCTION or --sb3 MODEL.zip"),
         (["evaluate", "x", "--sb3", "m.zip"], "; got DIR and --sb3"),
         (["evaluate", "--policy", "nosuchmodule:f"], "cannot import nosuchmodule"),
-        (["evaluate", "--policy", "uavnav.oracle:nothing"], "uavnav.oracle has no 'nothing'"),
-        (["evaluate", "--policy", "uavnav.oracle"], "expected MODULE:FUNCTION"),
+        (
+            ["evaluate", "--policy", "uavnav.env.oracle:nothing"],
+            "uavnav.env.oracle has no 'nothing'",
+        ),
+        (["evaluate", "--policy", "uavnav.env.oracle"], "expected MODULE:FUNCTION"),
         (["evaluate", "--policy", "uavnav:ENV_ID"], "ENV_ID is not callable"),
         (["evaluate", "--policy", "uavnav:ENV_ID", "--checkpoint", "c"], "--checkpoint: needs"),
         (["evaluate", "--sb3", "missing.zip"], "missing.zip: not found"),

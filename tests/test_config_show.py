@@ -8,7 +8,7 @@ import pytest
 
 from uavnav import config as C
 from uavnav.cli import main
-from uavnav.docs import field_docs
+from uavnav.config import field_docs
 
 
 @pytest.mark.parametrize("agent", C.AGENT_NAMES)

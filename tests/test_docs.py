@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 import uavnav
-from uavnav import docs
+from uavnav.cli import config_docs as docs
 from uavnav.config import AGENT_NAMES, AgentConfig, Sb3Config
 from uavnav.env.config import EnvConfig
 
@@ -23,10 +23,12 @@ DOCS = ROOT / "docs"
 
 @pytest.mark.parametrize("page", sorted(docs.PAGES))
 def test_generated_part_matches_the_code(page):
-    """Fails when a config field, default or docstring changed without `python -m uavnav.docs`."""
+    """Fails when a config field, default or docstring changed without
+    `python -m uavnav.cli.config_docs`."""
     text = (DOCS / page).read_text(encoding="utf-8")
     assert docs.generated_part(text) == docs.PAGES[page](), (
-        f"docs/{page} is out of date: run `python -m uavnav.docs` from the repository root"
+        f"docs/{page} is out of date: run `python -m uavnav.cli.config_docs` "
+        "from the repository root"
     )
 
 

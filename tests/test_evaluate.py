@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from uavnav.env.config import EnvConfig
+from uavnav.env.oracle import bfs_path
 from uavnav.files import json_text
-from uavnav.oracle import bfs_path
 from uavnav.training.evaluate import evaluate, held_out_maps
 
 U, R, D, L, H = 0, 1, 2, 3, 4

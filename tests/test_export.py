@@ -1,5 +1,5 @@
 """uavnav export: one self-contained policy file that uavnav.load_policy reads without the run
-folder (uavnav.policies)."""
+folder (uavnav.api.policies)."""
 
 import shutil
 
@@ -8,9 +8,9 @@ import pytest
 import torch
 
 import uavnav
+from uavnav.api.policies import EXPORT_FORMAT
 from uavnav.cli import main
 from uavnav.env.uavnav_env import UAVNavEnv
-from uavnav.policies import EXPORT_FORMAT
 
 
 def observations(n=100, seed=0):

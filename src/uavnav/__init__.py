@@ -9,9 +9,8 @@ observation). The Python API (docs/api.md) is ``uavnav.train``, ``uavnav.load_po
 
 import gymnasium
 
-from uavnav.env import ENV_ID, EnvConfig, UAVNavEnv
-
-__version__ = "0.1.0"
+from uavnav._version import __version__
+from uavnav.env import ENV_ID, EnvConfig, UAVNavEnv, oracle
 
 #: the registered ids and their keyword arguments (docs/environment.md, "Versions")
 ENV_IDS = {
@@ -52,5 +51,6 @@ __all__ = [
     "evaluate_policy",
     "export_policy",
     "load_policy",
+    "oracle",
     "train",
 ]

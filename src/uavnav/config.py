@@ -11,12 +11,15 @@ from :data:`AGENT_DEFAULTS` for the chosen ``agent.name`` before the overrides a
 
 from __future__ import annotations
 
+import ast
 import dataclasses
 import difflib
+import inspect
 import math
 import numbers
 import re
 import sys
+import textwrap
 import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -39,7 +42,7 @@ def is_sb3(name: str) -> bool:
 
 def stacks_seeds(agent: str) -> bool:
     """Whether several seeds of ``agent`` train stacked in one process (our agents) rather than
-    one after another (the SB3 baselines): :func:`uavnav.training.runs.train_runs` and
+    one after another (the SB3 baselines): :func:`uavnav.api.runs.train_runs` and
     reproduce's plan."""
     return not is_sb3(agent)
 
@@ -677,3 +680,26 @@ def toml_value(value: Any) -> str:
     if isinstance(value, (list, tuple)):
         return "[" + ", ".join(toml_value(v) for v in value) + "]"
     raise TypeError(f"cannot write {value!r} as TOML")
+
+
+def field_docs(cls: type) -> dict[str, str]:
+    """The attribute docstring of each dataclass field of ``cls``: the string literal right
+    under the field, whitespace collapsed (empty for a field without one)."""
+    tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))
+    body = tree.body[0].body
+    docs: dict[str, str] = {}
+    for node, after in zip(body, [*body[1:], None], strict=True):
+        if not (isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name)):
+            continue
+        text = ""
+        if (
+            isinstance(after, ast.Expr)
+            and isinstance(after.value, ast.Constant)
+            and isinstance(after.value.value, str)
+        ):
+            text = " ".join(after.value.value.split())
+        docs[node.target.id] = text
+    missing = {f.name for f in dataclasses.fields(cls)} - docs.keys()
+    if missing:
+        raise RuntimeError(f"{cls.__name__}: fields not found in its source: {sorted(missing)}")
+    return docs

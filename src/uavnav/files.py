@@ -1,6 +1,8 @@
 """Files that matter, written so that a kill at any moment leaves the last good version:
 atomic replaces (temp file in the same folder, flush + fsync, ``os.replace``), whole CSV rows,
-and checkpoints that load without unpickling arbitrary objects."""
+and checkpoints that load without unpickling arbitrary objects. The bottom of the package:
+imports nothing of uavnav, and torch only inside the checkpoint functions (the Python API,
+which stays light, loads this module)."""
 
 from __future__ import annotations
 
@@ -8,6 +10,7 @@ import csv
 import json
 import math
 import os
+import pickle
 import tempfile
 import time
 from collections.abc import Callable
@@ -57,8 +60,6 @@ def save_checkpoint(path: str | os.PathLike, payload: dict[str, Any]) -> Path:
 
 def load_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
     """Load a checkpoint without unpickling arbitrary objects (``weights_only=True``)."""
-    import pickle
-
     import torch
 
     path = Path(path)

@@ -20,13 +20,13 @@ from sb3_contrib import QRDQN  # noqa: E402
 from stable_baselines3 import DQN, PPO  # noqa: E402
 
 from uavnav import config as C  # noqa: E402
+from uavnav.api.runs import train_runs  # noqa: E402
 from uavnav.baselines.sb3 import build_model, make_vec_env, timestep_bound, train_sb3  # noqa: E402
 from uavnav.baselines.sb3_parts import StepCallback  # noqa: E402
 from uavnav.cli import main  # noqa: E402
 from uavnav.training.evaluate import Evaluation  # noqa: E402
 from uavnav.training.loop import seed_config  # noqa: E402
 from uavnav.training.runfolder import METRICS  # noqa: E402
-from uavnav.training.runs import train_runs  # noqa: E402
 
 MODELS = {"sb3_ppo": PPO, "sb3_dqn": DQN, "sb3_qrdqn": QRDQN}
 #: tiny budgets: 9 episodes of at most 40 steps, an evaluation every 3 on 3 maps

@@ -1,9 +1,14 @@
 """The Python API (docs/api.md): train runs, load a trained policy, score any policy against
-the oracle, export a policy to one file.
+the oracle, export a policy to one file; and the one entry point that trains any agent
+(:mod:`.runs`), with the policies it loads and exports (:mod:`.policies`).
+
+May import ``baselines/``, ``training/``, ``agents/``, ``env/``, ``config`` and ``files``; never
+``cli`` or ``experiments``.
 
 ``uavnav.train``, ``uavnav.load_policy``, ``uavnav.evaluate_policy`` and
-``uavnav.export_policy`` are these functions. Each imports what it needs when it is called, so
-``import uavnav`` stays light (no torch).
+``uavnav.export_policy`` are these functions. What loads torch (training, evaluation, the
+networks) is imported inside the functions that use it, so that reaching them through
+``import uavnav`` stays light.
 """
 
 from __future__ import annotations
@@ -15,11 +20,12 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from uavnav.policies import Policy, as_policy, export_policy, load_policy
+from uavnav import config as C
+from uavnav.api.policies import Policy, as_policy, export_policy, load_policy
+from uavnav.config import RunConfig
+from uavnav.env.config import EnvConfig
 
-if TYPE_CHECKING:
-    from uavnav.config import RunConfig
-    from uavnav.env.config import EnvConfig
+if TYPE_CHECKING:  # these load torch
     from uavnav.training.evaluate import Evaluation
     from uavnav.training.runfolder import RunResult
 
@@ -50,7 +56,7 @@ def train(
     :class:`~uavnav.training.runfolder.RunResult`. A folder that already holds a run is refused
     unless ``overwrite``.
     """
-    from uavnav.training.runs import train_runs
+    from uavnav.api.runs import train_runs
 
     cfg = resolve_config(config, agent=agent, fields=fields)
     if out is None:
@@ -78,7 +84,7 @@ def evaluate_policy(
     :class:`~uavnav.training.evaluate.Evaluation` (success and collision rates, mean steps and
     return, the gaps to the oracle).
 
-    ``policy`` is any callable ``obs -> action`` (a :class:`~uavnav.policies.Policy` from
+    ``policy`` is any callable ``obs -> action`` (a :class:`~uavnav.api.policies.Policy` from
     :func:`load_policy` too) or a Stable-Baselines3 model (its
     ``predict(obs, deterministic=True)``). The env is the policy's own (a loaded policy knows
     its config) or the default one, with ``env_kwargs`` (EnvConfig fields, or an EnvConfig)
@@ -98,8 +104,6 @@ def resolve_config(
     config: Any = None, *, agent: str | None = None, fields: Mapping[str, Any] | None = None
 ) -> RunConfig:
     """The validated RunConfig of :func:`train`'s ``config``, ``agent`` and ``fields``."""
-    from uavnav import config as C
-
     fields = dict(fields or {})
     if isinstance(config, C.RunConfig):
         if agent is not None and agent != config.agent.name:
@@ -131,8 +135,6 @@ def resolve_config(
 def field_section(key: str) -> tuple[str, str]:
     """``"lr"`` -> ``("agent", "lr")``; ``"env.n_random"`` -> ``("env", "n_random")``. A name
     no section has, or more than one has, is refused naming it."""
-    from uavnav import config as C
-
     if "." in key:
         section, _, name = key.partition(".")
         return section, name
@@ -156,8 +158,6 @@ def read_config_file(path: str | os.PathLike, agent: str | None = None) -> dict[
     """A config file's sections for one run. A reproduce preset's ``[reproduce]`` and
     ``[variants.*]`` are dropped (said once on stderr) and its ``[agent_overrides.NAME]`` for
     the run's agent applied, as ``uavnav reproduce`` builds that agent's config."""
-    from uavnav import config as C
-
     data = C.load_toml(path)
     ignored = [t for t in PRESET_TABLES if t in data]
     plan = data.get("reproduce") if isinstance(data.get("reproduce"), Mapping) else {}
@@ -189,9 +189,6 @@ def env_config(
 ) -> EnvConfig:
     """The env of an evaluation: ``env_kwargs`` as an EnvConfig, or its fields applied to the
     run's env (``run_config.env``) or the default one."""
-    from uavnav import config as C
-    from uavnav.env.config import EnvConfig
-
     if isinstance(env_kwargs, EnvConfig):
         return env_kwargs
     base = run_config.env if isinstance(run_config, C.RunConfig) else EnvConfig()

@@ -7,10 +7,15 @@ config (``RunConfig.to_dict``), the observation and action sizes, and the greedy
 ``state_dict``. The network is rebuilt from the config with
 :func:`uavnav.agents.variants.make_network`, its one definition, so no code travels in the file.
 An SB3 run is exported as a copy of its SB3 model file (``checkpoints/final.zip``).
+
+torch, and what loads it, is imported inside the functions that use it: :mod:`uavnav.api`
+loads this module, and ``uavnav.load_policy`` is reached through ``import uavnav``.
 """
 
 from __future__ import annotations
 
+import importlib
+import importlib.util
 import json
 import os
 import zipfile
@@ -20,6 +25,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from uavnav import config as C
+from uavnav._version import __version__
+from uavnav.env.uavnav_env import UAVNavEnv
+from uavnav.files import atomic_write_bytes, load_checkpoint, save_checkpoint
 
 #: the ``format`` key of an exported policy file
 EXPORT_FORMAT = "uavnav-policy-1"
@@ -152,7 +162,6 @@ def run_policy(
     run: Path, checkpoint: str | os.PathLike | None = None, algo: str | None = None
 ) -> Policy:
     """The greedy policy of a run folder written by ``uavnav train`` (any agent)."""
-    from uavnav import config as C
     from uavnav.training.evaluate import load_run_agent
 
     cfg = C.build(C.load_toml(run / "config.toml"))
@@ -220,9 +229,6 @@ def sb3_algorithm(path: Path) -> str:
 
 def load_sb3_model(path: str | os.PathLike, algo: str | None = None):
     """The SB3 model in ``path`` (on the CPU), of algorithm ``algo`` (default: read from it)."""
-    import importlib
-    import importlib.util
-
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"{path}: not found")
@@ -250,9 +256,7 @@ def exported_policy(path: Path) -> Policy:
     """The greedy policy of a file written by :func:`export_policy`."""
     import torch
 
-    from uavnav import config as C
     from uavnav.agents.variants import make_network
-    from uavnav.files import load_checkpoint
     from uavnav.training.runfolder import CHECKPOINT_FORMAT
 
     with path.open("rb") as fh:
@@ -289,11 +293,6 @@ def export_policy(
     :func:`load_policy` reads without the run folder: for our agents a ``.pt`` file (the
     network's ``state_dict`` and the resolved config, :data:`EXPORT_FORMAT`), for an SB3 run a
     copy of its SB3 model file (``.zip``)."""
-    from uavnav import __version__
-    from uavnav import config as C
-    from uavnav.env.uavnav_env import UAVNavEnv
-    from uavnav.files import atomic_write_bytes, save_checkpoint
-
     run, out = Path(run), Path(out)
     policy = load_policy(run, checkpoint)
     cfg = policy.config

@@ -9,6 +9,7 @@ import os
 from collections.abc import Sequence
 from pathlib import Path
 
+from uavnav.baselines.sb3 import train_sb3, train_sb3_seeds
 from uavnav.config import RunConfig, stacks_seeds
 from uavnav.training.loop import seed_config, train_seeds
 from uavnav.training.runfolder import EvaluationHook, RunResult
@@ -35,7 +36,6 @@ def train_runs(
     if stacks_seeds(config.agent.name):
         return train_seeds(config, seeds, outs, resume=resume, **kwargs)
     # Stable-Baselines3 is an optional dependency: its module is imported only for its agents
-    from uavnav.baselines.sb3 import train_sb3, train_sb3_seeds
 
     if on_evaluation is not None and len(seeds) > 1:  # the hook compares seeds at each episode
         configs = [seed_config(config, s) for s in seeds]

@@ -17,6 +17,9 @@ Several seeds watched by one evaluation hook (a tuning trial's pruner) train sid
 every held-out evaluation, so that the hook sees every seed at an episode before any goes on.
 
 SB3 runs cannot resume exactly: an interrupted run starts again from episode 1.
+
+Stable-Baselines3 is an optional dependency: it is imported inside the functions that train,
+with :mod:`.sb3_parts` (our subclasses of its classes), so this module imports without it.
 """
 
 from __future__ import annotations

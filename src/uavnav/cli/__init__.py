@@ -15,7 +15,7 @@ import os
 import sys
 from collections.abc import Sequence
 
-from uavnav import __version__
+from uavnav._version import __version__
 from uavnav.cli import config, enjoy, env, evaluate, export, reproduce, train, tune
 from uavnav.cli.common import AGENT_CHOICES, EXIT_USAGE, Parser, UsageError
 

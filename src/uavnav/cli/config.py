@@ -3,7 +3,8 @@ a TOML file that ``--config`` reads back.
 
 The doc lines are the attribute docstrings of the config dataclasses (the string under each
 field in :mod:`uavnav.config` and :mod:`uavnav.env.config`), read by
-:func:`uavnav.docs.field_docs` as for the docs' tables, so they are written in one place only.
+:func:`uavnav.config.field_docs` as for the docs' tables (:mod:`uavnav.cli.config_docs`), so
+they are written in one place only.
 """
 
 from __future__ import annotations
@@ -15,7 +16,6 @@ import textwrap
 
 from uavnav import config as C
 from uavnav.cli.common import AGENT_CHOICES, Parser, config_options, run_config
-from uavnav.docs import field_docs
 
 WIDTH = 100
 
@@ -68,7 +68,7 @@ def show(config: C.RunConfig) -> str:
         summary = (inspect.getdoc(cls) or "").split("\n\n")[0]
         lines += _comment(" ".join(summary.split()))
         lines.append(f"[{section}]")
-        docs = field_docs(cls)
+        docs = C.field_docs(cls)
         for f in dataclasses.fields(cls):
             doc = docs.get(f.name, "")
             if section == "agent" and C.is_sb3(name) and f.name not in C.SB3_READS[name]:

@@ -15,13 +15,13 @@ from typing import Any, TextIO
 import numpy as np
 
 from uavnav.api import env_config
+from uavnav.api.policies import load_policy
 from uavnav.cli.common import UsageError
 from uavnav.cli.evaluate import eval_seed
 from uavnav.env.config import Cell, EnvConfig
 from uavnav.env.grid import ACTION_NAMES
 from uavnav.env.uavnav_env import UAVNavEnv
 from uavnav.files import atomic_write
-from uavnav.policies import load_policy
 from uavnav.training.evaluate import held_out_maps
 
 

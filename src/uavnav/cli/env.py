@@ -7,8 +7,8 @@ from typing import Any
 
 import gymnasium as gym
 
-from uavnav import oracle
 from uavnav.cli.common import config_options, run_config
+from uavnav.env import oracle
 from uavnav.env.render import ascii_map
 
 
@@ -80,7 +80,7 @@ def cmd_map(args: argparse.Namespace) -> int:
         )
     if args.out:
         # matplotlib is slow to import: only to draw
-        from uavnav.plots import plot_map, save_figure
+        from uavnav.experiments.plots import plot_map, save_figure
 
         a = cfg.grid_size
         fig = plot_map(

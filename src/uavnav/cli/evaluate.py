@@ -15,11 +15,11 @@ from pathlib import Path
 
 from uavnav import config as C
 from uavnav.api import env_config
+from uavnav.api.policies import Policy, as_policy, load_policy, seed_runs
 from uavnav.cli.common import UsageError
 from uavnav.config import TrainConfig
 from uavnav.experiments.generalisation import evaluate_generalisation, write_generalisation
 from uavnav.files import atomic_write_text, json_text
-from uavnav.policies import Policy, as_policy, load_policy, seed_runs
 from uavnav.training.evaluate import evaluate, held_out_maps
 
 
@@ -153,7 +153,7 @@ def _evaluate(args: argparse.Namespace, policy, json_path, prefix: str = "") -> 
             print(f"written to {json_path}")
     if args.render:
         # matplotlib is slow to import: only to draw
-        from uavnav.plots import plot_trajectories, save_figure
+        from uavnav.experiments.plots import plot_trajectories, save_figure
 
         fig = plot_trajectories(
             env,

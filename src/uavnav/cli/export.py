@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from uavnav.policies import export_policy
+from uavnav.api.policies import export_policy
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:

@@ -9,6 +9,7 @@ from pathlib import Path
 
 from uavnav import config as C
 from uavnav.api import read_config_file
+from uavnav.api.policies import seed_runs
 from uavnav.cli.common import (
     AGENT_CHOICES,
     UsageError,
@@ -23,7 +24,6 @@ from uavnav.experiments.report import write_report
 from uavnav.experiments.reproduce import check_plan, load_preset, reproduce
 from uavnav.experiments.sweep import parse_grid, sweep_preset
 from uavnav.experiments.tune_report import write_tuning_report
-from uavnav.policies import seed_runs
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -188,7 +188,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
             "study.log) or a run folder (no config.toml and metrics.csv)"
         )
     # matplotlib is slow to import: only to draw
-    from uavnav.plots import write_run_figures
+    from uavnav.experiments.plots import write_run_figures
 
     print(f"learning curves: {write_run_figures(folder, runs)}")
     return 0

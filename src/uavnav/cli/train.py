@@ -7,6 +7,8 @@ from pathlib import Path
 
 from uavnav import config as C
 from uavnav.api import prepare_run_folders
+from uavnav.api.policies import seed_runs
+from uavnav.api.runs import train_runs
 from uavnav.cli.common import (
     AGENT_CHOICES,
     UsageError,
@@ -15,6 +17,7 @@ from uavnav.cli.common import (
     run_config,
 )
 from uavnav.cli.evaluate import gap_text
+from uavnav.training.loop import seed_config
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -83,9 +86,6 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 def cmd_train(args: argparse.Namespace) -> int:
     """Train one agent and write its run folder: config.toml, metrics.csv, evaluations.csv,
     TensorBoard events in tb/, checkpoints/ and summary.json."""
-    # torch is slow to import: only to train
-    from uavnav.training.runs import train_runs
-
     if args.resume:
         return _resume_train(args)
     sets = list(args.set)
@@ -127,11 +127,6 @@ def cmd_train(args: argparse.Namespace) -> int:
 def _resume_train(args: argparse.Namespace) -> int:
     """``uavnav train --resume --out DIR``: go on from the last resume point of the run in DIR,
     or of the unfinished ``seed-S`` runs in it (``--seeds``), stacked again."""
-    # torch is slow to import: only to train
-    from uavnav.policies import seed_runs
-    from uavnav.training.loop import seed_config
-    from uavnav.training.runs import train_runs
-
     given = [
         flag
         for flag, value in (

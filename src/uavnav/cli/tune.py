@@ -16,6 +16,7 @@ from uavnav.cli.common import (
 )
 from uavnav.experiments.storage import storage_errors
 from uavnav.experiments.tune import prepare, tune
+from uavnav.experiments.tune_report import write_tuning_report
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -173,6 +174,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
     )
     backend = chosen_backend(args) if args.backend == "ray" or args.workers else None
     result = tune(study, backend=backend, progress=not args.no_progress)
+    report = write_tuning_report(study.folder, study.storage_url)
     best = result["best"]
     print(
         f"tune {args.agent}: {result['finished']} of {args.trials} trials finished "
@@ -189,5 +191,5 @@ def cmd_tune(args: argparse.Namespace) -> int:
             f"{best.user_attrs['success_auc']:.3f}, final success "
             f"{best.user_attrs['final_success']:.0%}); config: {study.agent_dir / 'best.toml'}"
         )
-    print(f"report: {study.folder}/report.md")
+    print(f"report: {report}")
     return 0

@@ -1,5 +1,8 @@
-"""The UAVNav environment: grid, layouts, signal model, reward terms, the Gymnasium env and
-its numpy-batched vector env."""
+"""The UAVNav environment: grid, layouts, signal model, reward terms, the Gymnasium env, its
+numpy-batched vector env and the exact oracle (:mod:`.oracle`).
+
+NumPy and Gymnasium only: imports nothing else of uavnav.
+"""
 
 from uavnav.env.config import EnvConfig
 from uavnav.env.layouts import PAPER_LAYOUT, default_layout, generate_layout

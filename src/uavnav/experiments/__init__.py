@@ -1,1 +1,5 @@
-"""Experiments over run folders: statistics, reproduction, ablations, sweeps."""
+"""Experiments over run folders: statistics, reproduction, ablations, sweeps, tuning, the
+reports and their figures (:mod:`.plots`).
+
+May import ``api/`` and everything below it; never ``cli``.
+"""

@@ -21,7 +21,8 @@ one too) follows that one rule. The oracle is solved on the same maps. Per count
   solves (the optimality gap, docs/environment.md, "The oracle");
 - ``mean_shortest_path``, ``mean_oracle_steps``: over all maps;
 
-and ``DIR/generalisation.png`` draws success and gap against the count.
+and ``DIR/generalisation.png`` draws success and gap against the count (matplotlib is
+imported when it is drawn: the command line loads this module).
 """
 
 from __future__ import annotations
@@ -36,6 +37,7 @@ from typing import Any
 import numpy as np
 
 from uavnav.files import atomic_write_text, json_text
+from uavnav.training.evaluate import evaluate, held_out_maps, load_run_agent
 
 FILE = "generalisation.json"
 FIGURE = "generalisation.png"
@@ -49,8 +51,6 @@ def evaluate_generalisation(
     checkpoint: str | os.PathLike | None = None,
 ) -> dict[str, Any]:
     """The greedy policy of ``run`` on ``maps`` held-out maps per random-obstacle count."""
-    from uavnav.training.evaluate import evaluate, held_out_maps, load_run_agent
-
     run = Path(run)
     cfg, agent, path = load_run_agent(run, checkpoint)
     if cfg.env.obs_mode != "grid":
@@ -142,7 +142,7 @@ def figure_generalisation(
     optional ``colour`` and ``success_low``/``success_high`` (a band)."""
     import matplotlib.pyplot as plt
 
-    from uavnav.plots import save_figure
+    from uavnav.experiments.plots import save_figure
 
     fig, (left, right) = plt.subplots(1, 2, figsize=(10.5, 4.0), sharex=True, layout="constrained")
     any_gap = False

@@ -15,9 +15,14 @@ import numpy as np  # noqa: E402
 from matplotlib import patheffects  # noqa: E402
 from matplotlib.patches import Patch, Rectangle  # noqa: E402
 
+from uavnav import config as C  # noqa: E402
+from uavnav.env import oracle  # noqa: E402
 from uavnav.env.config import EnvConfig  # noqa: E402
 from uavnav.env.grid import Cell  # noqa: E402
+from uavnav.env.uavnav_env import UAVNavEnv  # noqa: E402
+from uavnav.experiments import stats  # noqa: E402
 from uavnav.files import atomic_write  # noqa: E402
+from uavnav.training.evaluate import held_out_maps  # noqa: E402
 
 
 def save_figure(fig: plt.Figure, out: str | os.PathLike, dpi: int = 150) -> Path:
@@ -158,9 +163,6 @@ def plot_trajectories(
 ) -> plt.Figure:
     """Greedy trajectories on the first held-out maps, each over its map and signal field,
     with the oracle's optimal path dashed for reference."""
-    from uavnav import oracle
-    from uavnav.env.uavnav_env import UAVNavEnv
-
     n = min(max_maps, len(trajectories))
     cols = min(3, n)
     rows = -(-n // cols)
@@ -203,10 +205,6 @@ def plot_run_curves(runs: list[Path], title: str = "") -> plt.Figure:
     their metrics.csv and evaluations.csv: episode return, steps and success as moving averages
     (the report's window, :func:`uavnav.experiments.stats.curve_window`), and the greedy
     held-out success; the oracle's optimum on the run's held-out maps dashed."""
-    from uavnav import config as C
-    from uavnav.experiments import stats
-    from uavnav.training.evaluate import held_out_maps
-
     cfg = C.build(C.load_toml(runs[0] / "config.toml"))
     tc = cfg.train
     maps = held_out_maps(cfg.env, tc.eval_maps, tc.eval_seed, cfg.agent.gamma)

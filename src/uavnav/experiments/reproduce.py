@@ -50,10 +50,16 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
+from tqdm import tqdm
+
 from uavnav import config as C
+from uavnav.api.runs import train_runs
+from uavnav.baselines.sb3 import require_sb3, restart_notice
 from uavnav.experiments.backends import Backend, LocalBackend, drive
 from uavnav.experiments.presets import PRESET_DIR, preset_names
+from uavnav.experiments.report import write_report
 from uavnav.files import atomic_write_text, json_text
+from uavnav.training.runfolder import RESUME_FILE
 
 SHORT = {
     "dqn": "D",
@@ -349,8 +355,6 @@ class Job:
 
 
 def is_resumable(run: Path) -> bool:
-    from uavnav.training.runfolder import RESUME_FILE
-
     return not is_finished(run) and (run / "checkpoints" / RESUME_FILE).is_file()
 
 
@@ -424,16 +428,12 @@ def plan_jobs(
 
 def _run_job(job: Job) -> str:
     """Worker: train one job's seeds (one process, one torch thread); returns its group."""
-    from uavnav.training.runs import train_runs
-
     if job.resume:  # the seeds' resume points say which of them go on stacked together
         cfg = C.build(C.load_toml(Path(job.outs[0]) / "config.toml"))
         train_runs(cfg, job.seeds, [Path(o) for o in job.outs], progress=False, resume=True)
         return job.group
     for out in job.outs:  # a run without a resume checkpoint starts again from episode 1
         if C.is_sb3(job.agent) and (Path(out) / "metrics.csv").is_file():
-            from uavnav.baselines.sb3 import restart_notice
-
             restart_notice(out)  # an SB3 run never has one
         for name in RUN_FILES:
             (Path(out) / name).unlink(missing_ok=True)
@@ -522,8 +522,6 @@ def reproduce(
     _check_folder(folder, previous, preset)
     for agent in preset.agents:  # before any worker starts
         if C.is_sb3(agent):
-            from uavnav.baselines.sb3 import require_sb3
-
             require_sb3(agent)
     started = datetime.now(UTC).isoformat(timespec="seconds")
     meta = {
@@ -565,8 +563,6 @@ def reproduce(
         meta["wall_time_s"] += time.perf_counter() - t0
         atomic_write_text(meta_path, json_text(meta))
     if report:
-        from uavnav.experiments.report import write_report
-
         return write_report(folder)
     return folder
 
@@ -587,8 +583,6 @@ class _Progress:
         self.total = len(runs) * episodes
         self.bar = None
         if bar:
-            from tqdm import tqdm
-
             self.bar = tqdm(total=self.total, unit="ep", desc=desc, dynamic_ncols=True)
 
     def __call__(self) -> None:

@@ -7,7 +7,10 @@ on failures, Holm's adjustment).
 
 Every bootstrap here resamples seeds with replacement. rliable calls its bootstrap "stratified":
 its strata are tasks, and each metric here is a single task, so within a metric it is an ordinary
-percentile bootstrap over seeds; the reports call it that."""
+percentile bootstrap over seeds; the reports call it that.
+
+rliable and SciPy are imported inside the functions that use them: the command line loads this
+module, and starts faster without them."""
 
 from __future__ import annotations
 
@@ -17,6 +20,7 @@ import json
 import lzma
 import math
 import os
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -181,8 +185,6 @@ def _rliable_estimate(data, func, confidence: float, reps: int, seed: int):
     """rliable's ``get_interval_estimates`` (percentile method) of ``func`` on ``data``: one
     ``[runs, tasks]`` array (runs resampled within each task), or a list of them (each
     resampled independently); returns (point, [low, high])."""
-    import warnings
-
     from rliable import library
 
     # rliable's bootstraps draw their resamples from numpy's global generator (update_indices
@@ -452,8 +454,6 @@ def performance_profile(
     """Per group: the share of its seeds solved by each threshold (``time <= t``; a censored
     time is past every threshold below it), with rliable's percentile-bootstrap band over
     seeds (``create_performance_profile`` with a custom profile). Group -> (share, low, high)."""
-    import warnings
-
     from rliable import library
 
     thresholds = np.asarray(thresholds, dtype=np.float64)

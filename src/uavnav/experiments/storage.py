@@ -8,11 +8,15 @@ that passes through here (SQLAlchemy's and the drivers' included) is scrubbed of
 (:func:`scrub`). A missing database driver is named before anything is written: SQLAlchemy
 picks the driver of a URL without one (``postgresql://`` is psycopg 3 from SQLAlchemy 2.1 on,
 psycopg2 before), so the message names the package that SQLAlchemy asked for.
+
+SQLAlchemy (the ``database`` extra) and Optuna are imported inside the functions that use them:
+the command line loads this module.
 """
 
 from __future__ import annotations
 
 import contextlib
+import importlib.util
 import re
 import time
 from collections.abc import Iterator
@@ -153,8 +157,6 @@ def _default_hint(scheme: str) -> str:
 
 def _missing_driver(dialect, scheme: str, explicit: bool) -> str | None:
     """What to install when ``dialect``'s driver module does not import; None when it does."""
-    import importlib.util
-
     import sqlalchemy
 
     load = getattr(dialect, "import_dbapi", None) or dialect.dbapi

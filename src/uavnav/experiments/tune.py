@@ -22,6 +22,9 @@ completed or pruned ones). A trial whose worker died (killed, interrupted, the m
 is marked failed and queued again with the same settings; nothing else is lost. Several
 workers, local processes (``--workers``), Ray tasks (``--backend ray``) or processes on other
 machines given the same ``--storage`` database URL, share one study.
+
+Optuna is imported inside the functions that use it (it is slow to import and the command line
+loads this module); so is Ray, by :mod:`uavnav.experiments.backends`.
 """
 
 from __future__ import annotations
@@ -36,14 +39,22 @@ import sys
 import threading
 import time
 import tomllib
+import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+from tqdm import tqdm
+
 from uavnav import config as C
+from uavnav.api.runs import train_runs
+from uavnav.experiments.backends import LocalBackend, drive
+from uavnav.experiments.expected_max import stop_decision
 from uavnav.experiments.spaces import Space, as_sections, load_space
 from uavnav.experiments.storage import check_storage_url, open_storage, scrub
+from uavnav.files import atomic_write_text
 from uavnav.training.evaluate import Evaluation
 
 #: held-out maps of the tuning evaluations: a seed of their own, so the tuned preset's final
@@ -152,7 +163,6 @@ class LatePruner:
 
     def threshold(self, study_obj, step: int) -> float | None:
         """The value a trial at ``step`` must reach not to be pruned; None: no pruning."""
-        import numpy as np
         from optuna.trial import TrialState
 
         done = study_obj.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
@@ -205,8 +215,6 @@ def _optuna_pruner(rule):
 def make_sampler(budget: Budget, n_trials: int):
     """TPE, seeded by the sampler seed and the number of trials so far: the same history gives
     the same next trial, and workers asking at once draw different ones."""
-    import warnings
-
     import optuna
 
     warnings.filterwarnings("ignore", category=optuna.exceptions.ExperimentalWarning)
@@ -548,8 +556,6 @@ def stopped(study: Study, study_obj) -> dict[str, Any] | None:
     """The stopping rule's verdict on the finished trials (``docs/tuning.md``, "Protocol"):
     recorded in the study as ``stopped`` (rule, trials, gain) once it stops it; None while it
     goes on."""
-    from uavnav.experiments.expected_max import stop_decision
-
     b = study.budget
     decision = stop_decision(
         finished_scores(study_obj, b.episodes),
@@ -625,8 +631,6 @@ class _Pruning:
 def run_trial(study: Study, trial, values: Mapping[str, Any]) -> float:
     """Train the config of one trial's ``values`` on the tuning seeds; its score over the whole
     budget."""
-    from uavnav.training.runs import train_runs
-
     config = study.config(values)
     folder = study.agent_dir / "trials" / f"{trial.number:04d}"
     outs = [folder / f"seed-{s}" for s in study.budget.seeds]
@@ -652,7 +656,7 @@ class _CoreClock:
 
     @staticmethod
     def _now() -> float:
-        import resource
+        import resource  # POSIX only: imported where the core clock runs
 
         children = resource.getrusage(resource.RUSAGE_CHILDREN)
         return time.process_time() + children.ru_utime + children.ru_stime
@@ -703,7 +707,6 @@ def validate_trial(study: Study, number: int) -> dict[str, Any] | None:
         and time.time() - claim["at"] < STALE_AFTER_S
     ):
         return None
-    from uavnav.training.runs import train_runs
 
     def beat() -> None:
         s.set_user_attr(claim_key, {"worker": _worker_id(), "at": time.time()})
@@ -746,8 +749,6 @@ def validate(study: Study, backend=None) -> dict[int, dict[str, Any]]:
     s = study.load()
     todo = [t.number for t in top_trials(s) if t.number not in validations(s)]
     if backend is not None and len(todo) > 1:
-        from uavnav.experiments.backends import drive
-
         drive(backend, _validate_job, [(study, n) for n in todo])
     else:
         for n in todo:
@@ -816,8 +817,6 @@ def best_toml(
 def write_best(study: Study, study_obj) -> Path | None:
     """Write ``AGENT/best.toml`` from the best finished trial of ``study_obj`` (the loaded
     study); None while no trial has completed."""
-    from uavnav.files import atomic_write_text
-
     trial = best_trial(study_obj)
     if trial is None:
         return None
@@ -868,9 +867,8 @@ def study_summary(study_obj) -> dict[str, Any]:
 
 def tune(study: Study, workers: int = 1, backend=None, progress: bool = True) -> dict[str, Any]:
     """Run ``study`` to its trial count on ``workers`` local processes (or ``backend``'s
-    tasks), then write best.toml and the report; returns :func:`study_summary`."""
-    from uavnav.experiments.backends import LocalBackend, drive
-
+    tasks), then write best.toml; returns :func:`study_summary`. The report of the folder is
+    :func:`uavnav.experiments.tune_report.write_tuning_report`, which reads what this wrote."""
     backend = backend or LocalBackend(workers)
     s = study.load()  # one storage for the bar and the results (a journal is read on opening)
     bar = _Bar(study, s, progress)
@@ -886,9 +884,6 @@ def tune(study: Study, workers: int = 1, backend=None, progress: bool = True) ->
         validate(study, backend if backend.slots > 1 else None)
         s = study.load()  # the re-scorings were written by other workers or connections
     write_best(study, s)
-    from uavnav.experiments.tune_report import write_tuning_report
-
-    write_tuning_report(Path(study.folder), study.storage_url)
     return study_summary(s)
 
 
@@ -905,8 +900,6 @@ class _Bar:
         self.bar = None
         self.last = 0.0
         if enabled:
-            from tqdm import tqdm
-
             self.bar = tqdm(total=study.trials, desc=f"tune {study.agent}", unit="trial")
             self(force=True)
 

@@ -7,6 +7,9 @@ budget can be checked at a glance; then the expected best score of k trials (Dod
 per agent its top trials re-scored on the validation seeds, the chosen trial's settings and
 three figures drawn by Optuna's matplotlib plots: the optimisation history, the parameter
 importances and the trials' score curves.
+
+Optuna and matplotlib are imported inside the functions that use them: the command line loads
+this module.
 """
 
 from __future__ import annotations
@@ -16,15 +19,16 @@ from pathlib import Path
 from typing import Any
 
 from uavnav.experiments.expected_max import expected_max, expected_max_curve
+from uavnav.experiments.storage import open_storage
 from uavnav.experiments.tune import (
     RETURN_WEIGHT,
     TUNING_EVAL_SEED,
     VALIDATED,
     finished_scores,
-    open_storage,
     study_summary,
     top_trials,
 )
+from uavnav.files import atomic_write_text
 
 #: trial counts of the expected-best table
 KS = (1, 2, 4, 8, 16, 24, 32, 48, 72)
@@ -165,8 +169,6 @@ def _stop_cell(stopped: dict[str, Any] | None) -> str:
 
 def write_tuning_report(folder: str | Path, storage_url: str | None = None) -> Path:
     """Write ``DIR/report.md`` and ``DIR/figures/`` for every study in the folder's storage."""
-    from uavnav.files import atomic_write_text
-
     folder = Path(folder)
     studies = _studies(folder, storage_url)
     rows = [study_summary(s) for s in studies]

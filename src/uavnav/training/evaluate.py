@@ -14,8 +14,8 @@ from pathlib import Path
 import numpy as np
 
 from uavnav import config as C
-from uavnav import oracle
 from uavnav.agents.variants import Agent, make_agent
+from uavnav.env import oracle
 from uavnav.env.config import Cell, EnvConfig
 from uavnav.env.uavnav_env import UAVNavEnv
 from uavnav.files import load_checkpoint

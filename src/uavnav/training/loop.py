@@ -35,6 +35,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from tqdm import tqdm
 
 from uavnav.agents.buffer import ReplayBuffer
 from uavnav.agents.variants import EnsembleAgent
@@ -90,7 +91,6 @@ def seed_config(config: RunConfig, seed: int) -> RunConfig:
 def progress_bar(total: int, name: str, enabled: bool, initial: int = 0):
     if not enabled:
         return None
-    from tqdm import tqdm  # only with a progress bar: library callers run without one
 
     return tqdm(
         total=total, initial=initial, desc=name, unit="ep", dynamic_ncols=True, mininterval=0.5

@@ -339,6 +339,7 @@ def write_checkpoint(path: Path, agent: Agent, config: RunConfig, episode: int, 
 
 def summary_writer(path: Path, purge_step: int | None = None):
     """TensorBoard writer; ``purge_step`` drops events a resumed run is about to rewrite."""
+    # slow to import (TensorBoard): only for a run that writes its events
     from torch.utils.tensorboard import SummaryWriter
 
     return SummaryWriter(log_dir=str(path), purge_step=purge_step)

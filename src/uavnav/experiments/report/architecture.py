@@ -1,10 +1,20 @@
-"""Fig. 2: the network of an agent config as a layer table (output shapes, parameter counts)."""
+"""Fig. 2: the network of an agent config as a layer table (output shapes, parameter counts).
+
+matplotlib is imported when the figure is drawn: the command line loads this module.
+"""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
 
+import torch
+from torch import nn
+
+from uavnav.agents.networks import NoisyResidualBlock
+from uavnav.agents.noisy import NoisyLinear
+from uavnav.agents.variants import make_network
+from uavnav.env.uavnav_env import UAVNavEnv
 from uavnav.experiments.report.load import label
 
 
@@ -22,13 +32,6 @@ class Layer:
 def layer_table(cfg) -> tuple[list[Layer], int, int]:
     """The rows of Fig. 2 for the agent config ``cfg.agent``: ``(layers, total learnable
     parameters, observation size)``, output shapes found by one forward pass of a batch."""
-    import torch
-    from torch import nn
-
-    from uavnav.agents.noisy import NoisyLinear
-    from uavnav.agents.variants import make_network
-    from uavnav.env.uavnav_env import UAVNavEnv
-
     env = UAVNavEnv(config=cfg.env)
     obs_dim, n_actions = env.observation_space.shape[0], int(env.action_space.n)
     net = make_network(cfg.agent, obs_dim, n_actions, cfg.env.grid_size)
@@ -86,9 +89,6 @@ def _n_fixed(env) -> int:
 
 
 def _layer_note(module) -> str:
-    from uavnav.agents.networks import NoisyResidualBlock
-    from uavnav.agents.noisy import NoisyLinear
-
     if isinstance(module, NoisyResidualBlock):
         return "h + ReLU(NoisyLinear(h))" if module.residual else "ReLU(NoisyLinear(h))"
     if isinstance(module, NoisyLinear):
@@ -102,7 +102,7 @@ def figure_architecture(cfg, path: Path, source: str) -> tuple[Path, list[Layer]
     """Fig. 2: an agent's network as a layer table (shapes, parameter counts)."""
     import matplotlib.pyplot as plt
 
-    from uavnav.plots import save_figure
+    from uavnav.experiments.plots import save_figure
 
     layers, total, _ = layer_table(cfg)
     rows = [

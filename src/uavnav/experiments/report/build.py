@@ -9,6 +9,8 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from uavnav import config as C
+from uavnav.experiments.compare import compare_groups
 from uavnav.experiments.report.architecture import figure_architecture
 from uavnav.experiments.report.claims import judge_claims
 from uavnav.experiments.report.companions import (
@@ -17,6 +19,7 @@ from uavnav.experiments.report.companions import (
     results_dict,
     section_companions,
 )
+from uavnav.experiments.report.comparisons import solve_comparisons
 from uavnav.experiments.report.figures import (
     FIGURES,
     GENERALISATION_FIGURE,
@@ -56,6 +59,7 @@ from uavnav.experiments.report.metrics import (
     oracle_reference,
     run_stats,
 )
+from uavnav.files import atomic_write_text, json_text
 
 
 def _reference_group(rep: Reproduction, configs: Mapping[str, tuple[Any, Run]]) -> str | None:
@@ -104,9 +108,6 @@ def write_report(
     """Write ``folder/report.md`` and its figures under ``folder/figures/`` from the folder's
     reproduce.json and run folders alone; returns the report's path. ``command``: the command
     that wrote it, as the report records it (default ``uavnav plot FOLDER``)."""
-    from uavnav import config as C
-    from uavnav.files import atomic_write_text, json_text
-
     rep = read_reproduction(folder)
     figures = rep.folder / "figures"
     figures.mkdir(parents=True, exist_ok=True)
@@ -157,8 +158,6 @@ def write_report(
     companions = read_companions(rep.folder, reps)
     verdicts, comparisons = [], []
     if rep.variants:
-        from uavnav.experiments.compare import compare_groups
-
         comparisons = compare_groups(
             {g: s.runs for g, s in agents.items()},
             rep.reference,
@@ -197,8 +196,6 @@ def write_report(
         rep, "steps", figures / FIGURES["steps"], oracle, "Fig. 4: steps per episode", "steps"
     )
     figure_heldout(rep, figures / FIGURES["heldout"])
-    from uavnav.experiments.report.comparisons import solve_comparisons
-
     figure_profiles(rep, agents, figures / PROFILE_FIGURE, reps)
     solve_reference = rep.reference if rep.variants else IMPROVED
     solve = solve_comparisons(agents, solve_reference, reps) if solve_reference else []

@@ -7,6 +7,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 from uavnav.experiments import stats
+from uavnav.experiments.report.comparisons import solve_comparisons
 from uavnav.experiments.report.load import DOUBLE, DQN, IMPROVED, NOISY, PAPER_AGENTS, label
 from uavnav.experiments.report.metrics import NEAR_LIMIT_MARGIN, AgentStats, _bound_text, _fmt
 from uavnav.experiments.stats import Interval
@@ -227,8 +228,6 @@ def solve_order(agents: Mapping[str, AgentStats]) -> list[str]:
     """Claim 1 read on the time to solve (episodes to the first greedy held-out evaluation at
     >= SOLVED_AT success) instead of the training curve: every other agent that ran against
     Improved, one sentence each (see :mod:`uavnav.experiments.report.comparisons`)."""
-    from uavnav.experiments.report.comparisons import solve_comparisons
-
     if not _has(agents, IMPROVED):
         return []
     return [c.sentence for c in solve_comparisons(agents, IMPROVED)]

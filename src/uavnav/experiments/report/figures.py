@@ -1,5 +1,9 @@
 """The report's matplotlib figures: the map (Fig. 1), learning curves (Fig. 3, 4), held-out
-success (Fig. 5) and generalisation (Fig. 6)."""
+success (Fig. 5) and generalisation (Fig. 6).
+
+matplotlib (and :mod:`uavnav.experiments.plots`, which loads it) is imported inside the figure
+functions: the command line loads this module, and starts faster without it.
+"""
 
 from __future__ import annotations
 
@@ -9,9 +13,13 @@ from typing import Any
 
 import numpy as np
 
+from uavnav.env import oracle
+from uavnav.env.uavnav_env import UAVNavEnv
 from uavnav.experiments import stats
+from uavnav.experiments.generalisation import figure_generalisation
 from uavnav.experiments.report.load import DOUBLE, DQN, IMPROVED, NOISY, Reproduction, Run, label
 from uavnav.experiments.report.metrics import CONFIDENCE, OracleReference, _count
+from uavnav.training.evaluate import held_out_maps
 
 COLOURS = {DQN: "#1f77b4", DOUBLE: "#9467bd", NOISY: "#2ca02c", IMPROVED: "#d62728"}
 MARKERS = {DQN: "s", DOUBLE: "D", NOISY: "^", IMPROVED: "o"}
@@ -27,10 +35,7 @@ FIGURES = {
 
 def figure_map(cfg, path: Path, source: str) -> Path:
     """Fig. 1: the first held-out map with its signal field and the oracle's optimal path."""
-    from uavnav import oracle
-    from uavnav.env.uavnav_env import UAVNavEnv
-    from uavnav.plots import plot_map, save_figure
-    from uavnav.training.evaluate import held_out_maps
+    from uavnav.experiments.plots import plot_map, save_figure
 
     maps = held_out_maps(cfg.env, 1, cfg.train.eval_seed, cfg.agent.gamma)
     env = UAVNavEnv(config=cfg.env)
@@ -74,7 +79,7 @@ def figure_curves(
     95% bootstrap band, the oracle's optimum dashed."""
     import matplotlib.pyplot as plt
 
-    from uavnav.plots import save_figure
+    from uavnav.experiments.plots import save_figure
 
     fig, ax = plt.subplots(figsize=(8.5, 4.8))
     windows = set()
@@ -207,7 +212,7 @@ def figure_heldout(rep: Reproduction, path: Path) -> Path:
     """Fig. 5: greedy success rate on the held-out maps over training (evaluations.csv)."""
     import matplotlib.pyplot as plt
 
-    from uavnav.plots import save_figure
+    from uavnav.experiments.plots import save_figure
 
     fig, ax = plt.subplots(figsize=(8.5, 4.0))
     drawn = False
@@ -259,8 +264,6 @@ def figure_generalisation_groups(
 ) -> Path:
     """Fig. 6: held-out greedy success (mean over seeds, 95% CI) and gap to the oracle against
     the number of random obstacles, per group with generalisation runs."""
-    from uavnav.experiments.generalisation import figure_generalisation
-
     colours = group_colours(rep.agents)
     curves = []
     for group, rows in general.items():
@@ -302,7 +305,7 @@ def figure_profiles(
     censored at episodes + 1, never counts) with rliable's 95% bootstrap band over seeds."""
     import matplotlib.pyplot as plt
 
-    from uavnav.plots import save_figure
+    from uavnav.experiments.plots import save_figure
 
     fig, ax = plt.subplots(figsize=(8.5, 4.0))
     colours = group_colours(rep.agents)

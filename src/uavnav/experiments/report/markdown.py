@@ -7,9 +7,12 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from uavnav.experiments.compare import BOOTSTRAP_REPS as REPS
+from uavnav.experiments.compare import COMPARED, fmt, ranked
 from uavnav.experiments.report.architecture import Layer
 from uavnav.experiments.report.claims import Verdict
-from uavnav.experiments.report.figures import FIGURES, GENERALISATION_FIGURE
+from uavnav.experiments.report.comparisons import SIGNIFICANCE
+from uavnav.experiments.report.figures import FIGURES, GENERALISATION_FIGURE, PROFILE_FIGURE
 from uavnav.experiments.report.load import (
     IMPROVED,
     Reproduction,
@@ -79,8 +82,6 @@ def _table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> list[str]:
 
 def _summary_comparison(ctx: _Context) -> list[str]:
     """The line under the title: each variant's verdict, or the best point of a sweep."""
-    from uavnav.experiments.compare import ranked
-
     judged = [c for c in ctx.comparisons if c.verdict is not None]
     if judged:
         return [
@@ -98,9 +99,6 @@ def _summary_comparison(ctx: _Context) -> list[str]:
 
 
 def _section_comparison(ctx: _Context) -> list[str]:
-    from uavnav.experiments.compare import BOOTSTRAP_REPS as REPS
-    from uavnav.experiments.compare import COMPARED, fmt, ranked
-
     rep = ctx.rep
     comparisons = ctx.comparisons
     has_reference = any(c.verdict is not None for c in comparisons) or (
@@ -293,8 +291,6 @@ def _section_figures(ctx: _Context) -> list[str]:
 def _section_time_to_solve(ctx: _Context) -> list[str]:
     """Per agent: seeds solved, failed and collapsed; episodes to solve as mean and IQM; env
     steps and wall seconds; then the comparisons with the reference agent."""
-    from uavnav.experiments.report.figures import PROFILE_FIGURE
-
     done = {a: s for a, s in ctx.agents.items() if s.n}
     if not done:
         return []
@@ -352,8 +348,6 @@ def _section_time_to_solve(ctx: _Context) -> list[str]:
 
 
 def _section_solve_comparisons(ctx: _Context) -> list[str]:
-    from uavnav.experiments.report.comparisons import SIGNIFICANCE
-
     if not ctx.solve:
         return []
     ref = label(ctx.solve_reference)

@@ -11,8 +11,10 @@ from typing import Any
 import numpy as np
 
 from uavnav.experiments import stats
+from uavnav.experiments.generalisation import read_generalisation
 from uavnav.experiments.report.load import Reproduction, Run
 from uavnav.experiments.stats import Interval
+from uavnav.training.evaluate import held_out_maps
 
 CONFIDENCE = 0.95
 BOOTSTRAP_REPS = 2000
@@ -40,8 +42,6 @@ class OracleReference:
 
 
 def oracle_reference(cfg, source: str) -> OracleReference:
-    from uavnav.training.evaluate import held_out_maps
-
     maps = held_out_maps(cfg.env, cfg.train.eval_maps, cfg.train.eval_seed, cfg.agent.gamma)
     return OracleReference(
         maps=len(maps.random_obstacles),
@@ -245,8 +245,6 @@ def _generalisation(rep: Reproduction, reps: int) -> dict[str, list[dict[str, An
     """Group -> one row per obstacle count over the group's finished runs that hold a
     generalisation.json: seeds, mean success [95% CI], mean gap to the oracle, oracle
     success."""
-    from uavnav.experiments.generalisation import read_generalisation
-
     out: dict[str, list[dict[str, Any]]] = {}
     for group in rep.agents:
         found = [g for g in (read_generalisation(r.path) for r in rep.runs_of(group)) if g]
