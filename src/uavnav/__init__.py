@@ -10,9 +10,8 @@ The Python API (docs/api.md) is ``uavnav.train``, ``uavnav.load_policy``,
 
 import gymnasium
 
-from uavnav.env import ENV_ID, EnvConfig, UAVNavEnv
-
-__version__ = "0.1.0"
+from uavnav._version import __version__
+from uavnav.env import ENV_ID, EnvConfig, UAVNavEnv, oracle
 
 #: the registered ids and their keyword arguments (docs/environment.md, "Versions")
 ENV_IDS = {
@@ -62,5 +61,6 @@ __all__ = [
     "evaluate_policy",
     "export_policy",
     "load_policy",
+    "oracle",
     "train",
 ]

@@ -1,5 +1,8 @@
 """The UAVNav environment: grid, layouts, signal model, reward terms, the Gymnasium env, its
-numpy-batched vector env and the local observation's wrappers."""
+numpy-batched vector env, the local observation's wrappers and the exact oracle (:mod:`.oracle`).
+
+NumPy and Gymnasium only: imports nothing else of uavnav.
+"""
 
 from uavnav.env.config import EnvConfig
 from uavnav.env.encodings import LocalObservation, LocalVectorObservation, local_features
