@@ -7,6 +7,7 @@ import torch
 from uavnav import config as C
 from uavnav.agents import NoisyLinear, make_agent
 from uavnav.agents.buffer import ReplayBuffer
+from uavnav.agents.noisy import noisy_layers
 
 
 def agent_for(name, *overrides, total=200_000):
@@ -220,7 +221,7 @@ def test_onehot_encoding_reads_the_paper_vector():
     assert out[-1] == pytest.approx(obs[-1])
     agent = agent_for("improved_noisy_dqn", "agent.encoding=onehot")
     assert agent.online(torch.from_numpy(obs).unsqueeze(0)).shape == (1, 5)
-    assert len(agent.online.noisy_layers) == 3
+    assert len(noisy_layers(agent.online)) == 3
 
 
 def test_local_view_reads_the_window_around_the_uav():

@@ -6,13 +6,8 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from uavnav.agents.noisy import (
-    NoisyLinear,
-    noisy_layers,
-    reset_noise,
-    set_noise_scale,
-    signed_sqrt,
-)
+from uavnav.agents.networks import QNetwork
+from uavnav.agents.noisy import NoisyLinear, noisy_layers, signed_sqrt
 
 
 def _layer_2x1() -> NoisyLinear:
@@ -99,7 +94,7 @@ def test_eval_uses_mean_weights() -> None:
 def test_alpha_zero_equals_mean() -> None:
     layer = NoisyLinear(5, 3)
     x = torch.randn(4, 5)
-    layer.alpha = 0.0
+    layer.set_noise_scale(0.0)
     assert layer.alpha == 0.0
     torch.testing.assert_close(layer(x), F.linear(x, layer.weight_mu, layer.bias_mu))
 
@@ -141,12 +136,13 @@ def test_noise_is_in_state_dict_and_reproducible() -> None:
     assert not torch.allclose(a(x), before)
 
 
-def test_module_helpers_reach_every_noisy_layer() -> None:
-    net = torch.nn.Sequential(NoisyLinear(3, 4), torch.nn.ReLU(), NoisyLinear(4, 2))
+def test_a_networks_noise_interface_reaches_every_noisy_layer_in_order() -> None:
+    net = QNetwork()
+    net.net = torch.nn.Sequential(NoisyLinear(3, 4), torch.nn.ReLU(), NoisyLinear(4, 2))
     assert len(noisy_layers(net)) == 2
-    set_noise_scale(net, 0.25)
+    net.set_noise_scale(0.25)
     assert [layer.alpha for layer in noisy_layers(net)] == [0.25, 0.25]
-    reset_noise(net, torch.Generator().manual_seed(0))
+    net.reset_noise(torch.Generator().manual_seed(0))
     reference = torch.Generator().manual_seed(0)
     first_in = torch.randn(3, generator=reference)
     torch.testing.assert_close(noisy_layers(net)[0].eps_in, first_in)

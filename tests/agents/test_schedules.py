@@ -9,12 +9,11 @@ import torch
 
 from uavnav.agents.schedules import (
     adaptive_alpha,
-    constant_scheduler,
     linear_epsilon,
+    lr_scheduler,
     noise_reset_due,
     performance_gain,
     warmup_cosine,
-    warmup_cosine_scheduler,
 )
 
 
@@ -94,7 +93,7 @@ def test_warmup_cosine_rejects_bad_arguments() -> None:
     with pytest.raises(ValueError, match="warmup"):
         warmup_cosine(0, warmup=10, total=10)
     with pytest.raises(ValueError, match="warmup"):
-        warmup_cosine_scheduler(torch.optim.SGD([torch.zeros(1, requires_grad=True)]), 5, 5)
+        lr_scheduler(torch.optim.SGD([torch.zeros(1, requires_grad=True)]), "warmup_cosine", 5, 5)
 
 
 def _lrs(scheduler: torch.optim.lr_scheduler.LambdaLR, n_updates: int) -> list[float]:
@@ -109,7 +108,7 @@ def _lrs(scheduler: torch.optim.lr_scheduler.LambdaLR, n_updates: int) -> list[f
 
 def test_warmup_cosine_scheduler_per_update() -> None:
     optimizer = torch.optim.SGD([torch.zeros(1, requires_grad=True)], lr=0.1)
-    scheduler = warmup_cosine_scheduler(optimizer, warmup=2, total=6)
+    scheduler = lr_scheduler(optimizer, "warmup_cosine", warmup=2, total=6)
     # update n = 1..6: n / 2 for n <= 2, then (1 + cos(pi (n - 2) / 4)) / 2
     expected = [0.05, 0.1, 0.1 * (1 + math.cos(math.pi / 4)) / 2, 0.05]
     expected += [0.1 * (1 + math.cos(3 * math.pi / 4)) / 2, 0.0]
@@ -118,12 +117,12 @@ def test_warmup_cosine_scheduler_per_update() -> None:
 
 def test_warmup_cosine_scheduler_state_round_trip() -> None:
     optimizer = torch.optim.SGD([torch.zeros(1, requires_grad=True)], lr=0.1)
-    scheduler = warmup_cosine_scheduler(optimizer, warmup=2, total=6)
+    scheduler = lr_scheduler(optimizer, "warmup_cosine", warmup=2, total=6)
     _lrs(scheduler, 3)
     state = scheduler.state_dict()
     assert state["lr_lambdas"][0] == {"warmup": 2, "total": 6}
     resumed_optimizer = torch.optim.SGD([torch.zeros(1, requires_grad=True)], lr=0.1)
-    resumed = warmup_cosine_scheduler(resumed_optimizer, warmup=1, total=100)
+    resumed = lr_scheduler(resumed_optimizer, "warmup_cosine", warmup=1, total=100)
     resumed.load_state_dict(state)
     resumed_optimizer.load_state_dict(optimizer.state_dict())
     assert _lrs(resumed, 3) == pytest.approx(_lrs(scheduler, 3), abs=1e-12)
@@ -131,4 +130,4 @@ def test_warmup_cosine_scheduler_state_round_trip() -> None:
 
 def test_constant_scheduler() -> None:
     optimizer = torch.optim.Adam([torch.zeros(1, requires_grad=True)], lr=3e-4)
-    assert _lrs(constant_scheduler(optimizer), 5) == [3e-4] * 5
+    assert _lrs(lr_scheduler(optimizer), 5) == [3e-4] * 5

@@ -125,48 +125,26 @@ def test_td_loss_rejects_unknown_kind() -> None:
         td_loss(Q_TM1, A_TM1, torch.zeros(2), kind="l1")  # type: ignore[arg-type]
 
 
-@pytest.mark.parametrize(
-    ("init", "expected"),
-    [
-        # zero: L_hat_{-1} = 0 -> 0.1 * 4 = 0.4; 0.1 * 2 + 0.9 * 0.4 = 0.56;
-        #       0.1 * 1 + 0.9 * 0.56 = 0.604
-        ("zero", [0.4, 0.56, 0.604]),
-        # first: L_hat_0 = 4; 0.2 + 3.6 = 3.8; 0.1 + 3.42 = 3.52
-        ("first", [4.0, 3.8, 3.52]),
-    ],
-)
-def test_smoothed_loss_recursion_three_steps(init: str, expected: list[float]) -> None:
-    smoothed = SmoothedLoss(lam=0.1, init=init)  # type: ignore[arg-type]
+def test_smoothed_loss_recursion_three_steps() -> None:
+    # L_hat_{-1} = 0 -> 0.1 * 4 = 0.4; 0.1 * 2 + 0.9 * 0.4 = 0.56; 0.1 * 1 + 0.9 * 0.56 = 0.604
+    smoothed = SmoothedLoss(lam=0.1)
     assert smoothed.value is None
-    for raw, want in zip([4.0, 2.0, 1.0], expected, strict=True):
+    for raw, want in zip([4.0, 2.0, 1.0], [0.4, 0.56, 0.604], strict=True):
         out = smoothed(torch.tensor(raw))
         torch.testing.assert_close(out, torch.tensor(want))
         assert smoothed.value == pytest.approx(want)
 
 
-@pytest.mark.parametrize("init", ["zero", "first"])
-def test_smoothed_loss_gradient_is_lam_times_raw(init: str) -> None:
+def test_smoothed_loss_gradient_is_lam_times_raw() -> None:
     lam = 0.1
     w = torch.tensor(1.0, requires_grad=True)
-    smoothed = SmoothedLoss(lam=lam, init=init)  # type: ignore[arg-type]
-    for step, (x, y) in enumerate([(1.0, 3.0), (2.0, 1.0), (-1.0, 0.5)]):
+    smoothed = SmoothedLoss(lam=lam)
+    for x, y in [(1.0, 3.0), (2.0, 1.0), (-1.0, 0.5)]:
         raw_grad = 2 * (w.item() * x - y) * x  # d/dw (w x - y)^2
         w.grad = None
         smoothed((w * x - y) ** 2).backward()
-        scale = 1.0 if (init == "first" and step == 0) else lam
         assert w.grad is not None
-        assert w.grad.item() == pytest.approx(scale * raw_grad)
-
-
-def test_smoothed_loss_state_round_trip() -> None:
-    a = SmoothedLoss(lam=0.1)
-    a(torch.tensor(4.0))
-    b = SmoothedLoss(lam=0.5)
-    b.load_state_dict(a.state_dict())
-    assert b.lam == 0.1
-    torch.testing.assert_close(b(torch.tensor(2.0)), torch.tensor(0.56))
-    b.reset()
-    assert b.value is None
+        assert w.grad.item() == pytest.approx(lam * raw_grad), "the first step included"
 
 
 def test_smoothed_loss_rejects_bad_lam() -> None:
@@ -206,4 +184,3 @@ def test_smoothed_loss_of_members_keeps_a_history_per_member() -> None:
     fresh.select_members([0])  # nothing yet: nothing to select
     fresh.load_member(1, 3, 0.5)  # a loaded member of a fresh history; the others start at 0
     assert fresh.value == pytest.approx([0.0, 0.5, 0.0])
-    assert fresh.grad_scale == 0.1

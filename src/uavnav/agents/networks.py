@@ -1,55 +1,38 @@
 """The three Q-networks (docs/agents.md, "Networks"): plain MLP, NoisyNet MLP and the Improved
-residual network.
+residual network, each mapping observations ``[B, obs_dim]`` to Q-values ``[B, n_actions]``.
 
-All map a batch of observations ``[B, obs_dim]`` to Q-values ``[B, n_actions]`` and share one
-small interface, so the training loop treats them alike:
-
-- ``reset_noise(generator=None)``: resample every NoisyLinear (a no-op for the plain MLP);
-- ``set_noise_scale(alpha)``: set ``alpha`` on every NoisyLinear (a no-op for the plain MLP);
-- ``encode(obs)`` and ``from_features(features)``: ``net(obs)`` in two steps, so a training
-  step can encode a batch once and feed every network that reads it (the encoders are
-  parameter-free and row-wise; without one, ``encode`` is the identity).
+Their shared interface (:class:`QNetwork`): ``reset_noise(generator)`` and
+``set_noise_scale(alpha)`` reach every NoisyLinear (no-ops without one); ``encode(obs)`` and
+``from_features(features)`` are ``net(obs)`` in two steps, so a training step encodes a batch
+once for every network that reads it (without an encoder, ``encode`` is the identity).
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import torch
 from torch import nn
 
-from uavnav.agents.noisy import NoisyLinear, noisy_layers, reset_noise
+from uavnav.agents.noisy import NoisyLinear, noisy_layers
 
 
 class QNetwork(nn.Module):
-    """Base class: the noise interface, implemented over whatever NoisyLinear layers exist."""
+    """Base class: the noise interface over whatever NoisyLinear layers exist, in module order."""
 
     def reset_noise(self, generator: torch.Generator | None = None) -> None:
-        """Resample the noise of every NoisyLinear layer, in module order."""
-        reset_noise(self, generator)
+        for layer in noisy_layers(self):
+            layer.reset_noise(generator)
 
     def set_noise_scale(self, alpha: float) -> None:
-        """Set the noise scale ``alpha`` of every NoisyLinear layer (docs/agents.md,
-        "Exploration")."""
-        for layer in self.noisy_layers:
+        for layer in noisy_layers(self):
             layer.set_noise_scale(alpha)
 
     def encode(self, obs: torch.Tensor) -> torch.Tensor:
-        """The features the network's layers read; the identity without an encoder."""
         return obs
 
     def from_features(self, features: torch.Tensor) -> torch.Tensor:
-        """``Q`` from :meth:`encode`'s features: ``net.from_features(net.encode(obs))`` is
-        ``net(obs)``."""
         return self(features)
-
-    @property
-    def noisy_layers(self) -> list[NoisyLinear]:
-        """The NoisyLinear layers in module order, found once (the hot path calls this)."""
-        cached = self.__dict__.get("_noisy_layers")
-        if cached is None:
-            cached = self.__dict__["_noisy_layers"] = noisy_layers(self)
-        return cached
 
 
 def _check_sizes(obs_dim: int, n_actions: int, hidden_sizes: Sequence[int]) -> None:
@@ -59,28 +42,32 @@ def _check_sizes(obs_dim: int, n_actions: int, hidden_sizes: Sequence[int]) -> N
         raise ValueError(f"hidden_sizes must be a non-empty list of sizes >= 1, got {hidden_sizes}")
 
 
+def _relu_layers(layer: Callable[[int, int], nn.Module], sizes: Sequence[int]) -> list[nn.Module]:
+    """``layer(sizes[k], sizes[k + 1])``, ``ReLU`` for each consecutive pair, in order."""
+    return [m for i, o in zip(sizes, sizes[1:], strict=False) for m in (layer(i, o), nn.ReLU())]
+
+
 class MLPQNetwork(QNetwork):
-    """Standard / Double DQN: ``Linear-ReLU`` per hidden size, then a linear head (2x128)."""
+    """Standard / Double DQN: ``layer-ReLU`` per hidden size, then a ``layer`` head (2x128)."""
 
     def __init__(
-        self, obs_dim: int, n_actions: int, hidden_sizes: Sequence[int] = (128, 128)
+        self,
+        obs_dim: int,
+        n_actions: int,
+        hidden_sizes: Sequence[int] = (128, 128),
+        layer: Callable[[int, int], nn.Module] = nn.Linear,
     ) -> None:
         super().__init__()
         _check_sizes(obs_dim, n_actions, hidden_sizes)
-        layers: list[nn.Module] = []
-        in_size = obs_dim
-        for size in hidden_sizes:
-            layers += [nn.Linear(in_size, size), nn.ReLU()]
-            in_size = size
-        layers.append(nn.Linear(in_size, n_actions))
-        self.net = nn.Sequential(*layers)
+        sizes = [obs_dim, *hidden_sizes]
+        self.net = nn.Sequential(*_relu_layers(layer, sizes), layer(sizes[-1], n_actions))
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         return self.net(obs)
 
 
-class NoisyQNetwork(QNetwork):
-    """NoisyNet DQN: the MLP above with every layer, the head included, a NoisyLinear."""
+class NoisyQNetwork(MLPQNetwork):
+    """NoisyNet DQN: the MLP with every layer, the head included, a NoisyLinear."""
 
     def __init__(
         self,
@@ -89,25 +76,12 @@ class NoisyQNetwork(QNetwork):
         hidden_sizes: Sequence[int] = (128, 128),
         sigma0: float = 0.5,
     ) -> None:
-        super().__init__()
-        _check_sizes(obs_dim, n_actions, hidden_sizes)
-        layers: list[nn.Module] = []
-        in_size = obs_dim
-        for size in hidden_sizes:
-            layers += [NoisyLinear(in_size, size, sigma0), nn.ReLU()]
-            in_size = size
-        layers.append(NoisyLinear(in_size, n_actions, sigma0))
-        self.net = nn.Sequential(*layers)
-
-    def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.net(obs)
+        super().__init__(obs_dim, n_actions, hidden_sizes, lambda i, o: NoisyLinear(i, o, sigma0))
 
 
 class NoisyResidualBlock(nn.Module):
-    """``h + relu(noisy(h))``: the Improved network's residual NoisyLinear block (paper 3).
-
-    ``residual=False`` gives the plain ``relu(noisy(h))`` (the ablation without skip connections).
-    """
+    """``h + relu(noisy(h))``: the Improved network's residual NoisyLinear block (paper 3);
+    ``residual=False`` gives ``relu(noisy(h))`` (the ablation without skip connections)."""
 
     def __init__(self, size: int, sigma0: float = 0.5, residual: bool = True) -> None:
         super().__init__()
@@ -146,12 +120,9 @@ class ImprovedNoisyQNetwork(QNetwork):
                 f"n_feature_layers must be >= 1 and n_residual_blocks >= 0, "
                 f"got {n_feature_layers} and {n_residual_blocks}"
             )
-        layers: list[nn.Module] = []
-        in_size = obs_dim
-        for _ in range(n_feature_layers):
-            layers += [nn.Linear(in_size, hidden_size), nn.ReLU()]
-            in_size = hidden_size
-        self.features = nn.Sequential(*layers)
+        self.features = nn.Sequential(
+            *_relu_layers(nn.Linear, [obs_dim] + [hidden_size] * n_feature_layers)
+        )
         self.blocks = nn.Sequential(
             *(NoisyResidualBlock(hidden_size, sigma0, residual) for _ in range(n_residual_blocks))
         )
@@ -167,7 +138,7 @@ class ImprovedNoisyQNetwork(QNetwork):
 
 class EncodedQNetwork(QNetwork):
     """``body(encoder(obs))``: a Q-network reading the observation through an encoder
-    (see :mod:`uavnav.agents.encoders`); the noise interface reaches the body's layers."""
+    (:mod:`uavnav.agents.encoders`)."""
 
     def __init__(self, encoder: nn.Module, body: QNetwork) -> None:
         super().__init__()

@@ -1,8 +1,7 @@
 """Schedules (docs/agents.md): epsilon, the adaptive noise scale alpha(n), noise resampling, lr.
 
-All are pure functions of the step count; the learning-rate ones also come wrapped as a
-``torch.optim.lr_scheduler.LambdaLR`` whose state (the step count and the schedule's own
-fields) round-trips through ``state_dict``.
+Each is a pure function of the step count; the learning rate's is also a
+``torch.optim.lr_scheduler.LambdaLR`` (:func:`lr_scheduler`) whose state round-trips.
 """
 
 from __future__ import annotations
@@ -18,28 +17,17 @@ def linear_epsilon(
     step: int, start: float = 1.0, end: float = 0.05, duration: int = 50_000
 ) -> float:
     """Epsilon-greedy's epsilon: ``start`` to ``end`` linearly over ``duration`` steps, then
-    ``end`` (the defaults: 1.0 -> 0.05 over 50k steps, docs/agents.md; CleanRL's
-    ``linear_schedule``)."""
-    if duration < 1:
-        raise ValueError(f"linear_epsilon: duration must be >= 1, got {duration}")
-    if step < 0:
-        raise ValueError(f"linear_epsilon: step must be >= 0, got {step}")
-    fraction = min(step / duration, 1.0)
-    return start + fraction * (end - start)
+    ``end`` (CleanRL's ``linear_schedule``)."""
+    if duration < 1 or step < 0:
+        raise ValueError(f"linear_epsilon: need duration >= 1, step >= 0; got {duration}, {step}")
+    return start + min(step / duration, 1.0) * (end - start)
 
 
 def performance_gain(p_success: float) -> float:
-    """The paper's feedback ``g(P) = 1.2 if P < 0.3, 0.9 if P > 0.8, else 1.0``.
-
-    Both thresholds are strict, so ``g(0.3) = g(0.8) = 1.0``.
-    """
+    """The paper's feedback ``g(P) = 1.2 if P < 0.3, 0.9 if P > 0.8, else 1.0`` (both strict)."""
     if not 0.0 <= p_success <= 1.0:
         raise ValueError(f"performance_gain: p_success must lie in [0, 1], got {p_success}")
-    if p_success < 0.3:
-        return 1.2
-    if p_success > 0.8:
-        return 0.9
-    return 1.0
+    return 1.2 if p_success < 0.3 else 0.9 if p_success > 0.8 else 1.0
 
 
 def adaptive_alpha(
@@ -51,14 +39,12 @@ def adaptive_alpha(
 ) -> float:
     """Noise scale ``alpha(n) = [a_min + (a_max - a_min)(1 - min(n / T_decay, 1))] * g(P_n)``.
 
-    docs/agents.md, "Exploration" (the paper's formula with ``n / T_decay`` clamped at 1, so
-    ``alpha`` does not go negative after ``T_decay``). ``g`` is :func:`performance_gain`; it may
-    lift ``alpha`` above ``alpha_max`` (1.2 at ``n = 0`` with ``P < 0.3``), as the formula says.
+    docs/agents.md, "Exploration": the paper's formula with ``n / T_decay`` clamped at 1, so
+    ``alpha`` does not go negative; ``g`` (:func:`performance_gain`) may lift it above
+    ``alpha_max``, as the formula says.
     """
-    if t_decay < 1:
-        raise ValueError(f"adaptive_alpha: t_decay must be >= 1, got {t_decay}")
-    if n < 0:
-        raise ValueError(f"adaptive_alpha: n must be >= 0, got {n}")
+    if t_decay < 1 or n < 0:
+        raise ValueError(f"adaptive_alpha: need t_decay >= 1, n >= 0; got {t_decay}, {n}")
     if not 0.0 <= alpha_min <= alpha_max:
         raise ValueError(
             f"adaptive_alpha: need 0 <= alpha_min <= alpha_max, got {alpha_min}, {alpha_max}"
@@ -91,21 +77,11 @@ def warmup_cosine(step: int, warmup: int, total: int) -> float:
     return 0.5 * (1.0 + math.cos(math.pi * progress))
 
 
-def constant(step: int) -> float:
-    """The baselines' learning-rate multiplier: 1 at every step (Adam 3e-4 constant,
-    docs/agents.md)."""
-    return 1.0
-
-
 @dataclass
 class WarmupCosine:
-    """:func:`warmup_cosine` as a ``LambdaLR`` callable for update number ``n = i + 1``.
-
-    ``LambdaLR`` calls its function with ``i = 0`` for the first update; the paper counts steps
-    from ``n = 1``, so the first update gets ``1 / warmup`` (not a wasted zero), update
-    ``warmup`` the full rate and update ``total`` rate 0. A dataclass rather than a closure so
-    that ``LambdaLR.state_dict`` stores ``warmup`` and ``total``.
-    """
+    """:func:`warmup_cosine` of update ``n = i + 1`` for ``LambdaLR``'s call ``i`` (the paper
+    counts from 1: the first update gets ``1 / warmup``, not a wasted zero); a dataclass so
+    that ``LambdaLR.state_dict`` stores ``warmup`` and ``total``."""
 
     warmup: int
     total: int
@@ -114,18 +90,13 @@ class WarmupCosine:
         return warmup_cosine(i + 1, self.warmup, self.total)
 
 
-def warmup_cosine_scheduler(
-    optimizer: torch.optim.Optimizer, warmup: int = 1000, total: int = 200_000
+def lr_scheduler(
+    optimizer: torch.optim.Optimizer, kind: str = "constant", warmup: int = 0, total: int = 1
 ) -> LambdaLR:
-    """The Improved agent's lr schedule (docs/agents.md, "Learning-rate schedule"): call
-    ``.step()`` after each ``optimizer.step()``.
-
-    ``total`` is ``T_total`` (``episodes * T_max``); the default is 5000 x 40.
-    """
+    """``agent.lr_schedule`` as a ``LambdaLR`` to step after each ``optimizer.step()``:
+    ``"constant"`` (the baselines'), or ``"warmup_cosine"`` over ``total`` = ``T_total``
+    updates (the Improved agent's; docs/agents.md, "Learning-rate schedule")."""
+    if kind == "constant":
+        return LambdaLR(optimizer, lr_lambda=lambda i: 1.0)
     warmup_cosine(0, warmup, total)  # validates the arguments now, not at the first step
     return LambdaLR(optimizer, lr_lambda=WarmupCosine(warmup, total))
-
-
-def constant_scheduler(optimizer: torch.optim.Optimizer) -> LambdaLR:
-    """The baselines' constant lr as a ``LambdaLR``, so every agent steps a scheduler alike."""
-    return LambdaLR(optimizer, lr_lambda=constant)

@@ -1,17 +1,13 @@
 """Pure TD-target and loss functions (rlax style), plus the paper's smoothed loss.
 
 Names are time-indexed as in rlax: ``q_tm1``, ``a_tm1`` belong to the state the action was
-taken in (``s_n``), ``r_t``, ``discount_t``, ``q_t_*`` to the next state (``s_{n+1}``). Every
-function works on a batch: ``q_*`` are ``[B, n_actions]``, the others ``[B]``.
-
-``discount_t = gamma * (1 - terminated)`` (:func:`bootstrap_discount`): the target bootstraps
-through truncation (the step limit) but never through termination (goal or collision):
-docs/environment.md, "Episode end".
+taken in (``s_n``), ``r_t``, ``discount_t``, ``q_t_*`` to the next state (``s_{n+1}``). ``q_*``
+are ``[..., B, n_actions]``, the others ``[..., B]`` (a leading axis: stacked seeds).
 """
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import Literal
 
 import torch
 import torch.nn.functional as F
@@ -20,8 +16,8 @@ LossKind = Literal["mse", "huber"]
 
 
 def bootstrap_discount(terminated: torch.Tensor, gamma: float) -> torch.Tensor:
-    """``discount_t = gamma * (1 - terminated)``; truncation does not enter (docs/environment.md,
-    "Episode end")."""
+    """``discount_t = gamma * (1 - terminated)``: the target bootstraps through truncation (the
+    step limit) but never through termination (docs/environment.md, "Episode end")."""
     if not 0.0 <= gamma <= 1.0:
         raise ValueError(f"gamma must lie in [0, 1], got {gamma}")
     return gamma * (1.0 - terminated.float())
@@ -61,12 +57,12 @@ def td_loss(
     kind: LossKind = "mse",
     huber_delta: float = 1.0,
 ) -> torch.Tensor:
-    """Batch-mean TD loss between ``Q(s_tm1, a_tm1)`` and ``target`` (paper's ``L_n``).
+    """Batch-mean TD loss between ``Q(s_tm1, a_tm1)`` and the detached ``target`` (paper's
+    ``L_n``; a semi-gradient, as in DQN): one loss for ``[B, A]``, each seed's ``[S]`` for
+    ``[S, B, A]``.
 
     ``"mse"``: ``mean((y - Q)^2)``, the paper's loss. ``"huber"``: ``F.huber_loss`` with
-    ``huber_delta`` (``0.5 x^2`` inside ``|x| <= delta``: half the MSE there, so its gradient
-    is half the MSE's). The target is detached: a semi-gradient TD loss, as in DQN.
-    ``q_tm1`` ``[B, A]`` gives one loss; ``[S, B, A]`` (``S`` stacked seeds) each member's ``[S]``.
+    ``huber_delta`` (``0.5 x^2`` inside ``|x| <= delta``: half the MSE's gradient there).
     """
     q_sa = q_value_at(q_tm1, a_tm1)
     target = target.detach()
@@ -81,53 +77,40 @@ def td_loss(
 
 
 class SmoothedLoss:
-    """The paper's smoothed loss ``L_hat_n = lam * L_n + (1 - lam) * L_hat_{n-1}`` (docs/agents.md,
-    "Targets, losses and target sync").
+    """The paper's smoothed loss ``L_hat_n = lam * L_n + (1 - lam) * L_hat_{n-1}``, per seed
+    (docs/agents.md, "Targets, losses and target sync").
 
-    The history ``L_hat_{n-1}`` is detached, so the gradient of ``L_hat_n`` is exactly
-    ``lam * grad L_n``: a rescaling that Adam's update is invariant to (up to its ``eps``),
-    though not gradient-norm clipping (the clip sees the rescaled gradient).
-
-    First step: by default ``L_hat_{-1} = 0`` (``init="zero"``), so ``L_hat_0 = lam * L_0`` and
-    every step, the first included, carries the same ``lam`` gradient scale; a first step with
-    a ``1/lam`` times larger gradient would inflate Adam's second-moment estimate for hundreds
-    of steps. The price is a logged value biased low early on (by ``(1 - lam)^(n+1)``, under 5%
-    after 30 steps at ``lam = 0.1``). ``init="first"`` gives the other reading,
-    ``L_hat_0 = L_0`` (gradient ``1 x`` on that step).
+    The history is detached, so the gradient of ``L_hat_n`` is exactly ``lam * grad L_n``: a
+    rescaling Adam is invariant to (up to its ``eps``), though gradient clipping is not.
+    ``L_hat_{-1} = 0``, so the first step carries the same ``lam`` scale as the others (a first
+    step ``1/lam`` times larger would inflate Adam's second moment for hundreds of steps); the
+    logged value is biased low early on, by ``(1 - lam)^(n+1)``.
     """
 
-    def __init__(self, lam: float = 0.1, init: Literal["zero", "first"] = "zero") -> None:
+    def __init__(self, lam: float = 0.1) -> None:
         if not 0.0 < lam <= 1.0:
             raise ValueError(f"SmoothedLoss: lam must lie in (0, 1], got {lam}")
-        if init not in ("zero", "first"):
-            raise ValueError(f"SmoothedLoss: init must be 'zero' or 'first', got {init!r}")
         self.lam = lam
-        self.init = init
         self._previous: torch.Tensor | None = None
 
     def __call__(self, loss: torch.Tensor) -> torch.Tensor:
         """Return ``L_hat_n`` (differentiable through ``loss``) and remember it, detached."""
         if self._previous is None:
-            smoothed = loss if self.init == "first" else self.lam * loss
+            smoothed = self.lam * loss
         else:
             smoothed = self.lam * loss + (1.0 - self.lam) * self._previous
         self._previous = smoothed.detach()
         return smoothed
 
     @property
-    def grad_scale(self) -> float:
-        """``dL_hat_n / dL_n`` of the next call: ``lam``, or 1 on an ``init="first"`` first step."""
-        return 1.0 if self._previous is None and self.init == "first" else self.lam
-
-    @property
     def value(self) -> float | list[float] | None:
-        """The last ``L_hat_n``: a float, a list for per-member losses, None before any step."""
+        """The last ``L_hat_n`` (a list for per-seed losses), None before any step."""
         return None if self._previous is None else self._previous.tolist()
 
     def load_member(
         self, i: int, n_members: int, value: float | None, device: torch.device | str = "cpu"
     ) -> None:
-        """Set member ``i``'s ``L_hat`` of ``n_members`` per-member losses (None: no history)."""
+        """Set seed ``i``'s ``L_hat`` of ``n_members`` per-seed losses (None: no history)."""
         if value is None:
             return
         if self._previous is None:  # lam * L + (1 - lam) * 0 is lam * L for the others
@@ -135,19 +118,6 @@ class SmoothedLoss:
         self._previous[i] = float(value)
 
     def select_members(self, index: list[int]) -> None:
-        """Keep the members ``index`` of per-member losses."""
+        """Keep the seeds ``index`` of per-seed losses."""
         if self._previous is not None:
             self._previous = self._previous[list(index)].clone()
-
-    def reset(self) -> None:
-        """Forget the history: the next call is a first step again."""
-        self._previous = None
-
-    def state_dict(self) -> dict[str, Any]:
-        return {"lam": self.lam, "init": self.init, "value": self.value}
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        self.lam = float(state["lam"])
-        self.init = state["init"]
-        value = state["value"]
-        self._previous = None if value is None else torch.tensor(value, dtype=torch.float32)

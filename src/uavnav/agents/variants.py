@@ -2,20 +2,17 @@
 (``uavnav.config.AGENT_DEFAULTS``).
 
 Standard DQN, Double DQN, NoisyNet DQN and Improved Noisy DQN differ only in the fields of
-their :class:`~uavnav.config.AgentConfig`: which network, which exploration, which target,
-which target sync, which loss and which learning-rate schedule. :class:`EnsembleAgent` wires
-those parts together once for ``S`` seeds trained as one batch (:mod:`uavnav.agents.stacked`);
-:class:`Agent` is the single-seed agent, an ensemble of one member with a single-seed interface.
-There is one ``learn``, one TD loss, one optimiser step and one network definition; every
-gradient comes from ``loss.backward()`` and the optimiser is ``torch.optim.Adam``.
+their :class:`~uavnav.config.AgentConfig`: network, exploration, target, target sync, loss and
+learning-rate schedule. :class:`EnsembleAgent` wires those parts together once for ``S`` seeds
+trained as one batch (:mod:`uavnav.agents.stacked`); :class:`Agent` is one seed's. Every
+gradient comes from ``loss.backward()``; the optimiser is ``torch.optim.Adam``.
 
 Member ``i`` is initialised, explores, draws noise and learns as the single-seed agent of its
-seed: its network from ``torch.manual_seed(seed)``, its noise from its own
-``torch.Generator(seed + 1)``, its eps-greedy draws from its own numpy generator ``(seed + 2)``,
-its ``alpha(n)`` from its own success rate. All members take the same env-step count and
-updates (the caller steps them together), so epsilon, the lr schedule and the hard-update
-clock are shared. Member ``i`` equals the single-seed agent of its seed to float rounding
-(batched products may add in another order).
+seed (to float rounding: batched products may add in another order): its network from
+``torch.manual_seed(seed)``, its noise from ``torch.Generator(seed + 1)``, its eps-greedy draws
+from ``numpy.random.default_rng(seed + 2)``, its ``alpha(n)`` from its own success rate. All
+members take the same env steps and updates, so epsilon, the lr and the hard-update clock are
+shared.
 """
 
 from __future__ import annotations
@@ -35,20 +32,14 @@ from uavnav.agents.networks import (
     NoisyQNetwork,
     QNetwork,
 )
-from uavnav.agents.noisy import NoisyLinear, freeze_sigmas
+from uavnav.agents.noisy import NoisyLinear
 from uavnav.agents.optim import (
     clip_grad_norm_per_member_,
     load_member_adam_state,
     member_adam_state,
     select_adam_members,
 )
-from uavnav.agents.schedules import (
-    adaptive_alpha,
-    constant_scheduler,
-    linear_epsilon,
-    noise_reset_due,
-    warmup_cosine_scheduler,
-)
+from uavnav.agents.schedules import adaptive_alpha, linear_epsilon, lr_scheduler, noise_reset_due
 from uavnav.agents.stacked import EnsembleQNetwork, check_seeds_apart
 from uavnav.agents.targets import (
     SmoothedLoss,
@@ -77,32 +68,32 @@ NETWORKS: dict[str, Callable[[AgentConfig, int, int], QNetwork]] = {
 
 
 def register_network(name: str, build: Callable[[AgentConfig, int, int], QNetwork]) -> None:
-    """Make ``agent.network = name`` build ``build(cfg, in_dim, n_actions)`` (docs/extending.md):
-    single-seed and stacked training, acting and evaluation all use that module, through
-    autograd."""
+    """Make ``agent.network = name`` build ``build(cfg, in_dim, n_actions)``: single and stacked
+    training, acting and evaluation all run that module (docs/extending.md)."""
     NETWORKS[name] = build
     if name not in NETWORK_NAMES:
         NETWORK_NAMES.append(name)
 
 
 def make_network(cfg: AgentConfig, obs_dim: int, n_actions: int, grid_size: int = 15) -> QNetwork:
-    """The Q-network the config names (``agent.network``, docs/agents.md, "Networks"), reading the
-    observation through ``cfg.encoding``."""
+    """The Q-network ``cfg.network``, reading the observation through ``cfg.encoding``."""
     encoder, in_dim = make_encoder(cfg.encoding, grid_size, obs_dim)
     body = NETWORKS[cfg.network](cfg, in_dim, n_actions)
     head = body.net[-1] if isinstance(body, NoisyQNetwork) else getattr(body, "head", None)
     if cfg.head_bias_sigma > 0 and isinstance(head, NoisyLinear):
         with torch.no_grad():
             head.bias_sigma.fill_(cfg.head_bias_sigma)
-    if not cfg.learn_sigma:
-        freeze_sigmas(body)
+    if not cfg.learn_sigma:  # the noise scales stay at their init
+        for name, param in body.named_parameters():
+            if name.rsplit(".", 1)[-1] in ("weight_sigma", "bias_sigma"):
+                param.requires_grad_(False)
     return body if cfg.encoding == "raw" else EncodedQNetwork(encoder, body)
 
 
 class EnsembleAgent:
     """``S`` seeds of one agent config (member ``i``: ``seeds[i]``), stepped together.
 
-    The training loop calls, per env step: :meth:`act`, then :meth:`after_step` (epsilon, the
+    Per env step the training loop calls :meth:`act`, then :meth:`after_step` (epsilon, the
     noise scale, noise resampling), then :meth:`learn` on a replay batch once the buffer is warm.
     """
 
@@ -115,16 +106,14 @@ class EnsembleAgent:
         seeds: Sequence[int],
         grid_size: int = 15,
     ) -> None:
-        seeds = [int(s) for s in seeds]
-        if not seeds:
+        self.seeds = [int(s) for s in seeds]
+        if not self.seeds:
             raise ValueError("EnsembleAgent: seeds must not be empty")
-        self.cfg = cfg
-        self.obs_dim, self.n_actions, self.total_steps = obs_dim, n_actions, total_steps
-        self.grid_size = grid_size
-        self.seeds = seeds
+        self.cfg, self.obs_dim, self.n_actions = cfg, obs_dim, n_actions
+        self.total_steps, self.grid_size = total_steps, grid_size
         singles = []
         with torch.random.fork_rng(devices=[]):
-            for seed in seeds:
+            for seed in self.seeds:
                 torch.manual_seed(seed)  # the network initialisation of this seed
                 singles.append(make_network(cfg, obs_dim, n_actions, grid_size))
         body = singles[0].body if isinstance(singles[0], EncodedQNetwork) else singles[0]
@@ -138,15 +127,14 @@ class EnsembleAgent:
         # the online parameters the optimiser trains, and their targets for the soft update
         self._soft_target, self.trained_params = trained_pairs(self.target, self.online)
         self.optimizer = torch.optim.Adam(self.trained_params, lr=cfg.lr, fused=True)
-        if cfg.lr_schedule == "warmup_cosine":
-            self.scheduler = warmup_cosine_scheduler(self.optimizer, cfg.warmup_steps, total_steps)
-        else:
-            self.scheduler = constant_scheduler(self.optimizer)
+        self.scheduler = lr_scheduler(
+            self.optimizer, cfg.lr_schedule, cfg.warmup_steps, total_steps
+        )
         self.smoothed = SmoothedLoss(cfg.loss_smoothing) if cfg.loss_smoothing < 1.0 else None
         self._owners = self.online.param_owners()
         self.noisy = cfg.exploration == "noise"
         self.updates = 0
-        self.alpha = [1.0 if self.noisy else float("nan")] * len(seeds)
+        self.alpha = [1.0 if self.noisy else float("nan")] * len(self.seeds)
         self.epsilon = cfg.eps_start if not self.noisy else 0.0
         if self.noisy:
             self._resample_noise()
@@ -155,37 +143,37 @@ class EnsembleAgent:
     def n_members(self) -> int:
         return len(self.seeds)
 
+    @property
+    def lr(self) -> float:
+        return float(self.optimizer.param_groups[0]["lr"])
+
     # ---------------------------------------------------------------- acting
     def act(self, obs: np.ndarray) -> np.ndarray:
         """``[S]`` exploring actions for ``obs`` ``[S, obs_dim]`` (member ``i`` sees row ``i``):
         eps-greedy, or greedy under the current parameter noise."""
-        actions = None
-        if not self.noisy:  # each member's own draws: explore with probability epsilon
-            explore = [
-                int(rng.integers(self.n_actions)) if rng.random() < self.epsilon else -1
-                for rng in self.rngs
-            ]
-            actions = np.array(explore, dtype=np.int64)
-            if min(explore) >= 0:
-                return actions
-        with torch.no_grad():
-            q = self.online(self._tensor(obs).unsqueeze(1))
-        greedy = q.argmax(dim=2).squeeze(1).numpy(force=True)
-        return greedy if actions is None else np.where(actions >= 0, actions, greedy)
+        if self.noisy:
+            return self._argmax(obs)
+        explore = np.array(  # each member's own draws: explore with probability epsilon
+            [
+                int(r.integers(self.n_actions)) if r.random() < self.epsilon else -1
+                for r in self.rngs
+            ],
+            dtype=np.int64,
+        )
+        return explore if explore.min() >= 0 else np.where(explore >= 0, explore, self._argmax(obs))
 
     def greedy_actions(self, obs: np.ndarray) -> np.ndarray:
         """``[S]`` evaluation actions: mean weights, no noise, no epsilon."""
         was_training = self.online.training
         self.online.eval()
-        with torch.no_grad():
-            q = self.online(self._tensor(obs).unsqueeze(1))
+        actions = self._argmax(obs)
         self.online.train(was_training)
-        return q.argmax(dim=2).squeeze(1).numpy(force=True)
+        return actions
 
-    def _tensor(self, array: np.ndarray) -> torch.Tensor:
-        """A NumPy array as a tensor on the agent's device (no copy on the CPU)."""
-        t = torch.from_numpy(array)
-        return t if self.device.type == "cpu" else t.to(self.device)
+    @torch.no_grad()
+    def _argmax(self, obs: np.ndarray) -> np.ndarray:
+        q = self.online(torch.from_numpy(obs).to(self.device).unsqueeze(1))
+        return q.argmax(dim=2).squeeze(1).numpy(force=True)
 
     def after_step(self, step: int, success_rates: Sequence[float]) -> None:
         """Exploration schedules after env step ``step`` (1-based): epsilon, alpha(n), resets;
@@ -208,10 +196,13 @@ class EnsembleAgent:
             ]
         if alpha != self.alpha:
             self.alpha = alpha
-            self.online.set_noise_scale(alpha)
-            self.target.set_noise_scale(alpha)
+            self._set_noise_scale()
         if noise_reset_due(step, cfg.noise_reset_every):
             self._resample_noise()
+
+    def _set_noise_scale(self) -> None:
+        self.online.set_noise_scale(self.alpha)
+        self.target.set_noise_scale(self.alpha)
 
     def _resample_noise(self) -> None:
         # per member, the online network's draws, then the target's (docs/agents.md,
@@ -224,8 +215,7 @@ class EnsembleAgent:
         """One gradient step per member on its batch (``[S, B, ...]``); returns per-member
         (raw loss, smoothed loss)."""
         cfg = self.cfg
-        if self.device.type != "cpu":
-            batch = ReplayBufferSamples(*(t.to(self.device, non_blocking=True) for t in batch))
+        batch = ReplayBufferSamples(*(t.to(self.device, non_blocking=True) for t in batch))
         loss = self.td_loss(batch)
         objective = self.smoothed(loss) if self.smoothed is not None else loss
         self.optimizer.zero_grad(set_to_none=True)
@@ -244,29 +234,20 @@ class EnsembleAgent:
     def td_loss(self, batch: ReplayBufferSamples) -> torch.Tensor:
         """Each member's TD loss ``[S]`` on its batch (differentiable in the online network)."""
         obs, actions, rewards, next_obs, terminated = batch
-        # [obs; next_obs] encoded once (parameter-free, row-wise), read by both networks
-        now, nxt = self._encode_pair(obs, next_obs)
+        now, nxt = obs, next_obs
+        if self.online.encodes:  # [obs; next_obs] encoded once (parameter-free, row-wise)
+            features = self.online.encode(torch.cat((obs, next_obs), dim=1))
+            now, nxt = features[:, : obs.shape[1]], features[:, obs.shape[1] :]
         q_tm1 = self.online.from_features(now)
         with torch.no_grad():  # the next state's values are targets: no gradient
             q_t_selector = self.online.from_features(nxt) if self.cfg.double else None
             q_t_target = self.target.from_features(nxt)
             discount_t = bootstrap_discount(terminated, self.cfg.gamma)
-            if self.cfg.double:
+            if q_t_selector is not None:
                 target = double_q_target(rewards, discount_t, q_t_target, q_t_selector)
             else:
                 target = q_learning_target(rewards, discount_t, q_t_target)
         return td_loss(q_tm1, actions, target, kind=self.cfg.loss)
-
-    def _encode_pair(self, obs: torch.Tensor, next_obs: torch.Tensor):
-        if not self.online.encodes:
-            return obs, next_obs
-        features = self.online.encode(torch.cat((obs, next_obs), dim=1))
-        n = obs.shape[1]
-        return features[:, :n], features[:, n:]
-
-    @property
-    def lr(self) -> float:
-        return float(self.optimizer.param_groups[0]["lr"])
 
     # ---------------------------------------------------------------- members
     def _trained_entries(self, i: int) -> list:
@@ -284,10 +265,8 @@ class EnsembleAgent:
         self._owners = self.online.param_owners()
         if self.smoothed is not None:
             self.smoothed.select_members(index)
-        self.seeds = [self.seeds[i] for i in index]
-        self.noise_generators = [self.noise_generators[i] for i in index]
-        self.rngs = [self.rngs[i] for i in index]
-        self.alpha = [self.alpha[i] for i in index]
+        for name in ("seeds", "noise_generators", "rngs", "alpha"):
+            setattr(self, name, [getattr(self, name)[i] for i in index])
 
     def member_state_dict(self, i: int) -> dict[str, Any]:
         """Member ``i``'s state as the single-seed :meth:`Agent.state_dict`: tensors and plain
@@ -318,8 +297,7 @@ class EnsembleAgent:
         self.updates = int(state["updates"])
         self.alpha[i] = float(state["alpha"])
         if self.noisy:
-            self.online.set_noise_scale(self.alpha)
-            self.target.set_noise_scale(self.alpha)
+            self._set_noise_scale()
         self.epsilon = float(state["epsilon"])
         self.noise_generators[i].set_state(state["noise_generator"])
         if "rng" in state:  # checkpoints from before the eps-greedy state was kept lack it
@@ -327,10 +305,8 @@ class EnsembleAgent:
 
     def state_dict(self) -> dict[str, Any]:
         """Every member's :meth:`member_state_dict` and the seeds (to resume all at once)."""
-        return {
-            "seeds": list(self.seeds),
-            "members": [self.member_state_dict(i) for i in range(self.n_members)],
-        }
+        members = [self.member_state_dict(i) for i in range(self.n_members)]
+        return {"seeds": list(self.seeds), "members": members}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Load :meth:`state_dict`'s members; its seeds must be this agent's."""
@@ -342,16 +318,9 @@ class EnsembleAgent:
             self.load_member_state(i, member)
 
     def member_agent(self, i: int) -> Agent:
-        """Member ``i`` as a single-seed :class:`Agent` (a copy): for checkpoints and greedy
-        evaluation."""
-        agent = Agent(
-            self.cfg,
-            self.obs_dim,
-            self.n_actions,
-            self.total_steps,
-            seed=self.seeds[i],
-            grid_size=self.grid_size,
-        )
+        """Member ``i`` as a single-seed :class:`Agent` (a copy), for checkpoints and evaluation."""
+        cfg, seed = self.cfg, self.seeds[i]
+        agent = Agent(cfg, self.obs_dim, self.n_actions, self.total_steps, seed, self.grid_size)
         agent.load_state_dict(self.member_state_dict(i))
         return agent
 
@@ -437,7 +406,7 @@ def make_agent(
     seed: int = 0,
     grid_size: int = 15,
 ) -> Agent:
-    """``uavnav.agents.make_agent``: the agent ``cfg.name`` with ``cfg``'s settings."""
+    """The agent ``cfg.name`` with ``cfg``'s settings (a one-line error for any other name)."""
     if is_sb3(cfg.name):
         raise ValueError(
             f"agent.name: {cfg.name} is trained by Stable-Baselines3 (uavnav.baselines.sb3), "
