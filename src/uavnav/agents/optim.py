@@ -1,9 +1,9 @@
 """Per-seed views of a stock ``torch.optim.Adam`` over stacked parameters, and per-seed
 gradient clipping.
 
-Adam is elementwise, so one Adam over ``[S, ...]`` tensors is ``S`` Adams over their slices
-(all seeds take every update, so they share the step count). A member's slice of its state is
-what ``torch.optim.Adam.state_dict()`` of that seed's own network holds.
+Adam is elementwise, so one Adam over ``[S, ...]`` tensors is ``S`` Adams over their slices (all
+seeds take every update, so they share the step count). A member's slice of its state is what
+``torch.optim.Adam.state_dict()`` of that seed's own network holds.
 """
 
 from __future__ import annotations
@@ -16,18 +16,7 @@ import torch
 #: a parameter as the optimiser sees it, and the function giving a member's view of it (or of
 #: its state tensors, shaped alike): ``EnsembleQNetwork.member_entries``
 Entry = tuple[torch.Tensor, Callable[[torch.Tensor], torch.Tensor]]
-
-
-def adam_state(optimizer: torch.optim.Adam, p: torch.Tensor) -> dict[str, torch.Tensor]:
-    """``p``'s Adam state, created as ``Adam.step`` creates it if there is none yet."""
-    state = optimizer.state[p]
-    if not state:
-        fused = optimizer.param_groups[0].get("fused")
-        device = p.device if fused else torch.device("cpu")
-        state["step"] = torch.zeros((), dtype=torch.float32, device=device)
-        state["exp_avg"] = torch.zeros_like(p, memory_format=torch.preserve_format)
-        state["exp_avg_sq"] = torch.zeros_like(p, memory_format=torch.preserve_format)
-    return state
+MOMENTS = ("exp_avg", "exp_avg_sq")
 
 
 def member_adam_state(optimizer: torch.optim.Adam, entries: Sequence[Entry]) -> dict[str, Any]:
@@ -35,10 +24,9 @@ def member_adam_state(optimizer: torch.optim.Adam, entries: Sequence[Entry]) -> 
     trained parameters are ``entries`` (the member's, in the network's order)."""
     state = {}
     for index, (p, view) in enumerate(entries):
-        s = optimizer.state.get(p)
-        if s:
+        if s := optimizer.state.get(p):
             state[index] = {"step": s["step"].clone()}
-            for key in ("exp_avg", "exp_avg_sq"):
+            for key in MOMENTS:
                 state[index][key] = view(s[key]).clone(memory_format=torch.contiguous_format)
     group = {k: v for k, v in optimizer.param_groups[0].items() if k != "params"}
     return {"state": state, "param_groups": [{**group, "params": list(range(len(entries)))}]}
@@ -54,8 +42,14 @@ def load_member_adam_state(
         raise ValueError("optimizer state: parameter indices do not match the network")
     for index, s in saved["state"].items():
         p, view = entries[index]
-        own = adam_state(optimizer, p)
-        for key in ("exp_avg", "exp_avg_sq"):
+        own = optimizer.state[p]
+        if not own:  # created as Adam.step creates it
+            fused = optimizer.param_groups[0].get("fused")
+            device = p.device if fused else torch.device("cpu")
+            own["step"] = torch.zeros((), dtype=torch.float32, device=device)
+            for key in MOMENTS:
+                own[key] = torch.zeros_like(p, memory_format=torch.preserve_format)
+        for key in MOMENTS:
             view(own[key]).copy_(s[key])
         own["step"].copy_(s["step"])
     optimizer.param_groups[0]["lr"] = float(saved["param_groups"][0]["lr"])
@@ -63,12 +57,10 @@ def load_member_adam_state(
 
 def select_adam_members(optimizer: torch.optim.Adam, stacked: Sequence[torch.Tensor], index):
     """Keep the members ``index`` of the state of the ``stacked`` parameters."""
-    rows = list(index)
     for p in stacked:
-        state = optimizer.state.get(p)
-        for key in ("exp_avg", "exp_avg_sq"):
-            if state:
-                state[key] = state[key][rows].clone()
+        if state := optimizer.state.get(p):
+            for key in MOMENTS:
+                state[key] = state[key][list(index)].clone()
 
 
 @torch.no_grad()
@@ -78,8 +70,8 @@ def clip_grad_norm_per_member_(
     """``torch.nn.utils.clip_grad_norm_`` for each member separately; returns the ``[S]`` norms.
 
     ``owners``: each parameter and its member (None: stacked, member ``i``'s share is ``[i]``).
-    Member ``i``'s norm is the 2-norm of all its gradients; they are scaled by
-    ``min(max_norm / (norm + 1e-6), 1)``.
+    Member ``i``'s gradients are scaled by ``min(max_norm / (norm_i + 1e-6), 1)``, ``norm_i``
+    the 2-norm of all of them.
     """
     stacked = [p.grad for p, k in owners if k is None and p.grad is not None]
     own = [(p.grad, k) for p, k in owners if k is not None and p.grad is not None]

@@ -1,17 +1,16 @@
 """``S`` seeds of one Q-network as one module, derived from the network's own definition.
 
 :class:`EnsembleQNetwork` deep-copies the user's module and swaps its layers for stacked forms
-whose tensors carry a leading seed axis: ``nn.Linear`` becomes :class:`StackedLinear` (its
-forward one ``baddbmm``), ``NoisyLinear`` :class:`StackedNoisyLinear`
-(``mu + alpha[s] * sigma * eps``), and any other module holding parameters or saved buffers
-:class:`PerMember` (``S`` copies, each run on its seed's slice: slow but right). Every other
-``forward`` is the user's own and runs on ``[S, B, ...]`` as on ``[B, ...]``; autograd
-differentiates it all. :func:`check_seeds_apart` refuses, in one line naming the module, a
-forward that mixes seeds or reads the stacked axis as its own.
+whose tensors carry a leading seed axis: ``nn.Linear`` becomes :class:`StackedLinear` (one
+``baddbmm``), ``NoisyLinear`` :class:`StackedNoisyLinear` (``mu + alpha[s] * sigma * eps``), and
+any other module holding parameters or buffers :class:`PerMember` (``S`` copies, each run on its
+seed's slice: slow but right). Every other ``forward`` is the user's own, run on ``[S, B, ...]``
+as on ``[B, ...]``; autograd differentiates it all. :func:`check_seeds_apart` refuses, in one
+line naming the module, a forward that mixes the seeds.
 
 Member ``i``'s slice of the state dict is an ordinary network's state dict. Weights are stored
-transposed, ``[S, in, out]`` (names ending ``_t``): autograd's gradient of ``x @ w_t`` then
-comes in the parameter's own layout, with no copy per step.
+transposed, ``[S, in, out]`` (names ending ``_t``), so autograd's gradient of ``x @ w_t`` comes
+in the parameter's own layout, with no copy per step.
 """
 
 from __future__ import annotations
@@ -26,19 +25,6 @@ from uavnav.agents.networks import QNetwork
 from uavnav.agents.noisy import NoisyLinear, draw_noise, factorised_noise, noisy_layers
 
 
-class StackedLinear(nn.Module):
-    """``S`` independent ``nn.Linear`` layers: ``x [S, ..., in] -> [S, ..., out]``."""
-
-    def __init__(self, n_members: int, in_features: int, out_features: int, bias: bool = True):
-        super().__init__()
-        self.in_features, self.out_features = in_features, out_features
-        self.weight_t = nn.Parameter(torch.zeros(n_members, in_features, out_features))
-        self.bias = nn.Parameter(torch.zeros(n_members, out_features)) if bias else None
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return stacked_linear(x, self.weight_t, self.bias)
-
-
 def stacked_linear(x: torch.Tensor, weight_t: torch.Tensor, bias: torch.Tensor | None):
     """Member ``i``'s ``F.linear(x[i], weight_t[i].T, bias[i])`` for every ``i``, one product."""
     flat = x.reshape(x.shape[0], -1, x.shape[-1])  # [S, rows, in]
@@ -49,30 +35,38 @@ def stacked_linear(x: torch.Tensor, weight_t: torch.Tensor, bias: torch.Tensor |
     return out.reshape(*x.shape[:-1], weight_t.shape[2])
 
 
-class StackedNoisyLinear(nn.Module):
-    """``S`` independent :class:`~uavnav.agents.noisy.NoisyLinear` layers; each tensor of
-    NoisyLinear with a leading seed axis (``noise_scale`` ``[S]``: each member's ``alpha``)."""
+class StackedLinear(nn.Module):
+    """``S`` independent ``nn.Linear`` layers: ``x [S, ..., in] -> [S, ..., out]``."""
 
-    def __init__(self, n_members: int, in_features: int, out_features: int, sigma0: float):
+    def __init__(self, n_members: int, in_features: int, out_features: int, bias: bool = True):
         super().__init__()
-        self.in_features, self.out_features, self.sigma0 = in_features, out_features, sigma0
-        s = n_members
-        self.weight_mu_t = nn.Parameter(torch.zeros(s, in_features, out_features))
-        self.weight_sigma_t = nn.Parameter(torch.zeros(s, in_features, out_features))
+        self.weight_t = nn.Parameter(torch.zeros(n_members, in_features, out_features))
+        self.bias = nn.Parameter(torch.zeros(n_members, out_features)) if bias else None
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return stacked_linear(x, self.weight_t, self.bias)
+
+
+class StackedNoisyLinear(nn.Module):
+    """``S`` independent :class:`~uavnav.agents.noisy.NoisyLinear` layers: each of its tensors
+    with a leading seed axis (``noise_scale`` ``[S]``: each member's ``alpha``)."""
+
+    def __init__(self, n_members: int, in_features: int, out_features: int):
+        super().__init__()
+        self.in_features, self.out_features = in_features, out_features
+        s, weight = n_members, (n_members, in_features, out_features)
+        self.weight_mu_t = nn.Parameter(torch.zeros(weight))
+        self.weight_sigma_t = nn.Parameter(torch.zeros(weight))
         self.bias_mu = nn.Parameter(torch.zeros(s, out_features))
         self.bias_sigma = nn.Parameter(torch.zeros(s, out_features))
         self.register_buffer("eps_in", torch.zeros(s, in_features))
         self.register_buffer("eps_out", torch.zeros(s, out_features))
-        self.register_buffer("weight_epsilon_t", torch.zeros(s, in_features, out_features))
+        self.register_buffer("weight_epsilon_t", torch.zeros(weight))
         self.register_buffer("bias_epsilon", torch.zeros(s, out_features))
         self.register_buffer("noise_scale", torch.ones(s))
         # alpha * eps, computed by the first forward after the noise or alpha changed (derived)
-        self.register_buffer("weight_noise_t", torch.zeros(s, in_features, out_features), False)
-        self.register_buffer("bias_noise", torch.zeros(s, out_features), False)
-        self.stale = True
-
-    def rescale(self) -> None:
-        """Mark ``alpha * eps`` stale (the noise or ``alpha`` changed)."""
+        self.register_buffer("weight_noise_t", torch.zeros(weight), persistent=False)
+        self.register_buffer("bias_noise", torch.zeros(s, out_features), persistent=False)
         self.stale = True
 
     @torch.no_grad()
@@ -84,17 +78,16 @@ class StackedNoisyLinear(nn.Module):
             self.eps_in[i], self.eps_out[i] = eps_in, eps_out
         weight_epsilon, self.bias_epsilon[:] = factorised_noise(self.eps_in, self.eps_out)
         self.weight_epsilon_t.copy_(weight_epsilon.transpose(1, 2))
-        self.rescale()
+        self.stale = True
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if not self.training:
             return stacked_linear(x, self.weight_mu_t, self.bias_mu)
         if self.stale:
             with torch.no_grad():
-                torch.mul(
-                    self.weight_epsilon_t, self.noise_scale.view(-1, 1, 1), out=self.weight_noise_t
-                )
-                torch.mul(self.bias_epsilon, self.noise_scale.view(-1, 1), out=self.bias_noise)
+                scale = self.noise_scale.view(-1, 1, 1)
+                torch.mul(self.weight_epsilon_t, scale, out=self.weight_noise_t)
+                torch.mul(self.bias_epsilon, scale[:, 0], out=self.bias_noise)
             self.stale = False
         weight = torch.addcmul(self.weight_mu_t, self.weight_sigma_t, self.weight_noise_t)
         bias = torch.addcmul(self.bias_mu, self.bias_sigma, self.bias_noise)
@@ -124,22 +117,14 @@ class PerMember(nn.Module):
 STACKED = (StackedLinear, StackedNoisyLinear)
 
 
-def _holds_state(module: nn.Module) -> bool:
-    """Whether ``module`` itself (not its children) holds parameters or saved buffers."""
-    return any("." not in key for key in module.state_dict(keep_vars=True))
-
-
 def _stacked_form(module: nn.Module, n_members: int) -> nn.Module:
     """``module`` (changed in place) with every layer swapped for its stacked form."""
     if type(module) is nn.Linear:
-        layer = StackedLinear(
-            n_members, module.in_features, module.out_features, module.bias is not None
-        )
+        bias = module.bias is not None
+        layer = StackedLinear(n_members, module.in_features, module.out_features, bias)
     elif type(module) is NoisyLinear:
-        layer = StackedNoisyLinear(
-            n_members, module.in_features, module.out_features, module.sigma0
-        )
-    elif _holds_state(module):
+        layer = StackedNoisyLinear(n_members, module.in_features, module.out_features)
+    elif any("." not in key for key in module.state_dict(keep_vars=True)):  # its own state
         layer = PerMember([copy.deepcopy(module) for _ in range(n_members)])
     else:
         for name, child in module.named_children():
@@ -162,13 +147,11 @@ class EnsembleQNetwork(nn.Module):
     """``S`` networks of one architecture as one module: ``[S, B, obs_dim] -> [S, B, A]``.
 
     Member ``i`` starts as a copy of ``networks[i]``; :meth:`member_state_dict` and
-    :meth:`load_member` read and write member ``i`` as an ordinary network's state dict.
+    :meth:`load_member` read and write it as an ordinary network's state dict.
     """
 
     def __init__(self, networks: Sequence[QNetwork]) -> None:
         super().__init__()
-        if not networks:
-            raise ValueError("EnsembleQNetwork: need at least one network")
         self.n_members = len(networks)
         # a single network for member(), kept out of the module tree (no parameters of ours)
         self.__dict__["_template"] = copy.deepcopy(networks[0]).cpu()
@@ -177,15 +160,15 @@ class EnsembleQNetwork(nn.Module):
         for name, param in self._template.named_parameters():
             entries[name][0].requires_grad_(param.requires_grad)  # frozen sigmas stay frozen
         for i, net in enumerate(networks):
-            self.load_member(i, net)
-
-    def encode(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.module.encode(obs)
+            self.load_member(i, net.state_dict())
 
     @property
     def encodes(self) -> bool:
         """Whether :meth:`encode` is more than the identity (the network has an encoder)."""
         return type(self._template).encode is not QNetwork.encode
+
+    def encode(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.module.encode(obs)
 
     def from_features(self, features: torch.Tensor) -> torch.Tensor:
         return self.module.from_features(features)
@@ -193,40 +176,28 @@ class EnsembleQNetwork(nn.Module):
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         return self.module(obs)
 
-    # ------------------------------------------------------------ noise
-    @property
-    def has_noise(self) -> bool:
-        return bool(_noise_slots(self.module))
-
     @torch.no_grad()
     def reset_noise(self, generators: Sequence[torch.Generator | None]) -> None:
         """Resample every member's noise, member ``i`` from ``generators[i]``, layer by layer in
         the single network's order (each generator sees its single network's stream)."""
-        if len(generators) != self.n_members:
-            raise ValueError(f"reset_noise: {self.n_members} generators, got {len(generators)}")
         for slot in _noise_slots(self.module):
             if isinstance(slot, StackedNoisyLinear):
                 slot.reset_noise(generators)
             else:
-                per_member, j = slot
-                for member, generator in zip(per_member.members, generators, strict=True):
-                    noisy_layers(member)[j].reset_noise(generator)
+                for member, generator in zip(slot[0].members, generators, strict=True):
+                    noisy_layers(member)[slot[1]].reset_noise(generator)
 
     @torch.no_grad()
     def set_noise_scale(self, alpha: Sequence[float]) -> None:
         """Member ``i``'s noise scale ``alpha[i]`` on every noisy layer."""
-        alpha = [float(a) for a in alpha]
-        if len(alpha) != self.n_members or any(a < 0 for a in alpha):
-            raise ValueError(f"set_noise_scale: need {self.n_members} alphas >= 0, got {alpha}")
         for slot in _noise_slots(self.module):
             if isinstance(slot, StackedNoisyLinear):
-                slot.noise_scale.copy_(torch.tensor(alpha))
-                slot.rescale()
+                slot.noise_scale.copy_(torch.tensor([float(a) for a in alpha]))
+                slot.stale = True
             else:
                 for member, a in zip(slot[0].members, alpha, strict=True):
                     noisy_layers(member)[slot[1]].set_noise_scale(a)
 
-    # ------------------------------------------------------------ members
     def member_entries(self, i: int) -> dict[str, tuple[torch.Tensor, Callable]]:
         """Each key of a single network's state dict -> (the tensor holding member ``i``'s value,
         the function giving member ``i``'s view of that tensor, or of a tensor shaped like it)."""
@@ -252,10 +223,8 @@ class EnsembleQNetwork(nn.Module):
 
     def member_state_dict(self, i: int) -> dict[str, torch.Tensor]:
         """Member ``i``'s state dict: an ordinary network's (contiguous copies)."""
-        return {
-            key: view.detach().clone(memory_format=torch.contiguous_format)
-            for key, view in self.member_views(i).items()
-        }
+        views = self.member_views(i).items()
+        return {k: v.detach().clone(memory_format=torch.contiguous_format) for k, v in views}
 
     def member(self, i: int) -> QNetwork:
         """Member ``i`` as an ordinary network (a copy), in this ensemble's train/eval mode."""
@@ -264,9 +233,8 @@ class EnsembleQNetwork(nn.Module):
         return net.train(self.training)
 
     @torch.no_grad()
-    def load_member(self, i: int, net: nn.Module | dict[str, torch.Tensor]) -> None:
-        """Copy an ordinary network (or its state dict) into member ``i``."""
-        state = net.state_dict() if isinstance(net, nn.Module) else net
+    def load_member(self, i: int, state: dict[str, torch.Tensor]) -> None:
+        """Copy an ordinary network's state dict into member ``i``."""
         views = self.member_views(i)
         if set(state) != set(views):
             missing, extra = sorted(set(views) - set(state)), sorted(set(state) - set(views))
@@ -278,9 +246,13 @@ class EnsembleQNetwork(nn.Module):
                     f"expected {tuple(views[key].shape)}"
                 )
             views[key].copy_(value)
-        for slot in _noise_slots(self.module):
-            if isinstance(slot, StackedNoisyLinear):
-                slot.rescale()
+        self._mark_stale()
+
+    def _mark_stale(self) -> None:
+        """The stacked noisy layers' ``alpha * eps`` is derived: recompute it at the next use."""
+        for module in self.module.modules():
+            if isinstance(module, StackedNoisyLinear):
+                module.stale = True
 
     def param_owners(self) -> list[tuple[nn.Parameter, int | None]]:
         """Each parameter and the member it belongs to (None: stacked, member ``i`` is ``[i]``)."""
@@ -298,8 +270,6 @@ class EnsembleQNetwork(nn.Module):
         """Keep only the members ``index`` (in that order), in place; stacked parameters stay the
         same objects (so an optimiser keeps them) with new data."""
         idx = [int(i) for i in index]
-        if not idx:
-            raise ValueError("select_members: keep at least one member")
         rows = torch.tensor(idx, dtype=torch.long)
         for module in list(self.module.modules()):
             if isinstance(module, STACKED):
@@ -308,36 +278,27 @@ class EnsembleQNetwork(nn.Module):
                     param.grad = None
                 for name, buf in list(module.named_buffers(recurse=False)):
                     setattr(module, name, buf[rows.to(buf.device)].clone())
-                if isinstance(module, StackedNoisyLinear):
-                    module.rescale()
             elif isinstance(module, PerMember):
                 module.members = nn.ModuleList([module.members[i] for i in idx])
         self.n_members = len(idx)
-
-
-def probe_features(shape: Sequence[int]) -> torch.Tensor:
-    """A fixed input for the build-time check: varied values in [-1, 1], no random draws."""
-    n = 1
-    for d in shape:
-        n *= d
-    return torch.sin(torch.arange(n, dtype=torch.float32) * 0.7853).reshape(*shape)
+        self._mark_stale()
 
 
 def _record(net: nn.Module, run) -> tuple[list[tuple[str, object]], str | None, Exception | None]:
-    """``run()`` with every submodule's outputs recorded in call order; on an error, the
+    """``run()`` with every submodule's output recorded in call order; on an error, the
     innermost module running when it was raised."""
     calls: list[tuple[str, object]] = []
     active: list[str] = []
     hooks = []
-    for name, module in net.named_modules():
-        label = name or type(module).__name__
-        hooks.append(module.register_forward_pre_hook(lambda m, a, n=label: active.append(n)))
-        hooks.append(module.register_forward_hook(lambda m, a, out, n=label: _pop(n, out)))
 
-    def _pop(name, out):
+    def done(name: str, out: object) -> None:  # a forward hook returning None keeps the output
         active.pop()
         calls.append((name, out))
 
+    for name, module in net.named_modules():
+        label = name or type(module).__name__
+        hooks.append(module.register_forward_pre_hook(lambda m, a, n=label: active.append(n)))
+        hooks.append(module.register_forward_hook(lambda m, a, out, n=label: done(n, out)))
     try:
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(0)  # the same dropout masks (say) in every run
@@ -350,42 +311,29 @@ def _record(net: nn.Module, run) -> tuple[list[tuple[str, object]], str | None, 
             hook.remove()
 
 
-def _first_difference(got, want, member: int = 0) -> str | None:
-    """The first module name whose member ``member`` output in ``got`` differs from ``want``'s."""
-    outputs = dict(reversed(want))  # each module's first call
-    for name, out in got:
-        ref = outputs.get(name)
-        if not isinstance(out, torch.Tensor) or not isinstance(ref, torch.Tensor):
-            continue
-        if out.dim() == ref.dim():  # want is stacked too: compare member slices
-            out, ref = out[member], ref[member]
-        else:
-            out = out[member]
-        if out.shape != ref.shape or not torch.allclose(out, ref, rtol=1e-4, atol=1e-5):
-            return name
-    return None
-
-
 @torch.no_grad()
 def check_seeds_apart(network: QNetwork, in_dim: int) -> None:
-    """Stop with one line naming the module unless a 2-seed stack of ``network`` keeps the seeds
-    apart: seed 0's outputs do not move when seed 1's input does, and on ``[S, B, F]`` each
-    module computes for each seed what it computes on that seed's ``[B, F]``. ``in_dim`` is the
-    width ``from_features`` reads."""
+    """Stop with one line naming the module unless every module of a 2-seed stack of
+    ``network`` computes for seed 0 what it computes on seed 0's ``[B, F]`` alone (a forward
+    mixing the seeds, or reading the stacked axis as its own, does not). ``in_dim`` is the width
+    ``from_features`` reads."""
     stack = EnsembleQNetwork([network, network]).train(network.training)
-    x = probe_features((2, 4, in_dim))
+    # a fixed input, different for each seed: varied values in [-1, 1], no random draws
+    x = torch.sin(torch.arange(2 * 4 * in_dim, dtype=torch.float32) * 0.7853).reshape(2, 4, -1)
     single, failed, exc = _record(network, lambda: network.from_features(x[0]))
     if exc is not None:
         raise ValueError(f"agent.network: {failed} fails on a batch [B, {in_dim}]: {exc}")
     stacked, failed, exc = _record(stack.module, lambda: stack.from_features(x))
-    moved, _, _ = _record(stack.module, lambda: stack.from_features(torch.stack((x[0], -x[1]))))
-    name, why = _first_difference(moved, stacked), "seed 0's output moves with seed 1's input"
-    if name is None:
-        name, why = _first_difference(stacked, single), "seed 0's output is not its [B, F] output"
-    if name is None and exc is not None:
-        name, why = failed, f"it fails on [S, B, F]: {type(exc).__name__}"
-    if name is not None:
+    want = dict(reversed(single))  # each module's first call
+    why = f"it fails on [S, B, F]: {type(exc).__name__}" if exc is not None else None
+    for name, out in stacked:
+        ref = want.get(name)
+        if isinstance(out, torch.Tensor) and isinstance(ref, torch.Tensor):
+            if out[0].shape != ref.shape or not torch.allclose(out[0], ref, rtol=1e-4, atol=1e-5):
+                failed, why = name, "seed 0's output is not its [B, F] output"
+                break
+    if why is not None:
         raise ValueError(
-            f"agent.network: {name} mixes the stacked seeds ({why}); its forward must act on "
+            f"agent.network: {failed} mixes the stacked seeds ({why}); its forward must act on "
             "each row [..., F] alone, as on [B, F]"
         )
