@@ -1,11 +1,10 @@
 """The replay buffer of every agent: preallocated numpy rings, one row per stacked seed
-(``agent.buffer_size``, 50 000 transitions a row by default: docs/agents.md).
+(``agent.buffer_size`` transitions a row, 50 000 by default: docs/agents.md).
 
-Transitions are ``(obs, action, reward, next_obs, terminated)``: only ``terminated`` is kept,
-because the targets bootstrap through truncation (docs/environment.md, "Episode end").
-Sampling is uniform with replacement, each row's indices drawn from that row's own generator,
-and returns a :class:`ReplayBufferSamples` NamedTuple of torch tensors (as SB3's
-``ReplayBufferSamples``). A single-seed buffer is one row.
+Transitions are ``(obs, action, reward, next_obs, terminated)``: truncation is not kept, because
+the targets bootstrap through it (docs/environment.md, "Episode end"). Sampling is uniform with
+replacement, each row's indices drawn from that row's own generator, into a
+:class:`ReplayBufferSamples` NamedTuple of torch tensors (as SB3's).
 """
 
 from __future__ import annotations
@@ -32,41 +31,25 @@ _FIELDS = ReplayBufferSamples._fields
 
 
 class ReplayBuffer:
-    """``rows`` ring buffers of ``capacity`` transitions each, as stacked numpy arrays: row ``i``
-    of every array is seed ``i``'s buffer, and the oldest transition of a row is overwritten
-    first.
+    """``rows`` ring buffers of ``capacity`` transitions each: row ``i`` of every array is seed
+    ``i``'s buffer, whose oldest transition is overwritten first.
 
     :meth:`add` and :meth:`sample` take the rows they act on (default: all), so the rows of seeds
-    that stopped are left alone. A buffer of one row also takes a single unbatched transition,
-    ``add(obs, action, reward, next_obs, terminated)``, and ``sample(batch_size, rng)`` with one
-    generator returns unstacked ``[B, ...]`` tensors.
-
-    Args:
-        obs_shape: shape of one observation (``(97,)`` for the paper observation).
-        capacity: transitions kept per row.
-        device: where :meth:`sample` puts its tensors.
-        rows: the number of stacked seeds.
+    that stopped are left alone. A one-row buffer also takes a single unbatched transition, and
+    ``sample(batch_size, rng)`` with one generator returns unstacked ``[B, ...]`` tensors.
     """
 
-    def __init__(
-        self,
-        obs_shape: Sequence[int],
-        capacity: int = 50_000,
-        device: torch.device | str = "cpu",
-        *,
-        rows: int = 1,
-    ) -> None:
-        if capacity < 1:
-            raise ValueError(f"ReplayBuffer: capacity must be >= 1, got {capacity}")
-        if rows < 1:
-            raise ValueError(f"ReplayBuffer: rows must be >= 1, got {rows}")
-        self.obs_shape = tuple(int(d) for d in obs_shape)
+    def __init__(self, obs_shape: Sequence[int], capacity: int = 50_000, *, rows: int = 1) -> None:
+        if capacity < 1 or rows < 1:
+            raise ValueError(
+                f"ReplayBuffer: capacity and rows must be >= 1, got {capacity}, {rows}"
+            )
         self.capacity, self.rows = capacity, rows
-        self.device = torch.device(device)
-        self.observations = np.zeros((rows, capacity, *self.obs_shape), dtype=np.float32)
+        shape = (rows, capacity, *(int(d) for d in obs_shape))
+        self.observations = np.zeros(shape, dtype=np.float32)
         self.actions = np.zeros((rows, capacity), dtype=np.int64)
         self.rewards = np.zeros((rows, capacity), dtype=np.float32)
-        self.next_observations = np.zeros((rows, capacity, *self.obs_shape), dtype=np.float32)
+        self.next_observations = np.zeros(shape, dtype=np.float32)
         self.terminated = np.zeros((rows, capacity), dtype=np.float32)
         self.pos = np.zeros(rows, dtype=np.int64)  # per row, the slot of the next transition
         self.size = np.zeros(rows, dtype=np.int64)  # per row, the number of filled slots
@@ -78,9 +61,6 @@ class ReplayBuffer:
     @property
     def full(self) -> bool:
         return bool((self.size == self.capacity).all())
-
-    def _rows(self, rows: Sequence[int] | None) -> np.ndarray:
-        return np.arange(self.rows) if rows is None else np.asarray(rows, dtype=np.int64)
 
     def add(
         self,
@@ -97,13 +77,10 @@ class ReplayBuffer:
                 raise ValueError("ReplayBuffer.add: name the row of an unbatched transition")
             obs, next_obs = np.asarray(obs)[None], np.asarray(next_obs)[None]
             actions, rewards, terminated = [actions], [rewards], [terminated]
-        index = self._rows(rows)
+        index = np.arange(self.rows) if rows is None else np.asarray(rows, dtype=np.int64)
         slots = self.pos[index]
-        self.observations[index, slots] = obs
-        self.actions[index, slots] = actions
-        self.rewards[index, slots] = rewards
-        self.next_observations[index, slots] = next_obs
-        self.terminated[index, slots] = terminated
+        for name, value in zip(_FIELDS, (obs, actions, rewards, next_obs, terminated), strict=True):
+            getattr(self, name)[index, slots] = value
         self.pos[index] = (slots + 1) % self.capacity
         self.size[index] = np.minimum(self.size[index] + 1, self.capacity)
 
@@ -116,13 +93,12 @@ class ReplayBuffer:
         """``batch_size`` filled slots per row, uniform with replacement, row ``rows[j]``'s drawn
         by ``rngs[j]`` only: ``[len(rows), B, ...]`` tensors (``[B, ...]`` for one generator)."""
         single = isinstance(rngs, np.random.Generator)
-        index = self._rows(rows)
-        if single and len(index) != 1:
-            raise ValueError("ReplayBuffer.sample: one generator samples one row; pass one a row")
+        index = np.arange(self.rows) if rows is None else np.asarray(rows, dtype=np.int64)
         generators = [rngs] if single else list(rngs)
         if len(generators) != len(index):
             raise ValueError(
-                f"ReplayBuffer.sample: {len(generators)} generators for {len(index)} rows"
+                f"ReplayBuffer.sample: {len(generators)} generators for {len(index)} rows "
+                "(one generator samples one row)"
             )
         if batch_size < 1:
             raise ValueError(f"ReplayBuffer.sample: batch_size must be >= 1, got {batch_size}")
@@ -131,30 +107,23 @@ class ReplayBuffer:
         slots = np.stack(
             [
                 rng.integers(0, self.size[i], size=batch_size)
-                for i, rng in zip(index.tolist(), generators, strict=True)
+                for i, rng in zip(index, generators, strict=True)
             ]
         )
-        # row i, slot k is flat entry i * capacity + k: one take per array
-        flat = index[:, None] * self.capacity + slots
-        if single:
-            flat = flat[0]
+        flat = index[:, None] * self.capacity + slots  # row i, slot k: one take per array
+        flat = flat[0] if single else flat
         n = self.rows * self.capacity
-        batch = ReplayBufferSamples(
+        return ReplayBufferSamples(
             *(
-                torch.from_numpy(array.reshape(n, *array.shape[2:]).take(flat, axis=0))
-                for array in (getattr(self, name) for name in _FIELDS)
+                torch.from_numpy(a.reshape(n, *a.shape[2:]).take(flat, axis=0))
+                for a in (getattr(self, name) for name in _FIELDS)
             )
         )
-        if self.device.type == "cpu":
-            return batch
-        return ReplayBufferSamples(*(t.to(self.device) for t in batch))
 
     def row_state_dict(self, row: int = 0) -> dict[str, Any]:
         """Row ``row`` as tensors and ints (a copy), for checkpoints that load with
         ``torch.load(weights_only=True)``."""
-        state: dict[str, Any] = {
-            name: torch.from_numpy(getattr(self, name)[row].copy()) for name in _FIELDS
-        }
+        state: dict[str, Any] = {n: torch.from_numpy(getattr(self, n)[row].copy()) for n in _FIELDS}
         state.update(capacity=self.capacity, pos=int(self.pos[row]), size=int(self.size[row]))
         return state
 
@@ -166,16 +135,11 @@ class ReplayBuffer:
                 f"this buffer's {self.capacity}"
             )
         for name in _FIELDS:
-            value = state[name]
-            array = value.numpy() if isinstance(value, torch.Tensor) else np.asarray(value)
-            current = getattr(self, name)[row]
-            if array.shape != current.shape:
+            array, current = np.asarray(state[name]), getattr(self, name)
+            if array.shape != current[row].shape:
                 raise ValueError(
                     f"ReplayBuffer.load_row_state: {name} has shape {array.shape}, "
-                    f"expected {current.shape}"
+                    f"expected {current[row].shape}"
                 )
-            current[...] = array
+            current[row] = array
         self.pos[row], self.size[row] = int(state["pos"]), int(state["size"])
-
-
-__all__ = ["ReplayBuffer", "ReplayBufferSamples"]

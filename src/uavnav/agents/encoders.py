@@ -1,28 +1,23 @@
 """How a Q-network reads the observation (an agent setting the paper leaves open).
 
-The paper's observation is ``[x, y, ox_1, oy_1, ..., ox_I, oy_I, sigma]`` with coordinates
-divided by ``A-1``. Fed raw, an MLP must carve walls out of smooth functions of two scalars.
-The encoders below re-express exactly the same information, inside the network (the replay
-buffer still holds the env's vector):
+The paper's observation is ``[x, y, ox_1, oy_1, ..., ox_I, oy_I, sigma]``, coordinates divided
+by ``A-1``; fed raw, an MLP must carve walls out of smooth functions of two scalars. The
+encoders re-express the same information inside the network (the buffer keeps the env's vector):
 
 - ``raw``: the vector as it is;
-- ``onehot``: the UAV's x and y each one-hot over the A values, the obstacle coordinates as an
-  A x A occupancy image, and sigma (``2A + A^2 + 1`` inputs);
+- ``onehot``: the UAV's x and y each one-hot over A values, the obstacles as an A x A occupancy
+  image, and sigma (``2A + A^2 + 1`` inputs);
 - ``local``: the env's local features (:func:`uavnav.env.encodings.local_features`, the
   observation of ``uavnav/UAVNav-local-v0``): the UAV's cell one-hot over the A^2 cells, the
-  obstacles in the 5 x 5 window centred on the UAV (cells off the grid count as blocked), and
-  sigma (``A^2 + 25 + 1`` inputs);
-- ``raw_window``: the vector as it is followed by that 5 x 5 window (``obs_dim + 25`` inputs):
-  the coordinates stay scalars, so what the network learns about one cell carries over to its
-  neighbours, and the window says where the walls are.
+  obstacles in the 5 x 5 window around it (off the grid counts as blocked), and sigma;
+- ``raw_window``: the raw vector, then that 5 x 5 window (``obs_dim + 25`` inputs).
 
-``local`` and ``raw_window`` call the env's NumPy definition: they are parameter-free and no
-gradient flows into an observation, so a batch on another device goes to the CPU and back.
+``local`` and ``raw_window`` call the env's NumPy definition (parameter-free, and no gradient
+flows into an observation), so a batch on another device goes to the CPU and back.
 """
 
 from __future__ import annotations
 
-import numpy as np
 import torch
 from torch import nn
 
@@ -36,8 +31,7 @@ class OneHotCoordinates(nn.Module):
 
     def __init__(self, grid_size: int, n_obstacles: int) -> None:
         super().__init__()
-        self.grid_size = grid_size
-        self.n_obstacles = n_obstacles
+        self.grid_size, self.n_obstacles = grid_size, n_obstacles
 
     @property
     def out_features(self) -> int:
@@ -56,11 +50,6 @@ class OneHotCoordinates(nn.Module):
         return torch.cat((position, occupancy, obs[:, -1:]), dim=1)
 
 
-def _numpy(obs: torch.Tensor) -> np.ndarray:
-    """A batch as a NumPy array on the CPU (the encodings are constants of the observation)."""
-    return obs.detach().cpu().numpy()
-
-
 class LocalView(nn.Module):
     """Paper or grid observation -> the env's local features
     (:func:`uavnav.env.encodings.local_features`)."""
@@ -68,15 +57,14 @@ class LocalView(nn.Module):
     def __init__(self, grid_size: int, n_obstacles: int | None) -> None:
         """``n_obstacles=None`` reads the grid observation (``obs_mode="grid"``) instead."""
         super().__init__()
-        self.grid_size = grid_size
-        self.n_obstacles = n_obstacles
+        self.grid_size, self.n_obstacles = grid_size, n_obstacles
 
     @property
     def out_features(self) -> int:
         return local_width(self.grid_size)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        features = local_features(_numpy(obs), self.grid_size, self.n_obstacles)
+        features = local_features(obs.detach().cpu().numpy(), self.grid_size, self.n_obstacles)
         return torch.from_numpy(features).to(obs.device)
 
 
@@ -88,7 +76,7 @@ class RawWithWindow(LocalView):
         return 2 + 2 * self.n_obstacles + 1 + PATCH**2
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        batch = _numpy(obs)
+        batch = obs.detach().cpu().numpy()
         check_length(batch.shape[-1], self.grid_size, self.n_obstacles)
         window = obstacle_window(batch, self.grid_size, self.n_obstacles)[1]
         window = torch.from_numpy(window.astype(batch.dtype)).to(obs.device)
@@ -102,8 +90,7 @@ def make_encoder(encoding: str, grid_size: int, obs_dim: int) -> tuple[nn.Module
         return nn.Identity(), obs_dim
     if encoding == "local" and obs_dim == grid_size**2 + 3:
         # the grid observation [occupancy (A*A), x, y, sigma]: the same view, read off the grid
-        enc = LocalView(grid_size, None)
-        return enc, enc.out_features
+        return LocalView(grid_size, None), local_width(grid_size)
     if encoding in ("onehot", "local", "raw_window"):
         n_obstacles = (obs_dim - 3) // 2
         if 2 + 2 * n_obstacles + 1 != obs_dim:
@@ -111,9 +98,7 @@ def make_encoder(encoding: str, grid_size: int, obs_dim: int) -> tuple[nn.Module
                 f"agent.encoding: {encoding} needs the paper observation (env.obs_mode = paper); "
                 f"an observation of length {obs_dim} is not one"
             )
-        kind = {"onehot": OneHotCoordinates, "local": LocalView, "raw_window": RawWithWindow}[
-            encoding
-        ]
-        enc = kind(grid_size, n_obstacles)
+        kinds = {"onehot": OneHotCoordinates, "local": LocalView, "raw_window": RawWithWindow}
+        enc = kinds[encoding](grid_size, n_obstacles)
         return enc, enc.out_features
     raise ValueError(f"agent.encoding: must be one of {', '.join(ENCODINGS)}; got {encoding!r}")

@@ -1,23 +1,19 @@
 """The training loop of the four DQN agents (Algorithm 1 of the paper; README.md, "Training and
 evaluating"), for ``S`` seeds of one config at once: one seed is a stack of one.
 
-Each seed keeps everything that is its own: its env (reset with its seed), its row of the replay
-buffer and its buffer generator, its member of the :class:`~uavnav.agents.variants.EnsembleAgent`
-(network initialisation, noise and eps-greedy generators, alpha(n), smoothed loss, gradient
-clipping), its success window and its run folder (:class:`~uavnav.training.runfolder.RunFolder`).
-Seeds step together, one env step each per iteration, so every seed still running has taken the
-same number of env steps and updates; a seed's episodes end whenever its own do, and a seed whose
-run is over is finalised at once and leaves the stack.
+Each seed keeps what is its own: its env (reset with its seed), its replay-buffer row and
+generator, its member of the :class:`~uavnav.agents.variants.EnsembleAgent`, its success window
+and its run folder (:class:`~uavnav.training.runfolder.RunFolder`). Seeds step together, one env
+step each per iteration, so every running seed has taken the same env steps and updates; a seed
+whose run is over is finalised at once and leaves the stack.
 
-Resume points: whenever the first running seed ends a periodic-checkpoint episode, and whenever a
-seed finishes while others go on, every running seed writes its ``checkpoints/resume.pt``: its
-member state, buffer row and generator, env (mid-episode), the episode's accumulators, the global
-step and its clock. ``resume=True`` goes on from them, so a killed run's final metrics.csv and
-evaluations.csv are those of an uninterrupted one (wall-time columns aside). Seeds whose resume
-points differ (a kill between two of the seeds' writes) go on as separate stacks.
-
-``wall_time`` is a seed's share of the process's clock (each stretch split evenly among the seeds
-running then), so the seeds' times add up to the process's.
+Resume points: whenever the first running seed ends a periodic-checkpoint episode, and whenever
+a seed finishes while others go on, every running seed writes its ``checkpoints/resume.pt``
+(member state, buffer row and generator, env mid-episode, the episode's accumulators, the step,
+its clock). ``resume=True`` goes on from them, so a killed run ends with the metrics of an
+uninterrupted one (wall times aside); seeds whose resume points differ go on as separate stacks.
+``wall_time`` is a seed's share of the process's clock (each stretch split among the seeds
+running then).
 """
 
 from __future__ import annotations
@@ -42,7 +38,7 @@ from uavnav.agents.variants import EnsembleAgent
 from uavnav.config import RunConfig
 from uavnav.env.config import EnvConfig
 from uavnav.env.uavnav_env import UAVNavEnv
-from uavnav.training.evaluate import HeldOutMaps, evaluate, held_out_maps
+from uavnav.training.evaluate import evaluate, held_out_maps
 from uavnav.training.runfolder import EvaluationHook, RunFolder, RunResult, metrics_row
 
 
@@ -55,18 +51,16 @@ def progress_of(position: tuple[int, int], env: EnvConfig) -> int:
 
 
 def configure_torch(threads: int) -> None:
-    """The process-wide torch settings of a training run: ``threads`` intra-op threads, and
-    subnormal floats flushed to zero. Adam's moments of weights that stop getting gradient (the
-    one-hot columns of cells a policy no longer visits) decay through the subnormal range, where
-    CPU arithmetic is much slower; a flushed value is below 1.2e-38 (bench/README.md)."""
+    """``threads`` intra-op threads, and subnormal floats flushed to zero: Adam's moments of
+    weights that stop getting gradient decay through the subnormal range, where CPU arithmetic is
+    much slower (bench/README.md)."""
     torch.set_num_threads(threads)
     torch.set_flush_denormal(True)
 
 
 @contextlib.contextmanager
 def torch_settings(threads: int) -> Iterator[None]:
-    """:func:`configure_torch` for the length of a run: afterwards the thread count is restored
-    and the flush is off again (torch's default), so nothing else in the process inherits it."""
+    """:func:`configure_torch` for the length of a run, undone afterwards."""
     previous = torch.get_num_threads()
     configure_torch(threads)
     try:
@@ -91,7 +85,6 @@ def seed_config(config: RunConfig, seed: int) -> RunConfig:
 def progress_bar(total: int, name: str, enabled: bool, initial: int = 0):
     if not enabled:
         return None
-
     return tqdm(
         total=total, initial=initial, desc=name, unit="ep", dynamic_ncols=True, mininterval=0.5
     )
@@ -260,93 +253,78 @@ def _train_stack(config: RunConfig, folders: list[RunFolder], progress: bool) ->
     try:
         for run in runs:
             run.folder.open()
-        _loop(runs, agent, buffer, buffer_rngs, obs, step, maps, bar)
+        # the runs still going, in member order: member j of the agent is run active[j]
+        active = list(range(len(runs)))
+        first_step = step  # the steps this call takes, for the progress bar's rate
+        start = charged = time.perf_counter()
+        next_postfix = start + 0.5  # the postfix summarises every seed: refresh it twice a second
+        while active:
+            actions = agent.act(obs[active])
+            n = len(active)
+            next_obs = np.empty((n, obs.shape[1]), dtype=np.float32)
+            rewards, terminated = np.empty(n), np.zeros(n, dtype=bool)
+            done = np.zeros(n, dtype=bool)
+            infos = []
+            for j, i in enumerate(active):
+                run = runs[i]
+                o, reward, term, trunc, info = run.env.step(int(actions[j]))
+                next_obs[j], rewards[j], terminated[j], done[j] = o, reward, term, term or trunc
+                run.ep_return += reward
+                run.min_signal = min(run.min_signal, info["signal"])
+                run.max_progress = max(run.max_progress, progress_of(info["position"], config.env))
+                infos.append(info)
+            buffer.add(obs[active], actions, rewards, next_obs, terminated, rows=active)
+            obs[active] = next_obs
+            step += 1
+            agent.after_step(step, [runs[i].p_success for i in active])
+            if buffer.size[active[0]] > ac.learning_starts and step % ac.train_every == 0:
+                for _ in range(ac.gradient_steps):
+                    batch = buffer.sample(ac.batch_size, [buffer_rngs[i] for i in active], active)
+                    losses, smoothed = agent.learn(batch)
+                    for j, i in enumerate(active):
+                        runs[i].losses.append(losses[j])
+                        runs[i].smoothed.append(smoothed[j])
+            if not done.any():
+                continue
+
+            now = time.perf_counter()  # the clock since the last charge, split among the seeds
+            for i in active:
+                runs[i].clock += (now - charged) / n
+            charged = now
+            running = list(range(n))  # members whose runs go on after this step
+            resume_now = False
+            for j, i in enumerate(active):
+                if not done[j]:
+                    continue
+                run = runs[i]
+                _end_episode(run, agent, j, infos[j], step, maps)
+                resume_now |= j == 0 and run.folder.resume_due(run.episode)
+                if bar is not None:
+                    bar.update(1)
+                if run.episode == tc.episodes:
+                    run.result = run.folder.finish(agent.member_agent(j), step, run.clock)
+                    running.remove(j)
+                else:
+                    run.episode += 1
+                    obs[i], info = run.env.reset()
+                    run.new_episode(info)
+            if len(running) < n:  # finished seeds leave the stack at once
+                active = [active[j] for j in running]
+                resume_now = bool(active)
+                if active:
+                    agent.select_members(running)
+            if resume_now:
+                _resume_point(runs, active, agent, buffer, buffer_rngs, step)
+            if bar is not None and active and now >= next_postfix:
+                rate = (step - first_step) / max(now - start, 1e-9)
+                bar.set_postfix_str(_postfix([runs[i] for i in active], agent, rate))
+                next_postfix = now + 0.5
     finally:
         for run in runs:
             run.folder.close()
         if bar is not None:
             bar.close()
     return [run.result for run in runs]
-
-
-def _loop(
-    runs: list[_Seed],
-    agent: EnsembleAgent,
-    buffer: ReplayBuffer,
-    buffer_rngs: list[np.random.Generator],
-    obs: np.ndarray,
-    step: int,
-    maps: HeldOutMaps,
-    bar,
-) -> None:
-    config = runs[0].config
-    tc, ac = config.train, config.agent
-    # the runs still going, in member order: member j of the agent is run active[j]
-    active = list(range(len(runs)))
-    first_step = step  # the steps this call takes, for the progress bar's rate
-    start = charged = time.perf_counter()
-    next_postfix = start + 0.5  # the postfix summarises every seed: refresh it twice a second
-    while active:
-        actions = agent.act(obs[active])
-        n = len(active)
-        next_obs = np.empty((n, obs.shape[1]), dtype=np.float32)
-        rewards, terminated = np.empty(n), np.zeros(n, dtype=bool)
-        done = np.zeros(n, dtype=bool)
-        infos = []
-        for j, i in enumerate(active):
-            run = runs[i]
-            o, reward, term, trunc, info = run.env.step(int(actions[j]))
-            next_obs[j], rewards[j], terminated[j], done[j] = o, reward, term, term or trunc
-            run.ep_return += reward
-            run.min_signal = min(run.min_signal, info["signal"])
-            run.max_progress = max(run.max_progress, progress_of(info["position"], config.env))
-            infos.append(info)
-        buffer.add(obs[active], actions, rewards, next_obs, terminated, rows=active)
-        obs[active] = next_obs
-        step += 1
-        agent.after_step(step, [runs[i].p_success for i in active])
-        if buffer.size[active[0]] > ac.learning_starts and step % ac.train_every == 0:
-            for _ in range(ac.gradient_steps):
-                batch = buffer.sample(ac.batch_size, [buffer_rngs[i] for i in active], active)
-                losses, smoothed = agent.learn(batch)
-                for j, i in enumerate(active):
-                    runs[i].losses.append(losses[j])
-                    runs[i].smoothed.append(smoothed[j])
-        if not done.any():
-            continue
-
-        now = time.perf_counter()  # the clock since the last charge, split among the seeds
-        for i in active:
-            runs[i].clock += (now - charged) / n
-        charged = now
-        running = list(range(n))  # members whose runs go on after this step
-        resume_now = False
-        for j, i in enumerate(active):
-            if not done[j]:
-                continue
-            run = runs[i]
-            _end_episode(run, agent, j, infos[j], step, maps)
-            resume_now |= j == 0 and run.folder.resume_due(run.episode)
-            if bar is not None:
-                bar.update(1)
-            if run.episode == tc.episodes:
-                run.result = run.folder.finish(agent.member_agent(j), step, run.clock)
-                running.remove(j)
-            else:
-                run.episode += 1
-                obs[i], info = run.env.reset()
-                run.new_episode(info)
-        if len(running) < n:  # finished seeds leave the stack at once
-            active = [active[j] for j in running]
-            resume_now = bool(active)
-            if active:
-                agent.select_members(running)
-        if resume_now:
-            _resume_point(runs, active, agent, buffer, buffer_rngs, step)
-        if bar is not None and active and now >= next_postfix:
-            rate = (step - first_step) / max(now - start, 1e-9)
-            bar.set_postfix_str(_postfix([runs[i] for i in active], agent, rate))
-            next_postfix = now + 0.5
 
 
 def _end_episode(
