@@ -174,7 +174,7 @@ def test_member_state_dicts_are_single_networks_state_dicts():
     )
 
 
-def test_whole_stack_state_round_trips():
+def test_every_members_state_round_trips():
     cfg = network_config("improved", ["agent.learning_starts=0"])
     data = batches(2, n=4)
     a = EnsembleAgent(cfg, OBS_DIM, N_ACTIONS, 5_000, [0, 1], GRID)
@@ -182,10 +182,9 @@ def test_whole_stack_state_round_trips():
         a.after_step(step, [0.1, 0.9])
         a.learn(batch)
     b = EnsembleAgent(cfg, OBS_DIM, N_ACTIONS, 5_000, [0, 1], GRID)
-    b.load_state_dict(a.state_dict())
+    for i in range(2):
+        b.load_member_state(i, a.member_state_dict(i))
     for step, batch in enumerate(data[2:], start=3):
         for agent in (a, b):
             agent.after_step(step, [0.1, 0.9])
         assert a.learn(batch) == b.learn(batch)
-    with pytest.raises(ValueError, match="seeds"):
-        EnsembleAgent(cfg, OBS_DIM, N_ACTIONS, 5_000, [0, 2], GRID).load_state_dict(a.state_dict())

@@ -184,16 +184,9 @@ class EnsembleAgent:
             return
         alpha = [1.0] * self.n_members
         if cfg.adaptive_alpha:
-            alpha = [
-                adaptive_alpha(
-                    step,
-                    p if cfg.performance_gain else 0.5,
-                    cfg.alpha_max,
-                    cfg.alpha_min,
-                    cfg.alpha_decay_steps,
-                )
-                for p in success_rates
-            ]
+            decay = (cfg.alpha_max, cfg.alpha_min, cfg.alpha_decay_steps)
+            gain = cfg.performance_gain  # off: P = 0.5, where g(P) = 1
+            alpha = [adaptive_alpha(step, p if gain else 0.5, *decay) for p in success_rates]
         if alpha != self.alpha:
             self.alpha = alpha
             self._set_noise_scale()
@@ -303,20 +296,6 @@ class EnsembleAgent:
         if "rng" in state:  # checkpoints from before the eps-greedy state was kept lack it
             self.rngs[i].bit_generator.state = state["rng"]
 
-    def state_dict(self) -> dict[str, Any]:
-        """Every member's :meth:`member_state_dict` and the seeds (to resume all at once)."""
-        members = [self.member_state_dict(i) for i in range(self.n_members)]
-        return {"seeds": list(self.seeds), "members": members}
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        """Load :meth:`state_dict`'s members; its seeds must be this agent's."""
-        if list(state["seeds"]) != self.seeds:
-            raise ValueError(
-                f"agent state: holds seeds {list(state['seeds'])}, this agent trains {self.seeds}"
-            )
-        for i, member in enumerate(state["members"]):
-            self.load_member_state(i, member)
-
     def member_agent(self, i: int) -> Agent:
         """Member ``i`` as a single-seed :class:`Agent` (a copy), for checkpoints and evaluation."""
         cfg, seed = self.cfg, self.seeds[i]
@@ -350,7 +329,6 @@ class Agent:
         return int(self.core.greedy_actions(obs[None])[0])
 
     def after_step(self, step: int, success_rate: float) -> None:
-        """:meth:`EnsembleAgent.after_step`; ``success_rate`` is P_n, for g(P)."""
         self.core.after_step(step, [success_rate])
 
     def learn(self, batch: ReplayBufferSamples) -> tuple[float, float]:
@@ -359,13 +337,11 @@ class Agent:
         return loss[0], smoothed[0]
 
     @property
-    def online(self) -> QNetwork:
-        """The online network as an ordinary module (a copy)."""
+    def online(self) -> QNetwork:  # as an ordinary module (a copy), as is the target
         return self.core.online.member(0)
 
     @property
     def target(self) -> QNetwork:
-        """The target network as an ordinary module (a copy)."""
         return self.core.target.member(0)
 
     @property
@@ -391,7 +367,6 @@ class Agent:
             return self.core.online(obs_t.unsqueeze(0))[0].cpu().numpy()
 
     def state_dict(self) -> dict[str, Any]:
-        """Tensors and plain types only, so it loads with ``torch.load(weights_only=True)``."""
         return self.core.member_state_dict(0)
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
