@@ -201,8 +201,6 @@ class EnsembleQNetwork(nn.Module):
     def member_entries(self, i: int) -> dict[str, tuple[torch.Tensor, Callable]]:
         """Each key of a single network's state dict -> (the tensor holding member ``i``'s value,
         the function giving member ``i``'s view of that tensor, or of a tensor shaped like it)."""
-        if not -self.n_members <= i < self.n_members:
-            raise IndexError(f"member {i} out of range for {self.n_members} members")
         entries = {}
         for name, module in self.module.named_modules():
             prefix = f"{name}." if name else ""

@@ -267,15 +267,10 @@ class EnvConfig:
         return out
 
 
-def field_names() -> list[str]:
-    return [f.name for f in dataclasses.fields(EnvConfig)]
-
-
 __all__ = [
     "Cell",
     "DEFAULT_REWARD_WEIGHTS",
     "EnvConfig",
     "MIN_GRID_SIZE",
     "OBS_MODES",
-    "field_names",
 ]
