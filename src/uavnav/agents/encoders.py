@@ -33,11 +33,6 @@ class OneHotCoordinates(nn.Module):
         super().__init__()
         self.grid_size, self.n_obstacles = grid_size, n_obstacles
 
-    @property
-    def out_features(self) -> int:
-        a = self.grid_size
-        return 2 * a + a * a + 1
-
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         a = self.grid_size
         cells = torch.round(obs[:, : 2 + 2 * self.n_obstacles] * (a - 1)).long().clamp_(0, a - 1)
@@ -59,10 +54,6 @@ class LocalView(nn.Module):
         super().__init__()
         self.grid_size, self.n_obstacles = grid_size, n_obstacles
 
-    @property
-    def out_features(self) -> int:
-        return local_width(self.grid_size)
-
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         features = local_features(obs.detach().cpu().numpy(), self.grid_size, self.n_obstacles)
         return torch.from_numpy(features).to(obs.device)
@@ -70,10 +61,6 @@ class LocalView(nn.Module):
 
 class RawWithWindow(LocalView):
     """Paper vector -> ``[the paper vector, 5x5 obstacle window around the UAV]``."""
-
-    @property
-    def out_features(self) -> int:
-        return 2 + 2 * self.n_obstacles + 1 + PATCH**2
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         batch = obs.detach().cpu().numpy()
@@ -98,7 +85,12 @@ def make_encoder(encoding: str, grid_size: int, obs_dim: int) -> tuple[nn.Module
                 f"agent.encoding: {encoding} needs the paper observation (env.obs_mode = paper); "
                 f"an observation of length {obs_dim} is not one"
             )
-        kinds = {"onehot": OneHotCoordinates, "local": LocalView, "raw_window": RawWithWindow}
-        enc = kinds[encoding](grid_size, n_obstacles)
-        return enc, enc.out_features
+        a = grid_size
+        kinds = {  # each encoder and its output width
+            "onehot": (OneHotCoordinates, 2 * a + a * a + 1),
+            "local": (LocalView, local_width(a)),
+            "raw_window": (RawWithWindow, obs_dim + PATCH**2),
+        }
+        kind, width = kinds[encoding]
+        return kind(grid_size, n_obstacles), width
     raise ValueError(f"agent.encoding: must be one of {', '.join(ENCODINGS)}; got {encoding!r}")

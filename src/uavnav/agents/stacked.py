@@ -80,6 +80,11 @@ class StackedNoisyLinear(nn.Module):
         self.weight_epsilon_t.copy_(weight_epsilon.transpose(1, 2))
         self.stale = True
 
+    @torch.no_grad()
+    def set_noise_scale(self, alpha: Sequence[float]) -> None:
+        self.noise_scale.copy_(torch.tensor([float(a) for a in alpha]))
+        self.stale = True
+
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if not self.training:
             return stacked_linear(x, self.weight_mu_t, self.bias_mu)
@@ -113,6 +118,16 @@ class PerMember(nn.Module):
     def from_features(self, x: torch.Tensor) -> torch.Tensor:
         return self._each("from_features", x)
 
+    def reset_noise(self, generators: Sequence[torch.Generator | None]) -> None:
+        for member, generator in zip(self.members, generators, strict=True):
+            for layer in noisy_layers(member):  # in the single network's order
+                layer.reset_noise(generator)
+
+    def set_noise_scale(self, alpha: Sequence[float]) -> None:
+        for member, a in zip(self.members, alpha, strict=True):
+            for layer in noisy_layers(member):
+                layer.set_noise_scale(a)
+
 
 STACKED = (StackedLinear, StackedNoisyLinear)
 
@@ -131,16 +146,6 @@ def _stacked_form(module: nn.Module, n_members: int) -> nn.Module:
             setattr(module, name, _stacked_form(child, n_members))
         return module
     return layer.train(module.training)
-
-
-def _noise_slots(module: nn.Module) -> list:
-    """The noisy layers in a single network's draw order: a stacked layer, or ``(PerMember,
-    j)`` for the ``j``-th NoisyLinear inside each of its copies."""
-    if isinstance(module, StackedNoisyLinear):
-        return [module]
-    if isinstance(module, PerMember):
-        return [(module, j) for j in range(len(noisy_layers(module.members[0])))]
-    return [slot for child in module.children() for slot in _noise_slots(child)]
 
 
 class EnsembleQNetwork(nn.Module):
@@ -176,27 +181,24 @@ class EnsembleQNetwork(nn.Module):
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         return self.module(obs)
 
-    @torch.no_grad()
-    def reset_noise(self, generators: Sequence[torch.Generator | None]) -> None:
-        """Resample every member's noise, member ``i`` from ``generators[i]``, layer by layer in
-        the single network's order (each generator sees its single network's stream)."""
-        for slot in _noise_slots(self.module):
-            if isinstance(slot, StackedNoisyLinear):
-                slot.reset_noise(generators)
-            else:
-                for member, generator in zip(slot[0].members, generators, strict=True):
-                    noisy_layers(member)[slot[1]].reset_noise(generator)
+    def _noisy(self) -> list[StackedNoisyLinear | PerMember]:
+        """The modules holding noise, in the single network's order."""
+        return [
+            m
+            for m in self.module.modules()
+            if isinstance(m, StackedNoisyLinear) or (isinstance(m, PerMember) and noisy_layers(m))
+        ]
 
-    @torch.no_grad()
+    def reset_noise(self, generators: Sequence[torch.Generator | None]) -> None:
+        """Resample member ``i``'s noise from ``generators[i]``, layer by layer in the single
+        network's order (each generator sees its single network's stream)."""
+        for module in self._noisy():
+            module.reset_noise(generators)
+
     def set_noise_scale(self, alpha: Sequence[float]) -> None:
         """Member ``i``'s noise scale ``alpha[i]`` on every noisy layer."""
-        for slot in _noise_slots(self.module):
-            if isinstance(slot, StackedNoisyLinear):
-                slot.noise_scale.copy_(torch.tensor([float(a) for a in alpha]))
-                slot.stale = True
-            else:
-                for member, a in zip(slot[0].members, alpha, strict=True):
-                    noisy_layers(member)[slot[1]].set_noise_scale(a)
+        for module in self._noisy():
+            module.set_noise_scale(alpha)
 
     def member_entries(self, i: int) -> dict[str, tuple[torch.Tensor, Callable]]:
         """Each key of a single network's state dict -> (the tensor holding member ``i``'s value,
