@@ -1,18 +1,12 @@
 """The four agents of docs/agents.md as one learner, configured by data
-(``uavnav.config.AGENT_DEFAULTS``).
+(``uavnav.config.AGENT_DEFAULTS``: network, exploration, target, target sync, loss, lr schedule).
 
-Standard DQN, Double DQN, NoisyNet DQN and Improved Noisy DQN differ only in the fields of
-their :class:`~uavnav.config.AgentConfig`: network, exploration, target, target sync, loss and
-learning-rate schedule. :class:`EnsembleAgent` wires those parts together once for ``S`` seeds
-trained as one batch (:mod:`uavnav.agents.stacked`); :class:`Agent` is one seed's. Every
-gradient comes from ``loss.backward()``; the optimiser is ``torch.optim.Adam``.
-
-Member ``i`` is initialised, explores, draws noise and learns as the single-seed agent of its
-seed (to float rounding: batched products may add in another order): its network from
-``torch.manual_seed(seed)``, its noise from ``torch.Generator(seed + 1)``, its eps-greedy draws
-from ``numpy.random.default_rng(seed + 2)``, its ``alpha(n)`` from its own success rate. All
-members take the same env steps and updates, so epsilon, the lr and the hard-update clock are
-shared.
+:class:`EnsembleAgent` trains ``S`` seeds as one batch (:mod:`uavnav.agents.stacked`);
+:class:`Agent` is one seed's. Member ``i`` learns as the single-seed agent of its seed (to float
+rounding): its network from ``torch.manual_seed(seed)``, its noise from
+``torch.Generator(seed + 1)``, its eps-greedy draws from ``default_rng(seed + 2)``, its
+``alpha(n)`` from its own success rate; epsilon, the lr and the hard-update clock are shared,
+since all members take the same env steps and updates.
 """
 
 from __future__ import annotations
@@ -318,7 +312,6 @@ class Agent:
         grid_size: int = 15,
     ) -> None:
         self.core = EnsembleAgent(cfg, obs_dim, n_actions, total_steps, [seed], grid_size)
-        self.cfg, self.n_actions, self.noisy = cfg, n_actions, self.core.noisy
 
     def act(self, obs: np.ndarray) -> int:
         """The exploring action: eps-greedy, or greedy under the current parameter noise."""
