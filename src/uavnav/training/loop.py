@@ -156,14 +156,13 @@ def train_seeds(
     on_evaluation: EvaluationHook | None = None,
     resume: bool = False,
 ) -> list[RunResult]:
-    """Train ``config`` once per seed in ``seeds``, seed ``seeds[i]`` into ``out_dirs[i]``.
+    """Train ``config`` once per seed, seed ``seeds[i]`` into ``out_dirs[i]`` (whose
+    ``config.toml`` holds that seed; ``config.train.seed`` is ignored); one
+    :class:`~uavnav.training.runfolder.RunResult` per seed, in order.
 
-    ``config.train.seed`` is ignored; each run folder's ``config.toml`` holds its own seed.
-    With ``resume=True`` every folder goes on from its ``checkpoints/resume.pt`` (a folder
-    without one starts again from episode 1); every resume state is read and checked before
-    anything is written. Returns one :class:`~uavnav.training.runfolder.RunResult` per seed, in
-    order. ``on_evaluation`` is called after every held-out evaluation
-    (:data:`~uavnav.training.runfolder.EvaluationHook`).
+    With ``resume=True`` each folder goes on from its ``checkpoints/resume.pt`` (or starts at
+    episode 1 without one); every resume state is checked before anything is written.
+    ``on_evaluation``: :data:`~uavnav.training.runfolder.EvaluationHook`.
     """
     seeds = [int(s) for s in seeds]
     outs = [Path(p) for p in out_dirs]
