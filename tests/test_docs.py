@@ -163,7 +163,7 @@ def test_references_in_the_code_resolve():
 
 
 def test_the_code_cites_no_spec():
-    """Users have no SPEC.md: the code cites the docs instead."""
+    """The code cites the user documentation only, never a design document users do not have."""
     cited = [
         f"{path.relative_to(ROOT)}:{i}"
         for path in code_files()

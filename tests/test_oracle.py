@@ -1,4 +1,5 @@
-"""The exact oracle (SPEC section 4) and the reward calibration it certifies (SPEC 2.6)."""
+"""The exact oracle (docs/environment.md, "The oracle") and the reward calibration it
+certifies ("Calibration")."""
 
 import itertools
 
@@ -21,8 +22,9 @@ def sample_maps(make_env, n, seed=12345, **kwargs):
 
 
 def test_calibration_on_1000_maps(make_env):
-    """SPEC 2.6: the optimal policy reaches the goal in the shortest-path number of steps on
-    >= 99% of 1000 sampled maps, with a return within [95, 110]."""
+    """docs/environment.md, "Calibration": the optimal policy reaches the goal in the
+    shortest-path number of steps on >= 99% of 1000 sampled maps, with a return within
+    [95, 110]."""
     config, occs = sample_maps(make_env, 1000)
     sol = oracle.solve(occs, config, gamma=0.99)
     assert (sol.shortest_path == 28).all()

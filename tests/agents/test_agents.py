@@ -1,4 +1,5 @@
-"""The four agents as compositions (SPEC 3): each mechanism checked inside the Agent."""
+"""The four agents as compositions (docs/agents.md, "The agents"): each mechanism checked
+inside the Agent."""
 
 import numpy as np
 import pytest

@@ -1,4 +1,5 @@
-"""Q-networks of SPEC 3: shapes, parameter counts by hand, the residual form, noise interface."""
+"""Q-networks (docs/agents.md, "Networks"): shapes, parameter counts by hand, the residual
+form, noise interface."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ from torch import nn
 from uavnav.agents.networks import ImprovedNoisyQNetwork, MLPQNetwork, NoisyQNetwork, QNetwork
 from uavnav.agents.noisy import NoisyLinear, noisy_layers
 
-OBS_DIM, N_ACTIONS = 97, 5  # the paper observation and the five actions (SPEC 2.4, 2.5)
+OBS_DIM, N_ACTIONS = 97, 5  # the paper observation and the five actions (docs/environment.md)
 
 
 def _n_params(net: nn.Module) -> int:

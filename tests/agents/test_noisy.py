@@ -1,4 +1,5 @@
-"""NoisyLinear (SPEC 3, Fortunato et al.): factorised noise, init, train/eval, noise scale."""
+"""NoisyLinear (docs/agents.md, "Networks"; Fortunato et al.): factorised noise, init,
+train/eval, noise scale."""
 
 from __future__ import annotations
 

@@ -1,4 +1,5 @@
-"""Schedules of SPEC 3 at hand-computed points: epsilon, alpha(n), noise resets, lr."""
+"""Schedules of docs/agents.md ("Exploration", "Learning-rate schedule") at hand-computed
+points: epsilon, alpha(n), noise resets, lr."""
 
 from __future__ import annotations
 

@@ -1,4 +1,5 @@
-"""TD targets and losses (SPEC 3, 2.7), rlax style: hand-computed batches."""
+"""TD targets and losses (docs/agents.md, "Targets, losses and target sync"), rlax style:
+hand-computed batches."""
 
 from __future__ import annotations
 

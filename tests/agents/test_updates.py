@@ -1,4 +1,5 @@
-"""Target-network sync (SPEC 3): Polyak soft update and hard copy, hand values."""
+"""Target-network sync (docs/agents.md, "Targets, losses and target sync"): Polyak soft
+update and hard copy, hand values."""
 
 from __future__ import annotations
 

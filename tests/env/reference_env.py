@@ -1,12 +1,13 @@
-"""Independent reference implementation of SPEC section 2 (the `UAVNav-v0` environment).
+"""Independent reference implementation of the `UAVNav-v0` environment.
 
-Written from `SPEC.md` alone, without reading `src/uavnav/env/`, so that
-`test_env_reference.py` compares two implementations that share no code. Plain Python loops
-over cells and obstacles: clarity over speed. Every formula cites the SPEC line it implements.
+Written from the environment's documentation (docs/environment.md) alone, without reading
+`src/uavnav/env/`, so that `test_env_reference.py` compares two implementations that share
+no code. Plain Python loops over cells and obstacles: clarity over speed. Every formula
+cites the section of that page it implements.
 
-The reference does not draw random obstacles (the SPEC fixes the distribution, not the
-`np_random` call sequence); it takes the episode's random obstacles as input and offers
-`map_rule_failures` to check a draw against the SPEC's rules instead.
+The reference does not draw random obstacles (the documentation fixes the distribution, not
+the `np_random` call sequence); it takes the episode's random obstacles as input and offers
+`map_rule_failures` to check a draw against the documented rules instead.
 """
 
 from __future__ import annotations
@@ -20,7 +21,8 @@ import numpy as np
 
 Cell = tuple[int, int]
 
-# SPEC 2.2, copied verbatim: rows from y = 14 (top) to y = 0, `#` = obstacle.
+# docs/environment.md, "The fixed layout", copied verbatim: rows from y = 14 (top) to y = 0,
+# `#` = obstacle.
 FIXED_MAP_15 = """
 .......#......G 14
 .......#....... 13
@@ -41,7 +43,7 @@ S..#.......#... 0
 
 
 def parse_ascii_map(text: str) -> list[Cell]:
-    """Obstacle cells of an ASCII map drawn as in SPEC 2.2 (top row is y = A-1), sorted."""
+    """Obstacle cells of an ASCII map drawn as in docs/environment.md (top row y = A-1), sorted."""
     rows = [line.split()[0] for line in text.strip().splitlines()]
     size = len(rows)
     obstacles = []
@@ -58,7 +60,7 @@ FIXED_OBSTACLES_15 = parse_ascii_map(FIXED_MAP_15)
 
 
 def spec_text_layout_15() -> list[Cell]:
-    """The same layout from the SPEC's prose ("Walls: ... Bars: ..."), to cross-check the map."""
+    """The same layout from the prose under the map ("Walls: ... Bars: ..."), to cross-check it."""
     cells = set()
     cells |= {(3, y) for y in range(0, 12) if y != 4}
     cells |= {(7, y) for y in range(3, 15) if y != 8}
@@ -67,14 +69,14 @@ def spec_text_layout_15() -> list[Cell]:
     return sorted(cells)
 
 
-# SPEC 2.4, the paper's action table.
+# docs/environment.md, "Actions and dynamics": the paper's action table.
 UP, RIGHT, DOWN, LEFT, HOVER = 0, 1, 2, 3, 4
 MOVES: dict[int, Cell] = {UP: (0, 1), RIGHT: (1, 0), DOWN: (0, -1), LEFT: (-1, 0), HOVER: (0, 0)}
 
 
 @dataclass(frozen=True)
 class RefParams:
-    """Environment parameters with the SPEC defaults; field names match the project's
+    """Environment parameters with the documented defaults; field names match the project's
     `EnvConfig` keywords so `env_kwargs()` can be passed to `gym.make`."""
 
     grid_size: int = 15
@@ -177,7 +179,8 @@ def map_rule_failures(
     random_obstacles: list[Cell],
     require_shortest_path: bool | None = None,
 ) -> list[str]:
-    """Which SPEC 2.2 rules a set of random obstacles breaks (empty list = valid).
+    """Which rules of docs/environment.md, "Random obstacles" a set of random obstacles breaks
+    (empty list = valid).
 
     `require_shortest_path` defaults to the params' own; pass False for the rules a pinned
     map must keep ("map solvable").
@@ -212,14 +215,14 @@ def map_rule_failures(
 
 
 def required_path_length(params: RefParams) -> int:
-    """SPEC 2.2 asks for a shortest path of exactly 2(A-1), the start-goal Manhattan distance
-    for the default corners. For a configured start or goal the SPEC is silent; the natural
-    generalisation (an obstacle-free-like, monotone route) is the Manhattan distance."""
+    """The shortest path a draw must keep: the fixed layout's (docs/environment.md, "Random
+    obstacles"), which for a layout keeping the "Layout rules" is the start-goal Manhattan
+    distance, 2(A-1) for the default corners; used for any configured start or goal."""
     return manhattan(params.start, params.goal_cell)
 
 
 # ----------------------------------------------------------------------------------------
-# Signal (SPEC 2.3) and reward terms (SPEC 2.6)
+# Signal (docs/environment.md, "Signal model") and reward terms ("The seven terms")
 # ----------------------------------------------------------------------------------------
 
 
@@ -236,7 +239,7 @@ def signal(params: RefParams, obstacles: list[Cell], p: Cell) -> float:
 
 
 def reward_terms(params: RefParams, obstacles: list[Cell], p: Cell, q: Cell) -> list[float]:
-    """phi1..phi7 of SPEC 2.6 at position p = p_n, previous position q = p_{n-1}."""
+    """phi1..phi7 ("The seven terms") at position p = p_n, previous position q = p_{n-1}."""
     a = params.grid_size
     t_max = params.max_steps
     g = params.goal_cell
@@ -271,7 +274,7 @@ class ReferenceEnv:
         self.params = params
         self.fixed = sorted(tuple(int(v) for v in c) for c in fixed)
         self.random = sorted(tuple(int(v) for v in c) for c in random_obstacles)
-        # SPEC 2.5 canonical order: fixed sorted by (x, y), then random sorted by (x, y).
+        # Canonical order ("Observation"): fixed sorted by (x, y), then random sorted by (x, y).
         self.obstacles = self.fixed + self.random
         self.obstacle_set = set(self.obstacles)
         self.position: Cell = params.start
@@ -281,7 +284,7 @@ class ReferenceEnv:
             params.grid_size, self.obstacle_set, params.start, params.goal_cell
         )
 
-    # -- observation (SPEC 2.5) ----------------------------------------------------------
+    # -- observation ("Observation") -----------------------------------------------------
     def observation(self) -> np.ndarray:
         a = self.params.grid_size
         scale = a - 1
@@ -322,14 +325,14 @@ class ReferenceEnv:
         self.done = False
         return self.observation(), self._info([0.0] * 7, False, False, False)
 
-    # -- transition and reward (SPEC 2.4, 2.6, 2.7) ---------------------------------------
+    # -- transition and reward ("Actions and dynamics", "Reward", "Episode end") ---------
     def step(self, action: int) -> tuple[np.ndarray, float, bool, bool, dict]:
         assert not self.done, "step() after the episode ended"
         t = transition(self.params, self.obstacles, self.position, action)
         self.position = t.position
         self.steps += 1
         terminated = t.success or t.collision
-        # SPEC 2.7: truncated only when the step limit is reached without termination.
+        # "Episode end": truncated only when the step limit is reached without termination.
         truncated = (not terminated) and self.steps >= self.params.max_steps
         self.done = terminated or truncated
         info = self._info(t.terms, t.off_grid, t.collision, t.success)
@@ -347,7 +350,8 @@ class Transition:
 
 
 def transition(params: RefParams, obstacles: list[Cell], q: Cell, action: int) -> Transition:
-    """One move from q (SPEC 2.4) and its reward (SPEC 2.6); independent of the step count."""
+    """One move from q ("Actions and dynamics") and its reward ("Reward"); independent of the
+    step count."""
     dx, dy = MOVES[int(action)]
     target = (q[0] + dx, q[1] + dy)
     off_grid = not in_grid(target, params.grid_size)
@@ -373,7 +377,7 @@ def transition(params: RefParams, obstacles: list[Cell], q: Cell, action: int) -
 def optimal_policy_rollout(
     params: RefParams, obstacles: list[Cell], gamma: float = 0.99
 ) -> tuple[int, float, bool]:
-    """Exact finite-horizon value iteration over (step, position) (SPEC 4), then a greedy
+    """Exact finite-horizon value iteration over (step, position) ("Value iteration"), then a greedy
     rollout from the start: (steps, undiscounted return, reached the goal)."""
     a = params.grid_size
     t_max = params.max_steps

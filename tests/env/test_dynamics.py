@@ -16,7 +16,8 @@ from uavnav.env.uavnav_env import UAVNavEnv
 
 
 def direct_tables(occ: np.ndarray, config: EnvConfig):
-    """The tables written out as SPEC 2.3-2.6 compose them, every term on every (cell, action)."""
+    """The tables written out as docs/environment.md composes them, every term on every
+    (cell, action)."""
     a = config.grid_size
     moves = grid_moves(a)
     count, hinge = near_obstacle_sums(occ, config.d_min)

@@ -1,9 +1,10 @@
 """The project's `UAVNav-v0` against the independent reference in `reference_env.py`.
 
-Step by step, to 1e-5: observation, reward, terminated, truncated and every `info` entry the
-SPEC names, over random-action episodes on the env's own random maps and over handcrafted
-action sequences (shortest path, a crash into every obstacle, flying off every border,
-hovering to truncation), for the default config and several non-default ones.
+Step by step, to 1e-5: observation, reward, terminated, truncated and every `info` entry
+docs/environment.md names ("Information"), over random-action episodes on the env's own
+random maps and over handcrafted action sequences (shortest path, a crash into every
+obstacle, flying off every border, hovering to truncation), for the default config and
+several non-default ones.
 """
 
 from __future__ import annotations
@@ -35,8 +36,9 @@ import uavnav  # noqa: F401  (registers uavnav/UAVNav-v0)
 
 ATOL = 1e-5
 
-# Configs compared; A = 15 ones use the SPEC's ASCII map, the others the env's generated
-# layout (the SPEC fixes its rules, not its cells) as the reference's input.
+# Configs compared; A = 15 ones use the documented ASCII map (docs/environment.md, "The fixed
+# layout"), the others the env's generated layout (the docs fix its rules, not its cells) as
+# the reference's input.
 CONFIGS: dict[str, RefParams] = {
     "default": RefParams(),
     "kappa_0.5": RefParams(kappa=0.5),
@@ -74,8 +76,8 @@ FULL_HANDCRAFTED = {"default", "physics", "obs_grid"}  # the others crash into f
 
 # Hand-picked maps for the default n_random = 6: every cell free and outside the safe zones.
 # PINNED_6 keeps the shortest path at 28; PINNED_DETOUR_6 blocks the approach to the centre
-# wall's gap, so the map stays solvable but its shortest path is 34 (the SPEC's pinning rule
-# asks only "map solvable"; a draw must keep 28).
+# wall's gap, so the map stays solvable but its shortest path is 34 (pinned cells need only
+# leave the goal reachable, docs/environment.md, "Pinned obstacles"; a draw must keep 28).
 PINNED_6: list[Cell] = [(2, 6), (4, 6), (5, 12), (9, 2), (10, 13), (13, 5)]
 PINNED_DETOUR_6: list[Cell] = [(2, 6), (5, 12), (6, 8), (9, 2), (10, 13), (13, 5)]
 PINNED = {"pinned": PINNED_6, "pinned_detour": PINNED_DETOUR_6}
@@ -91,7 +93,7 @@ def make_env(params: RefParams) -> gym.Env:
 
 
 def fixed_layout(params: RefParams, env: gym.Env) -> list[Cell]:
-    """The SPEC's map for A = 15, else the env's generated layout."""
+    """The documented map for A = 15 (docs/environment.md), else the env's generated layout."""
     if params.grid_size == 15:
         return FIXED_OBSTACLES_15
     return sorted(tuple(int(v) for v in c) for c in env.unwrapped.fixed_obstacles)
@@ -102,7 +104,7 @@ def episode_map(env: gym.Env) -> list[Cell]:
 
 
 def terms_as_list(terms) -> list[float]:
-    """info["reward_terms"] may be an array or a dict keyed phi1..phi7 (SPEC 2.6)."""
+    """info["reward_terms"] may be an array or a dict keyed phi1..phi7 ("Information")."""
     if isinstance(terms, dict):
         return [float(terms[f"phi{i}"]) for i in range(1, 8)]
     terms = np.asarray(terms, dtype=np.float64)
@@ -203,7 +205,7 @@ def test_fixed_layout_is_the_spec_ascii_map():
     env = gym.make("uavnav/UAVNav-v0")
     fixed = env.unwrapped.fixed_obstacles
     assert len(FIXED_OBSTACLES_15) == 41
-    assert FIXED_OBSTACLES_15 == spec_text_layout_15()  # the SPEC's picture and prose agree
+    assert FIXED_OBSTACLES_15 == spec_text_layout_15()  # the documented picture and prose agree
     assert [tuple(c) for c in fixed] == FIXED_OBSTACLES_15
     assert len(fixed) == 41
     assert bfs_shortest_path(15, set(FIXED_OBSTACLES_15), (0, 0), (14, 14)) == 28
@@ -349,8 +351,8 @@ def check_intent(ref: ReferenceEnv, scenario: str, actions, transitions, where: 
 
 
 def test_draws_cover_every_eligible_cell():
-    """Uniform draws over the free cells outside the safe zones (SPEC 2.2): over 1000 seeds
-    every such cell that keeps the 28-step path on its own turns up, at Chebyshev distance
+    """Uniform draws over the free cells outside the safe zones ("Random obstacles"): over 1000
+    seeds every such cell that keeps the 28-step path on its own turns up, at Chebyshev distance
     exactly 2 included, and nothing else does."""
     env = gym.make("uavnav/UAVNav-v0")
     fixed = set(FIXED_OBSTACLES_15)
@@ -381,7 +383,7 @@ def test_pinned_maps_under_the_reference_rules():
 
 
 # ----------------------------------------------------------------------------------------
-# The vector env (SPEC 2.8: "exactly the same per-env semantics")
+# The vector env (docs/environment.md, "Vector env": "exactly the single env's semantics")
 # ----------------------------------------------------------------------------------------
 
 
@@ -453,7 +455,8 @@ def test_vector_env_matches_reference(name):
 
 
 # ----------------------------------------------------------------------------------------
-# Calibration (SPEC 2.6), on the reference's reward, which the tests above tie to the env's
+# Calibration (docs/environment.md, "Calibration"), on the reference's reward, which the
+# tests above tie to the env's
 # ----------------------------------------------------------------------------------------
 
 

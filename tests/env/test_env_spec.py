@@ -1,6 +1,6 @@
-"""`UAVNav-v0` against numbers worked out by hand from the SPEC's formulas (section 2).
+"""`UAVNav-v0` against numbers worked out by hand from the formulas of docs/environment.md.
 
-Each expected value is written as the SPEC's arithmetic, with its decimal value in a comment,
+Each expected value is written as that page's arithmetic, with its decimal value in a comment,
 so a reader can check it without running anything.
 """
 
@@ -17,7 +17,7 @@ from gymnasium.utils.env_checker import check_env
 
 import uavnav  # noqa: F401  (registers uavnav/UAVNav-v0)
 
-U, R, D, L, H = 0, 1, 2, 3, 4  # up, right, down, left, hover (SPEC 2.4)
+U, R, D, L, H = 0, 1, 2, 3, 4  # up, right, down, left, hover ("Actions and dynamics")
 A = 15
 NU = (0.25, 0.10, 0.05, 0.10, 0.05, 0.30, 0.15)
 
@@ -53,7 +53,7 @@ def terms(info) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------------------
-# Signal (SPEC 2.3)
+# Signal (docs/environment.md, "Signal model")
 # ----------------------------------------------------------------------------------------
 
 
@@ -96,7 +96,7 @@ def test_signal_and_phi6_with_one_four_neighbour_obstacle():
 
 
 # ----------------------------------------------------------------------------------------
-# Reward (SPEC 2.6)
+# Reward (docs/environment.md, "Reward")
 # ----------------------------------------------------------------------------------------
 
 
@@ -226,7 +226,7 @@ def test_goal_reward_with_default_max_steps():
 
 
 # ----------------------------------------------------------------------------------------
-# Termination vs truncation (SPEC 2.7)
+# Termination vs truncation (docs/environment.md, "Episode end")
 # ----------------------------------------------------------------------------------------
 
 
@@ -249,7 +249,7 @@ def test_collision_on_the_last_step_is_termination_not_truncation():
 
 
 # ----------------------------------------------------------------------------------------
-# Observation (SPEC 2.5)
+# Observation (docs/environment.md, "Observation")
 # ----------------------------------------------------------------------------------------
 
 
@@ -281,7 +281,7 @@ def test_grid_observation_at_reset():
 
 
 # ----------------------------------------------------------------------------------------
-# reset() options validation (SPEC 2.2)
+# reset() options validation (docs/environment.md, "Pinned obstacles")
 # ----------------------------------------------------------------------------------------
 
 OK5 = PINNED[:5]
@@ -318,8 +318,9 @@ def test_pinned_obstacles_are_validated(cells, pattern):
     ids=["fractional", "negative_fraction", "past_the_edge", "strings"],
 )
 def test_non_integer_pinned_cells_are_rejected(cell):
-    """Positions are integers in 0..A-1 (SPEC 2.1) and pinned cells must be "in-grid cells",
-    else ValueError naming the rule (SPEC 2.2): no silent truncation of [-0.5, 7] to (0, 7)."""
+    """Positions are integers in 0..A-1 ("Grid and coordinates") and pinned cells must be
+    "inside the grid", else ValueError naming the rule ("Pinned obstacles"): no silent
+    truncation of [-0.5, 7] to (0, 7)."""
     env = make()
     with pytest.raises(ValueError, match=r"integer|grid|pair"):
         env.reset(seed=0, options={"random_obstacles": OK5 + [cell]})
@@ -349,8 +350,8 @@ def test_pinned_obstacles_on_the_safe_zone_edge_are_accepted():
 
 
 def test_pinned_solvable_map_with_a_detour_is_accepted():
-    # SPEC ambiguity: pinning is validated for "map solvable" only, while a draw must keep the
-    # shortest path at 2(A-1). This records the literal reading: (6,8) blocks the approach to
+    # Pinned cells need only leave the goal reachable (docs/environment.md, "Pinned obstacles"),
+    # while a draw must keep the shortest path at 2(A-1): (6,8) blocks the approach to
     # the centre wall's gap, the map stays solvable and its shortest path becomes 34.
     env = make()
     _, info = env.reset(
@@ -376,7 +377,7 @@ def test_same_seed_same_random_obstacles():
 
 
 # ----------------------------------------------------------------------------------------
-# Config, registration, Gymnasium checker (SPEC 2.6, 2.8)
+# Config, registration, Gymnasium checker (docs/environment.md, "Configuration", "Versions")
 # ----------------------------------------------------------------------------------------
 
 

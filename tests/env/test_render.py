@@ -1,4 +1,4 @@
-"""render_mode "rgb_array" and "ansi" (SPEC 2.8)."""
+"""render_mode "rgb_array" and "ansi" (docs/environment.md, "Rendering")."""
 
 import numpy as np
 import pytest

@@ -1,4 +1,5 @@
-"""The numpy-batched vector env (SPEC 2.8): the single env's semantics, sub-env by sub-env."""
+"""The numpy-batched vector env (docs/environment.md, "Vector env"): the single env's
+semantics, sub-env by sub-env."""
 
 from __future__ import annotations
 
@@ -553,9 +554,10 @@ def test_interleaved_resets_and_draws_keep_every_sub_env_single():
 
 @pytest.mark.parametrize("name", list(CONFIGS))
 def test_shared_draws_step_as_single_envs_on_their_maps(name):
-    """draws="shared": each sub-env's map is a valid draw (SPEC 2.2 rules, its BFS length, its
-    tables), and on that map the sub-env steps exactly as a single env with those obstacles
-    pinned, through autoresets (which draw again from the shared generator)."""
+    """draws="shared": each sub-env's map is a valid draw (the "Random obstacles" rules,
+    its BFS length, its tables), and on that map the sub-env steps exactly as a single env
+    with those obstacles pinned, through autoresets (which draw again from the shared
+    generator)."""
     kwargs = CONFIGS[name]
     n = 16
     vec = UAVNavVectorEnv(num_envs=n, draws="shared", **kwargs)

@@ -1,5 +1,5 @@
 """The reproduction report: statistics helpers, verdict rules, report.md and its figures
-(SPEC 6, issue 4)."""
+(docs/reproducing.md, "Reports"; issue 4)."""
 
 import re
 

@@ -1,4 +1,5 @@
-"""uavnav reproduce: presets, the run plan, skipping finished runs (SPEC 6, issue 4)."""
+"""uavnav reproduce: presets, the run plan, skipping finished runs (docs/reproducing.md;
+issue 4)."""
 
 import json
 import re
@@ -21,7 +22,8 @@ def test_bundled_presets():
     assert len(quick.seeds) == 3 and quick.episodes >= 1000
     smoke = load_preset("smoke")
     assert len(smoke.seeds) == 2 and smoke.episodes <= 60
-    # each agent keeps its own SPEC defaults under the preset's shared settings
+    # each agent keeps its own defaults (docs/agents.md, "Each agent's defaults") under the
+    # preset's shared settings
     assert smoke.config("dqn").agent.exploration == "epsilon"
     assert smoke.config("improved_noisy_dqn").agent.target_update == "soft"
     assert smoke.config("dqn").train.episodes == smoke.episodes
