@@ -58,7 +58,7 @@ def test_agent_table_matches_the_spec():
         imp.loss_smoothing,
         imp.lr_schedule,
     ) == ("improved", True, "soft", 0.005, 0.1, "warmup_cosine")
-    # ours, from docs/learning.md (README deviations)
+    # ours (README deviations; docs/decisions.md)
     assert (
         imp.noise_reset_every,
         imp.noisy_head,

@@ -410,7 +410,7 @@ def test_default_config_matches_the_spec():
     assert (config.beta, config.kappa, config.d_min, config.sigma_min) == (2.5, 0.7, 2.5, 0.0)
     assert tuple(config.reward_weights) == NU
     assert (config.r_goal, config.r_collision) == (100.0, -20.0)
-    # ours (README deviations, docs/learning.md): the shaping and cost the agents learn with
+    # ours (README deviations, docs/decisions.md): the shaping and cost the agents learn with
     assert (config.r_progress, config.step_cost, config.obs_mode) == (20.0, 0.6, "paper")
 
 
