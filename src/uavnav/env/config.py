@@ -114,41 +114,20 @@ class EnvConfig:
     """Size of one grid cell in rgb_array renders."""
 
     def __post_init__(self) -> None:
-        for name in (
-            "grid_size",
-            "max_steps",
-            "n_random",
-            "max_draws",
-            "safe_radius",
-            "layout_seed",
-            "render_cell_pixels",
-        ):
-            value = getattr(self, name)
-            if not _is_int(value):
-                raise TypeError(f"env.{name}: expected an integer, got {value!r}")
-            object.__setattr__(self, name, int(value))
-        for name in (
-            "beta",
-            "kappa",
-            "d_min",
-            "sigma_min",
-            "r_goal",
-            "r_collision",
-            "r_progress",
-            "step_cost",
-        ):
-            value = getattr(self, name)
-            if not _is_number(value):
-                raise TypeError(f"env.{name}: expected a number, got {value!r}")
-            value = float(value)
-            if not math.isfinite(value):
-                raise _fail(name, f"must be finite, got {value}")
-            object.__setattr__(self, name, value)
-        if not isinstance(self.require_shortest_path, bool):
-            raise TypeError(
-                "env.require_shortest_path: expected true or false, "
-                f"got {self.require_shortest_path!r}"
-            )
+        for f in dataclasses.fields(self):  # the annotation is the type a TOML value must have
+            name, value = f.name, getattr(self, f.name)
+            if f.type == "int":
+                if not _is_int(value):
+                    raise TypeError(f"env.{name}: expected an integer, got {value!r}")
+                object.__setattr__(self, name, int(value))
+            elif f.type == "float":
+                if not _is_number(value):
+                    raise TypeError(f"env.{name}: expected a number, got {value!r}")
+                if not math.isfinite(float(value)):
+                    raise _fail(name, f"must be finite, got {float(value)}")
+                object.__setattr__(self, name, float(value))
+            elif f.type == "bool" and not isinstance(value, bool):
+                raise TypeError(f"env.{name}: expected true or false, got {value!r}")
 
         a = self.grid_size
         if a < MIN_GRID_SIZE:
