@@ -5,6 +5,8 @@
 # 10000), then compared with the committed runs by tools/equivalence_report.py.
 # Rerunning continues an interrupted run (--resume) and skips finished ones.
 # Usage: bash tools/equivalence.sh [AGENT ...]   (tuned_dqn tuned_improved shipped_improved)
+#        bash tools/equivalence.sh same_seed     the same three on the committed runs' seed 100,
+#   each cut after 60 s of training: the episodes before the two learners part, step for step
 set -euo pipefail
 cd "$(dirname "$0")/.."
 out=docs/results/equivalence/runs
@@ -22,6 +24,19 @@ train() {  # NAME, then the config options
     "$uavnav" train "$@" "${common[@]}" --out "$out/$name"
   fi
 }
+same_seed() {  # NAME, then the config options: seed 100 of a 5000-episode run, cut after 60 s
+  local name=$1; shift
+  rm -rf "docs/results/equivalence/same-seed/$name"
+  timeout 60 "$uavnav" train "$@" --seed 100 --episodes 5000 --no-progress --no-tensorboard \
+    --out "docs/results/equivalence/same-seed/$name" || true
+  rm -rf "docs/results/equivalence/same-seed/$name/checkpoints"
+}
+if [ "${1:-}" = same_seed ]; then
+  same_seed tuned_dqn --config src/uavnav/configs/tuned/dqn.toml
+  same_seed tuned_improved --config src/uavnav/configs/tuned/improved_noisy_dqn.toml
+  same_seed shipped_improved --agent improved_noisy_dqn
+  exit 0
+fi
 for name in "${@:-tuned_dqn tuned_improved shipped_improved}"; do
   for n in $name; do
     case "$n" in

@@ -78,6 +78,30 @@ def side(runs: list[Path]) -> dict:
     }
 
 
+def same_seed_lines() -> list[str]:
+    """Seed 100 trained by the new learner (cut short) against the old learner's committed
+    seed 100: the episodes that are identical step for step, and how close the losses are."""
+    lines = []
+    for name, (label, _, old_dir) in AGENTS.items():
+        new_run = RESULTS / "equivalence" / "same-seed" / name
+        old_run = RESULTS / old_dir / "seed-100"
+        if not (new_run / "metrics.csv").is_file() or not old_run.is_dir():
+            continue
+        old, new = stats.read_metrics(old_run), stats.read_metrics(new_run)
+        n = len(new["episode"])
+        same = (old["steps"][:n] == new["steps"]) & np.isclose(old["return"][:n], new["return"])
+        until = int(np.argmin(same)) if not same.all() else n
+        learning = np.flatnonzero(np.isfinite(old["loss"][:n]) & np.isfinite(new["loss"]))
+        first = learning[learning < until][:10]
+        rel = np.abs(old["loss"][first] - new["loss"][first]) / np.abs(old["loss"][first])
+        lines.append(
+            f"- {label}: episodes 1-{until} of the {n} trained are identical in steps and "
+            f"return; the mean loss of its first {first.size} learning episodes agrees within "
+            f"{rel.max():.1e} (relative; the committed files keep 4 significant digits)."
+        )
+    return lines
+
+
 def git_commit() -> str:
     out = subprocess.run(
         ["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True
@@ -95,6 +119,9 @@ def report() -> str:
         new, old = side(new_runs), side(old_runs)
         gehan = stats.gehan_test(new["time"], new["censored"], old["time"], old["censored"])
         mw = sps.mannwhitneyu(new["final"], old["final"], alternative="two-sided")
+        fisher = stats.fisher_failures(
+            int(new["censored"].sum()), len(new_runs), int(old["censored"].sum()), len(old_runs)
+        )
         for name, s in (("old", old), ("new", new)):
             solved = int((~s["censored"]).sum())
             rows.append(
@@ -103,13 +130,18 @@ def report() -> str:
                 f"{interval_text(stats.iqm_interval(s['time']), ',.0f')} | "
                 f"{interval_text(stats.iqm_interval(100 * s['final']), '.0f')}% | "
                 f"{np.median(s['wall']):.0f} | "
-                + (f"{gehan.pvalue:.3g} | {mw.pvalue:.3g} |" if name == "new" else "| |")
+                + (
+                    f"{gehan.pvalue:.3g} | {fisher:.3g} | {mw.pvalue:.3g} |"
+                    if name == "new"
+                    else "| | |"
+                )
             )
     table = "\n".join(
         [
             "| agent | learner | seeds | solved | time to solve, episodes (IQM) | "
-            "final held-out success (IQM) | wall s a seed (median) | Gehan p | Mann-Whitney p |",
-            "|---|---|---|---|---|---|---|---|---|",
+            "final held-out success (IQM) | wall s a seed (median) | Gehan p | Fisher p | "
+            "Mann-Whitney p |",
+            "|---|---|---|---|---|---|---|---|---|---|",
             *rows,
         ]
     )
@@ -128,7 +160,8 @@ def report() -> str:
             "Time to solve: the episode of the first evaluation at >= 95% success, an unsolved "
             "seed censored at 5,001. IQM [95% percentile-bootstrap CI over seeds]. Gehan p: "
             "Gehan's censored rank test (Mann-Whitney with unsolved seeds tied at the end) of the "
-            "time to solve, new against old, two-sided, by permutation. Mann-Whitney p: SciPy's "
+            "time to solve, new against old, two-sided, by permutation. Fisher p: Fisher's exact "
+            "test of the unsolved seeds' share, two-sided. Mann-Whitney p: SciPy's "
             "two-sided test of the final held-out success. Wall time: one torch thread, each "
             "stacked seed charged its share of its process (the machines differ, and the old "
             "runs shared theirs with other jobs: not a speed comparison; bench/README.md has "
@@ -137,6 +170,15 @@ def report() -> str:
             table,
             "",
             *[n for n in notes if n],
+            "",
+            "## The same seed",
+            "",
+            "`bash tools/equivalence.sh same_seed`: seed 100 of each config trained by the new "
+            "learner for 60 s (a 5000-episode run, cut), against the old learner's committed "
+            "seed 100. The two learners compute the same updates to float rounding; once a "
+            "rounding difference changes one greedy action the runs part, as two seeds do.",
+            "",
+            *same_seed_lines(),
         ]
     )
 
