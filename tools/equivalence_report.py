@@ -22,7 +22,9 @@ from pathlib import Path
 import numpy as np
 from scipy import stats as sps
 
+from uavnav.api.policies import seed_runs
 from uavnav.experiments import stats
+from uavnav.experiments.report.metrics import SOLVED_AT
 from uavnav.files import atomic_write_text
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -41,13 +43,11 @@ AGENTS = {
         "tuned/defaults/runs/improved_noisy_dqn",
     ),
 }
-SOLVED = 0.95
 
 
-def seed_runs(folder: Path) -> list[Path]:
+def finished_runs(folder: Path) -> list[Path]:
     """The finished seed-S runs of a folder, in seed order."""
-    runs = [p for p in folder.glob("seed-*") if (p / "summary.json").is_file()]
-    return sorted(runs, key=lambda p: int(p.name.split("-")[1]))
+    return [run for run in seed_runs(folder) if (run / "summary.json").is_file()]
 
 
 def measures(run: Path) -> tuple[float, bool, float, float]:
@@ -55,7 +55,7 @@ def measures(run: Path) -> tuple[float, bool, float, float]:
     ev = stats.read_evaluations(run)
     summary = stats.read_summary(run)
     episodes = int(summary["episodes"])
-    hit = np.flatnonzero(ev["success_rate"] >= SOLVED)
+    hit = np.flatnonzero(ev["success_rate"] >= SOLVED_AT)
     solved = hit.size > 0
     time = float(ev["episode"][hit[0]]) if solved else float(episodes + 1)
     return time, not solved, float(ev["success_rate"][-1]), float(summary["wall_time"])
@@ -112,7 +112,7 @@ def git_commit() -> str:
 def report() -> str:
     rows, notes = [], []
     for label, new_dir, old_dir in AGENTS.values():
-        new_runs, old_runs = seed_runs(RESULTS / new_dir), seed_runs(RESULTS / old_dir)
+        new_runs, old_runs = finished_runs(RESULTS / new_dir), finished_runs(RESULTS / old_dir)
         if not new_runs or not old_runs:
             notes.append(f"- {label}: no finished runs yet in `{new_dir}`" if old_runs else "")
             continue
