@@ -19,7 +19,7 @@ train() {  # NAME, then the config options
     echo "$name: finished"; return
   fi
   if [ -d "$out/$name" ]; then
-    "$uavnav" train --resume --seeds 200-204 --out "$out/$name" --no-progress --no-tensorboard
+    "$uavnav" train --resume --out "$out/$name" --no-progress --no-tensorboard
   else
     "$uavnav" train "$@" "${common[@]}" --out "$out/$name"
   fi
