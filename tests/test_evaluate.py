@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import math
+import zlib
 
 import numpy as np
 import pytest
@@ -52,3 +53,41 @@ def test_success_and_gap_count_the_maps_that_reach_the_goal(setting):
     shortest = maps.shortest_path
     assert ev.mean_steps == pytest.approx((shortest[0] + shortest[1] + config.max_steps) / 3)
     assert ev.optimality_gap == 0.0  # over the two successful maps only
+
+
+def test_batched_evaluation_plays_the_same_episodes_as_one_map_at_a_time():
+    config = EnvConfig()
+    maps = held_out_maps(config, 6, seed=7)
+
+    def act(obs):  # a deterministic function of the observation, differing between maps
+        return zlib.crc32(np.ascontiguousarray(obs).tobytes()) % 5
+
+    shapes = []
+
+    def act_batch(obs):
+        shapes.append(obs.shape)
+        return [act(row) for row in obs]
+
+    one_by_one, together = [], []
+    ev = evaluate(act, config, maps, one_by_one)
+    ev_batched = evaluate(act_batch, config, maps, together, batched=True)
+    assert ev_batched.to_dict() == pytest.approx(ev.to_dict(), nan_ok=True)
+    assert [list(t) for t in together] == [list(t) for t in one_by_one], "same trajectories"
+    assert shapes[0][0] == 6, "the first call sees every map"
+    sizes = [s[0] for s in shapes]
+    assert sizes == sorted(sizes, reverse=True), "maps leave the batch as their episodes end"
+
+
+def test_an_agents_batched_greedy_actions_are_its_one_at_a_time_actions():
+    from uavnav import config as C
+    from uavnav.agents.variants import make_agent
+    from uavnav.env.uavnav_env import UAVNavEnv
+
+    env = UAVNavEnv()
+    obs = np.stack([env.reset(seed=s)[0] for s in range(8)])
+    for name in ("dqn", "improved_noisy_dqn"):
+        cfg = C.build({"agent": {"name": name}})
+        agent = make_agent(cfg.agent, obs.shape[1], 5, cfg.total_steps, seed=0)
+        batched = agent.greedy_batch(obs)
+        assert batched.shape == (8,)
+        assert batched.tolist() == [agent.greedy(o) for o in obs], name

@@ -157,7 +157,8 @@ class EnsembleAgent:
         return explore if explore.min() >= 0 else np.where(explore >= 0, explore, self._argmax(obs))
 
     def greedy_actions(self, obs: np.ndarray) -> np.ndarray:
-        """``[S]`` evaluation actions: mean weights, no noise, no epsilon."""
+        """Evaluation actions (mean weights, no noise, no epsilon) of ``[S, obs_dim]``
+        observations (``[S]``), or of ``[S, B, obs_dim]`` (``[S, B]``)."""
         was_training = self.online.training
         self.online.eval()
         actions = self._argmax(obs)
@@ -166,8 +167,9 @@ class EnsembleAgent:
 
     @torch.no_grad()
     def _argmax(self, obs: np.ndarray) -> np.ndarray:
-        q = self.online(torch.from_numpy(obs).to(self.device).unsqueeze(1))
-        return q.argmax(dim=2).squeeze(1).numpy(force=True)
+        x = torch.from_numpy(obs).to(self.device)
+        q = self.online(x if x.dim() == 3 else x.unsqueeze(1))
+        return q.argmax(dim=2).reshape(obs.shape[:-1]).numpy(force=True)
 
     def after_step(self, step: int, success_rates: Sequence[float]) -> None:
         """Exploration schedules after env step ``step`` (1-based): epsilon, alpha(n), resets;
@@ -320,6 +322,10 @@ class Agent:
     def greedy(self, obs: np.ndarray) -> int:
         """The evaluation action: mean weights, no noise, no epsilon."""
         return int(self.core.greedy_actions(obs[None])[0])
+
+    def greedy_batch(self, obs: np.ndarray) -> np.ndarray:
+        """Evaluation actions of ``[M, obs_dim]`` observations, in one forward pass."""
+        return self.core.greedy_actions(obs[None])[0]
 
     def after_step(self, step: int, success_rate: float) -> None:
         self.core.after_step(step, [success_rate])

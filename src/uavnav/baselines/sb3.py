@@ -409,6 +409,10 @@ class _Episodes:
         """The deterministic policy (greedy Q for DQN and QR-DQN, the mode for PPO)."""
         return int(self.model.predict(obs, deterministic=True)[0])
 
+    def greedy_batch(self, obs: np.ndarray) -> np.ndarray:
+        """The deterministic actions of ``[M, obs_dim]`` observations, in one call."""
+        return self.model.predict(obs, deterministic=True)[0]
+
     def after_step(self, infos: list[dict[str, Any]], env_steps: int) -> bool:
         self.env_steps = env_steps
         if self.seat is not None:
@@ -452,7 +456,7 @@ class _Episodes:
         self.recent_return.append(stats["ep_return"])
         self.successes.append(bool(stats["success"]))
         if folder.evaluation_due(episode):
-            ev = evaluate(self.greedy, self.config.env, self.maps)
+            ev = evaluate(self.greedy_batch, self.config.env, self.maps, batched=True)
             folder.evaluation(episode, self.env_steps, ev)
         if folder.checkpoint_due(episode):
             folder.checkpoint(model, episode, self.env_steps)

@@ -7,7 +7,7 @@ with ``reset(options={"random_obstacles": ...})`` so every evaluation sees the s
 from __future__ import annotations
 
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -21,6 +21,8 @@ from uavnav.env.uavnav_env import UAVNavEnv
 from uavnav.files import load_checkpoint
 
 Policy = Callable[[np.ndarray], int]
+BatchPolicy = Callable[[np.ndarray], Sequence[int]]
+"""A policy of ``[M, obs]`` observations: ``M`` actions."""
 
 
 @dataclass(frozen=True)
@@ -72,35 +74,72 @@ class Evaluation:
 
 
 def evaluate(
-    policy: Policy, config: EnvConfig, maps: HeldOutMaps, trajectories: list | None = None
+    policy: Policy | BatchPolicy,
+    config: EnvConfig,
+    maps: HeldOutMaps,
+    trajectories: list | None = None,
+    *,
+    batched: bool = False,
 ) -> Evaluation:
-    """Run ``policy`` once on every held-out map; ``trajectories`` collects the visited cells."""
-    env = UAVNavEnv(config=config)
-    steps, returns, success, collision = [], [], [], []
-    for cells in maps.random_obstacles:
-        obs, _ = env.reset(options={"random_obstacles": cells})
-        total, done = 0.0, False
-        while not done:
-            obs, reward, terminated, truncated, info = env.step(policy(obs))
-            total += reward
-            done = terminated or truncated
-        steps.append(info["step"])
-        returns.append(total)
-        success.append(info["is_success"])
-        collision.append(info["collision"])
-        if trajectories is not None:
-            trajectories.append(env.trajectory)
-    steps_a, success_a = np.asarray(steps), np.asarray(success, dtype=bool)
+    """Run ``policy`` once on every held-out map; ``trajectories`` collects the visited cells.
+
+    ``batched``: ``policy`` maps ``[M, obs]`` observations to ``M`` actions, and the maps still
+    going step together (one call a step for all of them); otherwise one map after another."""
+    n = len(maps.random_obstacles)
+    if batched:
+        played = _play(policy, config, maps.random_obstacles)
+    else:
+        one = lambda obs: [policy(obs[0])]  # noqa: E731 (a single-map batch of a per-obs policy)
+        played = [row for cells in maps.random_obstacles for row in _play(one, config, [cells])]
+    steps_a = np.array([p[0] for p in played])
+    returns = np.array([p[1] for p in played])
+    success_a = np.array([p[2] for p in played], dtype=bool)
+    if trajectories is not None:
+        trajectories.extend(p[4] for p in played)
     gap = (steps_a - maps.shortest_path)[success_a]
     return Evaluation(
-        maps=len(steps),
+        maps=n,
         success_rate=float(success_a.mean()),
-        collision_rate=float(np.mean(collision)),
+        collision_rate=float(np.mean([p[3] for p in played])),
         mean_steps=float(steps_a.mean()),
-        mean_return=float(np.mean(returns)),
+        mean_return=float(returns.mean()),
         optimality_gap=float(gap.mean()) if gap.size else float("nan"),
-        return_gap=float(np.mean(maps.oracle_return - np.asarray(returns))),
+        return_gap=float(np.mean(maps.oracle_return - returns)),
     )
+
+
+def _play(policy: BatchPolicy, config: EnvConfig, maps: list[list[Cell]]) -> list[tuple]:
+    """One greedy episode on each map, all in lockstep: ``(steps, return, success, collision,
+    trajectory)`` per map."""
+    envs = [UAVNavEnv(config=config) for _ in maps]
+    obs = np.stack(
+        [
+            env.reset(options={"random_obstacles": cells})[0]
+            for env, cells in zip(envs, maps, strict=True)
+        ]
+    )
+    totals = [0.0] * len(envs)
+    ends: list[tuple | None] = [None] * len(envs)
+    active = list(range(len(envs)))
+    while active:
+        actions = policy(obs[active])
+        going = []
+        for i, action in zip(active, actions, strict=True):
+            o, reward, terminated, truncated, info = envs[i].step(int(action))
+            totals[i] += reward
+            if terminated or truncated:
+                ends[i] = (
+                    info["step"],
+                    totals[i],
+                    info["is_success"],
+                    info["collision"],
+                    envs[i].trajectory,
+                )
+            else:
+                obs[i] = o
+                going.append(i)
+        active = going
+    return ends
 
 
 def load_run_agent(

@@ -357,7 +357,9 @@ def _end_episode(
         return
     single = agent.member_agent(member)
     if evaluate_now:
-        folder.evaluation(episode, step, evaluate(single.greedy, run.config.env, maps))
+        folder.evaluation(
+            episode, step, evaluate(single.greedy_batch, run.config.env, maps, batched=True)
+        )
     if checkpoint_now:
         folder.checkpoint(single, episode, step)
 
