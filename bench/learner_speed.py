@@ -1,4 +1,4 @@
-"""Learner speed of two source trees side by side: ``EnsembleAgent.learn`` calls per second on
+"""Learner speed of two source trees side by side: ``Agent.learn`` calls per second on
 replay batches, and acting steps (``act`` + ``after_step``) per second, at 1 seed and at 5
 stacked seeds, for the tuned DQN (``configs/tuned/dqn.toml``) and the shipped Improved Noisy
 DQN.
@@ -63,8 +63,7 @@ def worker(agent_name: str, members: int, blocks: int, calls: int) -> dict[str, 
     import torch
 
     from uavnav import config as C
-    from uavnav.agents import ReplayBufferSamples
-    from uavnav.agents.variants import EnsembleAgent
+    from uavnav.agents import ReplayBufferSamples, variants
 
     torch.set_num_threads(1)
     if agent_name == "tuned_dqn":
@@ -72,7 +71,8 @@ def worker(agent_name: str, members: int, blocks: int, calls: int) -> dict[str, 
     else:
         cfg = C.build({}, [], agent=agent_name)
     (obs, actions, rewards, nxt, terminated), env = replay(cfg.env, members)
-    agent = EnsembleAgent(
+    learner = getattr(variants, "EnsembleAgent", variants.Agent)  # older trees: EnsembleAgent
+    agent = learner(
         cfg.agent,
         obs.shape[-1],
         int(env.action_space.n),

@@ -4,7 +4,7 @@ S = 1 and 8, in agent-steps/s (members x loop iterations / s).
     .venv/bin/python bench/stacked_cuda.py [--agents dqn improved_noisy_dqn] [--steps 2000]
         [--cpu-only]
 
-Per agent (its shipped config, ``agent.device`` set) and S: an ``EnsembleAgent`` and a
+Per agent (its shipped config, ``agent.device`` set) and S: an ``Agent`` and a
 ``ReplayBuffer`` (one row per member) filled first with random env transitions; ``--steps``
 iterations of act + after_step + sample + learn (no env: acting reads the stored observations),
 timed after a warm-up, from the step where epsilon reaches its floor. Ratios are to S = 1 on the
@@ -23,7 +23,7 @@ import torch
 
 from uavnav import config as C
 from uavnav.agents.buffer import ReplayBuffer
-from uavnav.agents.variants import EnsembleAgent
+from uavnav.agents.variants import Agent
 from uavnav.env import UAVNavEnv
 from uavnav.training.loop import configure_torch
 
@@ -57,7 +57,7 @@ def agent_steps(config: C.RunConfig, device: str, members: int, steps: int) -> f
     (obs, actions, rewards, nxt, term), n_actions = random_transitions(config)
     cfg, dim = dataclasses.replace(config.agent, device=device), obs.shape[1]
     seeds = list(range(members))  # also the members' rows of the buffer
-    agent = EnsembleAgent(cfg, dim, n_actions, config.total_steps, seeds, config.env.grid_size)
+    agent = Agent(cfg, dim, n_actions, config.total_steps, seeds, config.env.grid_size)
     buffer = ReplayBuffer((dim,), capacity=TRANSITIONS, rows=members)
     arrays = (obs, actions, rewards, nxt, term)
     for k in range(TRANSITIONS):  # every member's buffer holds the same transitions

@@ -6,7 +6,7 @@ learn step cannot skip, against the budget the goal leaves, in one run.
         [--encoding raw] [--steps 50] [--no-sb3]
 
 Benchmark 3's settings (``train_throughput_batched.run_config``: the raw paper vector by
-default, batch 64, one torch thread). Per agent, an ``EnsembleAgent`` of ``--seeds`` members
+default, batch 64, one torch thread). Per agent, an ``Agent`` of ``--seeds`` members
 takes ``--steps`` learn steps on random replay batches under PyTorch's profiler, which counts
 each matrix product's floating-point operations and times it (its own time; the profiler adds
 its own overhead per call). Printed per agent:
@@ -34,7 +34,7 @@ from torch.profiler import ProfilerActivity, profile
 from train_throughput import random_batches, sb3
 from train_throughput_batched import GOAL, run_config
 from uavnav.agents.buffer import ReplayBufferSamples
-from uavnav.agents.variants import EnsembleAgent
+from uavnav.agents.variants import Agent
 from uavnav.training.loop import configure_torch
 
 GEMM_OPS = ("aten::mm", "aten::addmm", "aten::bmm", "aten::baddbmm")
@@ -58,9 +58,7 @@ def gemm_profile(agent_name: str, n_members: int, encoding: str, steps: int):
     batches, n_actions = stacked_batches(config, n_members, 8)
     dim = batches[0].observations.shape[-1]
     seeds = list(range(n_members))
-    agent = EnsembleAgent(
-        config.agent, dim, n_actions, config.total_steps, seeds, config.env.grid_size
-    )
+    agent = Agent(config.agent, dim, n_actions, config.total_steps, seeds, config.env.grid_size)
     for k in range(5):
         agent.learn(batches[k % len(batches)])
     with profile(activities=[ProfilerActivity.CPU], with_flops=True) as prof:

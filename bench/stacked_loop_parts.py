@@ -27,19 +27,19 @@ import torch
 
 from uavnav import config as C
 from uavnav.agents.buffer import ReplayBuffer
-from uavnav.agents.variants import EnsembleAgent
+from uavnav.agents.variants import Agent
 from uavnav.env.uavnav_env import UAVNavEnv
 from uavnav.training import loop
 
 #: (owner, attribute, row name, the row it is part of): the calls timed
 PARTS = [
-    (EnsembleAgent, "act", "act", None),
+    (Agent, "act", "act", None),
     (UAVNavEnv, "step", "env steps", None),
     (ReplayBuffer, "add", "buffer add", None),
-    (EnsembleAgent, "after_step", "after_step (schedules, noise)", None),
+    (Agent, "after_step", "after_step (schedules, noise)", None),
     (ReplayBuffer, "sample", "sample", None),
-    (EnsembleAgent, "learn", "learn", None),
-    (EnsembleAgent, "td_loss", "  of which the TD loss (forward)", "learn"),
+    (Agent, "learn", "learn", None),
+    (Agent, "td_loss", "  of which the TD loss (forward)", "learn"),
     (loop, "_end_episode", "episode ends (metrics, final evaluation)", None),
     (UAVNavEnv, "reset", "env resets", None),
 ]
@@ -47,7 +47,7 @@ PARTS = [
 
 class Timers:
     """Seconds spent in each wrapped call, counted once ``skip`` iterations have passed (an
-    iteration is one ``EnsembleAgent.act``); a call that is part of another row's is counted
+    iteration is one ``Agent.act``); a call that is part of another row's is counted
     only inside that row's call."""
 
     def __init__(self, skip: int) -> None:
@@ -109,7 +109,7 @@ def main() -> None:
     timers = Timers(args.skip)
     with ExitStack() as stack, tempfile.TemporaryDirectory() as tmp:
         for owner, attr, name, inside in PARTS:
-            first = owner is EnsembleAgent and attr == "act"  # each iteration's first call
+            first = owner is Agent and attr == "act"  # each iteration's first call
             wrapped = timers.wrap(getattr(owner, attr), name, inside, counts_iterations=first)
             stack.enter_context(mock.patch.object(owner, attr, wrapped))
         seeds = list(range(args.seeds))

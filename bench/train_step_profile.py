@@ -20,7 +20,7 @@ import numpy as np
 import torch
 
 from uavnav import config as C
-from uavnav.agents import make_agent
+from uavnav.agents import Agent
 from uavnav.agents.buffer import ReplayBuffer
 from uavnav.env import UAVNavEnv
 from uavnav.training.loop import configure_torch
@@ -60,7 +60,7 @@ def main() -> None:
     ac = cfg.agent
     env = UAVNavEnv(config=cfg.env)
     obs_dim = env.observation_space.shape[0]
-    agent = make_agent(ac, obs_dim, env.action_space.n, cfg.total_steps, 0, cfg.env.grid_size)
+    agent = Agent(ac, obs_dim, env.action_space.n, cfg.total_steps, [0], cfg.env.grid_size)
     buffer = ReplayBuffer((obs_dim,), capacity=ac.buffer_size)
     rng = np.random.default_rng(3)
     spent: dict[str, float] = defaultdict(float)

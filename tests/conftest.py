@@ -61,7 +61,7 @@ def network_config(kind, extra=()):
 
 
 def single_networks(cfg, seeds, obs_dim=OBS_DIM, n_actions=N_ACTIONS, grid=GRID):
-    """Each seed's network as ``EnsembleAgent`` initialises it (``torch.manual_seed(seed)``
+    """Each seed's network as ``Agent`` initialises it (``torch.manual_seed(seed)``
     before ``make_network``), without touching the global RNG."""
     nets = []
     with torch.random.fork_rng(devices=[]):

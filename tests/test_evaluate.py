@@ -80,14 +80,14 @@ def test_batched_evaluation_plays_the_same_episodes_as_one_map_at_a_time():
 
 def test_an_agents_batched_greedy_actions_are_its_one_at_a_time_actions():
     from uavnav import config as C
-    from uavnav.agents.variants import make_agent
+    from uavnav.agents.variants import Agent
     from uavnav.env.uavnav_env import UAVNavEnv
 
     env = UAVNavEnv()
     obs = np.stack([env.reset(seed=s)[0] for s in range(8)])
     for name in ("dqn", "improved_noisy_dqn"):
         cfg = C.build({"agent": {"name": name}})
-        agent = make_agent(cfg.agent, obs.shape[1], 5, cfg.total_steps, seed=0)
+        agent = Agent(cfg.agent, obs.shape[1], 5, cfg.total_steps, [0])
         batched = agent.greedy_batch(obs)
         assert batched.shape == (8,)
         assert batched.tolist() == [agent.greedy(o) for o in obs], name

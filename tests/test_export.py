@@ -35,7 +35,7 @@ def test_the_exported_file_acts_as_the_run_without_the_run_folder(agent, trained
     obs = observations()
     actions = [original(o) for o in obs]
     with torch.no_grad():
-        network = original.model.online.eval()
+        network = original.model.online.member(0).eval()
         q_values = network(torch.from_numpy(obs)).numpy()
     assert main(["export", str(run), "--out", str(tmp_path / "model.pt")]) == 0
     shutil.rmtree(run)

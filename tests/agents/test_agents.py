@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from uavnav import config as C
-from uavnav.agents import NoisyLinear, make_agent
+from uavnav.agents import Agent, NoisyLinear
 from uavnav.agents.buffer import ReplayBuffer
 from uavnav.agents.noisy import noisy_layers
 
@@ -14,7 +14,7 @@ from uavnav.agents.noisy import noisy_layers
 def agent_for(name, *overrides, total=200_000):
     """The agent on the paper's 97-long vector, read raw unless an override says otherwise."""
     cfg = C.build({}, ["agent.encoding=raw", *overrides], agent=name)
-    return make_agent(cfg.agent, 97, 5, total, seed=0)
+    return Agent(cfg.agent, 97, 5, total, [0])
 
 
 def batch(n=64, seed=0):
@@ -100,8 +100,8 @@ def test_epsilon_schedule_inside_the_agent():
 def test_adaptive_alpha_reaches_every_noisy_layer(step, p, alpha):
     agent = agent_for("improved_noisy_dqn", "agent.alpha_decay_steps=50000")
     agent.after_step(step, p)
-    assert agent.alpha == pytest.approx(alpha)
-    for net in (agent.online, agent.target):
+    assert agent.alpha == pytest.approx([alpha])
+    for net in (agent.online.member(0), agent.target.member(0)):
         layers = [m for m in net.modules() if isinstance(m, NoisyLinear)]
         assert len(layers) == 3  # two residual blocks and the noisy head
         assert all(float(m.noise_scale) == pytest.approx(alpha) for m in layers)
@@ -110,14 +110,14 @@ def test_adaptive_alpha_reaches_every_noisy_layer(step, p, alpha):
 def test_noise_resampled_every_k_steps_on_both_networks():
     agent = agent_for("improved_noisy_dqn", "agent.noise_reset_every=10")
     seen_online, seen_target = [], []
-    for step in range(1, 31):  # agent.online and agent.target are copies: read them afresh
+    for step in range(1, 31):  # member(0) is a copy: read it afresh
         before_o, before_t = (
-            agent.online.blocks[0].noisy.eps_in,
-            agent.target.blocks[0].noisy.eps_in,
+            agent.online.member(0).blocks[0].noisy.eps_in,
+            agent.target.member(0).blocks[0].noisy.eps_in,
         )
         agent.after_step(step, 0.0)
-        seen_online.append(not torch.equal(before_o, agent.online.blocks[0].noisy.eps_in))
-        seen_target.append(not torch.equal(before_t, agent.target.blocks[0].noisy.eps_in))
+        seen_online.append(not torch.equal(before_o, agent.online.member(0).blocks[0].noisy.eps_in))
+        seen_target.append(not torch.equal(before_t, agent.target.member(0).blocks[0].noisy.eps_in))
     resampled = [s for s, changed in zip(range(1, 31), seen_online, strict=False) if changed]
     assert resampled == [10, 20, 30]
     assert seen_target == seen_online
@@ -126,14 +126,16 @@ def test_noise_resampled_every_k_steps_on_both_networks():
 def test_noisynet_resamples_every_step_with_alpha_one():
     agent = agent_for("noisy_dqn")
 
-    def eps_in():  # agent.online is a copy: read it afresh
-        return next(m for m in agent.online.modules() if isinstance(m, NoisyLinear)).eps_in
+    def eps_in():  # member(0) is a copy: read it afresh
+        return next(
+            m for m in agent.online.member(0).modules() if isinstance(m, NoisyLinear)
+        ).eps_in
 
     for step in range(1, 4):
         before = eps_in()
         agent.after_step(step, 0.0)
         assert not torch.equal(before, eps_in())
-    assert agent.alpha == 1.0
+    assert agent.alpha == [1.0]
 
 
 def test_hard_target_copy_every_c_updates():
@@ -142,16 +144,19 @@ def test_hard_target_copy_every_c_updates():
     params = lambda net: torch.cat([p.detach().flatten() for p in net.parameters()])  # noqa: E731
     for update in range(1, 7):
         agent.learn(b)
-        same = torch.equal(params(agent.online), params(agent.target))
+        same = torch.equal(params(agent.online.member(0)), params(agent.target.member(0)))
         assert same == (update % 3 == 0)
 
 
 def test_soft_update_after_each_step():
     agent = agent_for("improved_noisy_dqn")
-    old_target = [p.detach().clone() for p in agent.target.parameters()]
+    old_target = [p.detach().clone() for p in agent.target.member(0).parameters()]
     agent.learn(batch())
     for old, new, online in zip(
-        old_target, agent.target.parameters(), agent.online.parameters(), strict=False
+        old_target,
+        agent.target.member(0).parameters(),
+        agent.online.member(0).parameters(),
+        strict=False,
     ):
         torch.testing.assert_close(new, 0.995 * old + 0.005 * online.detach())
 
@@ -189,7 +194,7 @@ def test_greedy_uses_mean_weights():
     for step in range(1, 20):
         agent.after_step(step, 0.0)
         assert agent.greedy(obs) == first
-    assert agent.online.training  # evaluation leaves the training mode as it was
+    assert agent.online.member(0).training  # evaluation leaves the training mode as it was
 
 
 def test_agent_state_round_trip():
@@ -200,7 +205,7 @@ def test_agent_state_round_trip():
     other = agent_for("improved_noisy_dqn")
     other.load_state_dict(state)
     obs = torch.rand(4, 97)
-    torch.testing.assert_close(other.online(obs), agent.online(obs))
+    torch.testing.assert_close(other.online.member(0)(obs), agent.online.member(0)(obs))
     assert other.alpha == agent.alpha and other.updates == agent.updates
 
 
@@ -221,8 +226,8 @@ def test_onehot_encoding_reads_the_paper_vector():
     np.testing.assert_array_equal(occupancy, env.tables.occupancy)
     assert out[-1] == pytest.approx(obs[-1])
     agent = agent_for("improved_noisy_dqn", "agent.encoding=onehot")
-    assert agent.online(torch.from_numpy(obs).unsqueeze(0)).shape == (1, 5)
-    assert len(noisy_layers(agent.online)) == 3
+    assert agent.online.member(0)(torch.from_numpy(obs).unsqueeze(0)).shape == (1, 5)
+    assert len(noisy_layers(agent.online.member(0))) == 3
 
 
 def test_local_view_reads_the_window_around_the_uav():
@@ -263,7 +268,7 @@ def test_raw_window_is_the_paper_vector_then_the_local_window():
     local = LocalView(15, len(env.obstacles))(batch)[0]
     np.testing.assert_array_equal(out[len(obs) :].numpy(), local[225:250].numpy())
     agent = agent_for("dqn", "agent.encoding=raw_window")
-    assert agent.online(batch).shape == (1, 5)
+    assert agent.online.member(0)(batch).shape == (1, 5)
 
 
 @pytest.mark.parametrize(
@@ -273,7 +278,7 @@ def test_head_bias_sigma_sets_the_value_heads_bias_noise(agent, extra):
     from uavnav.agents.noisy import NoisyLinear
 
     settings = ["agent.head_bias_sigma=1.5"] + ([extra] if extra else [])
-    net = agent_for(agent, *settings).online
+    net = agent_for(agent, *settings).online.member(0)
     layers = [m for m in net.modules() if isinstance(m, NoisyLinear)]
     head = layers[-1]
     assert head.out_features == 5
@@ -282,25 +287,30 @@ def test_head_bias_sigma_sets_the_value_heads_bias_noise(agent, extra):
     for layer in layers[:-1]:  # the other layers keep sigma0 / sqrt(fan_in)
         expected = 0.5 / layer.in_features**0.5
         assert torch.allclose(layer.bias_sigma, torch.full_like(layer.bias_sigma, expected))
-    plain = [m for m in agent_for(agent, "agent.head_bias_sigma=0", *settings[1:]).online.modules()]
+    plain = [
+        m
+        for m in agent_for(agent, "agent.head_bias_sigma=0", *settings[1:])
+        .online.member(0)
+        .modules()
+    ]
     assert isinstance(plain[-1], NoisyLinear)
     assert torch.allclose(plain[-1].bias_sigma, torch.full((5,), 0.5 / 128**0.5))
 
 
 def test_learn_sigma_false_keeps_the_noise_scales_fixed():
     agent = agent_for("improved_noisy_dqn", "agent.noisy_head=true", "agent.learn_sigma=false")
-    before = dict(agent.online.named_parameters())  # agent.online is a copy
+    before = dict(agent.online.member(0).named_parameters())  # member(0) is a copy
     agent.learn(batch())
-    params = dict(agent.online.named_parameters())
+    params = dict(agent.online.member(0).named_parameters())
     for name, value in params.items():
         if name.endswith("_sigma"):
             assert torch.equal(value, before[name]), name
             assert not value.requires_grad
     assert not torch.equal(params["head.weight_mu"], before["head.weight_mu"])
     learnt = agent_for("improved_noisy_dqn", "agent.noisy_head=true", "agent.learn_sigma=true")
-    sigma_before = learnt.online.head.weight_sigma.detach()
+    sigma_before = learnt.online.member(0).head.weight_sigma.detach()
     learnt.learn(batch())
-    assert not torch.equal(learnt.online.head.weight_sigma, sigma_before)
+    assert not torch.equal(learnt.online.member(0).head.weight_sigma, sigma_before)
 
 
 def test_local_view_reads_the_grid_observation_as_the_paper_vector():

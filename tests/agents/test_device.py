@@ -6,13 +6,13 @@ import numpy as np
 import pytest
 import torch
 
-from uavnav.agents import EnsembleAgent, ReplayBuffer
+from uavnav.agents import Agent, ReplayBuffer
 from uavnav.config import build
 
 DEVICES = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
 
 
-def _tensors(agent: EnsembleAgent):
+def _tensors(agent: Agent):
     yield from agent.online.state_dict().values()
     yield from agent.target.state_dict().values()
     for state in agent.optimizer.state.values():
@@ -26,7 +26,7 @@ def _tensors(agent: EnsembleAgent):
 @pytest.mark.parametrize("name", ["dqn", "improved_noisy_dqn"])
 def test_every_tensor_stays_on_the_agents_device(name, device):
     cfg = build({}, [f'agent.device="{device}"'], agent=name).agent
-    agent = EnsembleAgent(cfg, 57, 5, total_steps=10_000, seeds=[0, 1])
+    agent = Agent(cfg, 57, 5, total_steps=10_000, seeds=[0, 1])
     buffer = ReplayBuffer((57,), capacity=100, rows=2)
     rng = np.random.default_rng(0)
     obs = rng.random((2, 57), dtype=np.float32)
@@ -43,7 +43,7 @@ def test_every_tensor_stays_on_the_agents_device(name, device):
     assert agent.device.type == want.type
     assert all(t.device.type == want.type for t in _tensors(agent))
     assert all(g.device.type == want.type for g in agent.noise_generators)
-    state = agent.member_state_dict(1)  # checkpoints load on the CPU (map_location="cpu")
+    state = agent.state_dict(1)  # checkpoints load on the CPU (map_location="cpu")
     assert state["online"].keys() == agent.online.member(1).state_dict().keys()
 
 

@@ -11,7 +11,7 @@ from torch import nn
 from uavnav.agents import QNetwork, ReplayBufferSamples, register_network
 from uavnav.agents.networks import NoisyResidualBlock
 from uavnav.agents.targets import bootstrap_discount, double_q_target, td_loss
-from uavnav.agents.variants import NETWORKS, Agent, EnsembleAgent, make_network
+from uavnav.agents.variants import NETWORKS, Agent, make_network
 from uavnav.config import NETWORK_NAMES, build
 
 pytestmark = pytest.mark.usefixtures("one_thread")  # 2 threads on a busy machine crawl
@@ -74,7 +74,7 @@ def bandit(n_members):
     return ReplayBufferSamples(*(t.expand(n_members, *t.shape) for t in batch)), states, rewards
 
 
-def learn_bandit(agent: EnsembleAgent, steps=300):
+def learn_bandit(agent: Agent, steps=300):
     """(first losses, last losses, greedy-action agreement per member) after ``steps`` steps."""
     batch, states, rewards = bandit(agent.n_members)
     first = agent.learn(batch)[0]
@@ -99,7 +99,7 @@ CASES = {
 def test_a_network_learns_the_bandit_single_and_stacked(case, seeds):
     agent, sets = CASES[case]
     cfg = bandit_config(agent, *sets)
-    first, last, agree = learn_bandit(EnsembleAgent(cfg, D, A, 10_000, seeds))
+    first, last, agree = learn_bandit(Agent(cfg, D, A, 10_000, seeds))
     for i in range(len(seeds)):
         assert last[i] < 0.2 * first[i], f"member {i}: loss {first[i]:.4f} -> {last[i]:.4f}"
         assert agree[i] >= 0.6, f"member {i} picks the best arm in {agree[i]:.0%} of states"
@@ -107,8 +107,8 @@ def test_a_network_learns_the_bandit_single_and_stacked(case, seeds):
 
 def test_a_registered_network_is_the_module_acting_and_evaluating():
     cfg = bandit_config("double_dqn", 'agent.network="dueling"')
-    agent = Agent(cfg, D, A, 1000, seed=3)
-    assert isinstance(agent.online, DuelingQNetwork)
+    agent = Agent(cfg, D, A, 1000, [3])
+    assert isinstance(agent.online.member(0), DuelingQNetwork)
     torch.manual_seed(3)
     own = make_network(cfg, D, A)
     obs = torch.rand(5, D)
@@ -120,7 +120,7 @@ def test_its_gradients_are_autograd_on_the_module_itself():
     own module (the TD loss written out here from the targets' functions)."""
     cfg = bandit_config("double_dqn", 'agent.network="dueling"', "agent.grad_clip=0")
     batch, _, _ = bandit(2)
-    ens = EnsembleAgent(cfg, D, A, 1000, seeds=[3, 4])
+    ens = Agent(cfg, D, A, 1000, seeds=[3, 4])
     losses, _ = ens.learn(batch)
     for i, seed in enumerate((3, 4)):
         torch.manual_seed(seed)
@@ -152,19 +152,19 @@ def test_an_edited_residual_block_is_what_trains(monkeypatch):
     changes the module's, and the edited network learns, single and stacked."""
     cfg = bandit_config("improved_noisy_dqn", *CASES["improved"][1])
     obs = np.random.default_rng(0).random((2, D), dtype=np.float32)
-    before = EnsembleAgent(cfg, D, A, 1000, [1, 2]).greedy_actions(obs)
-    q_before = Agent(cfg, D, A, 1000, seed=1).q_values(obs)
+    before = Agent(cfg, D, A, 1000, [1, 2]).greedy(obs)
+    q_before = Agent(cfg, D, A, 1000, [1]).q_values(obs)
     monkeypatch.setattr(NoisyResidualBlock, "forward", doubled)
-    single = Agent(cfg, D, A, 1000, seed=1)
+    single = Agent(cfg, D, A, 1000, [1])
     torch.manual_seed(1)
     own = make_network(cfg, D, A)
-    own.load_state_dict(single.online.state_dict())
+    own.load_state_dict(single.online.member(0).state_dict())
     q = single.q_values(obs)
     assert not np.allclose(q, q_before), "the edit did not reach the agent's network"
     assert np.allclose(q, own(torch.from_numpy(obs)).detach().numpy(), atol=1e-5)
-    stacked = EnsembleAgent(cfg, D, A, 1000, [1, 2])
-    assert stacked.greedy_actions(obs).shape == before.shape
-    for agent in (single.core, stacked):
+    stacked = Agent(cfg, D, A, 1000, [1, 2])
+    assert stacked.greedy(obs).shape == before.shape
+    for agent in (single, stacked):
         first, last, agree = learn_bandit(agent)
         assert all(b < 0.2 * a for a, b in zip(first, last, strict=True)), (first, last)
         assert min(agree) >= 0.6, agree

@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from conftest import network_config, stacked_network
-from uavnav.agents.optim import (
+from uavnav.agents.stacked import (
     clip_grad_norm_per_member_,
     load_member_adam_state,
     member_adam_state,

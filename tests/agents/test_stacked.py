@@ -12,7 +12,7 @@ from torch import nn
 from conftest import GRID, N_ACTIONS, OBS_DIM, network_config, paper_obs
 from uavnav.agents import QNetwork, ReplayBufferSamples, register_network
 from uavnav.agents.stacked import EnsembleQNetwork, PerMember
-from uavnav.agents.variants import NETWORKS, EnsembleAgent
+from uavnav.agents.variants import NETWORKS, Agent
 from uavnav.config import NETWORK_NAMES, build
 
 pytestmark = pytest.mark.usefixtures("one_thread")  # 2 threads on a busy machine crawl
@@ -35,7 +35,7 @@ def batches(n_members, n=12, size=16, seed=0):
 def run(cfg, seeds, batch_list, member=None):
     """Each step's losses of an agent of ``seeds`` fed ``batch_list`` (``member``: only that
     member's rows of a batch of more members) and its actions, with per-member success rates."""
-    agent = EnsembleAgent(cfg, OBS_DIM, N_ACTIONS, 5_000, seeds, GRID)
+    agent = Agent(cfg, OBS_DIM, N_ACTIONS, 5_000, seeds, GRID)
     rates = [0.1, 0.5, 0.9]
     rates = rates[: len(seeds)] if member is None else rates[member : member + 1]
     losses, actions = [], []
@@ -128,7 +128,7 @@ def network():
 
 def test_an_unknown_layer_is_stacked_by_copies_and_trains(network):
     cfg = network(Scaled)
-    agent = EnsembleAgent(cfg, 8, 3, 1000, [0, 1])
+    agent = Agent(cfg, 8, 3, 1000, [0, 1])
     assert isinstance(agent.online.module.middle, PerMember)
     batch = ReplayBufferSamples(
         torch.rand(2, 8, 8),
@@ -138,7 +138,7 @@ def test_an_unknown_layer_is_stacked_by_copies_and_trains(network):
         torch.ones(2, 8),
     )
     before = [agent.online.member_state_dict(i)["middle.scale"] for i in range(2)]
-    single = EnsembleAgent(cfg, 8, 3, 1000, [1])
+    single = Agent(cfg, 8, 3, 1000, [1])
     for _ in range(3):
         losses, _ = agent.learn(batch)
         one, _ = single.learn(ReplayBufferSamples(*(t[1:] for t in batch)))
@@ -147,7 +147,7 @@ def test_an_unknown_layer_is_stacked_by_copies_and_trains(network):
     assert losses[1] == pytest.approx(one[0], rel=1e-5)
     agent.select_members([1])
     assert torch.equal(agent.online.member_state_dict(0)["middle.scale"], after[1])
-    assert agent.member_state_dict(0)["optimizer"]["state"].keys() == {0, 1, 2, 3, 4}
+    assert agent.state_dict(0)["optimizer"]["state"].keys() == {0, 1, 2, 3, 4}
 
 
 @pytest.mark.parametrize("layer", [MeanOverBatch, Flatten])
@@ -157,14 +157,14 @@ def test_a_forward_that_mixes_seeds_is_refused_in_one_line_naming_it(network, la
         with pytest.raises(
             ValueError, match=r"^agent\.network: middle mixes the stacked seeds"
         ) as err:
-            EnsembleAgent(cfg, 8, 3, 1000, seeds)
+            Agent(cfg, 8, 3, 1000, seeds)
         assert "\n" not in str(err.value)
 
 
 def test_member_state_dicts_are_single_networks_state_dicts():
     cfg = network_config("improved")
-    agent = EnsembleAgent(cfg, OBS_DIM, N_ACTIONS, 5_000, [0, 1], GRID)
-    single = agent.member_agent(1).online
+    agent = Agent(cfg, OBS_DIM, N_ACTIONS, 5_000, [0, 1], GRID)
+    single = agent.member_agent(1).online.member(0)
     assert single.state_dict().keys() == agent.online.member_state_dict(1).keys()
     for key, value in single.state_dict().items():
         assert torch.equal(value, agent.online.member_state_dict(1)[key]), key
@@ -177,13 +177,13 @@ def test_member_state_dicts_are_single_networks_state_dicts():
 def test_every_members_state_round_trips():
     cfg = network_config("improved", ["agent.learning_starts=0"])
     data = batches(2, n=4)
-    a = EnsembleAgent(cfg, OBS_DIM, N_ACTIONS, 5_000, [0, 1], GRID)
+    a = Agent(cfg, OBS_DIM, N_ACTIONS, 5_000, [0, 1], GRID)
     for step, batch in enumerate(data[:2], start=1):
         a.after_step(step, [0.1, 0.9])
         a.learn(batch)
-    b = EnsembleAgent(cfg, OBS_DIM, N_ACTIONS, 5_000, [0, 1], GRID)
+    b = Agent(cfg, OBS_DIM, N_ACTIONS, 5_000, [0, 1], GRID)
     for i in range(2):
-        b.load_member_state(i, a.member_state_dict(i))
+        b.load_state_dict(a.state_dict(i), i)
     for step, batch in enumerate(data[2:], start=3):
         for agent in (a, b):
             agent.after_step(step, [0.1, 0.9])

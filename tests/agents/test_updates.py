@@ -8,7 +8,7 @@ import torch
 from torch import nn
 
 from uavnav.agents.networks import NoisyQNetwork
-from uavnav.agents.updates import hard_update, soft_update, trained_pairs
+from uavnav.agents.targets import hard_update, soft_update, trained_pairs
 
 
 def _linear(w: list[float], b: float) -> nn.Linear:

@@ -1,11 +1,8 @@
-"""Building blocks of the four agents of docs/agents.md (Standard, Double, NoisyNet, Improved DQN).
+"""The four agents of docs/agents.md (Standard, Double, NoisyNet, Improved DQN) as one learner.
 
-The agents differ only in which parts they compose: network (:mod:`.networks`, :mod:`.noisy`,
-:mod:`.encoders`), exploration (:mod:`.schedules`), target and loss (:mod:`.targets`), target
-sync (:mod:`.updates`); all share the replay buffer (:mod:`.buffer`), one ``torch.optim.Adam``
-(:mod:`.optim`: each seed's view of it) and one learner (:mod:`.variants`), which trains ``S``
-seeds at once through the networks' stacked form (:mod:`.stacked`), every gradient from autograd.
-
+Networks (:mod:`.networks`, :mod:`.noisy`, :mod:`.encoders`) and their stacked form for ``S``
+seeds (:mod:`.stacked`), pure targets, losses and target sync (:mod:`.targets`), schedules
+(:mod:`.schedules`), the replay buffer (:mod:`.buffer`) and the learner (:mod:`.variants`).
 May import ``env/`` and ``config`` only.
 """
 
@@ -19,11 +16,10 @@ from uavnav.agents.networks import (
 )
 from uavnav.agents.noisy import NoisyLinear
 from uavnav.agents.stacked import EnsembleQNetwork
-from uavnav.agents.variants import Agent, EnsembleAgent, make_agent, make_network, register_network
+from uavnav.agents.variants import Agent, make_network, register_network
 
 __all__ = [
     "Agent",
-    "EnsembleAgent",
     "EnsembleQNetwork",
     "ImprovedNoisyQNetwork",
     "MLPQNetwork",
@@ -33,7 +29,6 @@ __all__ = [
     "QNetwork",
     "ReplayBuffer",
     "ReplayBufferSamples",
-    "make_agent",
     "make_network",
     "register_network",
 ]

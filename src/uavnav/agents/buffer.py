@@ -1,10 +1,9 @@
-"""The replay buffer of every agent: preallocated numpy rings, one row per stacked seed
-(``agent.buffer_size`` transitions a row, 50 000 by default: docs/agents.md).
+"""The replay buffer of every agent: preallocated NumPy rings, one row per stacked seed. Imports
+torch only.
 
 Transitions are ``(obs, action, reward, next_obs, terminated)``: truncation is not kept, because
-the targets bootstrap through it (docs/environment.md, "Episode end"). Sampling is uniform with
-replacement, each row's indices drawn from that row's own generator, into a
-:class:`ReplayBufferSamples` NamedTuple of torch tensors (as SB3's).
+the targets bootstrap through it. Sampling is uniform with replacement, each row's indices drawn
+by that row's own generator, into torch tensors (as SB3's ``ReplayBufferSamples``).
 """
 
 from __future__ import annotations
@@ -17,8 +16,7 @@ import torch
 
 
 class ReplayBufferSamples(NamedTuple):
-    """A sampled mini-batch ``[S, B, ...]`` (``[B, ...]`` from one generator); along ``B`` each
-    index is one transition."""
+    """A mini-batch ``[S, B, ...]`` (``[B, ...]`` for one seed's)."""
 
     observations: torch.Tensor  # float32: s_tm1
     actions: torch.Tensor  # int64: a_tm1
@@ -31,12 +29,10 @@ _FIELDS = ReplayBufferSamples._fields
 
 
 class ReplayBuffer:
-    """``rows`` ring buffers of ``capacity`` transitions each: row ``i`` of every array is seed
-    ``i``'s buffer, whose oldest transition is overwritten first.
+    """``rows`` rings of ``capacity`` transitions: row ``i`` of every array is seed ``i``'s.
 
-    :meth:`add` and :meth:`sample` take the rows they act on (default: all), so the rows of seeds
-    that stopped are left alone. A one-row buffer also takes a single unbatched transition, and
-    ``sample(batch_size, rng)`` with one generator returns unstacked ``[B, ...]`` tensors.
+    :meth:`add` and :meth:`sample` act on the ``rows`` named (default: all); a one-row buffer
+    also takes one unbatched transition, and ``sample`` with one generator returns ``[B, ...]``.
     """
 
     def __init__(self, obs_shape: Sequence[int], capacity: int = 50_000, *, rows: int = 1) -> None:
@@ -55,46 +51,35 @@ class ReplayBuffer:
         self.size = np.zeros(rows, dtype=np.int64)  # per row, the number of filled slots
 
     def __len__(self) -> int:
-        """The filled slots of the fullest row (all rows fill alike in the training loop)."""
+        """The filled slots of the fullest row."""
         return int(self.size.max())
 
     @property
     def full(self) -> bool:
         return bool((self.size == self.capacity).all())
 
-    def add(
-        self,
-        obs: np.ndarray,
-        actions: np.ndarray | int,
-        rewards: np.ndarray | float,
-        next_obs: np.ndarray,
-        terminated: np.ndarray | bool,
-        rows: Sequence[int] | None = None,
-    ) -> None:
+    def _index(self, rows: Sequence[int] | None) -> np.ndarray:
+        return np.arange(self.rows) if rows is None else np.asarray(rows, dtype=np.int64)
+
+    def add(self, obs, actions, rewards, next_obs, terminated, rows=None) -> None:
         """One transition for each of ``rows``: entry ``j`` of every array is ``rows[j]``'s."""
         if np.ndim(actions) == 0:  # one unbatched transition
             if self.rows != 1 and rows is None:
                 raise ValueError("ReplayBuffer.add: name the row of an unbatched transition")
             obs, next_obs = np.asarray(obs)[None], np.asarray(next_obs)[None]
             actions, rewards, terminated = [actions], [rewards], [terminated]
-        index = np.arange(self.rows) if rows is None else np.asarray(rows, dtype=np.int64)
+        index = self._index(rows)
         slots = self.pos[index]
         for name, value in zip(_FIELDS, (obs, actions, rewards, next_obs, terminated), strict=True):
             getattr(self, name)[index, slots] = value
         self.pos[index] = (slots + 1) % self.capacity
         self.size[index] = np.minimum(self.size[index] + 1, self.capacity)
 
-    def sample(
-        self,
-        batch_size: int,
-        rngs: Sequence[np.random.Generator] | np.random.Generator,
-        rows: Sequence[int] | None = None,
-    ) -> ReplayBufferSamples:
-        """``batch_size`` filled slots per row, uniform with replacement, row ``rows[j]``'s drawn
-        by ``rngs[j]`` only: ``[len(rows), B, ...]`` tensors (``[B, ...]`` for one generator)."""
+    def sample(self, batch_size: int, rngs, rows=None) -> ReplayBufferSamples:
+        """``batch_size`` filled slots of row ``rows[j]``, drawn by ``rngs[j]`` only:
+        ``[len(rows), B, ...]`` tensors (``[B, ...]`` for one generator, not in a list)."""
         single = isinstance(rngs, np.random.Generator)
-        index = np.arange(self.rows) if rows is None else np.asarray(rows, dtype=np.int64)
-        generators = [rngs] if single else list(rngs)
+        index, generators = self._index(rows), [rngs] if single else list(rngs)
         if len(generators) != len(index):
             raise ValueError(
                 f"ReplayBuffer.sample: {len(generators)} generators for {len(index)} rows "
@@ -113,16 +98,13 @@ class ReplayBuffer:
         flat = index[:, None] * self.capacity + slots  # row i, slot k: one take per array
         flat = flat[0] if single else flat
         n = self.rows * self.capacity
+        arrays = (getattr(self, name) for name in _FIELDS)
         return ReplayBufferSamples(
-            *(
-                torch.from_numpy(a.reshape(n, *a.shape[2:]).take(flat, axis=0))
-                for a in (getattr(self, name) for name in _FIELDS)
-            )
+            *(torch.from_numpy(a.reshape(n, *a.shape[2:]).take(flat, axis=0)) for a in arrays)
         )
 
     def row_state_dict(self, row: int = 0) -> dict[str, Any]:
-        """Row ``row`` as tensors and ints (a copy), for checkpoints that load with
-        ``torch.load(weights_only=True)``."""
+        """Row ``row`` as tensors and ints (a copy), for ``torch.load(weights_only=True)``."""
         state: dict[str, Any] = {n: torch.from_numpy(getattr(self, n)[row].copy()) for n in _FIELDS}
         state.update(capacity=self.capacity, pos=int(self.pos[row]), size=int(self.size[row]))
         return state

@@ -1,19 +1,11 @@
-"""How a Q-network reads the observation (an agent setting the paper leaves open).
+"""How a Q-network reads the observation (``agent.encoding``; the buffer keeps the env's vector).
+Imports ``env/`` only.
 
-The paper's observation is ``[x, y, ox_1, oy_1, ..., ox_I, oy_I, sigma]``, coordinates divided
-by ``A-1``; fed raw, an MLP must carve walls out of smooth functions of two scalars. The
-encoders re-express the same information inside the network (the buffer keeps the env's vector):
-
-- ``raw``: the vector as it is;
-- ``onehot``: the UAV's x and y each one-hot over A values, the obstacles as an A x A occupancy
-  image, and sigma (``2A + A^2 + 1`` inputs);
-- ``local``: the env's local features (:func:`uavnav.env.encodings.local_features`, the
-  observation of ``uavnav/UAVNav-local-v0``): the UAV's cell one-hot over the A^2 cells, the
-  obstacles in the 5 x 5 window around it (off the grid counts as blocked), and sigma;
-- ``raw_window``: the raw vector, then that 5 x 5 window (``obs_dim + 25`` inputs).
-
-``local`` and ``raw_window`` call the env's NumPy definition (parameter-free, and no gradient
-flows into an observation), so a batch on another device goes to the CPU and back.
+``raw``: the paper vector as it is; ``onehot``: the UAV's x and y one-hot, the obstacles as an
+A x A occupancy image, and sigma; ``local``: the env's local features
+(:func:`uavnav.env.encodings.local_features`, as ``uavnav/UAVNav-local-v0`` observes);
+``raw_window``: the raw vector, then the 5 x 5 obstacle window around the UAV. The last two call
+the env's NumPy definition (parameter-free, no gradient flows into an observation).
 """
 
 from __future__ import annotations
@@ -40,17 +32,15 @@ class OneHotCoordinates(nn.Module):
         position = torch.zeros(batch, 2 * a, dtype=obs.dtype, device=obs.device)
         position.scatter_(1, torch.stack((cells[:, 0], a + cells[:, 1]), dim=1), 1.0)
         occupancy = torch.zeros(batch, a * a, dtype=obs.dtype, device=obs.device)
-        flat = cells[:, 2::2] * a + cells[:, 3::2]
-        occupancy.scatter_(1, flat, 1.0)
+        occupancy.scatter_(1, cells[:, 2::2] * a + cells[:, 3::2], 1.0)
         return torch.cat((position, occupancy, obs[:, -1:]), dim=1)
 
 
 class LocalView(nn.Module):
-    """Paper or grid observation -> the env's local features
-    (:func:`uavnav.env.encodings.local_features`)."""
+    """Paper observation (or, with ``n_obstacles=None``, the grid observation) -> the env's
+    local features."""
 
     def __init__(self, grid_size: int, n_obstacles: int | None) -> None:
-        """``n_obstacles=None`` reads the grid observation (``obs_mode="grid"``) instead."""
         super().__init__()
         self.grid_size, self.n_obstacles = grid_size, n_obstacles
 
@@ -76,21 +66,19 @@ def make_encoder(encoding: str, grid_size: int, obs_dim: int) -> tuple[nn.Module
     if encoding == "raw":
         return nn.Identity(), obs_dim
     if encoding == "local" and obs_dim == grid_size**2 + 3:
-        # the grid observation [occupancy (A*A), x, y, sigma]: the same view, read off the grid
         return LocalView(grid_size, None), local_width(grid_size)
-    if encoding in ("onehot", "local", "raw_window"):
-        n_obstacles = (obs_dim - 3) // 2
-        if 2 + 2 * n_obstacles + 1 != obs_dim:
-            raise ValueError(
-                f"agent.encoding: {encoding} needs the paper observation (env.obs_mode = paper); "
-                f"an observation of length {obs_dim} is not one"
-            )
-        a = grid_size
-        kinds = {  # each encoder and its output width
-            "onehot": (OneHotCoordinates, 2 * a + a * a + 1),
-            "local": (LocalView, local_width(a)),
-            "raw_window": (RawWithWindow, obs_dim + PATCH**2),
-        }
-        kind, width = kinds[encoding]
-        return kind(grid_size, n_obstacles), width
-    raise ValueError(f"agent.encoding: must be one of {', '.join(ENCODINGS)}; got {encoding!r}")
+    if encoding not in ENCODINGS:
+        raise ValueError(f"agent.encoding: must be one of {', '.join(ENCODINGS)}; got {encoding!r}")
+    n_obstacles = (obs_dim - 3) // 2
+    if 2 + 2 * n_obstacles + 1 != obs_dim:
+        raise ValueError(
+            f"agent.encoding: {encoding} needs the paper observation (env.obs_mode = paper); "
+            f"an observation of length {obs_dim} is not one"
+        )
+    a = grid_size
+    kind, width = {
+        "onehot": (OneHotCoordinates, 2 * a + a * a + 1),
+        "local": (LocalView, local_width(a)),
+        "raw_window": (RawWithWindow, obs_dim + PATCH**2),
+    }[encoding]
+    return kind(grid_size, n_obstacles), width

@@ -1,10 +1,9 @@
 """The three Q-networks (docs/agents.md, "Networks"): plain MLP, NoisyNet MLP and the Improved
-residual network, each mapping observations ``[B, obs_dim]`` to Q-values ``[B, n_actions]``.
+residual network, each ``[B, obs_dim] -> [B, n_actions]``. Imports :mod:`.noisy` only.
 
-Their shared interface (:class:`QNetwork`): ``reset_noise(generator)`` and
-``set_noise_scale(alpha)`` reach every NoisyLinear (no-ops without one); ``encode(obs)`` and
-``from_features(features)`` are ``net(obs)`` in two steps, so a training step encodes a batch
-once for every network that reads it (without an encoder, ``encode`` is the identity).
+:class:`QNetwork` is their interface: ``reset_noise``/``set_noise_scale`` reach every
+NoisyLinear, and ``encode`` + ``from_features`` are ``net(obs)`` in two steps, so a training
+step encodes a batch once for every network reading it.
 """
 
 from __future__ import annotations
@@ -18,7 +17,7 @@ from uavnav.agents.noisy import NoisyLinear, noisy_layers
 
 
 class QNetwork(nn.Module):
-    """Base class: the noise interface over whatever NoisyLinear layers exist, in module order."""
+    """Base class: the noise interface over its NoisyLinear layers, and an identity encoder."""
 
     def reset_noise(self, generator: torch.Generator | None = None) -> None:
         for layer in noisy_layers(self):
@@ -39,16 +38,16 @@ def _check_sizes(obs_dim: int, n_actions: int, hidden_sizes: Sequence[int]) -> N
     if obs_dim < 1 or n_actions < 1:
         raise ValueError(f"obs_dim and n_actions must be >= 1, got {obs_dim} and {n_actions}")
     if len(hidden_sizes) == 0 or any(h < 1 for h in hidden_sizes):
-        raise ValueError(f"hidden_sizes must be a non-empty list of sizes >= 1, got {hidden_sizes}")
+        raise ValueError(f"hidden_sizes must be non-empty sizes >= 1, got {hidden_sizes}")
 
 
 def _relu_layers(layer: Callable[[int, int], nn.Module], sizes: Sequence[int]) -> list[nn.Module]:
-    """``layer(sizes[k], sizes[k + 1])``, ``ReLU`` for each consecutive pair, in order."""
+    """``layer(sizes[k], sizes[k + 1])``, ``ReLU`` for each consecutive pair."""
     return [m for i, o in zip(sizes, sizes[1:], strict=False) for m in (layer(i, o), nn.ReLU())]
 
 
 class MLPQNetwork(QNetwork):
-    """Standard / Double DQN: ``layer-ReLU`` per hidden size, then a ``layer`` head (2x128)."""
+    """Standard / Double DQN: ``layer-ReLU`` per hidden size, then a ``layer`` head."""
 
     def __init__(
         self,
@@ -70,18 +69,13 @@ class NoisyQNetwork(MLPQNetwork):
     """NoisyNet DQN: the MLP with every layer, the head included, a NoisyLinear."""
 
     def __init__(
-        self,
-        obs_dim: int,
-        n_actions: int,
-        hidden_sizes: Sequence[int] = (128, 128),
-        sigma0: float = 0.5,
+        self, obs_dim: int, n_actions: int, hidden_sizes: Sequence[int] = (128, 128), sigma0=0.5
     ) -> None:
         super().__init__(obs_dim, n_actions, hidden_sizes, lambda i, o: NoisyLinear(i, o, sigma0))
 
 
 class NoisyResidualBlock(nn.Module):
-    """``h + relu(noisy(h))``: the Improved network's residual NoisyLinear block (paper 3);
-    ``residual=False`` gives ``relu(noisy(h))`` (the ablation without skip connections)."""
+    """``h + relu(noisy(h))`` (paper 3); ``residual=False``: ``relu(noisy(h))`` (the ablation)."""
 
     def __init__(self, size: int, sigma0: float = 0.5, residual: bool = True) -> None:
         super().__init__()
@@ -94,13 +88,9 @@ class NoisyResidualBlock(nn.Module):
 
 
 class ImprovedNoisyQNetwork(QNetwork):
-    """Improved Noisy DQN (paper Fig. 2; docs/agents.md, "Networks").
-
-    A plain feature extractor (``n_feature_layers`` x ``Linear-ReLU`` of width ``hidden_size``),
-    then ``n_residual_blocks`` blocks ``h = h + relu(noisy(h))``, then a value head that is
-    linear by default (the paper's) or a NoisyLinear with ``noisy_head=True`` (the Improved
-    agent's default: docs/decisions.md, "A noisy value head: `noisy_head = true`").
-    """
+    """Improved Noisy DQN (paper Fig. 2): ``n_feature_layers`` x ``Linear-ReLU``, then
+    ``n_residual_blocks`` residual NoisyLinear blocks, then a linear head (a NoisyLinear with
+    ``noisy_head``: docs/decisions.md)."""
 
     def __init__(
         self,
@@ -114,15 +104,14 @@ class ImprovedNoisyQNetwork(QNetwork):
         residual: bool = True,
     ) -> None:
         super().__init__()
-        _check_sizes(obs_dim, n_actions, [hidden_size] * max(n_feature_layers, 1))
+        _check_sizes(obs_dim, n_actions, [hidden_size])
         if n_feature_layers < 1 or n_residual_blocks < 0:
             raise ValueError(
                 f"n_feature_layers must be >= 1 and n_residual_blocks >= 0, "
                 f"got {n_feature_layers} and {n_residual_blocks}"
             )
-        self.features = nn.Sequential(
-            *_relu_layers(nn.Linear, [obs_dim] + [hidden_size] * n_feature_layers)
-        )
+        sizes = [obs_dim] + [hidden_size] * n_feature_layers
+        self.features = nn.Sequential(*_relu_layers(nn.Linear, sizes))
         self.blocks = nn.Sequential(
             *(NoisyResidualBlock(hidden_size, sigma0, residual) for _ in range(n_residual_blocks))
         )
@@ -137,8 +126,7 @@ class ImprovedNoisyQNetwork(QNetwork):
 
 
 class EncodedQNetwork(QNetwork):
-    """``body(encoder(obs))``: a Q-network reading the observation through an encoder
-    (:mod:`uavnav.agents.encoders`)."""
+    """``body(encoder(obs))``: a Q-network reading the observation through an encoder."""
 
     def __init__(self, encoder: nn.Module, body: QNetwork) -> None:
         super().__init__()
@@ -147,7 +135,7 @@ class EncodedQNetwork(QNetwork):
 
     def encode(self, obs: torch.Tensor) -> torch.Tensor:
         """The encoder's features of ``obs`` ``[..., obs_dim]`` (rows of any leading axes)."""
-        features = self.encoder(obs.reshape(-1, obs.shape[-1]))  # a view for [B, obs_dim]
+        features = self.encoder(obs.reshape(-1, obs.shape[-1]))
         return features.reshape(*obs.shape[:-1], features.shape[-1])
 
     def from_features(self, features: torch.Tensor) -> torch.Tensor:

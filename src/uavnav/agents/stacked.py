@@ -1,22 +1,24 @@
-"""``S`` seeds of one Q-network as one module, derived from the network's own definition.
+"""``S`` seeds of one Q-network as one module, derived from the network's own definition, and each
+seed's view of a stock ``torch.optim.Adam`` over it. Imports :mod:`.networks`, :mod:`.noisy`.
 
 :class:`EnsembleQNetwork` deep-copies the user's module and swaps its layers for stacked forms
-whose tensors carry a leading seed axis: ``nn.Linear`` becomes :class:`StackedLinear` (one
-``baddbmm``), ``NoisyLinear`` :class:`StackedNoisyLinear` (``mu + alpha[s] * sigma * eps``), and
-any other module holding parameters or buffers :class:`PerMember` (``S`` copies, each run on its
-seed's slice: slow but right). Every other ``forward`` is the user's own, run on ``[S, B, ...]``
-as on ``[B, ...]``; autograd differentiates it all. :func:`check_seeds_apart` refuses, in one
-line naming the module, a forward that mixes the seeds.
+with a leading seed axis: ``nn.Linear`` -> :class:`StackedLinear` (one ``baddbmm``),
+``NoisyLinear`` -> :class:`StackedNoisyLinear`, any other module holding its own tensors ->
+:class:`PerMember` (``S`` copies, each run on its seed's slice). Every other ``forward`` is the
+user's, run on ``[S, B, ...]``; autograd differentiates it all, and :func:`check_seeds_apart`
+refuses a forward that mixes the seeds. Member ``i``'s slice of the state is an ordinary
+network's state dict. Weights are stored ``[S, in, out]`` (names ending ``_t``), so autograd's
+gradient of ``x @ w_t`` comes in the parameter's own layout.
 
-Member ``i``'s slice of the state dict is an ordinary network's state dict. Weights are stored
-transposed, ``[S, in, out]`` (names ending ``_t``), so autograd's gradient of ``x @ w_t`` comes
-in the parameter's own layout, with no copy per step.
+Adam is elementwise, so one Adam over ``[S, ...]`` tensors is ``S`` Adams over their slices (all
+seeds take every update and share the step count); gradient clipping is per seed.
 """
 
 from __future__ import annotations
 
 import copy
 from collections.abc import Callable, Sequence
+from typing import Any
 
 import torch
 from torch import nn
@@ -24,9 +26,14 @@ from torch import nn
 from uavnav.agents.networks import QNetwork
 from uavnav.agents.noisy import NoisyLinear, draw_noise, factorised_noise, noisy_layers
 
+#: a tensor holding a member's value, and the function giving the member's view of it (or of a
+#: tensor shaped like it, such as its Adam moments)
+Entry = tuple[torch.Tensor, Callable[[torch.Tensor], torch.Tensor]]
+MOMENTS = ("exp_avg", "exp_avg_sq")
+
 
 def stacked_linear(x: torch.Tensor, weight_t: torch.Tensor, bias: torch.Tensor | None):
-    """Member ``i``'s ``F.linear(x[i], weight_t[i].T, bias[i])`` for every ``i``, one product."""
+    """``F.linear(x[i], weight_t[i].T, bias[i])`` for every member ``i``, one product."""
     flat = x.reshape(x.shape[0], -1, x.shape[-1])  # [S, rows, in]
     if bias is None:
         out = torch.bmm(flat, weight_t)
@@ -48,8 +55,7 @@ class StackedLinear(nn.Module):
 
 
 class StackedNoisyLinear(nn.Module):
-    """``S`` independent :class:`~uavnav.agents.noisy.NoisyLinear` layers: each of its tensors
-    with a leading seed axis (``noise_scale`` ``[S]``: each member's ``alpha``)."""
+    """``S`` independent :class:`NoisyLinear` layers (``noise_scale[i]``: member ``i``'s alpha)."""
 
     def __init__(self, n_members: int, in_features: int, out_features: int):
         super().__init__()
@@ -64,7 +70,7 @@ class StackedNoisyLinear(nn.Module):
         self.register_buffer("weight_epsilon_t", torch.zeros(weight))
         self.register_buffer("bias_epsilon", torch.zeros(s, out_features))
         self.register_buffer("noise_scale", torch.ones(s))
-        # alpha * eps, computed by the first forward after the noise or alpha changed (derived)
+        # alpha * eps, recomputed by the first forward after the noise or alpha changed
         self.register_buffer("weight_noise_t", torch.zeros(weight), persistent=False)
         self.register_buffer("bias_noise", torch.zeros(s, out_features), persistent=False)
         self.stale = True
@@ -149,11 +155,8 @@ def _stacked_form(module: nn.Module, n_members: int) -> nn.Module:
 
 
 class EnsembleQNetwork(nn.Module):
-    """``S`` networks of one architecture as one module: ``[S, B, obs_dim] -> [S, B, A]``.
-
-    Member ``i`` starts as a copy of ``networks[i]``; :meth:`member_state_dict` and
-    :meth:`load_member` read and write it as an ordinary network's state dict.
-    """
+    """``S`` networks of one architecture as one module: ``[S, B, obs_dim] -> [S, B, A]``;
+    member ``i`` starts as a copy of ``networks[i]``."""
 
     def __init__(self, networks: Sequence[QNetwork]) -> None:
         super().__init__()
@@ -169,7 +172,7 @@ class EnsembleQNetwork(nn.Module):
 
     @property
     def encodes(self) -> bool:
-        """Whether :meth:`encode` is more than the identity (the network has an encoder)."""
+        """Whether :meth:`encode` is more than the identity."""
         return type(self._template).encode is not QNetwork.encode
 
     def encode(self, obs: torch.Tensor) -> torch.Tensor:
@@ -190,19 +193,16 @@ class EnsembleQNetwork(nn.Module):
         ]
 
     def reset_noise(self, generators: Sequence[torch.Generator | None]) -> None:
-        """Resample member ``i``'s noise from ``generators[i]``, layer by layer in the single
-        network's order (each generator sees its single network's stream)."""
+        """Resample member ``i``'s noise from ``generators[i]`` in the single network's order."""
         for module in self._noisy():
             module.reset_noise(generators)
 
     def set_noise_scale(self, alpha: Sequence[float]) -> None:
-        """Member ``i``'s noise scale ``alpha[i]`` on every noisy layer."""
         for module in self._noisy():
             module.set_noise_scale(alpha)
 
-    def member_entries(self, i: int) -> dict[str, tuple[torch.Tensor, Callable]]:
-        """Each key of a single network's state dict -> (the tensor holding member ``i``'s value,
-        the function giving member ``i``'s view of that tensor, or of a tensor shaped like it)."""
+    def member_entries(self, i: int) -> dict[str, Entry]:
+        """Each key of a single network's state dict -> member ``i``'s :data:`Entry`."""
         entries = {}
         for name, module in self.module.named_modules():
             prefix = f"{name}." if name else ""
@@ -249,13 +249,12 @@ class EnsembleQNetwork(nn.Module):
         self._mark_stale()
 
     def _mark_stale(self) -> None:
-        """The stacked noisy layers' ``alpha * eps`` is derived: recompute it at the next use."""
         for module in self.module.modules():
             if isinstance(module, StackedNoisyLinear):
                 module.stale = True
 
     def param_owners(self) -> list[tuple[nn.Parameter, int | None]]:
-        """Each parameter and the member it belongs to (None: stacked, member ``i`` is ``[i]``)."""
+        """Each parameter and its member (None: stacked, member ``i``'s share is ``[i]``)."""
         owners: list[tuple[nn.Parameter, int | None]] = []
         for module in self.module.modules():
             if isinstance(module, STACKED):
@@ -267,8 +266,8 @@ class EnsembleQNetwork(nn.Module):
 
     @torch.no_grad()
     def select_members(self, index: Sequence[int]) -> None:
-        """Keep only the members ``index`` (in that order), in place; stacked parameters stay the
-        same objects (so an optimiser keeps them) with new data."""
+        """Keep only the members ``index`` (in that order); stacked parameters stay the same
+        objects (so an optimiser keeps them) with new data."""
         idx = [int(i) for i in index]
         rows = torch.tensor(idx, dtype=torch.long)
         for module in list(self.module.modules()):
@@ -282,6 +281,77 @@ class EnsembleQNetwork(nn.Module):
                 module.members = nn.ModuleList([module.members[i] for i in idx])
         self.n_members = len(idx)
         self._mark_stale()
+
+
+def member_adam_state(optimizer: torch.optim.Adam, entries: Sequence[Entry]) -> dict[str, Any]:
+    """A member's state as ``torch.optim.Adam(...).state_dict()`` of its own network, whose
+    trained parameters are ``entries`` (in the network's order)."""
+    state = {}
+    for index, (p, view) in enumerate(entries):
+        if s := optimizer.state.get(p):
+            state[index] = {"step": s["step"].clone()}
+            for key in MOMENTS:
+                state[index][key] = view(s[key]).clone(memory_format=torch.contiguous_format)
+    group = {k: v for k, v in optimizer.param_groups[0].items() if k != "params"}
+    return {"state": state, "param_groups": [{**group, "params": list(range(len(entries)))}]}
+
+
+@torch.no_grad()
+def load_member_adam_state(
+    optimizer: torch.optim.Adam, entries: Sequence[Entry], saved: dict[str, Any]
+) -> None:
+    """Load a single network's Adam state dict into the member of ``entries`` (and the shared
+    lr)."""
+    if set(saved["state"]) - set(range(len(entries))):
+        raise ValueError("optimizer state: parameter indices do not match the network")
+    for index, s in saved["state"].items():
+        p, view = entries[index]
+        own = optimizer.state[p]
+        if not own:  # created as Adam.step creates it
+            fused = optimizer.param_groups[0].get("fused")
+            device = p.device if fused else torch.device("cpu")
+            own["step"] = torch.zeros((), dtype=torch.float32, device=device)
+            for key in MOMENTS:
+                own[key] = torch.zeros_like(p, memory_format=torch.preserve_format)
+        for key in MOMENTS:
+            view(own[key]).copy_(s[key])
+        own["step"].copy_(s["step"])
+    optimizer.param_groups[0]["lr"] = float(saved["param_groups"][0]["lr"])
+
+
+def select_adam_members(optimizer: torch.optim.Adam, stacked: Sequence[torch.Tensor], index):
+    """Keep the members ``index`` of the state of the ``stacked`` parameters."""
+    for p in stacked:
+        if state := optimizer.state.get(p):
+            for key in MOMENTS:
+                state[key] = state[key][list(index)].clone()
+
+
+@torch.no_grad()
+def clip_grad_norm_per_member_(
+    owners: Sequence[tuple[torch.Tensor, int | None]], n_members: int, max_norm: float
+) -> torch.Tensor:
+    """``torch.nn.utils.clip_grad_norm_`` for each member alone (``owners``: as
+    :meth:`EnsembleQNetwork.param_owners`); returns the ``[S]`` norms. Member ``i``'s gradients
+    are scaled by ``min(max_norm / (norm_i + 1e-6), 1)``."""
+    stacked = [p.grad for p, k in owners if k is None and p.grad is not None]
+    own = [(p.grad, k) for p, k in owners if k is not None and p.grad is not None]
+    if not stacked and not own:
+        return torch.zeros(n_members)
+    square = torch.zeros(n_members, device=(stacked or [g for g, _ in own])[0].device)
+    if stacked:
+        norms = torch.stack([g.reshape(n_members, -1).norm(dim=1) for g in stacked], dim=1)
+        square = square + norms.square().sum(dim=1)
+    for g, k in own:
+        square[k] += g.square().sum()
+    total = square.sqrt()
+    scale = (max_norm / (total + 1e-6)).clamp(max=1.0)
+    if bool((scale < 1.0).any()):  # multiplying by 1 changes nothing: skip it
+        for g in stacked:
+            g.mul_(scale.view(-1, *([1] * (g.dim() - 1))))
+        for g, k in own:
+            g.mul_(scale[k])
+    return total
 
 
 def _record(net: nn.Module, run) -> tuple[list[tuple[str, object]], str | None, Exception | None]:
@@ -314,9 +384,8 @@ def _record(net: nn.Module, run) -> tuple[list[tuple[str, object]], str | None, 
 @torch.no_grad()
 def check_seeds_apart(network: QNetwork, in_dim: int) -> None:
     """Stop with one line naming the module unless every module of a 2-seed stack of
-    ``network`` computes for seed 0 what it computes on seed 0's ``[B, F]`` alone (a forward
-    mixing the seeds, or reading the stacked axis as its own, does not). ``in_dim`` is the width
-    ``from_features`` reads."""
+    ``network`` computes for seed 0 what it computes on seed 0's ``[B, F]`` alone (``in_dim``:
+    the width ``from_features`` reads)."""
     stack = EnsembleQNetwork([network, network]).train(network.training)
     # a fixed input, different for each seed: varied values in [-1, 1], no random draws
     x = torch.sin(torch.arange(2 * 4 * in_dim, dtype=torch.float32) * 0.7853).reshape(2, 4, -1)

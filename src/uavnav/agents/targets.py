@@ -1,32 +1,34 @@
-"""Pure TD-target and loss functions (rlax style), plus the paper's smoothed loss.
+"""TD targets, losses and target sync (docs/agents.md, "Targets, losses and target sync") as pure
+functions, rlax style. Imports torch only.
 
-Names are time-indexed as in rlax: ``q_tm1``, ``a_tm1`` belong to the state the action was
-taken in (``s_n``), ``r_t``, ``discount_t``, ``q_t_*`` to the next state (``s_{n+1}``). ``q_*``
-are ``[..., B, n_actions]``, the others ``[..., B]`` (a leading axis: stacked seeds).
+``q_tm1``, ``a_tm1`` belong to the state the action was taken in (``s_n``); ``r_t``,
+``discount_t``, ``q_t_*`` to the next state (``s_{n+1}``). ``q_*`` are ``[..., B, n_actions]``,
+the others ``[..., B]`` (a leading axis: stacked seeds).
 """
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from typing import Literal
 
 import torch
 import torch.nn.functional as F
+from torch import nn
 
 LossKind = Literal["mse", "huber"]
+Params = nn.Module | Iterable[torch.Tensor]
 
 
 def bootstrap_discount(terminated: torch.Tensor, gamma: float) -> torch.Tensor:
-    """``discount_t = gamma * (1 - terminated)``: the target bootstraps through truncation (the
-    step limit) but never through termination (docs/environment.md, "Episode end")."""
-    if not 0.0 <= gamma <= 1.0:
-        raise ValueError(f"gamma must lie in [0, 1], got {gamma}")
+    """``discount_t = gamma * (1 - terminated)``: bootstrap through truncation, never through
+    termination (docs/environment.md, "Episode end")."""
     return gamma * (1.0 - terminated.float())
 
 
 def q_learning_target(
     r_t: torch.Tensor, discount_t: torch.Tensor, q_t_target: torch.Tensor
 ) -> torch.Tensor:
-    """DQN target ``y = r_t + discount_t * max_a Q_target(s_t, a)`` (paper Eq. for ``y``)."""
+    """DQN target ``y = r_t + discount_t * max_a Q_target(s_t, a)``."""
     return r_t + discount_t * q_t_target.amax(dim=-1)
 
 
@@ -36,17 +38,14 @@ def double_q_target(
     q_t_target: torch.Tensor,
     q_t_selector: torch.Tensor,
 ) -> torch.Tensor:
-    """Double DQN target ``y = r_t + discount_t * Q_target(s_t, argmax_a Q_selector(s_t, a))``.
-
-    The online network (``q_t_selector``) picks the action, the target network values it
-    (van Hasselt et al. 2016; the paper's ``y_n``). Ties go to the lowest action index.
-    """
+    """Double DQN target ``y = r_t + discount_t * Q_target(s_t, argmax_a Q_selector(s_t, a))``
+    (van Hasselt et al. 2016); ties go to the lowest action index."""
     a_t = q_t_selector.argmax(dim=-1, keepdim=True)
     return r_t + discount_t * q_t_target.gather(-1, a_t).squeeze(-1)
 
 
 def q_value_at(q_tm1: torch.Tensor, a_tm1: torch.Tensor) -> torch.Tensor:
-    """``Q(s_tm1, a_tm1)`` for each batch row: ``q_tm1[i, a_tm1[i]]``."""
+    """``Q(s_tm1, a_tm1)`` for each batch row."""
     return q_tm1.gather(-1, a_tm1.long().unsqueeze(-1)).squeeze(-1)
 
 
@@ -57,13 +56,9 @@ def td_loss(
     kind: LossKind = "mse",
     huber_delta: float = 1.0,
 ) -> torch.Tensor:
-    """Batch-mean TD loss between ``Q(s_tm1, a_tm1)`` and the detached ``target`` (paper's
-    ``L_n``; a semi-gradient, as in DQN): one loss for ``[B, A]``, each seed's ``[S]`` for
-    ``[S, B, A]``.
-
-    ``"mse"``: ``mean((y - Q)^2)``, the paper's loss. ``"huber"``: ``F.huber_loss`` with
-    ``huber_delta`` (``0.5 x^2`` inside ``|x| <= delta``: half the MSE's gradient there).
-    """
+    """Batch-mean TD loss (the paper's ``L_n``, a semi-gradient) between ``Q(s_tm1, a_tm1)`` and
+    the detached ``target``: one loss for ``[B, A]``, each seed's ``[S]`` for ``[S, B, A]``;
+    ``"mse"`` (the paper's) or ``"huber"`` (``F.huber_loss`` with ``huber_delta``)."""
     q_sa = q_value_at(q_tm1, a_tm1)
     target = target.detach()
     reduction = "mean" if q_sa.dim() == 1 else "none"
@@ -77,14 +72,10 @@ def td_loss(
 
 
 class SmoothedLoss:
-    """The paper's smoothed loss ``L_hat_n = lam * L_n + (1 - lam) * L_hat_{n-1}``, per seed
-    (docs/agents.md, "Targets, losses and target sync").
+    """The paper's smoothed loss ``L_hat_n = lam * L_n + (1 - lam) * L_hat_{n-1}``, per seed.
 
-    The history is detached, so the gradient of ``L_hat_n`` is exactly ``lam * grad L_n``: a
-    rescaling Adam is invariant to (up to its ``eps``), though gradient clipping is not.
-    ``L_hat_{-1} = 0``, so the first step carries the same ``lam`` scale as the others (a first
-    step ``1/lam`` times larger would inflate Adam's second moment for hundreds of steps); the
-    logged value is biased low early on, by ``(1 - lam)^(n+1)``.
+    The history is detached, so the gradient is ``lam * grad L_n``. ``L_hat_{-1} = 0``: a first
+    step ``1/lam`` times larger than the others would inflate Adam's second moment for long.
     """
 
     def __init__(self, lam: float = 0.1) -> None:
@@ -94,7 +85,7 @@ class SmoothedLoss:
         self._previous: torch.Tensor | None = None
 
     def __call__(self, loss: torch.Tensor) -> torch.Tensor:
-        """Return ``L_hat_n`` (differentiable through ``loss``) and remember it, detached."""
+        """``L_hat_n``, differentiable through ``loss``; remembered detached."""
         if self._previous is None:
             smoothed = self.lam * loss
         else:
@@ -107,9 +98,7 @@ class SmoothedLoss:
         """The last ``L_hat_n`` (a list for per-seed losses), None before any step."""
         return None if self._previous is None else self._previous.tolist()
 
-    def load_member(
-        self, i: int, n_members: int, value: float | None, device: torch.device | str = "cpu"
-    ) -> None:
+    def load_member(self, i: int, n_members: int, value: float | None, device="cpu") -> None:
         """Set seed ``i``'s ``L_hat`` of ``n_members`` per-seed losses (None: no history)."""
         if value is None:
             return
@@ -118,6 +107,37 @@ class SmoothedLoss:
         self._previous[i] = float(value)
 
     def select_members(self, index: list[int]) -> None:
-        """Keep the seeds ``index`` of per-seed losses."""
         if self._previous is not None:
             self._previous = self._previous[list(index)].clone()
+
+
+def _pairs(target: Params, online: Params) -> list[tuple[torch.Tensor, torch.Tensor]]:
+    """Both networks' parameters (a module, or a list of its parameters), paired."""
+    ts, ps = (list(n.parameters() if isinstance(n, nn.Module) else n) for n in (target, online))
+    if len(ts) != len(ps) or any(t.shape != p.shape for t, p in zip(ts, ps, strict=False)):
+        raise ValueError("target and online networks must have the same parameter shapes")
+    return list(zip(ts, ps, strict=True))
+
+
+def trained_pairs(target: Params, online: Params) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+    """``(target's, online's)`` parameters for every trained online parameter: a frozen one (a
+    fixed sigma) stays equal in both, so a soft update may skip it, bit for bit."""
+    pairs = [(t, o) for t, o in _pairs(target, online) if o.requires_grad]
+    return [t for t, _ in pairs], [o for _, o in pairs]
+
+
+@torch.no_grad()
+def soft_update(target: Params, online: Params, tau: float) -> None:
+    """Polyak update ``theta_target <- tau * theta + (1 - tau) * theta_target``; parameters only:
+    each network keeps its own noise buffers."""
+    if not 0.0 <= tau <= 1.0:
+        raise ValueError(f"soft_update: tau must lie in [0, 1], got {tau}")
+    for t, o in _pairs(target, online):
+        t.lerp_(o, tau)
+
+
+@torch.no_grad()
+def hard_update(target: Params, online: Params) -> None:
+    """``theta_target <- theta`` in place (DQN's periodic target copy); parameters only."""
+    for t, o in _pairs(target, online):
+        t.copy_(o)

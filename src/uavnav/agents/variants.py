@@ -1,12 +1,12 @@
 """The four agents of docs/agents.md as one learner, configured by data
 (``uavnav.config.AGENT_DEFAULTS``: network, exploration, target, target sync, loss, lr schedule).
+Imports ``agents/`` and ``config`` only.
 
-:class:`EnsembleAgent` trains ``S`` seeds as one batch (:mod:`uavnav.agents.stacked`);
-:class:`Agent` is one seed's. Member ``i`` learns as the single-seed agent of its seed (to float
-rounding): its network from ``torch.manual_seed(seed)``, its noise from
-``torch.Generator(seed + 1)``, its eps-greedy draws from ``default_rng(seed + 2)``, its
-``alpha(n)`` from its own success rate; epsilon, the lr and the hard-update clock are shared,
-since all members take the same env steps and updates.
+:class:`Agent` trains ``S`` seeds as one batch (:mod:`.stacked`); one seed is a stack of one.
+Member ``i`` learns as the one-seed agent of its seed (to float rounding): its network from
+``torch.manual_seed(seed)``, its noise from ``torch.Generator(seed + 1)``, its eps-greedy draws
+from ``default_rng(seed + 2)``, its ``alpha(n)`` from its own success rate; epsilon, the lr and
+the hard-update clock are shared, since all members take the same env steps and updates.
 """
 
 from __future__ import annotations
@@ -27,23 +27,26 @@ from uavnav.agents.networks import (
     QNetwork,
 )
 from uavnav.agents.noisy import NoisyLinear
-from uavnav.agents.optim import (
+from uavnav.agents.schedules import adaptive_alpha, linear_epsilon, lr_scheduler, noise_reset_due
+from uavnav.agents.stacked import (
+    EnsembleQNetwork,
+    check_seeds_apart,
     clip_grad_norm_per_member_,
     load_member_adam_state,
     member_adam_state,
     select_adam_members,
 )
-from uavnav.agents.schedules import adaptive_alpha, linear_epsilon, lr_scheduler, noise_reset_due
-from uavnav.agents.stacked import EnsembleQNetwork, check_seeds_apart
 from uavnav.agents.targets import (
     SmoothedLoss,
     bootstrap_discount,
     double_q_target,
+    hard_update,
     q_learning_target,
+    soft_update,
     td_loss,
+    trained_pairs,
 )
-from uavnav.agents.updates import hard_update, soft_update, trained_pairs
-from uavnav.config import AGENT_NAMES, NETWORK_NAMES, AgentConfig, is_sb3
+from uavnav.config import NETWORK_NAMES, AgentConfig, is_sb3
 
 #: ``agent.network`` -> ``build(cfg, in_dim, n_actions)``, the body reading ``in_dim`` features
 NETWORKS: dict[str, Callable[[AgentConfig, int, int], QNetwork]] = {
@@ -62,8 +65,8 @@ NETWORKS: dict[str, Callable[[AgentConfig, int, int], QNetwork]] = {
 
 
 def register_network(name: str, build: Callable[[AgentConfig, int, int], QNetwork]) -> None:
-    """Make ``agent.network = name`` build ``build(cfg, in_dim, n_actions)``: single and stacked
-    training, acting and evaluation all run that module (docs/extending.md)."""
+    """Make ``agent.network = name`` build ``build(cfg, in_dim, n_actions)`` for training (single
+    and stacked), acting and evaluation (docs/extending.md)."""
     NETWORKS[name] = build
     if name not in NETWORK_NAMES:
         NETWORK_NAMES.append(name)
@@ -84,11 +87,13 @@ def make_network(cfg: AgentConfig, obs_dim: int, n_actions: int, grid_size: int 
     return body if cfg.encoding == "raw" else EncodedQNetwork(encoder, body)
 
 
-class EnsembleAgent:
+class Agent:
     """``S`` seeds of one agent config (member ``i``: ``seeds[i]``), stepped together.
 
-    Per env step the training loop calls :meth:`act`, then :meth:`after_step` (epsilon, the
-    noise scale, noise resampling), then :meth:`learn` on a replay batch once the buffer is warm.
+    Per env step the training loop calls :meth:`act`, then :meth:`after_step`, then
+    :meth:`learn` on a replay batch once the buffer is warm. A one-seed agent also takes
+    unbatched arguments (an observation ``[obs_dim]``, a batch ``[B, ...]``, one success rate)
+    and gives unbatched results.
     """
 
     def __init__(
@@ -100,9 +105,14 @@ class EnsembleAgent:
         seeds: Sequence[int],
         grid_size: int = 15,
     ) -> None:
+        if is_sb3(cfg.name):
+            raise ValueError(
+                f"agent.name: {cfg.name} is trained by Stable-Baselines3 (uavnav.baselines.sb3), "
+                "not by this learner"
+            )
         self.seeds = [int(s) for s in seeds]
         if not self.seeds:
-            raise ValueError("EnsembleAgent: seeds must not be empty")
+            raise ValueError("Agent: seeds must not be empty")
         self.cfg, self.obs_dim, self.n_actions = cfg, obs_dim, n_actions
         self.total_steps, self.grid_size = total_steps, grid_size
         singles = []
@@ -142,9 +152,11 @@ class EnsembleAgent:
         return float(self.optimizer.param_groups[0]["lr"])
 
     # ---------------------------------------------------------------- acting
-    def act(self, obs: np.ndarray) -> np.ndarray:
-        """``[S]`` exploring actions for ``obs`` ``[S, obs_dim]`` (member ``i`` sees row ``i``):
+    def act(self, obs: np.ndarray) -> np.ndarray | int:
+        """Exploring actions ``[S]`` for ``obs`` ``[S, obs_dim]`` (member ``i`` sees row ``i``):
         eps-greedy, or greedy under the current parameter noise."""
+        if obs.ndim == 1:
+            return int(self.act(obs[None])[0])
         if self.noisy:
             return self._argmax(obs)
         explore = np.array(  # each member's own draws: explore with probability epsilon
@@ -156,14 +168,20 @@ class EnsembleAgent:
         )
         return explore if explore.min() >= 0 else np.where(explore >= 0, explore, self._argmax(obs))
 
-    def greedy_actions(self, obs: np.ndarray) -> np.ndarray:
+    def greedy(self, obs: np.ndarray) -> np.ndarray | int:
         """Evaluation actions (mean weights, no noise, no epsilon) of ``[S, obs_dim]``
         observations (``[S]``), or of ``[S, B, obs_dim]`` (``[S, B]``)."""
+        if obs.ndim == 1:
+            return int(self.greedy(obs[None])[0])
         was_training = self.online.training
         self.online.eval()
         actions = self._argmax(obs)
         self.online.train(was_training)
         return actions
+
+    def greedy_batch(self, obs: np.ndarray) -> np.ndarray:
+        """A one-seed agent's evaluation actions of ``[M, obs_dim]``, in one forward pass."""
+        return self.greedy(obs[None])[0]
 
     @torch.no_grad()
     def _argmax(self, obs: np.ndarray) -> np.ndarray:
@@ -171,9 +189,18 @@ class EnsembleAgent:
         q = self.online(x if x.dim() == 3 else x.unsqueeze(1))
         return q.argmax(dim=2).reshape(obs.shape[:-1]).numpy(force=True)
 
-    def after_step(self, step: int, success_rates: Sequence[float]) -> None:
-        """Exploration schedules after env step ``step`` (1-based): epsilon, alpha(n), resets;
-        ``success_rates[i]`` is member ``i``'s P_n, its success rate over the last episodes."""
+    @torch.no_grad()
+    def q_values(self, obs: np.ndarray) -> np.ndarray:
+        """The online Q-values ``[S, B, A]`` of ``obs`` ``[S, B, obs_dim]`` (current noise)."""
+        if obs.ndim == 2:
+            return self.q_values(obs[None])[0]
+        return (
+            self.online(torch.as_tensor(obs, dtype=torch.float32, device=self.device)).cpu().numpy()
+        )
+
+    def after_step(self, step: int, success_rates: Sequence[float] | float) -> None:
+        """The exploration schedules after env step ``step`` (1-based): epsilon, alpha(n), noise
+        resets; ``success_rates[i]``: member ``i``'s P_n, its recent success rate."""
         cfg = self.cfg
         if not self.noisy:
             self.epsilon = linear_epsilon(step, cfg.eps_start, cfg.eps_end, cfg.eps_decay_steps)
@@ -182,7 +209,8 @@ class EnsembleAgent:
         if cfg.adaptive_alpha:
             decay = (cfg.alpha_max, cfg.alpha_min, cfg.alpha_decay_steps)
             gain = cfg.performance_gain  # off: P = 0.5, where g(P) = 1
-            alpha = [adaptive_alpha(step, p if gain else 0.5, *decay) for p in success_rates]
+            rates = [success_rates] if np.ndim(success_rates) == 0 else success_rates
+            alpha = [adaptive_alpha(step, p if gain else 0.5, *decay) for p in rates]
         if alpha != self.alpha:
             self.alpha = alpha
             self._set_noise_scale()
@@ -194,15 +222,17 @@ class EnsembleAgent:
         self.target.set_noise_scale(self.alpha)
 
     def _resample_noise(self) -> None:
-        # per member, the online network's draws, then the target's (docs/agents.md,
-        # "Exploration"), from its generator
+        # per member, the online network's draws, then the target's (docs/agents.md)
         self.online.reset_noise(self.noise_generators)
         self.target.reset_noise(self.noise_generators)
 
     # ---------------------------------------------------------------- learning
-    def learn(self, batch: ReplayBufferSamples) -> tuple[list[float], list[float]]:
-        """One gradient step per member on its batch (``[S, B, ...]``); returns per-member
-        (raw loss, smoothed loss)."""
+    def learn(self, batch: ReplayBufferSamples) -> tuple[Any, Any]:
+        """One gradient step per member on its batch ``[S, B, ...]``; returns per-member (raw
+        loss, smoothed loss)."""
+        if batch.observations.dim() == 2:  # one seed's [B, ...]
+            loss, smoothed = self.learn(ReplayBufferSamples(*(t.unsqueeze(0) for t in batch)))
+            return loss[0], smoothed[0]
         cfg = self.cfg
         batch = ReplayBufferSamples(*(t.to(self.device, non_blocking=True) for t in batch))
         loss = self.td_loss(batch)
@@ -214,7 +244,7 @@ class EnsembleAgent:
         self.optimizer.step()
         self.scheduler.step()
         self.updates += 1
-        if cfg.target_update == "soft":  # trained parameters only (updates.trained_pairs)
+        if cfg.target_update == "soft":  # trained parameters only (targets.trained_pairs)
             soft_update(self._soft_target, self.trained_params, cfg.tau)
         elif self.updates % cfg.target_update_every == 0:
             hard_update(self.target, self.online)
@@ -232,10 +262,10 @@ class EnsembleAgent:
             q_t_selector = self.online.from_features(nxt) if self.cfg.double else None
             q_t_target = self.target.from_features(nxt)
             discount_t = bootstrap_discount(terminated, self.cfg.gamma)
-            if q_t_selector is not None:
-                target = double_q_target(rewards, discount_t, q_t_target, q_t_selector)
-            else:
+            if q_t_selector is None:
                 target = q_learning_target(rewards, discount_t, q_t_target)
+            else:
+                target = double_q_target(rewards, discount_t, q_t_target, q_t_selector)
         return td_loss(q_tm1, actions, target, kind=self.cfg.loss)
 
     # ---------------------------------------------------------------- members
@@ -257,9 +287,9 @@ class EnsembleAgent:
         for name in ("seeds", "noise_generators", "rngs", "alpha"):
             setattr(self, name, [getattr(self, name)[i] for i in index])
 
-    def member_state_dict(self, i: int) -> dict[str, Any]:
-        """Member ``i``'s state as the single-seed :meth:`Agent.state_dict`: tensors and plain
-        types only, so it loads with ``torch.load(weights_only=True)``."""
+    def state_dict(self, i: int = 0) -> dict[str, Any]:
+        """Member ``i``'s state as a one-seed agent's: tensors and plain types only, so it loads
+        with ``torch.load(weights_only=True)``."""
         smoothed = None if self.smoothed is None else self.smoothed.value
         return {
             "online": self.online.member_state_dict(i),
@@ -274,9 +304,9 @@ class EnsembleAgent:
             "rng": self.rngs[i].bit_generator.state,  # the eps-greedy draws
         }
 
-    def load_member_state(self, i: int, state: dict[str, Any]) -> None:
-        """Load a single-seed :meth:`Agent.state_dict` into member ``i`` (the shared clocks,
-        updates, epsilon and the lr schedule, are the state's)."""
+    def load_state_dict(self, state: dict[str, Any], i: int = 0) -> None:
+        """Load a one-seed :meth:`state_dict` into member ``i`` (the shared clocks, updates,
+        epsilon and the lr schedule, are the state's)."""
         self.online.load_member(i, state["online"])
         self.target.load_member(i, state["target"])
         load_member_adam_state(self.optimizer, self._trained_entries(i), state["optimizer"])
@@ -293,101 +323,8 @@ class EnsembleAgent:
             self.rngs[i].bit_generator.state = state["rng"]
 
     def member_agent(self, i: int) -> Agent:
-        """Member ``i`` as a single-seed :class:`Agent` (a copy), for checkpoints and evaluation."""
+        """Member ``i`` as a one-seed agent (a copy), for checkpoints and evaluation."""
         cfg, seed = self.cfg, self.seeds[i]
-        agent = Agent(cfg, self.obs_dim, self.n_actions, self.total_steps, seed, self.grid_size)
-        agent.load_state_dict(self.member_state_dict(i))
+        agent = Agent(cfg, self.obs_dim, self.n_actions, self.total_steps, [seed], self.grid_size)
+        agent.load_state_dict(self.state_dict(i))
         return agent
-
-
-class Agent:
-    """One seed's DQN-family agent: an :class:`EnsembleAgent` of one member, with single-seed
-    types (an int action, float losses and alpha) and single-network checkpoints."""
-
-    def __init__(
-        self,
-        cfg: AgentConfig,
-        obs_dim: int,
-        n_actions: int,
-        total_steps: int,
-        seed: int,
-        grid_size: int = 15,
-    ) -> None:
-        self.core = EnsembleAgent(cfg, obs_dim, n_actions, total_steps, [seed], grid_size)
-
-    def act(self, obs: np.ndarray) -> int:
-        """The exploring action: eps-greedy, or greedy under the current parameter noise."""
-        return int(self.core.act(obs[None])[0])
-
-    def greedy(self, obs: np.ndarray) -> int:
-        """The evaluation action: mean weights, no noise, no epsilon."""
-        return int(self.core.greedy_actions(obs[None])[0])
-
-    def greedy_batch(self, obs: np.ndarray) -> np.ndarray:
-        """Evaluation actions of ``[M, obs_dim]`` observations, in one forward pass."""
-        return self.core.greedy_actions(obs[None])[0]
-
-    def after_step(self, step: int, success_rate: float) -> None:
-        self.core.after_step(step, [success_rate])
-
-    def learn(self, batch: ReplayBufferSamples) -> tuple[float, float]:
-        """One gradient step on a replay batch; returns (raw loss, smoothed loss)."""
-        loss, smoothed = self.core.learn(ReplayBufferSamples(*(t.unsqueeze(0) for t in batch)))
-        return loss[0], smoothed[0]
-
-    @property
-    def online(self) -> QNetwork:  # as an ordinary module (a copy), as is the target
-        return self.core.online.member(0)
-
-    @property
-    def target(self) -> QNetwork:
-        return self.core.target.member(0)
-
-    @property
-    def alpha(self) -> float:
-        return self.core.alpha[0]
-
-    @property
-    def epsilon(self) -> float:
-        return self.core.epsilon
-
-    @property
-    def lr(self) -> float:
-        return self.core.lr
-
-    @property
-    def updates(self) -> int:
-        return self.core.updates
-
-    def q_values(self, obs: np.ndarray) -> np.ndarray:
-        """The online network's Q-values of a batch ``[B, obs_dim]`` (current noise)."""
-        with torch.no_grad():
-            obs_t = torch.as_tensor(obs, dtype=torch.float32, device=self.core.device)
-            return self.core.online(obs_t.unsqueeze(0))[0].cpu().numpy()
-
-    def state_dict(self) -> dict[str, Any]:
-        return self.core.member_state_dict(0)
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        self.core.load_member_state(0, state)
-
-
-def make_agent(
-    cfg: AgentConfig,
-    obs_dim: int,
-    n_actions: int,
-    total_steps: int,
-    seed: int = 0,
-    grid_size: int = 15,
-) -> Agent:
-    """The agent ``cfg.name`` with ``cfg``'s settings (a one-line error for any other name)."""
-    if is_sb3(cfg.name):
-        raise ValueError(
-            f"agent.name: {cfg.name} is trained by Stable-Baselines3 (uavnav.baselines.sb3), "
-            "not built by make_agent"
-        )
-    if cfg.name not in AGENT_NAMES:
-        raise ValueError(
-            f"agent.name: unknown agent {cfg.name!r} (valid: {', '.join(AGENT_NAMES)})"
-        )
-    return Agent(cfg, obs_dim, n_actions, total_steps, seed, grid_size)

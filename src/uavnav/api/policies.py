@@ -314,7 +314,7 @@ def export_policy(
             "config": cfg.to_dict(),
             "obs_dim": int(env.observation_space.shape[0]),
             "n_actions": int(env.action_space.n),
-            "network": policy.model.online.state_dict(),
+            "network": policy.model.online.member(0).state_dict(),
         },
     )
 

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from uavnav import config as C
-from uavnav.agents.variants import Agent, make_agent
+from uavnav.agents.variants import Agent
 from uavnav.env import oracle
 from uavnav.env.config import Cell, EnvConfig
 from uavnav.env.uavnav_env import UAVNavEnv
@@ -159,13 +159,9 @@ def load_run_agent(
     if not isinstance(state, dict) or not isinstance(state.get("agent"), dict):
         raise ValueError(f"checkpoint {path}: not a uavnav checkpoint (no agent state)")
     env = UAVNavEnv(config=cfg.env)
-    agent = make_agent(
-        cfg.agent,
-        env.observation_space.shape[0],
-        env.action_space.n,
-        cfg.total_steps,
-        seed=cfg.train.seed,
-        grid_size=cfg.env.grid_size,
+    obs_dim, n_actions = env.observation_space.shape[0], env.action_space.n
+    agent = Agent(
+        cfg.agent, obs_dim, n_actions, cfg.total_steps, [cfg.train.seed], cfg.env.grid_size
     )
     saved = state["agent"]
     try:

@@ -1,19 +1,18 @@
-"""The training loop of the four DQN agents (Algorithm 1 of the paper; README.md, "Training and
-evaluating"), for ``S`` seeds of one config at once: one seed is a stack of one.
+"""The training loop of the four DQN agents (Algorithm 1 of the paper) for ``S`` seeds of one
+config at once; one seed is a stack of one. Imports ``agents/``, ``env/``, ``config`` and its
+own package.
 
 Each seed keeps what is its own: its env (reset with its seed), its replay-buffer row and
-generator, its member of the :class:`~uavnav.agents.variants.EnsembleAgent`, its success window
-and its run folder (:class:`~uavnav.training.runfolder.RunFolder`). Seeds step together, one env
-step each per iteration, so every running seed has taken the same env steps and updates; a seed
-whose run is over is finalised at once and leaves the stack.
+generator, its member of the :class:`~uavnav.agents.variants.Agent`, its success window and its
+run folder. Seeds step together, so every running seed has taken the same env steps and
+updates; a seed whose run is over is finalised at once and leaves the stack.
 
 Resume points: whenever the first running seed ends a periodic-checkpoint episode, and whenever
 a seed finishes while others go on, every running seed writes its ``checkpoints/resume.pt``
 (member state, buffer row and generator, env mid-episode, the episode's accumulators, the step,
-its clock). ``resume=True`` goes on from them, so a killed run ends with the metrics of an
-uninterrupted one (wall times aside); seeds whose resume points differ go on as separate stacks.
-``wall_time`` is a seed's share of the process's clock (each stretch split among the seeds
-running then).
+its clock); ``resume=True`` goes on from them exactly (wall times aside), seeds whose resume
+points differ as separate stacks. ``wall_time`` is a seed's share of the process's clock (each
+stretch split among the seeds running then).
 """
 
 from __future__ import annotations
@@ -34,7 +33,7 @@ import torch
 from tqdm import tqdm
 
 from uavnav.agents.buffer import ReplayBuffer
-from uavnav.agents.variants import EnsembleAgent
+from uavnav.agents.variants import Agent
 from uavnav.config import RunConfig
 from uavnav.env.config import EnvConfig
 from uavnav.env.uavnav_env import UAVNavEnv
@@ -44,16 +43,14 @@ from uavnav.training.runfolder import EvaluationHook, RunFolder, RunResult, metr
 
 def progress_of(position: tuple[int, int], env: EnvConfig) -> int:
     """How far towards the goal a cell is: d(start) - d(position), d the Manhattan distance to
-    the goal (0 at the start, the shortest-path bound at the goal on a free grid). Its maximum
-    over an episode (``max_progress``) shows how deep exploration reaches."""
+    the goal; its maximum over an episode (``max_progress``) shows how deep exploration reaches."""
     (sx, sy), (gx, gy) = env.start, env.goal
     return abs(gx - sx) + abs(gy - sy) - abs(gx - position[0]) - abs(gy - position[1])
 
 
 def configure_torch(threads: int) -> None:
     """``threads`` intra-op threads, and subnormal floats flushed to zero: Adam's moments of
-    weights that stop getting gradient decay through the subnormal range, where CPU arithmetic is
-    much slower (bench/README.md)."""
+    weights that stop getting gradient decay through the subnormal range, slow on a CPU."""
     torch.set_num_threads(threads)
     torch.set_flush_denormal(True)
 
@@ -106,8 +103,7 @@ class _Seed:
     max_progress: int = 0
     losses: list[float] = field(default_factory=list)
     smoothed: list[float] = field(default_factory=list)
-    clock: float = 0.0
-    """Seconds of the process's clock charged to this seed (its ``wall_time``)."""
+    clock: float = 0.0  # seconds of the process's clock charged to this seed (its wall_time)
     result: RunResult | None = None
 
     @property
@@ -157,12 +153,10 @@ def train_seeds(
     resume: bool = False,
 ) -> list[RunResult]:
     """Train ``config`` once per seed, seed ``seeds[i]`` into ``out_dirs[i]`` (whose
-    ``config.toml`` holds that seed; ``config.train.seed`` is ignored); one
-    :class:`~uavnav.training.runfolder.RunResult` per seed, in order.
+    ``config.toml`` holds that seed); one :class:`RunResult` per seed, in order.
 
     With ``resume=True`` each folder goes on from its ``checkpoints/resume.pt`` (or starts at
     episode 1 without one); every resume state is checked before anything is written.
-    ``on_evaluation``: :data:`~uavnav.training.runfolder.EvaluationHook`.
     """
     seeds = [int(s) for s in seeds]
     outs = [Path(p) for p in out_dirs]
@@ -180,10 +174,16 @@ def train_seeds(
             )
             for s, out in zip(seeds, outs, strict=True)
         ]  # fmt: skip
+        # the folders that go on together: resume states of the same step and stack (fresh first)
+        stacks: dict[tuple, list[int]] = {}
+        for i, folder in enumerate(folders):
+            saved = folder.resumed
+            key = () if saved is None else (int(saved["env_steps"]), tuple(saved["stack"]))
+            stacks.setdefault(key, []).append(i)
         results: list[RunResult | None] = [None] * len(seeds)
-        for stack in _stacks(folders):
-            done = _train_stack(config, [folders[i] for i in stack], progress)
-            for i, result in zip(stack, done, strict=True):
+        for key in sorted(stacks):
+            done = _train_stack(config, [folders[i] for i in stacks[key]], progress)
+            for i, result in zip(stacks[key], done, strict=True):
                 results[i] = result
     return results
 
@@ -201,35 +201,18 @@ def train_run(
     return train_seeds(config, [seed], [out], progress, tensorboard, on_evaluation, resume)[0]
 
 
-def _stacks(folders: list[RunFolder]) -> list[list[int]]:
-    """The folders that go on together: those whose resume states were written at the same
-    step by the same stack (fresh runs together, first)."""
-    groups: dict[tuple, list[int]] = {}
-    for i, folder in enumerate(folders):
-        saved = folder.resumed
-        key = () if saved is None else (int(saved["env_steps"]), tuple(saved["stack"]))
-        groups.setdefault(key, []).append(i)
-    return [groups[key] for key in sorted(groups)]
-
-
 def _train_stack(config: RunConfig, folders: list[RunFolder], progress: bool) -> list[RunResult]:
     tc, ac = config.train, config.agent
     seeds = [f.config.train.seed for f in folders]
     seed_everything(seeds[0])  # nothing draws from the global generators; pinned all the same
+    w = tc.success_window  # the windows of successes, returns and steps
     runs = [
-        _Seed(
-            config=f.config,
-            folder=f,
-            env=UAVNavEnv(config=config.env),
-            successes=deque(maxlen=tc.success_window),
-            recent_return=deque(maxlen=tc.success_window),
-            recent_steps=deque(maxlen=tc.success_window),
-        )
+        _Seed(f.config, f, UAVNavEnv(config=config.env), *[deque(maxlen=w) for _ in range(3)])
         for f in folders
     ]
     env0 = runs[0].env
     obs_dim, n_actions = env0.observation_space.shape[0], int(env0.action_space.n)
-    agent = EnsembleAgent(ac, obs_dim, n_actions, config.total_steps, seeds, config.env.grid_size)
+    agent = Agent(ac, obs_dim, n_actions, config.total_steps, seeds, config.env.grid_size)
     buffer = ReplayBuffer((obs_dim,), capacity=ac.buffer_size, rows=len(runs))
     buffer_rngs = [np.random.default_rng(s + 3) for s in seeds]
     obs = np.zeros((len(runs), obs_dim), dtype=np.float32)
@@ -241,19 +224,17 @@ def _train_stack(config: RunConfig, folders: list[RunFolder], progress: bool) ->
             run.new_episode(info)
             continue
         obs[i] = run.restore(saved)
-        agent.load_member_state(i, saved["agent"])
+        agent.load_state_dict(saved["agent"], i)
         buffer.load_row_state(i, saved["buffer"])
         buffer_rngs[i].bit_generator.state = saved["buffer_rng"]
         step = int(saved["env_steps"])
     maps = held_out_maps(config.env, tc.eval_maps, tc.eval_seed, ac.gamma)
     name = ac.name if len(runs) == 1 else f"{ac.name} x{len(runs)}"
-    initial = sum(run.episode - 1 for run in runs)
-    bar = progress_bar(tc.episodes * len(runs), name, progress, initial=initial)
+    bar = progress_bar(tc.episodes * len(runs), name, progress, sum(r.episode - 1 for r in runs))
     try:
         for run in runs:
             run.folder.open()
-        # the runs still going, in member order: member j of the agent is run active[j]
-        active = list(range(len(runs)))
+        active = list(range(len(runs)))  # the runs still going: member j of the agent is active[j]
         first_step = step  # the steps this call takes, for the progress bar's rate
         start = charged = time.perf_counter()
         next_postfix = start + 0.5  # the postfix summarises every seed: refresh it twice a second
@@ -292,10 +273,8 @@ def _train_stack(config: RunConfig, folders: list[RunFolder], progress: bool) ->
             charged = now
             running = list(range(n))  # members whose runs go on after this step
             resume_now = False
-            for j, i in enumerate(active):
-                if not done[j]:
-                    continue
-                run = runs[i]
+            for j in np.flatnonzero(done).tolist():
+                run = runs[active[j]]
                 _end_episode(run, agent, j, infos[j], step, maps)
                 resume_now |= j == 0 and run.folder.resume_due(run.episode)
                 if bar is not None:
@@ -305,7 +284,7 @@ def _train_stack(config: RunConfig, folders: list[RunFolder], progress: bool) ->
                     running.remove(j)
                 else:
                     run.episode += 1
-                    obs[i], info = run.env.reset()
+                    obs[active[j]], info = run.env.reset()
                     run.new_episode(info)
             if len(running) < n:  # finished seeds leave the stack at once
                 active = [active[j] for j in running]
@@ -326,9 +305,7 @@ def _train_stack(config: RunConfig, folders: list[RunFolder], progress: bool) ->
     return [run.result for run in runs]
 
 
-def _end_episode(
-    run: _Seed, agent: EnsembleAgent, member: int, info: dict[str, Any], step: int, maps
-) -> None:
+def _end_episode(run: _Seed, agent: Agent, member: int, info: dict, step: int, maps) -> None:
     """A seed's end of an episode: its metrics row, then any evaluation and checkpoint due."""
     folder, episode = run.folder, run.episode
     run.successes.append(bool(info["is_success"]))
@@ -353,40 +330,30 @@ def _end_episode(
         )
     )
     evaluate_now, checkpoint_now = folder.evaluation_due(episode), folder.checkpoint_due(episode)
-    if not (evaluate_now or checkpoint_now):
-        return
-    single = agent.member_agent(member)
-    if evaluate_now:
-        folder.evaluation(
-            episode, step, evaluate(single.greedy_batch, run.config.env, maps, batched=True)
-        )
-    if checkpoint_now:
-        folder.checkpoint(single, episode, step)
+    if evaluate_now or checkpoint_now:
+        single = agent.member_agent(member)
+        if evaluate_now:
+            ev = evaluate(single.greedy_batch, run.config.env, maps, batched=True)
+            folder.evaluation(episode, step, ev)
+        if checkpoint_now:
+            folder.checkpoint(single, episode, step)
 
 
-def _resume_point(
-    runs: list[_Seed],
-    active: list[int],
-    agent: EnsembleAgent,
-    buffer: ReplayBuffer,
-    buffer_rngs: list[np.random.Generator],
-    step: int,
-) -> None:
+def _resume_point(runs, active, agent: Agent, buffer: ReplayBuffer, buffer_rngs, step) -> None:
     """Every running seed's ``resume.pt`` at this step (after its episode ends and resets)."""
     stack = [runs[i].config.train.seed for i in active]
     for j, i in enumerate(active):
-        run = runs[i]
         state = {
             "stack": stack,
-            "agent": agent.member_state_dict(j),
+            "agent": agent.state_dict(j),
             "buffer": buffer.row_state_dict(i),
             "buffer_rng": buffer_rngs[i].bit_generator.state,
-            **run.state(),
+            **runs[i].state(),
         }
-        run.folder.resume_checkpoint(step, state)
+        runs[i].folder.resume_checkpoint(step, state)
 
 
-def _postfix(runs: list[_Seed], agent: EnsembleAgent, rate: float) -> str:
+def _postfix(runs: list[_Seed], agent: Agent, rate: float) -> str:
     finished = [r for r in runs if r.successes]  # seeds with at least one episode
     if not finished:
         return ""
@@ -399,15 +366,3 @@ def _postfix(runs: list[_Seed], agent: EnsembleAgent, rate: float) -> str:
         f"return {returns:7.2f} steps {steps:4.1f} success {success:4.0%} {explore} "
         f"{running}{rate:,.0f} steps/s"
     )
-
-
-__all__ = [
-    "configure_torch",
-    "progress_bar",
-    "progress_of",
-    "seed_config",
-    "seed_everything",
-    "torch_settings",
-    "train_run",
-    "train_seeds",
-]
