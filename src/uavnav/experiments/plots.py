@@ -37,6 +37,11 @@ def save_figure(fig: plt.Figure, out: str | os.PathLike, dpi: int = 150) -> Path
         plt.close(fig)
 
 
+def hline(ax: plt.Axes, y: float, label: str, style="--", width=1.0, colour="black") -> None:
+    """A horizontal reference line (an optimum, a limit) with its legend label."""
+    ax.axhline(y, color=colour, linestyle=style, linewidth=width, label=label)
+
+
 FIXED_COLOUR, RANDOM_COLOUR = "#2b2b2b", "#d62728"
 
 
@@ -59,6 +64,9 @@ def draw_map(ax: plt.Axes, a: int, signal: np.ndarray, fixed: list[Cell], random
                     (x - 0.5, y - 0.5), 1, 1, facecolor=colour, edgecolor="white", linewidth=0.4
                 )
             )
+    ax.set_xlim(-0.5, a - 0.5)
+    ax.set_ylim(-0.5, a - 0.5)
+    ax.set_aspect("equal")
     return image
 
 
@@ -101,51 +109,28 @@ def plot_map(
             path_effects=[patheffects.withStroke(linewidth=3.6, foreground="black")],
         )
         handles.append(line)
-    (sx, sy), (gx, gy), (bx, by) = config.start, config.goal, config.base_station
-    handles.append(
-        ax.scatter(
-            [sx],
-            [sy],
-            s=160,
-            marker="s",
-            color="#2ca02c",
-            edgecolor="black",
-            zorder=5,
-            label=f"start {config.start}",
+    for cell, size, marker, colour, zorder, name in (
+        (config.start, 160, "s", "#2ca02c", 5, "start"),
+        (config.goal, 260, "*", "#ff7f0e", 5, "goal"),
+        (config.base_station, 70, "^", "#17becf", 6, "base station"),
+    ):
+        handles.append(
+            ax.scatter(
+                [cell[0]],
+                [cell[1]],
+                s=size,
+                marker=marker,
+                color=colour,
+                edgecolor="black",
+                zorder=zorder,
+                label=f"{name} {cell}",
+            )
         )
-    )
-    handles.append(
-        ax.scatter(
-            [gx],
-            [gy],
-            s=260,
-            marker="*",
-            color="#ff7f0e",
-            edgecolor="black",
-            zorder=5,
-            label=f"goal {config.goal}",
-        )
-    )
-    handles.append(
-        ax.scatter(
-            [bx],
-            [by],
-            s=70,
-            marker="^",
-            color="#17becf",
-            edgecolor="black",
-            zorder=6,
-            label=f"base station {config.base_station}",
-        )
-    )
     ax.set_xticks(range(a))
     ax.set_yticks(range(a))
     ax.tick_params(labelsize=7)
-    ax.set_xlim(-0.5, a - 0.5)
-    ax.set_ylim(-0.5, a - 0.5)
     ax.set_xlabel("x")
     ax.set_ylabel("y")
-    ax.set_aspect("equal")
     ax.set_title(title or f"UAVNav-v0 map ({a}x{a})", fontsize=10)
     ax.legend(
         handles=handles,
@@ -187,11 +172,8 @@ def plot_trajectories(
             else ("crash" if trajectories[i][-1] in env.obstacles else "time out")
         )
         ax.set_title(f"map {i}: {steps} steps, {end} (oracle {best.steps})", fontsize=9)
-        ax.set_xlim(-0.5, a - 0.5)
-        ax.set_ylim(-0.5, a - 0.5)
         ax.set_xticks([])
         ax.set_yticks([])
-        ax.set_aspect("equal")
         if i == 0:
             ax.legend(loc="lower right", fontsize=7)
     if title:
@@ -225,30 +207,12 @@ def plot_run_curves(runs: list[Path], title: str = "") -> plt.Figure:
                 evaluations["episode"], evaluations["success_rate"], marker="o", label=label
             )
     w = "/".join(str(v) for v in sorted(windows)) or "-"
-    ax_return.axhline(
-        float(np.mean(maps.oracle_return)),
-        color="black",
-        linestyle="--",
-        linewidth=1.0,
-        label=f"oracle optimum ({tc.eval_maps} held-out maps)",
-    )
-    ax_steps.axhline(
-        cfg.env.layout_shortest_path,
-        color="black",
-        linestyle="--",
-        linewidth=1.0,
-        label=f"shortest path ({cfg.env.layout_shortest_path} steps)",
-    )
-    ax_steps.axhline(
-        cfg.env.max_steps, color="grey", linestyle="-.", linewidth=0.9, label="step limit"
-    )
-    ax_heldout.axhline(
-        float(np.mean(maps.oracle_success)),
-        color="black",
-        linestyle="--",
-        linewidth=1.0,
-        label="oracle",
-    )
+    label = f"oracle optimum ({tc.eval_maps} held-out maps)"
+    hline(ax_return, float(np.mean(maps.oracle_return)), label)
+    label = f"shortest path ({cfg.env.layout_shortest_path} steps)"
+    hline(ax_steps, cfg.env.layout_shortest_path, label)
+    hline(ax_steps, cfg.env.max_steps, "step limit", style="-.", width=0.9, colour="grey")
+    hline(ax_heldout, float(np.mean(maps.oracle_success)), "oracle")
     for ax, name in (
         (ax_return, f"episode return ({w}-episode moving average)"),
         (ax_steps, f"steps per episode ({w}-episode moving average)"),

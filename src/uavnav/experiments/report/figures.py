@@ -77,11 +77,9 @@ def figure_curves(
 ) -> Path:
     """Fig. 3 (return) and Fig. 4 (steps): moving average per seed, mean over seeds and its
     95% bootstrap band, the oracle's optimum dashed."""
-    import matplotlib.pyplot as plt
+    from uavnav.experiments.plots import hline
 
-    from uavnav.experiments.plots import save_figure
-
-    fig, ax = plt.subplots(figsize=(8.5, 4.8))
+    fig, ax = _axes(4.8)
     windows = set()
     colours = group_colours(rep.agents)
     for agent in rep.agents:
@@ -101,50 +99,26 @@ def figure_curves(
             label=_curve_label(agent, rep, curves.shape[0]),
         )
         ax.fill_between(x, low, high, color=colour, alpha=0.2, linewidth=0)
-    if oracle is not None:
-        if column == "return":
-            ax.axhline(
-                oracle.optimal_return,
-                color="black",
-                linestyle="--",
-                linewidth=1.2,
-                label=f"oracle optimum: mean return {oracle.optimal_return:.1f} "
-                f"({oracle.maps} held-out maps)",
-            )
-        else:
-            ax.axhline(
-                oracle.shortest_path,
-                color="black",
-                linestyle="--",
-                linewidth=1.2,
-                label=f"shortest path ({oracle.shortest_path:g} steps)",
-            )
-            if abs(oracle.optimal_steps - oracle.shortest_path) > 1e-9:
-                ax.axhline(
-                    oracle.optimal_steps,
-                    color="black",
-                    linestyle=":",
-                    linewidth=1.0,
-                    label=f"oracle optimal policy ({oracle.optimal_steps:.1f} steps)",
-                )
-            ax.axhline(
-                oracle.max_steps,
-                color="grey",
-                linestyle="-.",
-                linewidth=0.9,
-                label=f"step limit T_max = {oracle.max_steps}",
-            )
-    if not windows:
-        _no_runs_note(ax)
+    if oracle is not None and column == "return":
+        hline(
+            ax,
+            oracle.optimal_return,
+            f"oracle optimum: mean return {oracle.optimal_return:.1f} "
+            f"({oracle.maps} held-out maps)",
+            width=1.2,
+        )
+    elif oracle is not None:
+        hline(
+            ax, oracle.shortest_path, f"shortest path ({oracle.shortest_path:g} steps)", width=1.2
+        )
+        if abs(oracle.optimal_steps - oracle.shortest_path) > 1e-9:
+            label = f"oracle optimal policy ({oracle.optimal_steps:.1f} steps)"
+            hline(ax, oracle.optimal_steps, label, style=":")
+        label = f"step limit T_max = {oracle.max_steps}"
+        hline(ax, oracle.max_steps, label, style="-.", width=0.9, colour="grey")
     w = "/".join(str(v) for v in sorted(windows)) or "-"
-    ax.set_title(
-        f"{title} ({w}-episode moving average; mean over seeds, 95% bootstrap CI)", fontsize=10
-    )
-    ax.set_xlabel("episode")
-    ax.set_ylabel(ylabel)
-    ax.grid(alpha=0.3)
-    _legend_below(ax)
-    return save_figure(fig, path)
+    title = f"{title} ({w}-episode moving average; mean over seeds, 95% bootstrap CI)"
+    return _save(fig, ax, path, bool(windows), title, ylabel)
 
 
 def _width(agent: str, rep: Reproduction | None = None) -> float:
@@ -183,6 +157,29 @@ def group_markers(groups: Sequence[str]) -> dict[str, str]:
     return {g: MARKER_CYCLE[i % len(MARKER_CYCLE)] for i, g in enumerate(groups)}
 
 
+def _axes(height: float):
+    """A report figure of one axes, ``height`` inches tall (matplotlib imported on first use)."""
+    import matplotlib.pyplot as plt
+
+    return plt.subplots(figsize=(8.5, height))
+
+
+def _save(fig, ax, path: Path, drawn: bool, title: str, ylabel: str, share=False) -> Path:
+    """A report figure's end: a note if nothing was drawn, the legend, the labels; saved."""
+    from uavnav.experiments.plots import save_figure
+
+    if not drawn:
+        _no_runs_note(ax)
+    _legend_below(ax)
+    if share:  # a share of maps or seeds
+        ax.set_ylim(-0.03, 1.03)
+    ax.set_title(title, fontsize=10)
+    ax.set_xlabel("episode")
+    ax.set_ylabel(ylabel)
+    ax.grid(alpha=0.3)
+    return save_figure(fig, path)
+
+
 def _no_runs_note(ax) -> None:
     """An empty figure's only content: say why it is empty."""
     ax.text(
@@ -210,11 +207,7 @@ def _legend_below(ax) -> None:
 
 def figure_heldout(rep: Reproduction, path: Path) -> Path:
     """Fig. 5: greedy success rate on the held-out maps over training (evaluations.csv)."""
-    import matplotlib.pyplot as plt
-
-    from uavnav.experiments.plots import save_figure
-
-    fig, ax = plt.subplots(figsize=(8.5, 4.0))
+    fig, ax = _axes(4.0)
     drawn = False
     colours, markers = group_colours(rep.agents), group_markers(rep.agents)
     for agent in rep.agents:
@@ -240,19 +233,11 @@ def figure_heldout(rep: Reproduction, path: Path) -> Path:
         )
         ax.fill_between(common, low, high, color=colour, alpha=0.2, linewidth=0)
         drawn = True
-    if not drawn:
-        _no_runs_note(ax)
-    _legend_below(ax)
-    ax.set_ylim(-0.03, 1.03)
-    ax.set_title(
+    title = (
         "Fig. 5: greedy success rate on the held-out maps during training "
-        "(mean over seeds, 95% bootstrap CI)",
-        fontsize=10,
+        "(mean over seeds, 95% bootstrap CI)"
     )
-    ax.set_xlabel("episode")
-    ax.set_ylabel("held-out success rate")
-    ax.grid(alpha=0.3)
-    return save_figure(fig, path)
+    return _save(fig, ax, path, drawn, title, "held-out success rate", share=True)
 
 
 GENERALISATION_FIGURE = "fig6_generalisation.png"
@@ -303,11 +288,7 @@ def figure_profiles(
 ) -> Path:
     """Fig. 7: per agent, the share of its seeds solved by each episode (a failed seed,
     censored at episodes + 1, never counts) with rliable's 95% bootstrap band over seeds."""
-    import matplotlib.pyplot as plt
-
-    from uavnav.experiments.plots import save_figure
-
-    fig, ax = plt.subplots(figsize=(8.5, 4.0))
+    fig, ax = _axes(4.0)
     colours = group_colours(rep.agents)
     done = {a: s for a, s in agents.items() if s.runs}
     last = max((s.episodes for s in done.values()), default=1)
@@ -325,16 +306,8 @@ def figure_profiles(
             label=_curve_label(agent, rep, len(times[agent])),
         )
         ax.fill_between(thresholds, low, high, step="post", color=colour, alpha=0.15, linewidth=0)
-    if not profiles:
-        _no_runs_note(ax)
-    _legend_below(ax)
-    ax.set_ylim(-0.03, 1.03)
-    ax.set_title(
+    title = (
         "Fig. 7: share of seeds solved (held-out success >= 95%) by each episode "
-        "(95% bootstrap CI over seeds)",
-        fontsize=10,
+        "(95% bootstrap CI over seeds)"
     )
-    ax.set_xlabel("episode")
-    ax.set_ylabel("share of seeds solved")
-    ax.grid(alpha=0.3)
-    return save_figure(fig, path)
+    return _save(fig, ax, path, bool(profiles), title, "share of seeds solved", share=True)
