@@ -47,6 +47,16 @@ def config_options(p: argparse.ArgumentParser) -> None:
     )
 
 
+def agent_option(p: argparse.ArgumentParser) -> None:
+    """``--agent``, optional: the agent whose config ``--config`` and ``--set`` change."""
+    p.add_argument(
+        "--agent",
+        choices=AGENT_CHOICES,
+        default=None,
+        help="which agent (default: agent.name of --config, else improved_noisy_dqn)",
+    )
+
+
 def run_config(args: argparse.Namespace, agent: str | None = None):
     """The RunConfig from ``--config`` (a preset's run tables too) and ``--set`` (and
     ``--agent``), validated."""
@@ -105,12 +115,23 @@ def backend_options(p: argparse.ArgumentParser) -> None:
     )
 
 
-def check_backend_options(args: argparse.Namespace) -> None:
-    """Refuse a non-positive ``--workers`` or ``--cpus-per-trial``."""
+def job_options(p: argparse.ArgumentParser, config: bool = True) -> None:
+    """The closing options of reproduce, sweep and tune: :func:`backend_options`, then
+    :func:`config_options` (unless not ``config``) and ``--no-progress``."""
+    backend_options(p)
+    if config:
+        config_options(p)
+    p.add_argument("--no-progress", action="store_true", help="no progress display")
+
+
+def check_job_options(args: argparse.Namespace) -> None:
+    """Refuse a non-positive ``--workers``, ``--cpus-per-trial`` or ``--episodes``."""
     if args.workers is not None and args.workers < 1:
         raise UsageError(f"--workers: must be at least 1, got {args.workers}")
     if args.cpus_per_trial is not None and not args.cpus_per_trial > 0:
         raise UsageError(f"--cpus-per-trial: must be positive, got {args.cpus_per_trial}")
+    if args.episodes is not None and args.episodes < 1:
+        raise UsageError(f"--episodes: must be at least 1, got {args.episodes}")
 
 
 def chosen_backend(args: argparse.Namespace):

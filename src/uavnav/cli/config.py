@@ -15,7 +15,7 @@ import inspect
 import textwrap
 
 from uavnav import config as C
-from uavnav.cli.common import AGENT_CHOICES, Parser, config_options, run_config
+from uavnav.cli.common import Parser, agent_option, config_options, run_config
 
 WIDTH = 100
 
@@ -35,12 +35,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         help="every field of every section, its value and its doc line, as TOML",
         description=cmd_config_show.__doc__,
     )
-    p.add_argument(
-        "--agent",
-        choices=AGENT_CHOICES,
-        default=None,
-        help="which agent (default: agent.name of --config, else improved_noisy_dqn)",
-    )
+    agent_option(p)
     config_options(p)
     p.set_defaults(func=cmd_config_show)
 

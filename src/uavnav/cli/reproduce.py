@@ -13,10 +13,9 @@ from uavnav.api.policies import seed_runs
 from uavnav.cli.common import (
     AGENT_CHOICES,
     UsageError,
-    backend_options,
-    check_backend_options,
+    check_job_options,
     chosen_backend,
-    config_options,
+    job_options,
     parse_seeds,
 )
 from uavnav.experiments.presets import preset_names
@@ -61,8 +60,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         metavar="SECTION.FIELD=VALUE",
         help="override a config field for every group (repeatable; a variant's own settings win)",
     )
-    backend_options(p)
-    p.add_argument("--no-progress", action="store_true", help="no progress display")
+    job_options(p, config=False)
     p.set_defaults(func=cmd_reproduce)
 
     p = subparsers.add_parser(
@@ -94,9 +92,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         help="episodes per run (default: train.episodes of --config, else 5000)",
     )
     p.add_argument("--out", required=True, metavar="DIR", help="the sweep folder")
-    backend_options(p)
-    config_options(p)
-    p.add_argument("--no-progress", action="store_true", help="no progress display")
+    job_options(p)
     p.set_defaults(func=cmd_sweep)
 
     p = subparsers.add_parser(
@@ -117,9 +113,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     """Run the groups (agents, or a preset's variants) x seeds x episodes of a preset in
     parallel (local worker processes or Ray tasks) and write DIR/report.md with its figures.
     Rerunning on the same folder skips finished runs."""
-    check_backend_options(args)
-    if args.episodes is not None and args.episodes < 1:
-        raise UsageError(f"--episodes: must be at least 1, got {args.episodes}")
+    check_job_options(args)
     seeds = parse_seeds(args.seeds) if args.seeds is not None else None
     agents = None
     if args.agents is not None:
@@ -134,9 +128,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     --grid options) x seeds, each point a run group DIR/runs/POINT/seed-S/, on local worker
     processes or Ray tasks, and write DIR/report.md ranking the points. Rerunning on the same
     folder skips finished points and resumes interrupted ones."""
-    check_backend_options(args)
-    if args.episodes is not None and args.episodes < 1:
-        raise UsageError(f"--episodes: must be at least 1, got {args.episodes}")
+    check_job_options(args)
     seeds = parse_seeds(args.seeds)
     sections = read_config_file(args.config, args.agent) if args.config else {}
     episodes = args.episodes

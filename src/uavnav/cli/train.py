@@ -10,8 +10,8 @@ from uavnav.api import prepare_run_folders
 from uavnav.api.policies import seed_runs
 from uavnav.api.runs import train_runs
 from uavnav.cli.common import (
-    AGENT_CHOICES,
     UsageError,
+    agent_option,
     config_options,
     parse_seeds,
     run_config,
@@ -27,12 +27,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         help="train one agent on UAVNav-v0 and write a run folder",
         description=cmd_train.__doc__,
     )
-    p.add_argument(
-        "--agent",
-        choices=AGENT_CHOICES,
-        default=None,
-        help="which agent (default: agent.name of --config, else improved_noisy_dqn)",
-    )
+    agent_option(p)
     p.add_argument(
         "--episodes",
         type=int,

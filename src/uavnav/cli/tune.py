@@ -3,15 +3,12 @@
 from __future__ import annotations
 
 import argparse
-import functools
 
 from uavnav.api import read_config_file
 from uavnav.cli.common import (
-    UsageError,
-    backend_options,
-    check_backend_options,
+    check_job_options,
     chosen_backend,
-    config_options,
+    job_options,
     parse_seeds,
 )
 from uavnav.experiments.storage import storage_errors
@@ -125,34 +122,22 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--sampler-seed", type=int, default=0, metavar="S", help="seed of the sampler (default 0)"
     )
-    backend_options(p)
-    config_options(p)
-    p.add_argument("--no-progress", action="store_true", help="no progress display")
+    job_options(p)
     p.set_defaults(func=cmd_tune)
 
 
-def _storage_masked(command):
-    """``command``'s errors with the password of ``--storage`` masked (a database error as one
-    line naming --storage)."""
-
-    @functools.wraps(command)
-    def run(args: argparse.Namespace) -> int:
-        with storage_errors(args.storage):
-            return command(args)
-
-    return run
-
-
-@_storage_masked
 def cmd_tune(args: argparse.Namespace) -> int:
     """Tune one agent's settings: an Optuna study (seeded TPE, a pruner fed by the held-out
     evaluations) whose every trial trains the sampled config on the tuning seeds for the episode
     budget. Writes DIR/AGENT/best.toml (a config train --config reads) and DIR/report.md with
     every agent's study in the folder. Rerunning continues the study; a killed trial is run
     again."""
-    check_backend_options(args)
-    if args.episodes < 1:
-        raise UsageError(f"--episodes: must be at least 1, got {args.episodes}")
+    with storage_errors(args.storage):  # the password of --storage masked in every error
+        return _tune(args)
+
+
+def _tune(args: argparse.Namespace) -> int:
+    check_job_options(args)
     study = prepare(
         args.agent,
         args.out,
