@@ -1,37 +1,8 @@
-"""``uavnav reproduce``: the paper's experiment (agents x seeds x episodes) in one command.
+"""``uavnav reproduce``: the runs of a preset (agents, or variant groups, x seeds x episodes)
+into one folder, then its report.
 
-A preset is a TOML file (``uavnav/configs/NAME.toml`` or any path) with a ``[reproduce]``
-table (``agents``, ``seeds``, ``episodes``; the agents default to the paper's four, and the
-Stable-Baselines3 baselines may be listed too) and optional ``[env]``, ``[agent]``, ``[train]``,
-``[sb3]`` tables applied to every agent (each agent's own defaults fill the rest),
-``[agent_overrides.NAME]`` tables for one agent only, and ``configs = { NAME = "FILE" }`` in
-``[reproduce]``: a config file per agent (relative to the preset) whose ``[agent]`` and
-``[sb3]`` tables that agent's runs take, e.g. the ``best.toml`` of its tuning study, and
-``about``: one line saying what the plan is.
-
-The runs come in *groups*, one folder ``runs/GROUP/`` each. In an ordinary preset a group is
-an agent (group = agent name). A preset may instead list ``[variants.NAME]`` tables, each a
-group with ``agent = "..."``, optional ``set = ["agent.residual=false", ...]`` (``--set``-style
-overrides of this group only, applied after every other setting, ``--set`` included) and
-optional ``removes = "..."`` (what it takes away from the reference, in plain words), plus
-``reference = "NAME"`` (the group the others are compared with) and ``kind`` (``ablation``,
-the default with a reference, else ``sweep``) in ``[reproduce]``. ``uavnav sweep`` builds such
-a preset from a grid (:mod:`uavnav.experiments.sweep`).
-
-The folder it writes::
-
-    DIR/reproduce.json              what ran (kind, groups, seeds, episodes), when, with which
-                                    versions, on which machine
-    DIR/runs/GROUP/seed-S/          one ordinary run folder per (group, seed)
-    DIR/report.md, DIR/figures/     the report, rebuilt by ``uavnav plot DIR`` from the runs
-    DIR/results.json                every finished run's numbers (what the tables aggregate)
-    DIR/NAME/                       optional: another reproduction of the same agents (e.g. at
-                                    their defaults), compared with this one in its report
-
-Rerunning the same command on the same folder skips finished runs (those with a
-``summary.json``) and continues unfinished ones from their last resume checkpoint
-(``checkpoints/resume.pt``; bit-identical to an uninterrupted run); a run killed before its
-first checkpoint starts again from episode 1. The runs go to a backend
+The preset format, the folder it writes and how a rerun continues (finished runs skipped,
+unfinished ones resumed) are in ``docs/reproducing.md``. The runs go to a backend
 (:mod:`uavnav.experiments.backends`): local worker processes, or Ray tasks.
 """
 

@@ -1,27 +1,11 @@
 """``uavnav tune``: an Optuna study of one agent's settings, the same budget for every agent.
 
-A study samples an agent's search space (:mod:`uavnav.experiments.spaces`) with a seeded TPE
-sampler, its first trial the agent's shipped defaults; each trial trains the sampled config on
-the tuning seeds for the episode budget, evaluating the greedy policy on the tuning maps every
-``eval_every`` episodes (a pruner, when one is asked for, stops a trial whose curve so far is
-clearly behind). The objective (:func:`score`, ``docs/tuning.md``) is the area under the
-held-out success curve over the budget, so it rewards learning early and staying learnt. The
-search stops at ``--max-trials`` finished trials, or earlier once the expected best score
-(:mod:`uavnav.experiments.expected_max`) gains less than ``--min-gain`` over the last doubling
-of trials; then its top 3 trials are re-scored on the validation seeds and the best of those
-is chosen::
-
-    DIR/study.log                   Optuna's journal storage: every agent's study in one file
-    DIR/AGENT/best.toml             the chosen trial's settings (``uavnav train --config``)
-    DIR/AGENT/trials/NNNN/seed-S/   each trial's run folders (no checkpoints or TensorBoard)
-    DIR/AGENT/validation/NNNN/      the top trials' runs on the validation seeds
-    DIR/report.md, DIR/figures/     the budget per agent, best trials, expected best, histories
-
-Rerunning the command continues the study until its stopping rule holds (finished trials are
-completed or pruned ones). A trial whose worker died (killed, interrupted, the machine gone)
-is marked failed and queued again with the same settings; nothing else is lost. Several
-workers, local processes (``--workers``), Ray tasks (``--backend ray``) or processes on other
-machines given the same ``--storage`` database URL, share one study.
+A seeded TPE sampler draws the agent's search space (:mod:`uavnav.experiments.spaces`), its
+first trial the shipped defaults; each trial trains on the tuning seeds for the episode budget
+and is scored by the area under its held-out success curve (:func:`score`). The search stops
+at ``--max-trials`` or once the expected best score gains less than ``--min-gain``; its top
+trials are then re-scored on the validation seeds. The protocol, the folder it writes and how
+workers share and recover a study are in ``docs/tuning.md``.
 
 Optuna is imported inside the functions that use it (it is slow to import and the command line
 loads this module); so is Ray, by :mod:`uavnav.experiments.backends`.
@@ -545,11 +529,13 @@ def trial_score(trial, episodes: int) -> float:
 
 def finished_scores(study_obj, episodes: int) -> list[float]:
     """:func:`trial_score` of every finished trial, in trial order."""
-    return [
-        trial_score(t, episodes)
-        for t in study_obj.get_trials(deepcopy=False)
-        if t.state.name in ("COMPLETE", "PRUNED")
-    ]
+    return [trial_score(t, episodes) for t in finished_trials(study_obj)]
+
+
+def finished_trials(study_obj) -> list:
+    """The completed and pruned trials, in trial order."""
+    trials = study_obj.get_trials(deepcopy=False)
+    return [t for t in trials if t.state.name in ("COMPLETE", "PRUNED")]
 
 
 def stopped(study: Study, study_obj) -> dict[str, Any] | None:
@@ -631,38 +617,33 @@ class _Pruning:
 def run_trial(study: Study, trial, values: Mapping[str, Any]) -> float:
     """Train the config of one trial's ``values`` on the tuning seeds; its score over the whole
     budget."""
-    config = study.config(values)
     folder = study.agent_dir / "trials" / f"{trial.number:04d}"
-    outs = [folder / f"seed-{s}" for s in study.budget.seeds]
     hook = _Pruning(trial, study)
-    clock = _CoreClock()
+    start = _core_seconds()
     try:
-        train_runs(
-            config, study.budget.seeds, outs, progress=False, tensorboard=False, on_evaluation=hook
-        )
+        _train(study.config(values), study.budget.seeds, folder, hook)
     finally:
-        trial.set_user_attr("core_s", clock())
-        for out in outs:  # the logs stay; the weights are not needed to compare trials
-            shutil.rmtree(out / "checkpoints", ignore_errors=True)
+        trial.set_user_attr("core_s", _core_seconds() - start)
     return hook._record(study.budget.episodes)["value"]
 
 
-class _CoreClock:
-    """Core-seconds (CPU time of this process's threads and its waited-for children) since
-    it was made."""
+def _train(config: C.RunConfig, seeds: Sequence[int], folder: Path, hook) -> None:
+    """Train ``config`` on ``seeds`` into ``folder/seed-S`` without TensorBoard; the logs stay,
+    the checkpoints go (comparing trials needs no weights)."""
+    outs = [folder / f"seed-{s}" for s in seeds]
+    try:
+        train_runs(config, seeds, outs, progress=False, tensorboard=False, on_evaluation=hook)
+    finally:
+        for out in outs:
+            shutil.rmtree(out / "checkpoints", ignore_errors=True)
 
-    def __init__(self) -> None:
-        self.start = self._now()
 
-    @staticmethod
-    def _now() -> float:
-        import resource  # POSIX only: imported where the core clock runs
+def _core_seconds() -> float:
+    """CPU time of this process's threads and its waited-for children so far."""
+    import resource  # POSIX only: imported where the core clock runs
 
-        children = resource.getrusage(resource.RUSAGE_CHILDREN)
-        return time.process_time() + children.ru_utime + children.ru_stime
-
-    def __call__(self) -> float:
-        return self._now() - self.start
+    children = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return time.process_time() + children.ru_utime + children.ru_stime
 
 
 # ---------------------------------------------------------------------------------- validation
@@ -717,24 +698,18 @@ def validate_trial(study: Study, number: int) -> dict[str, Any] | None:
     seeds = study.budget.validation_seeds
     folder = study.agent_dir / "validation" / f"{number:04d}"
     shutil.rmtree(folder, ignore_errors=True)  # an interrupted re-scoring starts again
-    outs = [folder / f"seed-{x}" for x in seeds]
     curves: dict[int, list[tuple[int, Evaluation]]] = {x: [] for x in seeds}
-    clock = _CoreClock()
+    start = _core_seconds()
 
     def hook(seed: int, episode: int, env_steps: int, ev: Evaluation) -> None:
         curves[seed].append((episode, ev))
         beat()
 
-    train_runs(
-        study.config(trial.params), seeds, outs, progress=False, tensorboard=False,
-        on_evaluation=hook,
-    )  # fmt: skip
-    for out in outs:
-        shutil.rmtree(out / "checkpoints", ignore_errors=True)
+    _train(study.config(trial.params), seeds, folder, hook)
     result = {
         **score(curves, study.budget.episodes),
         "seeds": list(seeds),
-        "core_s": clock(),
+        "core_s": _core_seconds() - start,
         "search_value": trial.value,
     }
     s.set_user_attr(validation_key(number), result)
@@ -839,9 +814,7 @@ def study_summary(study_obj) -> dict[str, Any]:
     report all read this): trials by state, episodes trained (each finished trial's last
     evaluated episode x the seeds), its trials' wall time, and the best trial."""
     n = _counts(study_obj)
-    finished = [
-        t for t in study_obj.get_trials(deepcopy=False) if t.state.name in ("COMPLETE", "PRUNED")
-    ]
+    finished = finished_trials(study_obj)
     budget = study_obj.user_attrs.get("budget", {})
     return {
         "agent": study_obj.study_name,
@@ -926,6 +899,7 @@ __all__ = [
     "LatePruner",
     "default_values",
     "finished_scores",
+    "finished_trials",
     "stopped",
     "top_trials",
     "trial_score",

@@ -25,6 +25,7 @@ from uavnav.experiments.tune import (
     TUNING_EVAL_SEED,
     VALIDATED,
     finished_scores,
+    finished_trials,
     study_summary,
     top_trials,
 )
@@ -102,10 +103,7 @@ def expected_best(study) -> dict[str, Any]:
     k = 1..n, and the mean core-hours of a trial."""
     episodes = study.user_attrs.get("budget", {}).get("episodes", 1)
     scores = finished_scores(study, episodes)
-    finished = [
-        t for t in study.get_trials(deepcopy=False) if t.state.name in ("COMPLETE", "PRUNED")
-    ]
-    core_h = sum(trial_core_s(t) for t in finished) / 3600
+    core_h = sum(trial_core_s(t) for t in finished_trials(study)) / 3600
     return {
         "agent": study.study_name,
         "scores": scores,
@@ -192,11 +190,7 @@ def write_tuning_report(folder: str | Path, storage_url: str | None = None) -> P
     curves = [expected_best(s) for s in studies]
     for r, c in zip(rows, curves, strict=True):
         b, best = r["budget"], r["best"]
-        best_cells = (
-            "-",
-            "-",
-            "-",
-        )
+        best_cells = ("-", "-", "-")
         if best is not None:
             best_cells = (
                 f"{best.value:.3f} (trial {best.number})",
