@@ -14,6 +14,7 @@ module, and starts faster without them."""
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import gzip
 import json
@@ -21,6 +22,7 @@ import lzma
 import math
 import os
 import warnings
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -187,25 +189,36 @@ def _rliable_estimate(data, func, confidence: float, reps: int, seed: int):
     resampled independently); returns (point, [low, high])."""
     from rliable import library
 
-    # rliable's bootstraps draw their resamples from numpy's global generator (update_indices
-    # calls np.random.choice; random_state seeds only arch's own draws), so the global
-    # generator is seeded here, and put back as it was afterwards
+    with _global_seed(seed):
+        point, ci = library.get_interval_estimates(
+            {"x": data},
+            func,
+            reps=reps,
+            confidence_interval_size=confidence,
+            random_state=np.random.RandomState(seed),  # noqa: NPY002
+        )
+    return np.asarray(point["x"], dtype=np.float64), np.asarray(ci["x"], dtype=np.float64)
+
+
+@contextlib.contextmanager
+def _global_seed(seed: int) -> Iterator[None]:
+    """numpy's global generator seeded inside, put back as it was afterwards: rliable's
+    bootstraps draw their resamples from it (``random_state`` seeds only arch's own draws)."""
     saved = np.random.get_state()  # noqa: NPY002
     np.random.seed(seed)  # noqa: NPY002
     try:
         with warnings.catch_warnings():
             # arch deprecates the RandomState that rliable hands it; the numbers are unaffected
             warnings.simplefilter("ignore", FutureWarning)
-            point, ci = library.get_interval_estimates(
-                {"x": data},
-                func,
-                reps=reps,
-                confidence_interval_size=confidence,
-                random_state=np.random.RandomState(seed),  # noqa: NPY002
-            )
+            yield
     finally:
         np.random.set_state(saved)  # noqa: NPY002
-    return np.asarray(point["x"], dtype=np.float64), np.asarray(ci["x"], dtype=np.float64)
+
+
+def _percentiles(samples: np.ndarray, confidence: float, axis=None):
+    """The ends of the central ``confidence`` interval of ``samples`` (percentile method)."""
+    tail = 100 * (1 - confidence) / 2
+    return np.percentile(samples, [tail, 100 - tail], axis=axis)
 
 
 def bootstrap_band(
@@ -219,11 +232,8 @@ def bootstrap_band(
     mean = curves.mean(axis=0)
     if n < 2:
         return mean, mean.copy(), mean.copy()
-    rng = np.random.default_rng(seed)
-    weights = rng.multinomial(n, np.full(n, 1.0 / n), size=reps) / n  # [reps, seeds]
-    means = weights @ curves
-    tail = 100 * (1 - confidence) / 2
-    low, high = np.percentile(means, [tail, 100 - tail], axis=0)
+    means = _bootstrap_means(curves, reps, np.random.default_rng(seed))  # [reps, episodes]
+    low, high = _percentiles(means, confidence, axis=0)
     return mean, low, high
 
 
@@ -234,7 +244,7 @@ def _finite(values) -> np.ndarray:
 
 
 def _bootstrap_means(values: np.ndarray, reps: int, rng: np.random.Generator) -> np.ndarray:
-    """``reps`` means of resamples (with replacement) of ``values``."""
+    """``reps`` means of resamples (with replacement) of ``values`` (of its rows, if 2-D)."""
     n = len(values)
     weights = rng.multinomial(n, np.full(n, 1.0 / n), size=reps) / n  # [reps, n]
     return weights @ values
@@ -248,10 +258,7 @@ def mean_interval(
     x = _finite(values)
     if x.size == 0:
         return None
-    rng = np.random.default_rng(seed)
-    means = _bootstrap_means(x, reps, rng)
-    tail = 100 * (1 - confidence) / 2
-    low, high = np.percentile(means, [tail, 100 - tail])
+    low, high = _percentiles(_bootstrap_means(x, reps, np.random.default_rng(seed)), confidence)
     point = float(x.mean())
     return Interval(point, min(float(low), point), max(float(high), point), int(x.size))
 
@@ -267,8 +274,7 @@ def difference_interval(
         return None
     rng = np.random.default_rng(seed)
     diffs = _bootstrap_means(x, reps, rng) - _bootstrap_means(y, reps, rng)
-    tail = 100 * (1 - confidence) / 2
-    low, high = np.percentile(diffs, [tail, 100 - tail])
+    low, high = _percentiles(diffs, confidence)
     point = float(x.mean() - y.mean())
     return Interval(
         point, min(float(low), point), max(float(high), point), int(min(x.size, y.size))
@@ -466,20 +472,14 @@ def performance_profile(
         values = _finite(values)
         if values.size == 0:
             continue
-        saved = np.random.get_state()  # noqa: NPY002
-        np.random.seed(seed + k)  # noqa: NPY002  (rliable draws from the global generator)
-        try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", FutureWarning)  # arch's RandomState notice
-                profile, band = library.create_performance_profile(
-                    {"x": values[:, None]},
-                    thresholds,
-                    custom_profile_func=solved_by,
-                    reps=reps,
-                    confidence_interval_size=confidence,
-                )
-        finally:
-            np.random.set_state(saved)  # noqa: NPY002
+        with _global_seed(seed + k):
+            profile, band = library.create_performance_profile(
+                {"x": values[:, None]},
+                thresholds,
+                custom_profile_func=solved_by,
+                reps=reps,
+                confidence_interval_size=confidence,
+            )
         share = np.asarray(profile["x"], dtype=np.float64)
         low = np.minimum(band["x"][0], share)
         high = np.maximum(band["x"][1], share)

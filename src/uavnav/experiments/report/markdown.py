@@ -33,20 +33,36 @@ from uavnav.experiments.report.metrics import (
     _value,
 )
 
-#: the columns shared by the per-agent and the per-seed results tables
-RESULT_COLUMNS = (
-    "final return",
-    "final steps",
-    "episodes to bound",
-    "best moving average",
-    "success",
-    "collision",
-    "return variance",
-    "near limit",
-    "held-out success",
-    "held-out steps",
-    "held-out optimality gap",
+#: the columns shared by the per-agent and the per-seed results tables: (heading, field, its
+#: digits or "%"); the field None is the episodes to the bound
+RESULTS = (
+    ("final return", "final_return", 2),
+    ("final steps", "final_steps", 1),
+    ("episodes to bound", None, 0),
+    ("best moving average", "best_average", 1),
+    ("success", "final_success", "%"),
+    ("collision", "final_collision", "%"),
+    ("return variance", "return_variance", 1),
+    ("near limit", "near_limit", "%"),
+    ("held-out success", "heldout_success", "%"),
+    ("held-out steps", "heldout_steps", 1),
+    ("held-out optimality gap", "heldout_gap", 2),
 )
+RESULT_COLUMNS = tuple(heading for heading, _, _ in RESULTS)
+
+
+def _result_cells(x, bound: str, cell) -> list[str]:
+    """The RESULT_COLUMNS cells of an agent's stats (``cell``: :func:`_fmt` of its intervals)
+    or of one run's (:func:`_value` of its numbers); ``bound``: the episodes to the bound."""
+    cells = []
+    for _, name, digits in RESULTS:
+        if name is None:
+            cells.append(bound)
+        elif digits == "%":
+            cells.append(cell(getattr(x, name), percent=True))
+        else:
+            cells.append(cell(getattr(x, name), digits))
+    return cells
 
 
 @dataclass
@@ -439,23 +455,7 @@ def _section_results(ctx: _Context) -> list[str]:
         if s.n == 0:
             rows.append([label(agent), "0"] + ["n/a"] * 11)
             continue
-        rows.append(
-            [
-                label(agent),
-                str(s.n),
-                _fmt(s.final_return, 2),
-                _fmt(s.final_steps, 1),
-                _bound_text(s),
-                _fmt(s.best_average, 1),
-                _fmt(s.final_success, percent=True),
-                _fmt(s.final_collision, percent=True),
-                _fmt(s.return_variance, 1),
-                _fmt(s.near_limit, percent=True),
-                _fmt(s.heldout_success, percent=True),
-                _fmt(s.heldout_steps, 1),
-                _fmt(s.heldout_gap, 2),
-            ]
-        )
+        rows.append([label(agent), str(s.n), *_result_cells(s, _bound_text(s), _fmt)])
     lines += _table(
         ["group" if ctx.rep.variants else "agent", "seeds", *RESULT_COLUMNS],
         rows,
@@ -472,17 +472,9 @@ def _section_results(ctx: _Context) -> list[str]:
                 [
                     str(r.seed),
                     str(r.episodes),
-                    _value(r.final_return),
-                    _value(r.final_steps, 1),
-                    str(r.bound_episode) if r.bound_episode is not None else "never",
-                    _value(r.best_average, 1),
-                    _value(r.final_success, percent=True),
-                    _value(r.final_collision, percent=True),
-                    _value(r.return_variance, 1),
-                    _value(r.near_limit, percent=True),
-                    _value(r.heldout_success, percent=True),
-                    _value(r.heldout_steps, 1),
-                    _value(r.heldout_gap),
+                    *_result_cells(
+                        r, "never" if r.bound_episode is None else str(r.bound_episode), _value
+                    ),
                     _value(r.wall_time, 0),
                 ]
                 for r in s.runs
