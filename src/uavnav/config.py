@@ -230,25 +230,42 @@ class AgentConfig:
             )
 
 
+#: the paper's DQN (Double DQN: the same with double = true)
+_DQN = dict(
+    network="mlp",
+    exploration="epsilon",
+    double=False,
+    target_update="hard",
+    loss_smoothing=1.0,
+    lr_schedule="constant",
+)
+#: SB3's DQN defaults in our field names (see the SB3 baselines below)
+_SB3_DQN = dict(
+    network="mlp",
+    exploration="epsilon",
+    double=False,
+    loss="huber",
+    loss_smoothing=1.0,
+    lr_schedule="constant",
+    lr=1e-4,
+    gamma=0.99,
+    buffer_size=1_000_000,
+    learning_starts=100,
+    batch_size=32,
+    train_every=4,
+    gradient_steps=1,
+    target_update="hard",
+    target_update_every=10_000,
+    eps_start=1.0,
+    eps_end=0.05,
+    eps_decay_steps=20_000,  # exploration_fraction 0.1
+    grad_clip=10.0,
+)
 #: What each agent is, as overrides of AgentConfig's fields (the table of docs/agents.md,
 #: "Each agent's defaults", is generated from it).
 AGENT_DEFAULTS: dict[str, dict[str, Any]] = {
-    "dqn": dict(
-        network="mlp",
-        exploration="epsilon",
-        double=False,
-        target_update="hard",
-        loss_smoothing=1.0,
-        lr_schedule="constant",
-    ),
-    "double_dqn": dict(
-        network="mlp",
-        exploration="epsilon",
-        double=True,
-        target_update="hard",
-        loss_smoothing=1.0,
-        lr_schedule="constant",
-    ),
+    "dqn": _DQN,
+    "double_dqn": {**_DQN, "double": True},
     "noisy_dqn": dict(
         network="noisy",
         exploration="noise",
@@ -294,48 +311,15 @@ AGENT_DEFAULTS: dict[str, dict[str, Any]] = {
         batch_size=64,
         grad_clip=0.5,
     ),
-    "sb3_dqn": dict(
-        network="mlp",
-        exploration="epsilon",
-        double=False,
-        loss="huber",
-        loss_smoothing=1.0,
-        lr_schedule="constant",
-        lr=1e-4,
-        gamma=0.99,
-        buffer_size=1_000_000,
-        learning_starts=100,
-        batch_size=32,
-        train_every=4,
-        gradient_steps=1,
-        target_update="hard",
-        target_update_every=10_000,
-        eps_start=1.0,
-        eps_end=0.05,
-        eps_decay_steps=20_000,  # exploration_fraction 0.1
-        grad_clip=10.0,
-    ),
-    "sb3_qrdqn": dict(
-        network="mlp",
-        exploration="epsilon",
-        double=False,
-        loss="huber",  # the quantile Huber loss
-        loss_smoothing=1.0,
-        lr_schedule="constant",
-        lr=5e-5,
-        gamma=0.99,
-        buffer_size=1_000_000,
-        learning_starts=100,
-        batch_size=32,
-        train_every=4,
-        gradient_steps=1,
-        target_update="hard",
-        target_update_every=10_000,
-        eps_start=1.0,
-        eps_end=0.01,
-        eps_decay_steps=1_000,  # exploration_fraction 0.005
-        grad_clip=0.0,  # max_grad_norm None
-    ),
+    "sb3_dqn": _SB3_DQN,
+    # sb3-contrib's QR-DQN: DQN's defaults but these (its loss: the quantile Huber loss)
+    "sb3_qrdqn": {
+        **_SB3_DQN,
+        "lr": 5e-5,
+        "eps_end": 0.01,
+        "eps_decay_steps": 1_000,  # exploration_fraction 0.005
+        "grad_clip": 0.0,  # max_grad_norm None
+    },
 }
 
 _SB3_SHARED = ("name", "encoding", "hidden", "lr", "gamma", "batch_size", "grad_clip", "device")
