@@ -17,6 +17,7 @@ import os
 import sys
 from collections.abc import Iterator
 from pathlib import Path
+from unittest import mock
 
 from uavnav.cli import build_parser
 
@@ -28,19 +29,10 @@ PAGE = Path("docs/cli.md")
 @contextlib.contextmanager
 def fixed_terminal() -> Iterator[None]:
     """argparse formats for a ``WIDTH``-column terminal without colour while inside."""
-    keys = ("COLUMNS", "NO_COLOR", "FORCE_COLOR", "PYTHON_COLORS")
-    saved = {k: os.environ.get(k) for k in keys}
-    os.environ.update(COLUMNS=str(WIDTH), NO_COLOR="1")
-    os.environ.pop("FORCE_COLOR", None)
-    os.environ.pop("PYTHON_COLORS", None)
-    try:
+    with mock.patch.dict(os.environ, COLUMNS=str(WIDTH), NO_COLOR="1"):  # restored after
+        os.environ.pop("FORCE_COLOR", None)
+        os.environ.pop("PYTHON_COLORS", None)
         yield
-    finally:
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
 
 
 def commands(parser: argparse.ArgumentParser) -> list[tuple[str, argparse.ArgumentParser]]:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-from typing import Any
 
 import gymnasium as gym
 
@@ -44,13 +43,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=cmd_map)
 
 
-def _make_env(env_config, **kwargs: Any):
-    return gym.make("uavnav/UAVNav-v0", config=env_config, **kwargs).unwrapped
-
-
 def cmd_map(args: argparse.Namespace) -> int:
     """Draw the map of one episode (the paper's Fig. 1) with the oracle's optimal path."""
-    env = _make_env(run_config(args).env, render_mode="ansi")
+    env = gym.make("uavnav/UAVNav-v0", config=run_config(args).env, render_mode="ansi").unwrapped
     env.reset(seed=args.seed)
     solution = oracle.solve_env(env, gamma=args.gamma)
     cfg = env.config
