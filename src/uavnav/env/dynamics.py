@@ -116,15 +116,7 @@ class MapTabulator:
         terms[..., 5] = hinge[..., nxt]
         terms[..., 6] = signal[..., nxt] - config.sigma_min  # reward_terms' phi6, phi7
         reward = step_reward(terms, goal, collision, self._d_prev, self._d_new, config)
-        return MapTables(
-            occupancy=occ,
-            signal=signal,
-            hinge=hinge,
-            collision=collision,
-            goal=goal,
-            terms=terms,
-            reward=reward,
-        )
+        return MapTables(occ, signal, hinge, collision, goal, terms, reward)
 
     def with_obstacles(self, cells: np.ndarray) -> MapTables:
         """The tables of the config's fixed layout plus obstacles at ``cells`` (``[k, 2]``),
@@ -164,15 +156,7 @@ class MapTabulator:
         goal.reshape(-1)[pairs] = goal_p
         terms.reshape(-1, N_TERMS)[pairs] = terms_p
         reward.reshape(-1)[pairs] = reward_p
-        return MapTables(
-            occupancy=occ,
-            signal=signal,
-            hinge=hinge,
-            collision=collision,
-            goal=goal,
-            terms=terms,
-            reward=reward,
-        )
+        return MapTables(occ, signal, hinge, collision, goal, terms, reward)
 
     def near_fields(self, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Where obstacles added to the fixed layout change sigma and phi6, and to what.
