@@ -1,13 +1,22 @@
 """The cost of one tuning trial-seed: a trial's seeds as single runs against the same seeds
 stacked in one run (``uavnav.api.runs.train_runs``, as ``uavnav tune`` trains a trial), all
-in this run, in core-seconds (process CPU time) and wall seconds per trial-seed.
+in this run, in core-seconds (process CPU time) per trial-seed, split into where it goes.
 
     .venv/bin/python bench/trial_cost.py [--config src/uavnav/configs/tuned/dqn.toml]
-        [--episodes 600] [--stacks 3 6] [--profile PROFILE.txt]
+        [--episodes 600] [--singles 3] [--stacks 3 6] [--profile PROFILE.txt]
 
 Each run has a tuning trial's settings (a held-out evaluation every 250 episodes on 30 maps of
-the tuning maps' seed, no checkpoints, no TensorBoard) and one torch thread. ``--profile``
-also writes cProfile's table (by cumulative time) of one short stacked run.
+the tuning maps' seed, no checkpoints, no TensorBoard) and one torch thread. The split times
+the calls of the run itself (CPU time inside each): the gradient steps (``learn``, with the
+replay batch's sampling), acting (``act``), env stepping, the held-out evaluations, and the
+rest (the loop's own Python, the observation writes, the run folder). ``--profile`` also
+writes cProfile's table (by cumulative time) of one short stacked run.
+
+Last, the floor of the gradient step: ``learn`` on random replay batches of the same config at
+each stack size, its CPU time per seed-step against the time its matrix products take under
+the time its matrix products' floating-point operations (counted by PyTorch's profiler) take
+at the rate this core runs a layer-shaped ``baddbmm`` alone (``GEMM``: the arithmetic no exact
+step can skip). ``learn / GEMM`` at one seed bounds what stacking can save on the gradient steps.
 """
 
 from __future__ import annotations
@@ -18,11 +27,23 @@ import io
 import pstats
 import tempfile
 import time
+from collections import defaultdict
+from contextlib import contextmanager
 from pathlib import Path
 
+import torch
+from torch.profiler import ProfilerActivity, profile
+
+from stacked_floor import GEMM_OPS, stacked_batches
 from uavnav import config as C
+from uavnav.agents.buffer import ReplayBuffer
+from uavnav.agents.variants import Agent
 from uavnav.api.runs import train_runs
+from uavnav.env.uavnav_env import UAVNavEnv
 from uavnav.experiments.tune import TUNING_EVAL_SEED
+from uavnav.training import loop
+
+PARTS = ("learn", "act", "env", "evaluate")
 
 
 def trial_config(path: str, episodes: int) -> C.RunConfig:
@@ -40,12 +61,90 @@ def trial_config(path: str, episodes: int) -> C.RunConfig:
     )
 
 
-def timed(config: C.RunConfig, seeds: list[int], root: Path) -> tuple[float, float]:
-    """(core-seconds, wall seconds) of one ``train_runs`` call on ``seeds``."""
+@contextmanager
+def timing_parts(spent: dict[str, float]):
+    """Charge the CPU time inside each part's calls to ``spent[part]`` while in the block
+    (the outermost call's part: an evaluation's env steps are the evaluation's)."""
+    targets = [
+        ("learn", Agent, "learn"),
+        ("learn", ReplayBuffer, "sample"),
+        ("act", Agent, "act"),
+        ("env", UAVNavEnv, "step"),
+        ("evaluate", loop, "evaluate"),
+    ]
+    saved = [(owner, name, getattr(owner, name)) for _, owner, name in targets]
+    inside = [False]  # a call inside another part's (env steps of an evaluation) is its
+
+    def timed_call(part, fn):
+        def call(*args, **kwargs):
+            if inside[0]:
+                return fn(*args, **kwargs)
+            inside[0], start = True, time.process_time()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                spent[part] += time.process_time() - start
+                inside[0] = False
+
+        return call
+
+    for (part, owner, name), (_, _, fn) in zip(targets, saved, strict=True):
+        setattr(owner, name, timed_call(part, fn))
+    try:
+        yield
+    finally:
+        for owner, name, fn in saved:
+            setattr(owner, name, fn)
+
+
+def timed(config: C.RunConfig, seeds: list[int], root: Path) -> dict[str, float]:
+    """Core-seconds of one ``train_runs`` call on ``seeds``: ``total`` and its parts."""
+    spent: dict[str, float] = defaultdict(float)
     outs = [root / f"seed-{s}" for s in seeds]
-    cpu, wall = time.process_time(), time.perf_counter()
-    train_runs(config, seeds, outs, progress=False, tensorboard=False)
-    return time.process_time() - cpu, time.perf_counter() - wall
+    with timing_parts(spent):
+        cpu = time.process_time()
+        train_runs(config, seeds, outs, progress=False, tensorboard=False)
+        spent["total"] = time.process_time() - cpu
+    return spent
+
+
+def row(label: str, spent: dict[str, float], seeds: int, single: float | None) -> str:
+    per = {k: v / seeds for k, v in spent.items()}
+    rest = per["total"] - sum(per[p] for p in PARTS)
+    ratio = 1.0 if single is None else single / per["total"]
+    parts = " ".join(f"{per[p]:>9.1f}" for p in PARTS)
+    return f"{label:<18} {per['total']:>9.1f} {parts} {rest:>9.1f} {ratio:>9.2f}x"
+
+
+def gemm_rate(n: int, rows: int, width: int = 128, calls: int = 2000) -> float:
+    """FLOP/s of this core's ``baddbmm`` on ``[n, rows, width] x [n, width, width]``, a layer
+    of the step's own shape, timed alone."""
+    a, b, c = torch.randn(n, rows, width), torch.randn(n, width, width), torch.randn(n, 1, width)
+    for _ in range(50):
+        torch.baddbmm(c, a, b)
+    start = time.process_time()
+    for _ in range(calls):
+        torch.baddbmm(c, a, b)
+    return 2 * n * rows * width * width * calls / (time.process_time() - start)
+
+
+def learn_floor(config: C.RunConfig, n: int, steps: int) -> tuple[float, float]:
+    """(CPU us of ``learn`` per seed-step, us per seed-step of its matrix products' FLOPs at
+    :func:`gemm_rate`) at ``n`` stacked seeds, after a few untimed steps."""
+    batches, n_actions = stacked_batches(config, n, 8)
+    dim = batches[0].observations.shape[-1]
+    agent = Agent(config.agent, dim, n_actions, config.total_steps, list(range(n)))
+    for k in range(10):
+        agent.learn(batches[k % 8])
+    start = time.process_time()
+    for k in range(steps):
+        agent.learn(batches[k % 8])
+    learn = (time.process_time() - start) / steps / n
+    with profile(activities=[ProfilerActivity.CPU], with_flops=True) as prof:
+        for k in range(8):
+            agent.learn(batches[k])
+    flops = sum(e.flops for e in prof.key_averages() if e.key in GEMM_OPS) / 8 / n
+    return learn * 1e6, flops / gemm_rate(n, config.agent.batch_size) * 1e6
 
 
 def main() -> None:
@@ -56,22 +155,24 @@ def main() -> None:
     parser.add_argument("--stacks", type=int, nargs="+", default=[3, 6], help="stacked sizes")
     parser.add_argument("--profile", default=None, help="write a cProfile table here")
     parser.add_argument("--profile-episodes", type=int, default=150)
+    parser.add_argument("--floor-steps", type=int, default=300, help="learn steps per size")
     args = parser.parse_args()
+    torch.set_num_threads(1)
     config = trial_config(args.config, args.episodes)
-    print(f"{config.agent.name}, {args.episodes} episodes, one thread")
-    print(f"{'runs':<22} {'core-s':>8} {'wall s':>8} {'core-s/seed':>12} {'vs single':>10}")
+    print(f"{config.agent.name}, {args.episodes} episodes, one thread; core-s a trial-seed")
+    head = " ".join(f"{p:>9}" for p in (*PARTS, "rest"))
+    print(f"{'runs':<18} {'total':>9} {head} {'vs single':>10}")
     with tempfile.TemporaryDirectory() as tmp:
-        cpu = wall = 0.0
+        timed(trial_config(args.config, 20), [0], Path(tmp) / "warm-up")  # one-off set-up costs
+        spent: dict[str, float] = defaultdict(float)
         for s in range(args.singles):
-            c, w = timed(config, [s], Path(tmp) / f"single-{s}")
-            cpu, wall = cpu + c, wall + w
-        single = cpu / args.singles
-        label = f"{args.singles} single runs"
-        print(f"{label:<22} {cpu:>8.1f} {wall:>8.1f} {single:>12.1f} {1.0:>9.2f}x", flush=True)
+            for key, value in timed(config, [s], Path(tmp) / f"single-{s}").items():
+                spent[key] += value
+        single = spent["total"] / args.singles
+        print(row(f"{args.singles} single runs", spent, args.singles, None), flush=True)
         for n in args.stacks:
-            c, w = timed(config, list(range(n)), Path(tmp) / f"stack-{n}")
-            label = f"{n} seeds stacked"
-            print(f"{label:<22} {c:>8.1f} {w:>8.1f} {c / n:>12.1f} {single / (c / n):>9.2f}x")
+            stacked = timed(config, list(range(n)), Path(tmp) / f"stack-{n}")
+            print(row(f"{n} seeds stacked", stacked, n, single), flush=True)
         if args.profile:
             short = trial_config(args.config, args.profile_episodes)
             prof = cProfile.Profile()
@@ -82,6 +183,10 @@ def main() -> None:
             pstats.Stats(prof, stream=text).sort_stats("cumulative").print_stats(45)
             Path(args.profile).write_text(text.getvalue())
             print(f"profile of 3 stacked seeds x {args.profile_episodes} episodes: {args.profile}")
+    print(f"{'learn, us a seed-step':<22} {'learn':>9} {'GEMM':>9} {'learn/GEMM':>11}")
+    for n in (1, *args.stacks):
+        learn, gemm = learn_floor(config, n, args.floor_steps)
+        print(f"{n:>3} seeds{'':<13} {learn:>9.0f} {gemm:>9.0f} {learn / gemm:>10.2f}x", flush=True)
 
 
 if __name__ == "__main__":
