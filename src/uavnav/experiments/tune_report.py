@@ -178,7 +178,8 @@ def write_tuning_report(folder: str | Path, storage_url: str | None = None) -> P
         "area under its held-out greedy success curve over the episode budget (plus "
         f"{RETURN_WEIGHT:g} x the same area for the greedy return as a fraction of the "
         f"oracle's), on held-out maps of seed {TUNING_EVAL_SEED} that the final evaluations do "
-        "not use. Hopeless trials are pruned on the same curve. How to read it: `docs/tuning.md`.",
+        "not use. Where a study has a pruner (the `pruner` column), hopeless trials are pruned "
+        "on the same curve. How to read it: `docs/tuning.md`.",
         "",
         "## The budget each agent spent",
         "",
