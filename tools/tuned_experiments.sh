@@ -6,8 +6,9 @@
 #   ablation-tuned  the same three put back into the tuned Improved agent, 5 fresh seeds
 #   defaults        every agent of the tuned preset at its defaults (docs/results/tuned/defaults)
 #   paper-reward    the tuned configs on the paper's reward (docs/results/tuned/paper-reward)
-#   tuned           every agent at its tuned config, 10 fresh seeds (docs/results/tuned); run it
-#                   after defaults and paper-reward, whose results its report compares
+#   shipped         the shipped Improved agent on the 20 test seeds (docs/results/tuned/shipped)
+#   tuned           every agent at its tuned config, 20 test seeds (docs/results/tuned); run it
+#                   after defaults, paper-reward and shipped, whose results its report compares
 set -euo pipefail
 cd "$(dirname "$0")/.."
 step=${1:?usage: bash tools/tuned_experiments.sh STEP [reproduce options]}
@@ -20,7 +21,8 @@ case "$step" in
   ablation-tuned) run --preset ablation-tuned --out docs/results/ablation-tuned "$@" ;;
   defaults) run --preset tuned-defaults --out docs/results/tuned/defaults "$@" ;;
   paper-reward) run --preset tuned-paper-reward --out docs/results/tuned/paper-reward "$@" ;;
+  shipped) run --preset tuned-shipped --out docs/results/tuned/shipped "$@" ;;
   tuned) run --preset tuned --out docs/results/tuned "$@" ;;
-  *) echo "unknown step $step (ablation-ours, ablation-tuned, defaults, paper-reward, tuned)" >&2
+  *) echo "unknown step $step (ablation-ours, ablation-tuned, defaults, paper-reward, shipped, tuned)" >&2
      exit 2 ;;
 esac
