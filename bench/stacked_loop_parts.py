@@ -6,7 +6,7 @@ agent, with a timer around each call it makes.
 
 Runs ``uavnav.training.loop.train_seeds`` unchanged on the agent's shipped config (the
 ``local`` encoding, one torch thread, no periodic evaluation: ``train.eval_every=0``; ``--set``:
-any override) and wraps the ensemble agent's ``act``, ``after_step``, ``learn`` (and, inside
+any override) and wraps the ``Agent``'s ``act``, ``after_step``, ``learn`` (and, inside
 it, the gradients), the replay buffer's ``add`` and ``sample``, the envs' ``step`` and
 ``reset`` and the episode ends. Prints microseconds per loop iteration (one env step of every
 seed) from iteration ``--skip`` on, so that the warm-up stays out (the final evaluations' env

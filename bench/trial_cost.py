@@ -9,14 +9,14 @@ Each run has a tuning trial's settings (a held-out evaluation every 250 episodes
 the tuning maps' seed, no checkpoints, no TensorBoard) and one torch thread. The split times
 the calls of the run itself (CPU time inside each): the gradient steps (``learn``, with the
 replay batch's sampling), acting (``act``), env stepping, the held-out evaluations, and the
-rest (the loop's own Python, the observation writes, the run folder). ``--profile`` also
+rest (building the agent, the buffer and the held-out maps, the buffer's writes,
+``after_step``, the loop's own Python, the run folder). ``--profile`` also
 writes cProfile's table (by cumulative time) of one short stacked run.
 
 Last, the floor of the gradient step: ``learn`` on random replay batches of the same config at
-each stack size, its CPU time per seed-step against the time its matrix products take under
-the time its matrix products' floating-point operations (counted by PyTorch's profiler) take
-at the rate this core runs a layer-shaped ``baddbmm`` alone (``GEMM``: the arithmetic no exact
-step can skip). ``learn / GEMM`` at one seed bounds what stacking can save on the gradient steps.
+each stack size, back to back, its CPU time per seed-step against the time its matrix
+products' floating-point operations (counted by PyTorch's profiler) take at the rate this core
+runs a layer-shaped ``baddbmm`` alone (``GEMM``: the arithmetic no exact step can skip).
 """
 
 from __future__ import annotations
@@ -133,7 +133,8 @@ def learn_floor(config: C.RunConfig, n: int, steps: int) -> tuple[float, float]:
     :func:`gemm_rate`) at ``n`` stacked seeds, after a few untimed steps."""
     batches, n_actions = stacked_batches(config, n, 8)
     dim = batches[0].observations.shape[-1]
-    agent = Agent(config.agent, dim, n_actions, config.total_steps, list(range(n)))
+    seeds = list(range(n))
+    agent = Agent(config.agent, dim, n_actions, config.total_steps, seeds, config.env.grid_size)
     for k in range(10):
         agent.learn(batches[k % 8])
     start = time.process_time()
