@@ -180,6 +180,8 @@ def test_two_workers_one_killed_mid_trial_lose_nothing_and_repeat_nothing(tmp_pa
     assert resumed.returncode == 0, resumed.stderr
     after = _load(url, out).get_trials()
     for t in between:  # what the workers left, kept as it was
+        if t.number == killed.number:  # still running if the survivor left before the kill
+            continue
         assert (after[t.number].state, after[t.number].value) == (t.state, t.value)
 
     k = after[killed.number]
