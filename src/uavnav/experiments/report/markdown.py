@@ -490,8 +490,8 @@ def _section_claims(ctx: _Context) -> list[str]:
     lines = [
         "## Claims",
         "",
-        "The paper's four claims, each checked against the runs with the rules "
-        "of `uavnav.experiments.report` (its docstring): a claim is *reproduced* when every "
+        "The paper's four claims, each checked against the runs with the rules in "
+        'docs/reproducing.md, "How a report decides": a claim is *reproduced* when every '
         "comparison it makes holds (episodes to the bound: Gehan's censored rank test, "
         "Holm-adjusted, p < 0.05; other numbers: disjoint 95% CIs), *not reproduced* when the "
         "data contradict it, *inconclusive* otherwise (not significant, CIs overlap, fewer "
