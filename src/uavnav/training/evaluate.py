@@ -10,6 +10,7 @@ import os
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -87,20 +88,22 @@ def evaluate(
     going step together (one call a step for all of them); otherwise one map after another."""
     n = len(maps.random_obstacles)
     if batched:
-        played = _play(policy, config, maps.random_obstacles)
-    else:
+        envs = [UAVNavEnv(config=config) for _ in range(n)]
+        played = _play(policy, envs, maps.random_obstacles)
+    else:  # one env, one map after another
+        env = UAVNavEnv(config=config)
         one = lambda obs: [policy(obs[0])]  # noqa: E731 (a single-map batch of a per-obs policy)
-        played = [row for cells in maps.random_obstacles for row in _play(one, config, [cells])]
-    steps_a = np.array([p[0] for p in played])
-    returns = np.array([p[1] for p in played])
-    success_a = np.array([p[2] for p in played], dtype=bool)
+        played = [p for cells in maps.random_obstacles for p in _play(one, [env], [cells])]
+    steps_a = np.array([p.steps for p in played])
+    returns = np.array([p.ret for p in played])
+    success_a = np.array([p.success for p in played], dtype=bool)
     if trajectories is not None:
-        trajectories.extend(p[4] for p in played)
+        trajectories.extend(p.trajectory for p in played)
     gap = (steps_a - maps.shortest_path)[success_a]
     return Evaluation(
         maps=n,
         success_rate=float(success_a.mean()),
-        collision_rate=float(np.mean([p[3] for p in played])),
+        collision_rate=float(np.mean([p.collision for p in played])),
         mean_steps=float(steps_a.mean()),
         mean_return=float(returns.mean()),
         optimality_gap=float(gap.mean()) if gap.size else float("nan"),
@@ -108,10 +111,18 @@ def evaluate(
     )
 
 
-def _play(policy: BatchPolicy, config: EnvConfig, maps: list[list[Cell]]) -> list[tuple]:
-    """One greedy episode on each map, all in lockstep: ``(steps, return, success, collision,
-    trajectory)`` per map."""
-    envs = [UAVNavEnv(config=config) for _ in maps]
+class _Played(NamedTuple):
+    """One greedy episode's outcome."""
+
+    steps: int
+    ret: float
+    success: bool
+    collision: bool
+    trajectory: list[Cell]
+
+
+def _play(policy: BatchPolicy, envs: list[UAVNavEnv], maps: list[list[Cell]]) -> list[_Played]:
+    """One greedy episode of ``envs[i]`` on ``maps[i]`` for every ``i``, all in lockstep."""
     obs = np.stack(
         [
             env.reset(options={"random_obstacles": cells})[0]
@@ -119,7 +130,7 @@ def _play(policy: BatchPolicy, config: EnvConfig, maps: list[list[Cell]]) -> lis
         ]
     )
     totals = [0.0] * len(envs)
-    ends: list[tuple | None] = [None] * len(envs)
+    ends: list[_Played | None] = [None] * len(envs)
     active = list(range(len(envs)))
     while active:
         actions = policy(obs[active])
@@ -128,7 +139,7 @@ def _play(policy: BatchPolicy, config: EnvConfig, maps: list[list[Cell]]) -> lis
             o, reward, terminated, truncated, info = envs[i].step(int(action))
             totals[i] += reward
             if terminated or truncated:
-                ends[i] = (
+                ends[i] = _Played(
                     info["step"],
                     totals[i],
                     info["is_success"],
