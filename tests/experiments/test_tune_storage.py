@@ -227,3 +227,40 @@ def test_a_study_shorter_than_the_eval_interval_evaluates_once_at_its_end(tmp_pa
     )
     assert study.user_attrs["budget"]["eval_every"] == 30
     assert main(argv) == 0, "the same command does not continue its own study"
+
+
+def _claim(url: str, folder, start: float, out) -> None:
+    """One worker: open the study, wait for the common start, ask for a trial, report it."""
+    import time
+
+    study = optuna.load_study(study_name="race", storage=S.open_storage(url, folder))
+    while time.time() < start:
+        pass
+    out.put(study.ask().number)
+
+
+@pytest.mark.parametrize("storage", ["journal", "sqlite"])
+def test_workers_asking_at_once_never_claim_the_same_queued_trial(tmp_path, storage):
+    # Optuna claims a queued trial by reading it as waiting, then marking it running: unless
+    # the storage serialises the two, workers asking at once train the same trial twice
+    import multiprocessing
+    import time
+
+    optuna.logging.set_verbosity(optuna.logging.ERROR)
+    ctx = multiprocessing.get_context("fork")
+    for round_ in range(4):
+        folder = tmp_path / str(round_)
+        folder.mkdir()
+        url = f"sqlite:///{folder / 'study.db'}" if storage == "sqlite" else None
+        study = optuna.create_study(study_name="race", storage=S.open_storage(url, folder))
+        for _ in range(3):
+            study.enqueue_trial({"x": 1}, skip_if_exists=False)
+        got = ctx.Queue()
+        start = time.time() + 0.5
+        workers = [ctx.Process(target=_claim, args=(url, folder, start, got)) for _ in range(3)]
+        for w in workers:
+            w.start()
+        for w in workers:
+            w.join(timeout=60)
+        numbers = sorted(got.get(timeout=10) for _ in workers)
+        assert numbers == [0, 1, 2], f"round {round_}: trials claimed {numbers}"

@@ -38,6 +38,8 @@ DRIVER_PACKAGES = {
 }
 #: seconds a server has to answer before opening the storage fails
 CONNECT_TIMEOUT_S = 10
+#: seconds a SQLite worker waits for another's transaction before the database is "locked"
+SQLITE_BUSY_S = 60.0
 _TIMEOUT_DRIVERS = ("psycopg", "psycopg2", "pymysql", "mysqldb")
 #: words of the errors two workers creating the same tables at once get (the later one retries)
 _RACE = ("already exists", "unique", "duplicate key", "locked", "deadlock")
@@ -209,9 +211,15 @@ def open_storage(url: str | None, folder: Path):
     kwargs: dict = {"pool_pre_ping": True}  # a connection the server dropped is replaced
     if _driver(url) in _TIMEOUT_DRIVERS:  # an unreachable host fails soon, not after minutes
         kwargs["connect_args"] = {"connect_timeout": CONNECT_TIMEOUT_S}
+    sqlite = _driver(url) == "pysqlite"
+    if sqlite:  # a worker waits for another's write instead of failing at once
+        kwargs["connect_args"] = {"timeout": SQLITE_BUSY_S}
     for attempt in range(5):
         try:
-            return optuna.storages.RDBStorage(url, engine_kwargs=kwargs)
+            storage = optuna.storages.RDBStorage(url, engine_kwargs=kwargs)
+            if sqlite:
+                _serialise_sqlite(storage.engine)
+            return storage
         except ImportError as exc:  # a driver that imported for the check but not here
             raise ValueError(
                 f"--storage {shown}: needs a database driver ({_first_line(exc, url)})"
@@ -223,6 +231,24 @@ def open_storage(url: str | None, folder: Path):
             raise ValueError(
                 f"--storage {shown}: cannot open the database ({_first_line(exc, url)})"
             ) from None
+
+
+def _serialise_sqlite(engine) -> None:
+    """Every SQLite transaction takes the write lock when it begins (``BEGIN IMMEDIATE``).
+    Optuna claims a queued trial by reading it as waiting and then marking it running; SQLite
+    ignores the row lock it asks for, so two workers could both claim it and train the same
+    trial. Serialised, the later one reads it as running and takes the next."""
+    from sqlalchemy import event
+
+    @event.listens_for(engine, "connect")
+    def _connect(dbapi_connection, record) -> None:
+        dbapi_connection.isolation_level = None  # the driver's own BEGIN off: ours below
+
+    @event.listens_for(engine, "begin")
+    def _begin(connection) -> None:
+        connection.exec_driver_sql("BEGIN IMMEDIATE")
+
+    engine.dispose()  # connections opened before the listeners are not reused
 
 
 @contextlib.contextmanager
