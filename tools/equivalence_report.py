@@ -85,7 +85,7 @@ def same_seed_lines() -> list[str]:
     for name, (label, _, old_dir) in AGENTS.items():
         new_run = RESULTS / "equivalence" / "same-seed" / name
         old_run = RESULTS / old_dir / "seed-100"
-        if not (new_run / "metrics.csv").is_file() or not old_run.is_dir():
+        if not any(new_run.glob("metrics.csv*")) or not old_run.is_dir():
             continue
         old, new = stats.read_metrics(old_run), stats.read_metrics(new_run)
         n = len(new["episode"])

@@ -3,6 +3,7 @@ oracle's solution on it; learning-curve figures read run folders only."""
 
 from __future__ import annotations
 
+import io
 import os
 from pathlib import Path
 
@@ -14,6 +15,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib import patheffects  # noqa: E402
 from matplotlib.patches import Patch, Rectangle  # noqa: E402
+from PIL import Image  # noqa: E402
 
 from uavnav import config as C  # noqa: E402
 from uavnav.env import oracle  # noqa: E402
@@ -21,20 +23,40 @@ from uavnav.env.config import EnvConfig  # noqa: E402
 from uavnav.env.grid import Cell  # noqa: E402
 from uavnav.env.uavnav_env import UAVNavEnv  # noqa: E402
 from uavnav.experiments import stats  # noqa: E402
-from uavnav.files import atomic_write  # noqa: E402
+from uavnav.files import atomic_write, atomic_write_bytes  # noqa: E402
 from uavnav.training.evaluate import held_out_maps  # noqa: E402
 
 
-def save_figure(fig: plt.Figure, out: str | os.PathLike, dpi: int = 150) -> Path:
-    """Write ``fig`` atomically (see :func:`uavnav.files.atomic_write`) and close it."""
+def save_figure(
+    fig: plt.Figure, out: str | os.PathLike, dpi: int = 150, tight: bool = True
+) -> Path:
+    """Write ``fig`` atomically (see :func:`uavnav.files.atomic_write`) and close it; a PNG
+    as a 256-colour one (:func:`palette_png`)."""
     out = Path(out)
     fmt = out.suffix.lstrip(".") or "png"
+    box = "tight" if tight else None
     try:
-        return atomic_write(
-            out, lambda fh: fig.savefig(fh, dpi=dpi, bbox_inches="tight", format=fmt)
-        )
+        if fmt != "png":
+            return atomic_write(
+                out, lambda fh: fig.savefig(fh, dpi=dpi, bbox_inches=box, format=fmt)
+            )
+        buf = io.BytesIO()
+        fig.savefig(buf, dpi=dpi, bbox_inches=box, format="png")
+        return atomic_write_bytes(out, palette_png(buf.getvalue()))
     finally:
         plt.close(fig)
+
+
+def palette_png(data: bytes) -> bytes:
+    """A PNG re-encoded with a palette of 256 colours: about a third of matplotlib's RGBA
+    file, its lines, text and fills the same to the eye (a colour bar shows faint steps)."""
+    image = Image.open(io.BytesIO(data))
+    if image.mode == "P":  # already one: kept as it is
+        return data
+    image = image.convert("RGB").quantize(256)
+    out = io.BytesIO()
+    image.save(out, format="PNG", optimize=True)
+    return out.getvalue()
 
 
 def hline(ax: plt.Axes, y: float, label: str, style="--", width=1.0, colour="black") -> None:

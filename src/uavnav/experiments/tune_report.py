@@ -46,11 +46,9 @@ def _studies(folder: Path, storage_url: str | None) -> list[Any]:
 
 def _figures(study, out: Path) -> list[tuple[str, str]]:
     """(caption, relative path) of each figure that has something to show."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     from optuna.visualization import matplotlib as ovm
+
+    from uavnav.experiments.plots import save_figure  # matplotlib on a file-only backend
 
     out.mkdir(parents=True, exist_ok=True)
     name = study.study_name
@@ -82,8 +80,7 @@ def _figures(study, out: Path) -> list[tuple[str, str]]:
         fig.set_size_inches(7, 4)
         fig.tight_layout()
         path = out / f"{name}_{key}.png"
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
+        save_figure(fig, path, dpi=110, tight=False)
         made.append((caption, f"figures/{path.name}"))
     return made
 
@@ -133,6 +130,8 @@ def _expected_best_figure(curves: list[dict[str, Any]], out: Path) -> str | None
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from uavnav.experiments.plots import save_figure
+
     shown = [c for c in curves if c["scores"]]
     if not shown:
         return None
@@ -152,8 +151,7 @@ def _expected_best_figure(curves: list[dict[str, Any]], out: Path) -> str | None
     by_h.legend(fontsize=8)
     fig.tight_layout()
     path = out / "expected_best.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path, dpi=110, tight=False)
     return f"figures/{path.name}"
 
 
