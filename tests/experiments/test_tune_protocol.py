@@ -247,3 +247,29 @@ def test_a_trial_another_live_worker_is_rescoring_is_left_to_it(tmp_path):
     load(tmp_path).set_user_attr("validating:0000", {"worker": other, "at": time.time()})
     assert T.validate_trial(study, 0) is None, "a live worker's claim is respected"
     assert not (tmp_path / "dqn" / "validation").exists(), "nothing trained twice"
+
+
+def test_validate_waits_for_a_rescoring_another_live_worker_runs(tmp_path, monkeypatch):
+    # the best a command reports is the final one: it waits for the other worker's result
+    import os
+    import socket
+    import threading
+    import time
+
+    study = T.prepare(
+        "dqn", tmp_path, trials=1, episodes=8, seeds=[0], eval_every=4, validation_seeds=[5]
+    )
+    s = load(tmp_path)
+    trial = s.ask()
+    s.tell(trial, 0.5)
+    other = f"{socket.gethostname()}:{os.getppid()}"  # a live process that is not this one
+    s.set_user_attr("validating:0000", {"worker": other, "at": time.time()})
+    monkeypatch.setattr(T, "WAIT_FOR_OTHERS_S", 0.2)
+    result = {"value": 0.4, "seeds": [5]}
+    later = threading.Timer(1.0, lambda: s.set_user_attr(T.validation_key(0), result))
+    later.start()
+    try:
+        assert T.validate(study) == {0: result}, "returned before the other worker's result"
+    finally:
+        later.cancel()
+    assert not (tmp_path / "dqn" / "validation").exists(), "nothing trained twice"

@@ -51,6 +51,8 @@ PRUNERS = ("late", "median", "halving", "none")
 #: a running trial whose worker has not reported for this long is taken for dead (workers
 #: report at every held-out evaluation, a minute or two apart at the default cadence)
 STALE_AFTER_S = 30 * 60.0
+#: seconds between looks at a re-scoring another worker is running
+WAIT_FOR_OTHERS_S = 30.0
 
 
 # ---------------------------------------------------------------------------------- objective
@@ -718,17 +720,24 @@ def validate_trial(study: Study, number: int) -> dict[str, Any] | None:
 
 def validate(study: Study, backend=None) -> dict[int, dict[str, Any]]:
     """Re-score the search's top :data:`VALIDATED` trials on the validation seeds (on
-    ``backend``'s workers when given, side by side); ``{trial number: result}``."""
+    ``backend``'s workers when given, side by side), waiting for those other live workers are
+    re-scoring, so that the best a command reports is the final one; ``{trial number:
+    result}``."""
     if not study.budget.validation_seeds:
         return {}
-    s = study.load()
-    todo = [t.number for t in top_trials(s) if t.number not in validations(s)]
-    if backend is not None and len(todo) > 1:
-        drive(backend, _validate_job, [(study, n) for n in todo])
-    else:
-        for n in todo:
-            validate_trial(study, n)
-    return {n: v for n, v in validations(study.load()).items()}
+    while True:
+        s = study.load()
+        todo = [t.number for t in top_trials(s) if t.number not in validations(s)]
+        if not todo:
+            return dict(validations(s))
+        if backend is not None and len(todo) > 1:
+            drive(backend, _validate_job, [(study, n) for n in todo])
+        else:
+            for n in todo:
+                validate_trial(study, n)
+        s = study.load()
+        if any(t.number not in validations(s) for t in top_trials(s)):  # another worker's:
+            time.sleep(WAIT_FOR_OTHERS_S)  # its claim is renewed, or goes stale when it dies
 
 
 def _validate_job(job: tuple[Study, int]) -> dict[str, Any] | None:
