@@ -23,9 +23,11 @@ run: $(STAMP)
 	$(VENV)/bin/uavnav reproduce --preset quick --out results/quick
 	@echo "Report: results/quick/report.md (figures in results/quick/figures/)"
 
-# PYTEST_ARGS: extra pytest options, e.g. PYTEST_ARGS=--random-order (what CI runs)
+# PYTEST_ARGS: extra pytest options, e.g. PYTEST_ARGS=--random-order (what CI runs);
+# TEST_WORKERS: pytest-xdist processes (one per core of these 2-core machines; 0: in-process)
+TEST_WORKERS ?= 2
 test: $(STAMP)
-	$(PY) -m pytest $(PYTEST_ARGS)
+	$(PY) -m pytest -n $(TEST_WORKERS) $(PYTEST_ARGS)
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check src tests bench tools examples
