@@ -1,6 +1,7 @@
 """tools/compact_results.py and the reader of what it writes (docs/results/README.md)."""
 
 import importlib.util
+import io
 import lzma
 from pathlib import Path
 
@@ -32,9 +33,14 @@ def test_compacted_metrics_keep_the_report_columns_exact(tmp_path):
     run = tmp_path / "runs" / "dqn" / "seed-0"
     run.mkdir(parents=True)
     (run / "metrics.csv").write_text("\n".join([HEADER, *ROWS]) + "\n")
+    (run / "summary.json").write_text("{}")
+    cut = tmp_path / "runs" / "dqn" / "seed-1"  # a run cut short: no summary.json
+    cut.mkdir()
+    (cut / "metrics.csv").write_text("\n".join([HEADER, *ROWS]) + "\n")
     tool = load_tool()
     assert tool.main([str(tmp_path)]) == 0
     assert not (run / "metrics.csv").exists(), "the plain metrics.csv must be replaced"
+    assert (cut / "metrics.csv").read_text().splitlines()[1] == ROWS[0], "a cut run was compacted"
     packed = (run / "metrics.csv.xz").read_bytes()
     lines = lzma.decompress(packed).decode().splitlines()
     # by hand: counts verbatim, return to 6 digits, wall_time to 3 decimals, diagnostics to 4
@@ -88,3 +94,15 @@ def test_save_figure_writes_a_palette_png(tmp_path):
     fig, ax = plt.subplots()
     ax.plot([0, 1], [0, 1])
     assert Image.open(save_figure(fig, tmp_path / "f.png")).mode == "P"
+
+
+def test_a_transparent_figure_is_kept_as_it_is():
+    from PIL import Image
+
+    from uavnav.experiments.plots import palette_png
+
+    pixels = np.zeros((4, 4, 4), np.uint8)
+    pixels[..., 3] = 128  # half transparent: a palette without alpha would lose it
+    out = io.BytesIO()
+    Image.fromarray(pixels, "RGBA").save(out, format="PNG")
+    assert palette_png(out.getvalue()) == out.getvalue()

@@ -1,6 +1,7 @@
 """Compact committed results (docs/results/README.md): per-episode metrics and figures.
 
-Each ``metrics.csv`` (or an earlier ``metrics.csv.xz``) under the given folders becomes
+Each finished run's ``metrics.csv`` (or an earlier ``metrics.csv.xz``) under the given folders
+(a run folder holding ``summary.json``; a cut-short run keeps its plain file) becomes
 ``metrics.csv.xz``, which ``uavnav.experiments.stats.read_metrics`` reads in its place, so
 ``uavnav plot`` rebuilds the reports from it. The counts a report reads keep their exact text
 (``episode``, ``steps``, ``success``, ``collision``, ``max_progress``, ``env_steps``);
@@ -60,6 +61,11 @@ def compact(path: Path) -> int:
     return len(data)
 
 
+def finished(run: Path) -> bool:
+    """Whether ``run`` is a finished run's folder (``summary.json`` is written at its end)."""
+    return (run / "summary.json").is_file()
+
+
 def compact_figure(path: Path) -> int:
     """Re-encode ``path`` (a PNG) with 256 colours, in place; the bytes it holds after."""
     data = path.read_bytes()
@@ -79,7 +85,8 @@ def main(argv: list[str] | None = None) -> int:
     def under(*names: str) -> list[Path]:
         return sorted(p for folder in args.folders for n in names for p in folder.rglob(n))
 
-    metrics, figures = under("metrics.csv", "metrics.csv.xz"), under("*.png")
+    metrics = [p for p in under("metrics.csv", "metrics.csv.xz") if finished(p.parent)]
+    figures = under("*.png")
     if not metrics and not figures:
         folders = ", ".join(map(str, args.folders))
         print(f"no metrics.csv, metrics.csv.xz or .png under {folders}", file=sys.stderr)

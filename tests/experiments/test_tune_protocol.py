@@ -265,6 +265,7 @@ def test_validate_waits_for_a_rescoring_another_live_worker_runs(tmp_path, monke
     other = f"{socket.gethostname()}:{os.getppid()}"  # a live process that is not this one
     s.set_user_attr("validating:0000", {"worker": other, "at": time.time()})
     monkeypatch.setattr(T, "WAIT_FOR_OTHERS_S", 0.2)
+    monkeypatch.setattr(T, "STALE_AFTER_S", 20.0)  # broken, it fails (trains) instead of hanging
     result = {"value": 0.4, "seeds": [5]}
     later = threading.Timer(1.0, lambda: s.set_user_attr(T.validation_key(0), result))
     later.start()
@@ -273,3 +274,34 @@ def test_validate_waits_for_a_rescoring_another_live_worker_runs(tmp_path, monke
     finally:
         later.cancel()
     assert not (tmp_path / "dqn" / "validation").exists(), "nothing trained twice"
+
+
+def test_a_worker_waits_for_the_trials_other_live_workers_run(tmp_path, monkeypatch, capsys):
+    # the search ends when every trial has: a worker whose share is done waits for the others
+    import os
+    import socket
+    import threading
+    import time
+
+    study = T.prepare("dqn", tmp_path, trials=2, episodes=8, seeds=[0], eval_every=4)
+    s = load(tmp_path)
+    other = s.ask()  # trial 0, run by another live worker
+    other.set_user_attr("worker", f"{socket.gethostname()}:{os.getppid()}")
+    other.set_user_attr("heartbeat", time.time())
+    monkeypatch.setattr(T, "WAIT_FOR_OTHERS_S", 0.2)
+
+    def finish_when_ours_has() -> None:  # trial 0 ends 1 s after this worker's trial 1
+        for _ in range(600):
+            if any(t.state == TrialState.COMPLETE for t in load(tmp_path).get_trials()):
+                time.sleep(1.0)
+                break
+            time.sleep(0.1)
+        s.tell(other, -1.0)
+
+    later = threading.Thread(target=finish_when_ours_has, daemon=True)
+    later.start()
+    summary = T.tune(study, progress=False)
+    later.join()
+    assert summary["finished"] == 2 and summary["running"] == 0, "returned before trial 0 ended"
+    assert summary["best"].number == 1
+    assert "note: waiting for the 1 trial(s) other workers are running" in capsys.readouterr().err

@@ -53,6 +53,8 @@ def palette_png(data: bytes) -> bytes:
     image = Image.open(io.BytesIO(data))
     if image.mode == "P":  # already one: kept as it is
         return data
+    if "A" in image.getbands() and image.getchannel("A").getextrema()[0] < 255:
+        return data  # a transparent figure: a palette without alpha would lose it
     image = image.convert("RGB").quantize(256)
     out = io.BytesIO()
     image.save(out, format="PNG", optimize=True)

@@ -672,6 +672,18 @@ def validations(study_obj) -> dict[int, dict[str, Any]]:
     }
 
 
+def _rescored_elsewhere(study_obj, number: int) -> bool:
+    """Whether another live worker holds trial ``number``'s re-scoring (``validating:NNNN``,
+    renewed at each of its evaluations)."""
+    claim = study_obj.user_attrs.get(f"validating:{number:04d}")
+    return bool(
+        claim
+        and claim["worker"] != _worker_id()
+        and _alive(claim["worker"]) is not False
+        and time.time() - claim["at"] < STALE_AFTER_S
+    )
+
+
 def validate_trial(study: Study, number: int) -> dict[str, Any] | None:
     """Train trial ``number``'s settings on the validation seeds for the budget, score it as a
     trial is scored, and record the result in the study (``validation:NNNN``); a trial already
@@ -682,13 +694,7 @@ def validate_trial(study: Study, number: int) -> dict[str, Any] | None:
     if number in done:
         return done[number]
     claim_key = f"validating:{number:04d}"
-    claim = s.user_attrs.get(claim_key)
-    if (
-        claim
-        and claim["worker"] != _worker_id()
-        and _alive(claim["worker"]) is not False
-        and time.time() - claim["at"] < STALE_AFTER_S
-    ):
+    if _rescored_elsewhere(s, number):
         return None
 
     def beat() -> None:
@@ -707,7 +713,11 @@ def validate_trial(study: Study, number: int) -> dict[str, Any] | None:
         curves[seed].append((episode, ev))
         beat()
 
-    _train(study.config(trial.params), seeds, folder, hook)
+    try:
+        _train(study.config(trial.params), seeds, folder, hook)
+    except BaseException:
+        s.set_user_attr(claim_key, {"worker": _worker_id(), "at": 0.0})  # free for another
+        raise
     result = {
         **score(curves, study.budget.episodes),
         "seeds": list(seeds),
@@ -725,19 +735,29 @@ def validate(study: Study, backend=None) -> dict[int, dict[str, Any]]:
     result}``."""
     if not study.budget.validation_seeds:
         return {}
+    said = False
     while True:
         s = study.load()
-        todo = [t.number for t in top_trials(s) if t.number not in validations(s)]
-        if not todo:
+        missing = [t.number for t in top_trials(s) if t.number not in validations(s)]
+        if not missing:
             return dict(validations(s))
+        todo = [n for n in missing if not _rescored_elsewhere(s, n)]
         if backend is not None and len(todo) > 1:
             drive(backend, _validate_job, [(study, n) for n in todo])
         else:
             for n in todo:
                 validate_trial(study, n)
         s = study.load()
-        if any(t.number not in validations(s) for t in top_trials(s)):  # another worker's:
-            time.sleep(WAIT_FOR_OTHERS_S)  # its claim is renewed, or goes stale when it dies
+        others = [t.number for t in top_trials(s) if t.number not in validations(s)]
+        if others:  # another worker's: its claim is renewed, or goes stale when it dies
+            if not said:
+                print(
+                    f"note: waiting for the re-scoring of trial(s) {others} of {study.agent}, "
+                    "run by other workers",
+                    file=sys.stderr,
+                )
+                said = True
+            time.sleep(WAIT_FOR_OTHERS_S)
 
 
 def _validate_job(job: tuple[Study, int]) -> dict[str, Any] | None:
@@ -854,15 +874,37 @@ def tune(study: Study, workers: int = 1, backend=None, progress: bool = True) ->
     backend = backend or LocalBackend(workers)
     s = study.load()  # one storage for the bar and the results (a journal is read on opening)
     bar = _Bar(study, s, progress)
-    try:
+
+    def run_workers() -> None:
         if backend.name == "local" and backend.slots == 1:
             _in_process(study, bar)
         else:
             drive(backend, work, [study] * backend.slots, on_tick=bar, interval=5.0)
+
+    try:
+        run_workers()
+        said = False
+        while True:  # the trials other workers still run end the search too: wait for them
+            s = study.load()
+            recover(s, study.agent_dir)  # a gone worker's trial: failed and queued again
+            n = _counts(s)
+            if n["waiting"]:
+                run_workers()
+            elif n["running"]:
+                if not said:
+                    print(
+                        f"note: waiting for the {n['running']} trial(s) other workers are "
+                        f"running in the study of {study.agent}",
+                        file=sys.stderr,
+                    )
+                    said = True
+                bar(force=True)
+                time.sleep(WAIT_FOR_OTHERS_S)
+            else:
+                break
     finally:
         bar.close()
-    n = _counts(s)
-    if stopped(study, s) is not None and n["running"] + n["waiting"] == 0:  # the search is done
+    if stopped(study, s) is not None:  # the search is done
         validate(study, backend if backend.slots > 1 else None)
         s = study.load()  # the re-scorings were written by other workers or connections
     write_best(study, s)
