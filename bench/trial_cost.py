@@ -14,9 +14,10 @@ rest (building the agent, the buffer and the held-out maps, the buffer's writes,
 writes cProfile's table (by cumulative time) of one short stacked run.
 
 Last, the floor of the gradient step: ``learn`` on random replay batches of the same config at
-each stack size, back to back, its CPU time per seed-step against the time its matrix
-products' floating-point operations (counted by PyTorch's profiler) take at the rate this core
-runs a layer-shaped ``baddbmm`` alone (``GEMM``: the arithmetic no exact step can skip).
+each stack size, back to back, its CPU time per seed-step; the time its matrix products take at
+their real shapes (``products``: PyTorch profiler's self time of the product ops); and the time
+their floating-point operations would take at the rate this core runs a layer-shaped
+``baddbmm`` alone (``GEMM``: the arithmetic no exact step can skip).
 """
 
 from __future__ import annotations
@@ -128,9 +129,10 @@ def gemm_rate(n: int, rows: int, width: int = 128, calls: int = 2000) -> float:
     return 2 * n * rows * width * width * calls / (time.process_time() - start)
 
 
-def learn_floor(config: C.RunConfig, n: int, steps: int) -> tuple[float, float]:
-    """(CPU us of ``learn`` per seed-step, us per seed-step of its matrix products' FLOPs at
-    :func:`gemm_rate`) at ``n`` stacked seeds, after a few untimed steps."""
+def learn_floor(config: C.RunConfig, n: int, steps: int) -> tuple[float, float, float]:
+    """(CPU us of ``learn`` per seed-step, us per seed-step its matrix products take at their
+    real shapes (the profiler's self time of the product ops), us per seed-step of their FLOPs
+    at :func:`gemm_rate`) at ``n`` stacked seeds, after a few untimed steps."""
     batches, n_actions = stacked_batches(config, n, 8)
     dim = batches[0].observations.shape[-1]
     seeds = list(range(n))
@@ -141,11 +143,14 @@ def learn_floor(config: C.RunConfig, n: int, steps: int) -> tuple[float, float]:
     for k in range(steps):
         agent.learn(batches[k % 8])
     learn = (time.process_time() - start) / steps / n
+    profiled = 40
     with profile(activities=[ProfilerActivity.CPU], with_flops=True) as prof:
-        for k in range(8):
-            agent.learn(batches[k])
-    flops = sum(e.flops for e in prof.key_averages() if e.key in GEMM_OPS) / 8 / n
-    return learn * 1e6, flops / gemm_rate(n, config.agent.batch_size) * 1e6
+        for k in range(profiled):
+            agent.learn(batches[k % 8])
+    products = [e for e in prof.key_averages() if e.key in GEMM_OPS]
+    flops = sum(e.flops for e in products) / profiled / n
+    real = sum(e.self_cpu_time_total for e in products) / profiled / n  # us
+    return learn * 1e6, real, flops / gemm_rate(n, config.agent.batch_size) * 1e6
 
 
 def main() -> None:
@@ -184,10 +189,15 @@ def main() -> None:
             pstats.Stats(prof, stream=text).sort_stats("cumulative").print_stats(45)
             Path(args.profile).write_text(text.getvalue())
             print(f"profile of 3 stacked seeds x {args.profile_episodes} episodes: {args.profile}")
-    print(f"{'learn, us a seed-step':<22} {'learn':>9} {'GEMM':>9} {'learn/GEMM':>11}")
+    print(
+        f"{'learn, us a seed-step':<22} {'learn':>9} {'products':>9} {'GEMM':>9} {'learn/GEMM':>11}"
+    )
     for n in (1, *args.stacks):
-        learn, gemm = learn_floor(config, n, args.floor_steps)
-        print(f"{n:>3} seeds{'':<13} {learn:>9.0f} {gemm:>9.0f} {learn / gemm:>10.2f}x", flush=True)
+        learn, real, gemm = learn_floor(config, n, args.floor_steps)
+        print(
+            f"{n:>3} seeds{'':<13} {learn:>9.0f} {real:>9.0f} {gemm:>9.0f} {learn / gemm:>10.2f}x",
+            flush=True,
+        )
 
 
 if __name__ == "__main__":
