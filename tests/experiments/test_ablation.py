@@ -303,3 +303,26 @@ def test_sweep_report_ranks_the_groups(tmp_path):
     assert "Ranked by held-out success" in text
     table = text[text.index("| rank |") :]
     assert table.index("`no_residual`") > table.index("`improved`")  # never succeeds: last
+
+
+def test_differences_are_judged_together_at_the_bonferroni_level():
+    # 3 variants x 3 metrics = 9 differences: each CI at 1 - 0.05 / 9 = 0.99444..., so that the
+    # 9 together hold with 95%
+    assert compare.family_level(0.95, 3) == pytest.approx(0.9944444444)
+    assert compare.family_level(0.95, 1) == pytest.approx(1 - 0.05 / 3)
+    # final return 1.5 below the reference: the 95% CI alone excludes 0, the 99.44% one does not
+    lower = runs(
+        [79.0, 79.5, 78.0, 78.5, 80.5],
+        [r.heldout_success for r in REFERENCE],
+        [r.episodes_to_bound for r in REFERENCE],
+    )
+    same = list(REFERENCE)
+    groups = {"ref": REFERENCE, "lower": lower, "same": same, "same_too": same}
+    ref_returns = [r.final_return for r in REFERENCE]
+    returns = [r.final_return for r in lower]
+    alone = S.difference_interval(returns, ref_returns, 0.95, 500)
+    assert alone.high < 0, "the case needs a difference the 95% CI alone would call"
+    by = {c.group: c for c in compare.compare_groups(groups, "ref", reps=500)}
+    diff = by["lower"].metric("final_return").difference
+    assert diff == S.difference_interval(returns, ref_returns, 1 - 0.05 / 9, 500)
+    assert diff.low < 0 < diff.high and by["lower"].verdict == compare.NO_EFFECT

@@ -5,12 +5,16 @@ bound (fewer is better; a seed that never gets there counts as ``episodes + 1``,
 that includes one is a lower bound), final return and held-out greedy success (more is
 better). Per group: the mean over its seeds with a 95% percentile-bootstrap CI
 (:func:`~uavnav.experiments.stats.mean_interval`). Per variant: its difference from the
-reference group (variant minus reference) with a 95% bootstrap CI of the difference, the seeds
-of each group resampled independently (:func:`~uavnav.experiments.stats.difference_interval`).
-Every bootstrap is seeded: the same runs give the same numbers.
+reference group (variant minus reference) with a bootstrap CI of the difference, the seeds
+of each group resampled independently (:func:`~uavnav.experiments.stats.difference_interval`),
+at the level that covers all ``m`` differences of the comparison at once with 95%
+(Bonferroni: each at ``1 - 0.05 / m``, ``m`` = the variants x the 3 metrics), so that
+calling an effect on any of them is a 5% risk in all, not 5% each. Every bootstrap is seeded:
+the same runs give the same numbers.
 
 Conclusion per variant, from the data (at least 2 finished seeds on each side, else "too few
-seeds"): an effect on a metric is called only when the CI of the difference excludes 0, and
+seeds"): an effect on a metric is called only when the (adjusted) CI of the difference
+excludes 0, and
 is *worse* when it points the bad way for that metric (more episodes, less return, less
 success), *better* otherwise. Then, for a variant that removes component X:
 
@@ -93,6 +97,12 @@ class GroupComparison:
         return next(m for m in self.metrics if m.metric.name == name)
 
 
+def family_level(confidence: float, variants: int) -> float:
+    """The level of each difference's CI so that the ``variants`` x :data:`COMPARED` of them
+    cover together with ``confidence`` (Bonferroni)."""
+    return 1.0 - (1.0 - confidence) / max(1, variants * len(COMPARED))
+
+
 def _values(runs: Sequence[Any], name: str) -> list[float]:
     return [float(getattr(r, name)) for r in runs]
 
@@ -129,6 +139,7 @@ def compare_groups(
     the attributes of :data:`COMPARED` and ``bound_episode``), in the order to report."""
     removes = removes or {}
     ref_runs = list(runs.get(reference, ())) if reference is not None else []
+    level = family_level(confidence, len(runs) - 1) if reference in runs else confidence
     out = []
     for group, group_runs in runs.items():
         group_runs = list(group_runs)
@@ -139,7 +150,7 @@ def compare_groups(
             diff = None
             if compared:
                 diff = stats.difference_interval(
-                    _values(group_runs, m.name), _values(ref_runs, m.name), confidence, reps, seed
+                    _values(group_runs, m.name), _values(ref_runs, m.name), level, reps, seed
                 )
             metrics.append(MetricComparison(m, value, diff, 0))
         enough = min(len(group_runs), len(ref_runs)) >= MIN_SEEDS
@@ -209,9 +220,7 @@ def _conclude(
     if better:
         tail = " (the component hurts)" if removes else ""
         return HELPS, f"{subject} helps: {shown(better)}{tail}."
-    return NO_EFFECT, (
-        f"{subject}: no measurable effect (the {CONFIDENCE:.0%} CI of every difference contains 0)."
-    )
+    return NO_EFFECT, f"{subject}: no measurable effect (the CI of every difference contains 0)."
 
 
 def ranked(comparisons: Sequence[GroupComparison]) -> list[GroupComparison]:

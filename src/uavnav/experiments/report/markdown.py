@@ -8,7 +8,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from uavnav.experiments.compare import BOOTSTRAP_REPS as REPS
-from uavnav.experiments.compare import COMPARED, fmt, ranked
+from uavnav.experiments.compare import COMPARED, family_level, fmt, ranked
+from uavnav.experiments.compare import CONFIDENCE as FAMILY_CONFIDENCE
 from uavnav.experiments.report.architecture import Layer
 from uavnav.experiments.report.claims import Verdict
 from uavnav.experiments.report.comparisons import SIGNIFICANCE
@@ -142,9 +143,13 @@ def _section_comparison(ctx: _Context) -> list[str]:
             ["rank", "group", "seeds", *(m.label for m in COMPARED), "reached the bound"], rows
         )
         return lines + [""]
+    n_diff = (len(comparisons) - 1) * len(COMPARED)
+    level = family_level(FAMILY_CONFIDENCE, len(comparisons) - 1)
     lines += [
-        f"Δ: the group minus the reference `{rep.reference}`, with the 95% bootstrap CI of the "
-        f"difference (each group's seeds resampled independently, {REPS} resamples, seeded). "
+        f"Δ: the group minus the reference `{rep.reference}`, with the {level:.2%} bootstrap CI "
+        f"of the difference (each group's seeds resampled independently, {REPS} resamples, "
+        f"seeded): the {n_diff} differences covered together with {FAMILY_CONFIDENCE:.0%} "
+        "(Bonferroni). "
         "An effect is called only when that CI excludes 0; the conclusion follows the rules of "
         "`uavnav.experiments.compare`.",
         "",
