@@ -217,3 +217,10 @@ def test_docs_site_builds_strictly(tmp_path):
     assert result.returncode == 0, result.stdout + result.stderr
     assert (tmp_path / "environment" / "index.html").is_file()
     assert (tmp_path / "agents" / "index.html").is_file()
+
+
+def test_the_readme_results_section_is_at_most_40_lines():
+    lines = (ROOT / "README.md").read_text(encoding="utf-8").splitlines()
+    start = lines.index("## Results") + 1
+    end = next(i for i in range(start, len(lines)) if lines[i].startswith("## "))
+    assert end - start <= 40, f"README's Results section is {end - start} lines (at most 40)"
