@@ -20,11 +20,11 @@ import argparse
 import csv
 import io
 import lzma
-import os
 import sys
 from pathlib import Path
 
 from uavnav.experiments.plots import palette_png
+from uavnav.files import atomic_write_bytes
 
 EXACT = {"episode", "steps", "success", "collision", "max_progress", "env_steps"}
 FORMAT = {"return": ".6g", "wall_time": ".3f"}  # every other column: 4 significant digits
@@ -53,9 +53,7 @@ def compact(path: Path) -> int:
     for row in rows[1:]:
         writer.writerow([compact_value(c, v) for c, v in zip(rows[0], row, strict=True)])
     data = lzma.compress(out.getvalue().encode(), preset=9)
-    tmp = target.with_name(target.name + ".tmp")
-    tmp.write_bytes(data)
-    os.replace(tmp, target)
+    atomic_write_bytes(target, data)
     if path != target:
         path.unlink()
     return len(data)
@@ -71,9 +69,7 @@ def compact_figure(path: Path) -> int:
     data = path.read_bytes()
     packed = palette_png(data)
     if packed != data:
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.write_bytes(packed)
-        os.replace(tmp, path)
+        atomic_write_bytes(path, packed)
     return len(packed)
 
 

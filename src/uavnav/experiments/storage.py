@@ -209,9 +209,10 @@ def open_storage(url: str | None, folder: Path):
     check_storage_url(url)
     shown = repr(mask_url(url))
     kwargs: dict = {"pool_pre_ping": True}  # a connection the server dropped is replaced
-    if _driver(url) in _TIMEOUT_DRIVERS:  # an unreachable host fails soon, not after minutes
+    driver = _driver(url)
+    if driver in _TIMEOUT_DRIVERS:  # an unreachable host fails soon, not after minutes
         kwargs["connect_args"] = {"connect_timeout": CONNECT_TIMEOUT_S}
-    sqlite = _driver(url) == "pysqlite"
+    sqlite = driver == "pysqlite"
     if sqlite:  # a worker waits for another's write instead of failing at once
         kwargs["connect_args"] = {"timeout": SQLITE_BUSY_S}
     for attempt in range(5):

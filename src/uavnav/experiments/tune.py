@@ -735,7 +735,7 @@ def validate(study: Study, backend=None) -> dict[int, dict[str, Any]]:
     result}``."""
     if not study.budget.validation_seeds:
         return {}
-    said = False
+    wait = _Waiter()
     while True:
         s = study.load()
         missing = [t.number for t in top_trials(s) if t.number not in validations(s)]
@@ -744,20 +744,24 @@ def validate(study: Study, backend=None) -> dict[int, dict[str, Any]]:
         todo = [n for n in missing if not _rescored_elsewhere(s, n)]
         if backend is not None and len(todo) > 1:
             drive(backend, _validate_job, [(study, n) for n in todo])
-        else:
+        elif todo:
             for n in todo:
                 validate_trial(study, n)
-        s = study.load()
-        others = [t.number for t in top_trials(s) if t.number not in validations(s)]
-        if others:  # another worker's: its claim is renewed, or goes stale when it dies
-            if not said:
-                print(
-                    f"note: waiting for the re-scoring of trial(s) {others} of {study.agent}, "
-                    "run by other workers",
-                    file=sys.stderr,
-                )
-                said = True
-            time.sleep(WAIT_FOR_OTHERS_S)
+        else:  # other workers': their claims are renewed, or go stale when they die
+            wait(f"the re-scoring of trial(s) {missing} of {study.agent}, run by other workers")
+
+
+class _Waiter:
+    """Sleeps :data:`WAIT_FOR_OTHERS_S` a call, saying what it waits for the first time."""
+
+    def __init__(self) -> None:
+        self.said = False
+
+    def __call__(self, what: str) -> None:
+        if not self.said:
+            print(f"note: waiting for {what}", file=sys.stderr)
+            self.said = True
+        time.sleep(WAIT_FOR_OTHERS_S)
 
 
 def _validate_job(job: tuple[Study, int]) -> dict[str, Any] | None:
@@ -883,7 +887,7 @@ def tune(study: Study, workers: int = 1, backend=None, progress: bool = True) ->
 
     try:
         run_workers()
-        said = False
+        wait = _Waiter()
         while True:  # the trials other workers still run end the search too: wait for them
             s = study.load()
             recover(s, study.agent_dir)  # a gone worker's trial: failed and queued again
@@ -891,15 +895,11 @@ def tune(study: Study, workers: int = 1, backend=None, progress: bool = True) ->
             if n["waiting"]:
                 run_workers()
             elif n["running"]:
-                if not said:
-                    print(
-                        f"note: waiting for the {n['running']} trial(s) other workers are "
-                        f"running in the study of {study.agent}",
-                        file=sys.stderr,
-                    )
-                    said = True
                 bar(force=True)
-                time.sleep(WAIT_FOR_OTHERS_S)
+                wait(
+                    f"the {n['running']} trial(s) other workers are running in the study of "
+                    f"{study.agent}"
+                )
             else:
                 break
     finally:
