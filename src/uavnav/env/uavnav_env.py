@@ -154,7 +154,6 @@ class UAVNavEnv(gym.Env):
         self._step = 0
         self._done = True
         self._trajectory: list[Cell] = []
-        self._last_info: dict[str, Any] = {}
 
     # ------------------------------------------------------------------ episode
     @property
@@ -242,7 +241,7 @@ class UAVNavEnv(gym.Env):
         self, off_grid: bool, collision: bool, success: bool, terms: np.ndarray
     ) -> dict[str, Any]:
         sigma = self._signal.item(self._cell)
-        self._last_info = info = {
+        return {
             "position": divmod(self._cell, self.grid_size),
             "step": self._step,
             "signal": sigma,
@@ -253,7 +252,6 @@ class UAVNavEnv(gym.Env):
             "reward_terms": terms,
             "shortest_path": self.shortest_path,
         }
-        return info
 
     def validate_pinned(self, pinned: Any) -> list[Cell]:
         """The cells of ``options["random_obstacles"]``, checked and sorted by ``(x, y)``.

@@ -92,6 +92,12 @@ class GroupComparison:
     group, or when there is no reference to compare with."""
     conclusion: str
     """The verdict in plain words, with the numbers it rests on."""
+    confidence: float
+    """The level at which all the differences are covered together."""
+    level: float
+    """The level of each difference's CI (:func:`family_level`)."""
+    reps: int
+    """Bootstrap resamples of each CI."""
 
     def metric(self, name: str) -> MetricComparison:
         return next(m for m in self.metrics if m.metric.name == name)
@@ -181,6 +187,9 @@ def compare_groups(
                 tuple(metrics),
                 verdict,
                 conclusion,
+                confidence,
+                level,
+                reps,
             )
         )
     return out

@@ -7,9 +7,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from uavnav.experiments.compare import BOOTSTRAP_REPS as REPS
-from uavnav.experiments.compare import COMPARED, family_level, fmt, ranked
-from uavnav.experiments.compare import CONFIDENCE as FAMILY_CONFIDENCE
+from uavnav.experiments.compare import COMPARED, fmt, ranked
 from uavnav.experiments.report.architecture import Layer
 from uavnav.experiments.report.claims import Verdict
 from uavnav.experiments.report.comparisons import SIGNIFICANCE
@@ -144,11 +142,12 @@ def _section_comparison(ctx: _Context) -> list[str]:
         )
         return lines + [""]
     n_diff = (len(comparisons) - 1) * len(COMPARED)
-    level = family_level(FAMILY_CONFIDENCE, len(comparisons) - 1)
+    first = comparisons[0]
     lines += [
-        f"Δ: the group minus the reference `{rep.reference}`, with the {level:.2%} bootstrap CI "
-        f"of the difference (each group's seeds resampled independently, {REPS} resamples, "
-        f"seeded): the {n_diff} differences covered together with {FAMILY_CONFIDENCE:.0%} "
+        f"Δ: the group minus the reference `{rep.reference}`, with the {first.level:.2%} bootstrap "
+        f"CI of the difference (each group's seeds resampled independently, {first.reps} "
+        f"resamples, seeded): the {n_diff} differences covered together with "
+        f"{first.confidence:.0%} "
         "(Bonferroni). "
         "An effect is called only when that CI excludes 0; the conclusion follows the rules of "
         "`uavnav.experiments.compare`.",
