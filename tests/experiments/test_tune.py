@@ -413,6 +413,24 @@ def test_recover_fails_only_the_trials_whose_worker_is_gone(tmp_path, monkeypatc
     assert retries[1].system_attrs["fixed_params"] == trials[1].params  # the same settings
 
 
+def test_the_re_run_of_an_interrupted_defaults_trial_is_the_defaults_trial(tmp_path):
+    study = optuna.create_study(storage=T.open_storage(None, tmp_path), study_name="dqn")
+    moved = {"agent.learning_starts": 100}
+    study.enqueue_trial({"agent.lr": 3e-4}, user_attrs={"defaults": True, "moved": moved})
+    first = study.ask()
+    first.suggest_float("agent.lr", 1e-4, 1e-3)
+    assert T._fail(study, first, "interrupted")
+    retry = study.get_trials()[-1]
+    assert retry.state == TrialState.WAITING and retry.user_attrs["retry_of"] == first.number
+    assert retry.user_attrs["defaults"] is True and retry.user_attrs["moved"] == moved
+    other = study.ask()  # the re-run itself, then an ordinary trial: only the first is marked
+    assert other.user_attrs.get("defaults") is True
+    plain = study.ask()
+    plain.suggest_float("agent.lr", 1e-4, 1e-3)
+    assert T._fail(study, plain, "interrupted")
+    assert "defaults" not in study.get_trials()[-1].user_attrs
+
+
 def test_sigterm_marks_the_trial_interrupted_and_queues_it_again(tmp_path):
     out = tmp_path / "t"
     argv, proc = _stop_mid_trial(out, signal.SIGTERM)

@@ -178,7 +178,7 @@ def test_a_study_rescores_its_top_three_on_validation_seeds_and_chooses_among_th
         ), "the validation score is the objective of the validation runs' own evaluations"
     chosen = max(top, key=lambda n: (checked[n]["value"], study.trials[n].value, -n))
     text = (out / "dqn" / "best.toml").read_text()
-    assert text.startswith(f"# The best of 4 trials of `uavnav tune --agent dqn`: trial {chosen}")
+    assert text.startswith(f"# Chosen from 4 trials of `uavnav tune --agent dqn`: trial {chosen}")
     assert "validation seeds [7, 8]" in text
     cfg = C.build(tomllib.loads(text))
     assert cfg.agent.lr == pytest.approx(study.trials[chosen].params["agent.lr"])

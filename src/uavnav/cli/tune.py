@@ -172,7 +172,7 @@ def _tune(args: argparse.Namespace) -> int:
         print(f"stopped by {why} at {rule['trials']} trials{gain}")
     if best is not None:
         print(
-            f"best: trial {best.number}, score {best.value:.4f} (success area "
+            f"chosen: trial {best.number}, score {best.value:.4f} (success area "
             f"{best.user_attrs['success_auc']:.3f}, final success "
             f"{best.user_attrs['final_success']:.0%}); config: {study.agent_dir / 'best.toml'}"
         )

@@ -431,8 +431,10 @@ def _fail(study_obj, trial, why: str, requeue: bool = True) -> bool:
         return False
     if not requeue:
         return True
+    # a re-run of the defaults trial is the defaults trial
+    kept = {k: trial.user_attrs[k] for k in ("defaults", "moved") if k in trial.user_attrs}
     study_obj.enqueue_trial(
-        dict(trial.params), user_attrs={"retry_of": trial.number}, skip_if_exists=False
+        dict(trial.params), user_attrs={**kept, "retry_of": trial.number}, skip_if_exists=False
     )
     return True
 
@@ -801,8 +803,9 @@ def best_toml(
     of = f"{done} trials" if done >= study.trials else f"{done} of {study.trials} trials so far"
     if study_stopped:
         of = f"{done} trials"
+    head = "Chosen from" if validated is not None else "The best of"
     lines = [
-        f"# The best of {of} of `uavnav tune --agent {study.agent}`: trial "
+        f"# {head} {of} of `uavnav tune --agent {study.agent}`: trial "
         f"{trial.number}, score {trial.value:.4f}",
         f"# (held-out success area {trial.user_attrs.get('success_auc', float('nan')):.3f}, "
         f"final success {trial.user_attrs.get('final_success', float('nan')):.0%}; "

@@ -182,8 +182,8 @@ def write_tuning_report(folder: str | Path, storage_url: str | None = None) -> P
         "## The budget each agent spent",
         "",
         "| agent | trials finished | of which pruned | failed (re-run) | seeds | episodes | "
-        "pruner | episodes trained | wall time | core-hours | stopped by | best score | its "
-        "success area | its final success |",
+        "pruner | episodes trained | wall time | core-hours | stopped by | chosen trial's score | "
+        "its success area | its final success |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     curves = [expected_best(s) for s in studies]
