@@ -147,6 +147,35 @@ def test_best_trial_is_the_best_of_the_top_three_on_the_validation_seeds():
     assert T.best_trial(study).number == 1, "the best validation score of the top 3 is chosen"
 
 
+def test_the_report_finds_the_defaults_trial_through_its_interrupted_runs():
+    from uavnav.experiments.tune_report import _defaults_line, defaults_trial
+
+    study = optuna.create_study(direction="maximize")
+    study.set_user_attr("budget", {"episodes": 100})
+    dist = {"x": FloatDistribution(0.0, 1.0)}
+    fail = TrialState.FAIL
+    attrs = {"defaults": True, "success_auc": 0.4, "final_success": 0.5}
+    study.add_trial(create_trial(params={"x": 0.5}, distributions=dist, state=fail,
+                                 user_attrs={"defaults": True}))  # fmt: skip
+    study.add_trial(create_trial(params={"x": 0.9}, distributions=dist, value=0.9))
+    # a re-run queued before re-runs kept the defaults record: found through retry_of
+    study.add_trial(create_trial(params={"x": 0.5}, distributions=dist, state=fail,
+                                 user_attrs={"retry_of": 0}))  # fmt: skip
+    study.add_trial(create_trial(params={"x": 0.5}, distributions=dist, value=0.45,
+                                 user_attrs={**attrs, "retry_of": 2}))  # fmt: skip
+    study.add_trial(create_trial(params={"x": 0.1}, distributions=dist, value=0.1))
+    trial, before = defaults_trial(study)
+    assert (trial.number, before) == (3, [0, 2])
+    assert _defaults_line(study)[0] == (
+        "The shipped defaults: trial 3, run again after trial 2 was interrupted; score 0.4500 "
+        "(success area 0.400, final success 50%), rank 2 of the 3 finished trials."
+    )
+    running = optuna.create_study()
+    running.enqueue_trial({"x": 0.5}, user_attrs={"defaults": True})
+    running.ask()
+    assert defaults_trial(running) is None and _defaults_line(running) == []
+
+
 def _validation_score(folder, episodes):
     curves = {}
     for seed_dir in sorted(folder.iterdir()):

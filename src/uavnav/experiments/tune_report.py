@@ -4,9 +4,9 @@
 episodes, pruner, episodes trained, core-hours, the rule that stopped its search), so an equal
 budget can be checked at a glance; then the expected best score of k trials (Dodge et al.
 2019) per agent, at equal trial counts and at equal core-hours, as a table and a figure; then
-per agent its top trials re-scored on the validation seeds, the chosen trial's settings and
-three figures drawn by Optuna's matplotlib plots: the optimisation history, the parameter
-importances and the trials' score curves.
+per agent the shipped defaults' trial and its rank, its top trials re-scored on the validation
+seeds, the chosen trial's settings and three figures drawn by Optuna's matplotlib plots: the
+optimisation history, the parameter importances and the trials' score curves.
 
 Optuna and matplotlib are imported inside the functions that use them: the command line loads
 this module.
@@ -28,6 +28,7 @@ from uavnav.experiments.tune import (
     finished_trials,
     study_summary,
     top_trials,
+    trial_score,
 )
 from uavnav.files import atomic_write_text
 
@@ -212,7 +213,7 @@ def write_tuning_report(folder: str | Path, storage_url: str | None = None) -> P
         if best is None:
             lines.append("No trial has completed yet.")
         else:
-            lines += _validation_lines(study, r)
+            lines += _defaults_line(study) + _validation_lines(study, r)
             where = (
                 f" (`{r['agent']}/best.toml`)"
                 if (folder / r["agent"] / "best.toml").is_file()
@@ -267,6 +268,38 @@ def _expected_best_section(curves: list[dict[str, Any]], folder: Path) -> list[s
         caption = "expected best score of k trials, by trials and by core-hours"
         lines += ["", f"![{caption}]({path})", "", f"*{caption[0].upper()}{caption[1:]}.*"]
     return lines
+
+
+def defaults_trial(study) -> tuple[Any, list[int]] | None:
+    """The finished trial of the shipped defaults and the numbers of its interrupted runs
+    before it (a re-run of the defaults trial carries its ``defaults`` record, and older
+    studies' re-runs its number in ``retry_of``); None while it has not finished."""
+    trials = study.get_trials(deepcopy=False)
+    first = next((t for t in trials if t.user_attrs.get("defaults")), None)
+    before: list[int] = []
+    while first is not None and first.state.name not in ("COMPLETE", "PRUNED"):
+        before.append(first.number)
+        first = next((t for t in trials if t.user_attrs.get("retry_of") == first.number), None)
+    return None if first is None else (first, before)
+
+
+def _defaults_line(study) -> list[str]:
+    found = defaults_trial(study)
+    if found is None:
+        return []
+    trial, before = found
+    episodes = study.user_attrs["budget"]["episodes"]
+    value = trial_score(trial, episodes)
+    scores = sorted(finished_scores(study, episodes), reverse=True)
+    again = f", run again after trial {before[-1]} was interrupted" if before else ""
+    pruned = " (pruned)" if trial.state.name == "PRUNED" else ""
+    return [
+        f"The shipped defaults: trial {trial.number}{again}; score {value:.4f}{pruned} (success "
+        f"area {trial.user_attrs.get('success_auc', float('nan')):.3f}, final success "
+        f"{trial.user_attrs.get('final_success', float('nan')):.0%}), "
+        f"rank {scores.index(value) + 1} of the {len(scores)} finished trials.",
+        "",
+    ]
 
 
 def _validation_lines(study, r: dict[str, Any]) -> list[str]:
