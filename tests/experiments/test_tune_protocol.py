@@ -334,3 +334,39 @@ def test_a_worker_waits_for_the_trials_other_live_workers_run(tmp_path, monkeypa
     assert summary["finished"] == 2 and summary["running"] == 0, "returned before trial 0 ended"
     assert summary["best"].number == 1
     assert "note: waiting for the 1 trial(s) other workers are running" in capsys.readouterr().err
+
+
+def test_a_late_trial_that_reopens_the_search_brings_the_waiting_worker_back(tmp_path, monkeypatch):
+    # the rule holds when this worker's trial ends, but the trial another worker was running
+    # when it did raises the gain again: the search goes on, and this worker with it
+    import os
+    import socket
+    import threading
+    import time
+
+    study = T.prepare("dqn", tmp_path, trials=3, episodes=8, seeds=[0], eval_every=4)
+    s = load(tmp_path)
+    other = s.ask()  # trial 0, run by another live worker
+    other.set_user_attr("worker", f"{socket.gethostname()}:{os.getppid()}")
+    other.set_user_attr("heartbeat", time.time())
+    monkeypatch.setattr(T, "WAIT_FOR_OTHERS_S", 0.2)
+
+    def rule(study_, study_obj):  # stopped at 1 finished, reopened at 2, the count at 3
+        n = len(study_obj.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)))
+        return {1: {"rule": "gain", "trials": 1, "gain": 0.0}, 3: {"rule": "max-trials"}}.get(n)
+
+    monkeypatch.setattr(T, "stopped", rule)
+
+    def finish_when_ours_has() -> None:
+        for _ in range(600):
+            if any(t.state == TrialState.COMPLETE for t in load(tmp_path).get_trials()):
+                time.sleep(1.0)
+                break
+            time.sleep(0.1)
+        s.tell(other, 0.5)
+
+    later = threading.Thread(target=finish_when_ours_has, daemon=True)
+    later.start()
+    summary = T.tune(study, progress=False)
+    later.join()
+    assert summary["finished"] == 3, "the worker left a search its late trial had reopened"

@@ -895,14 +895,14 @@ def tune(study: Study, workers: int = 1, backend=None, progress: bool = True) ->
             s = study.load()
             recover(s, study.agent_dir)  # a gone worker's trial: failed and queued again
             n = _counts(s)
-            if n["waiting"]:
-                run_workers()
-            elif n["running"]:
+            if n["running"] and not n["waiting"]:
                 bar(force=True)
                 wait(
                     f"the {n['running']} trial(s) other workers are running in the study of "
                     f"{study.agent}"
                 )
+            elif n["waiting"] or stopped(study, s) is None:  # queued, or a late trial's gain
+                run_workers()  # reopened the search
             else:
                 break
     finally:
