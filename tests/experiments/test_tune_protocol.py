@@ -170,6 +170,16 @@ def test_the_report_finds_the_defaults_trial_through_its_interrupted_runs():
         "The shipped defaults: trial 3, run again after trial 2 was interrupted; score 0.4500 "
         "(success area 0.400, final success 50%), rank 2 of the 3 finished trials."
     )
+    pruned = optuna.create_study(direction="maximize")
+    pruned.set_user_attr("budget", {"episodes": 100})
+    pruned.add_trial(create_trial(params={"x": 0.5}, distributions=dist, state=TrialState.PRUNED,
+                                  intermediate_values={50: 0.4},
+                                  user_attrs={**attrs, "episodes": 50}))  # fmt: skip
+    pruned.add_trial(create_trial(params={"x": 0.9}, distributions=dist, value=0.1))
+    assert _defaults_line(pruned)[0] == (
+        "The shipped defaults: trial 0; score 0.2000 (success area 0.400, final success 50%; "
+        "pruned at episode 50, its success area up to there), rank 1 of the 2 finished trials."
+    ), "a pruned trial's score is its area so far over the whole budget"
     running = optuna.create_study()
     running.enqueue_trial({"x": 0.5}, user_attrs={"defaults": True})
     running.ask()
@@ -338,35 +348,52 @@ def test_a_worker_waits_for_the_trials_other_live_workers_run(tmp_path, monkeypa
 
 def test_a_late_trial_that_reopens_the_search_brings_the_waiting_worker_back(tmp_path, monkeypatch):
     # the rule holds when this worker's trial ends, but the trial another worker was running
-    # when it did raises the gain again: the search goes on, and this worker with it
+    # then raises the gain again: the search goes on, on this worker too, while the other
+    # worker is already running its next trial
     import os
     import socket
     import threading
     import time
 
-    study = T.prepare("dqn", tmp_path, trials=3, episodes=8, seeds=[0], eval_every=4)
+    study = T.prepare("dqn", tmp_path, trials=4, episodes=8, seeds=[0], eval_every=4)
     s = load(tmp_path)
-    other = s.ask()  # trial 0, run by another live worker
-    other.set_user_attr("worker", f"{socket.gethostname()}:{os.getppid()}")
+    worker = f"{socket.gethostname()}:{os.getppid()}"  # another live worker
+    other = s.ask()  # trial 0
+    other.set_user_attr("worker", worker)
     other.set_user_attr("heartbeat", time.time())
     monkeypatch.setattr(T, "WAIT_FOR_OTHERS_S", 0.2)
 
-    def rule(study_, study_obj):  # stopped at 1 finished, reopened at 2, the count at 3
+    def rule(study_, study_obj):  # stopped at 1 finished, reopened from 2, the count at 4
         n = len(study_obj.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)))
-        return {1: {"rule": "gain", "trials": 1, "gain": 0.0}, 3: {"rule": "max-trials"}}.get(n)
+        return {1: {"rule": "gain", "trials": 1, "gain": 0.0}, 4: {"rule": "max-trials"}}.get(n)
 
     monkeypatch.setattr(T, "stopped", rule)
 
-    def finish_when_ours_has() -> None:
-        for _ in range(600):
-            if any(t.state == TrialState.COMPLETE for t in load(tmp_path).get_trials()):
+    def the_other_worker() -> None:
+        def first(state):
+            return next((t for t in load(tmp_path).get_trials() if t.state == state), None)
+
+        for _ in range(600):  # trial 0 ends 1 s after this worker's trial 1
+            if first(TrialState.COMPLETE) is not None:
                 time.sleep(1.0)
                 break
             time.sleep(0.1)
         s.tell(other, 0.5)
+        nxt = s.ask()  # its next trial, held until this worker has started one (or 30 s)
+        nxt.set_user_attr("worker", worker)
+        nxt.set_user_attr("heartbeat", time.time())
+        for _ in range(300):
+            if any(t.number > nxt.number for t in load(tmp_path).get_trials()):
+                break
+            time.sleep(0.1)
+        s.tell(nxt, 0.1)
 
-    later = threading.Thread(target=finish_when_ours_has, daemon=True)
+    later = threading.Thread(target=the_other_worker, daemon=True)
     later.start()
     summary = T.tune(study, progress=False)
     later.join()
-    assert summary["finished"] == 3, "the worker left a search its late trial had reopened"
+    trials = {t.number: t for t in load(tmp_path).get_trials()}
+    assert summary["finished"] == 4
+    assert trials[3].datetime_start < trials[2].datetime_complete, (
+        "this worker waited out the other's next trial instead of going back to the search"
+    )

@@ -478,13 +478,19 @@ def _work(study: Study, max_trials: int | None) -> int:
 
     s = study.load()
     ran, salt = 0, 0
+    wait = _Waiter()
     while max_trials is None or ran < max_trials:
         recover(s, study.agent_dir)
         n = _counts(s)
         if n["waiting"] == 0 and n["finished"] + n["running"] >= study.trials:
             break
         if n["waiting"] == 0 and stopped(study, s) is not None:
-            break
+            if n["running"] == 0:
+                break
+            # a trial still running may raise the gain again and so reopen the search
+            wait(f"the {n['running']} trial(s) other workers are running in the study of "
+                 f"{study.agent}, which may reopen its search")  # fmt: skip
+            continue
         s.sampler = make_sampler(study.budget, len(s.get_trials(deepcopy=False)) + salt)
         trial = s.ask()
         # what is drawn after asking (the random start-up trials, every independent draw) is
@@ -895,14 +901,15 @@ def tune(study: Study, workers: int = 1, backend=None, progress: bool = True) ->
             s = study.load()
             recover(s, study.agent_dir)  # a gone worker's trial: failed and queued again
             n = _counts(s)
-            if n["running"] and not n["waiting"]:
+            open_slots = n["finished"] + n["running"] < study.trials
+            if n["waiting"] or (open_slots and stopped(study, s) is None):
+                run_workers()  # trials queued again, or a search a late trial reopened
+            elif n["running"]:
                 bar(force=True)
                 wait(
                     f"the {n['running']} trial(s) other workers are running in the study of "
                     f"{study.agent}"
                 )
-            elif n["waiting"] or stopped(study, s) is None:  # queued, or a late trial's gain
-                run_workers()  # reopened the search
             else:
                 break
     finally:

@@ -288,15 +288,16 @@ def _defaults_line(study) -> list[str]:
     if found is None:
         return []
     trial, before = found
-    episodes = study.user_attrs["budget"]["episodes"]
+    episodes = study.user_attrs.get("budget", {}).get("episodes", 1)
     value = trial_score(trial, episodes)
     scores = sorted(finished_scores(study, episodes), reverse=True)
     again = f", run again after trial {before[-1]} was interrupted" if before else ""
-    pruned = " (pruned)" if trial.state.name == "PRUNED" else ""
+    until = trial.user_attrs.get("episodes", episodes)
+    span = f"; pruned at episode {until}, its success area up to there" if until < episodes else ""
     return [
-        f"The shipped defaults: trial {trial.number}{again}; score {value:.4f}{pruned} (success "
-        f"area {trial.user_attrs.get('success_auc', float('nan')):.3f}, final success "
-        f"{trial.user_attrs.get('final_success', float('nan')):.0%}), "
+        f"The shipped defaults: trial {trial.number}{again}; score {value:.4f} (success area "
+        f"{trial.user_attrs.get('success_auc', float('nan')):.3f}, final success "
+        f"{trial.user_attrs.get('final_success', float('nan')):.0%}{span}), "
         f"rank {scores.index(value) + 1} of the {len(scores)} finished trials.",
         "",
     ]
