@@ -124,15 +124,18 @@ def test_every_packaged_space_loads_and_samples_valid_configs():
 
 
 def test_every_packaged_tuned_config_is_its_studys_best_and_builds():
-    """configs/tuned/AGENT.toml (tools/tuned_configs.sh) is a 24-trial study's best.toml and a
+    """configs/tuned/AGENT.toml (tools/tuned_configs.sh) is a finished study's best.toml and a
     config of that agent."""
+    import re
+
     from uavnav.experiments.presets import PRESET_DIR
 
     files = sorted((PRESET_DIR / "tuned").glob("*.toml"))
     assert files
     for path in files:
-        text = path.read_text()
-        assert text.startswith(f"# The best of 24 trials of `uavnav tune --agent {path.stem}`")
+        first = path.read_text().splitlines()[0]
+        head = rf"# (The best of|Chosen from) \d+ trials of `uavnav tune --agent {path.stem}`"
+        assert re.match(head, first) and "so far" not in first, first
         assert C.build(C.load_toml(path)).agent.name == path.stem
 
 
