@@ -294,7 +294,10 @@ def _stop_mid_trial(out, sig):
             time.sleep(0.5)
             if not (out / "study.log").is_file():
                 continue
-            trials = load(out).get_trials()
+            try:  # the journal's file is made a moment before the study is written into it
+                trials = load(out).get_trials()
+            except KeyError:
+                continue
             last = trials[-1] if trials else None
             if (
                 any(t.state == TrialState.COMPLETE for t in trials)
