@@ -287,7 +287,8 @@ def _stop_mid_trial(out, sig):
     has finished and the next one has reported an evaluation; returns its command and process."""
     argv = _tune_cmd(out, 3)
     argv[argv.index("8")] = "40"
-    proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    log = (out.parent / "stderr.log").open("w")  # what the process said, for a failure's message
+    proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=log)
     try:
         deadline = time.monotonic() + 300
         while time.monotonic() < deadline:  # kill it mid-trial, after one has finished
@@ -310,6 +311,7 @@ def _stop_mid_trial(out, sig):
         os.kill(proc.pid, sig)
     finally:
         proc.wait(timeout=120)
+        log.close()
     return argv, proc
 
 
@@ -440,7 +442,8 @@ def test_the_re_run_of_an_interrupted_defaults_trial_is_the_defaults_trial(tmp_p
 def test_sigterm_marks_the_trial_interrupted_and_queues_it_again(tmp_path):
     out = tmp_path / "t"
     argv, proc = _stop_mid_trial(out, signal.SIGTERM)
-    assert proc.returncode == 130  # stopped as Ctrl-C stops it
+    said = (tmp_path / "stderr.log").read_text()
+    assert proc.returncode == 130, said  # stopped as Ctrl-C stops it
     trials = load(out).get_trials()
     stopped = [t for t in trials if t.state == TrialState.FAIL]
     assert len(stopped) == 1 and stopped[0].user_attrs["failed"] == "interrupted"

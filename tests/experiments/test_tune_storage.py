@@ -264,3 +264,62 @@ def test_workers_asking_at_once_never_claim_the_same_queued_trial(tmp_path, stor
             w.join(timeout=60)
         numbers = sorted(got.get(timeout=10) for _ in workers)
         assert numbers == [0, 1, 2], f"round {round_}: trials claimed {numbers}"
+
+
+_WRITER = """
+import sys
+from pathlib import Path
+
+import optuna
+
+from uavnav.experiments import storage as S
+from uavnav.experiments.tune import _terminate_as_interrupt
+
+study = optuna.create_study(storage=S.open_storage(None, Path(sys.argv[1])), study_name="x")
+print("ready", flush=True)
+with _terminate_as_interrupt():
+    try:
+        sys.stdin.readline()  # the test holds the journal's lock now
+        study.set_user_attr("written", True)  # waits for that lock
+    except KeyboardInterrupt:
+        print("interrupted", flush=True)
+        sys.exit(130)
+"""
+
+
+def test_an_interrupted_journal_write_finishes_and_leaves_the_other_writers_lock(tmp_path):
+    # an interruption while a worker waits for the journal's lock waits for its write
+    import os
+    import signal
+    import subprocess
+    import time
+
+    from optuna.storages.journal import JournalFileSymlinkLock
+
+    pipe = subprocess.PIPE
+    proc = subprocess.Popen(
+        [sys.executable, "-c", _WRITER, str(tmp_path)],
+        text=True,
+        stdin=pipe,
+        stdout=pipe,
+        stderr=pipe,
+    )
+    try:
+        assert proc.stdout.readline().strip() == "ready"
+        lock = JournalFileSymlinkLock(str(tmp_path / S.JOURNAL))
+        assert lock.acquire()
+        proc.stdin.write("go\n")
+        proc.stdin.flush()
+        time.sleep(1.0)  # the writer is waiting for the lock
+        proc.send_signal(signal.SIGTERM)
+        time.sleep(1.0)
+        assert os.path.lexists(lock._lock_file), "the interrupted writer removed this lock"
+        assert proc.poll() is None, "the writer stopped before its write"
+        lock.release()
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130 and out.strip() == "interrupted", err
+    study = optuna.load_study(study_name="x", storage=S.open_storage(None, tmp_path))
+    assert study.user_attrs == {"written": True}, "the write under way was finished first"

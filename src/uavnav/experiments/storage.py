@@ -194,18 +194,59 @@ def _driver(url: str) -> str:
     return make_url(url).get_dialect().driver
 
 
+class _Writing:
+    """Journal-file writes under way in this process, and an interruption held until they end."""
+
+    depth = 0
+    pending = False
+
+
+def interrupt(signum, frame) -> None:
+    """A SIGINT/SIGTERM handler: ``KeyboardInterrupt`` now, or once this process's journal write
+    is done. Optuna's journal lock, interrupted while it waits for another process's lock,
+    removes that lock (so a third process may write beside its holder) and fails with "did not
+    possess lock" instead of stopping."""
+    if _Writing.depth:
+        _Writing.pending = True
+    else:
+        raise KeyboardInterrupt
+
+
+@contextlib.contextmanager
+def _interrupts_held() -> Iterator[None]:
+    _Writing.depth += 1
+    try:
+        yield
+    finally:
+        _Writing.depth -= 1
+        if not _Writing.depth and _Writing.pending:
+            _Writing.pending = False
+            raise KeyboardInterrupt
+
+
+def _journal(path: str):
+    """Optuna's journal file at ``path``, each write of it shielded by :func:`interrupt`."""
+    from optuna.storages.journal import JournalFileBackend
+
+    class Journal(JournalFileBackend):
+        def append_logs(self, logs) -> None:
+            with _interrupts_held():
+                super().append_logs(logs)
+
+    return Journal(path)
+
+
 def open_storage(url: str | None, folder: Path):
     """The study storage: ``DIR/study.log`` (Optuna's journal file, safe for several local
     workers) by default, else the database or journal file at ``url``; errors are one line
     with the password masked."""
     import optuna
     from optuna.storages import JournalStorage
-    from optuna.storages.journal import JournalFileBackend
 
     if url is None or url.startswith("journal:"):
         path = folder / JOURNAL if url is None else Path(url[len("journal:") :])
         path.parent.mkdir(parents=True, exist_ok=True)
-        return JournalStorage(JournalFileBackend(str(path)))
+        return JournalStorage(_journal(str(path)))
     check_storage_url(url)
     shown = repr(mask_url(url))
     kwargs: dict = {"pool_pre_ping": True}  # a connection the server dropped is replaced

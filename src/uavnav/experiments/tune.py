@@ -37,7 +37,7 @@ from uavnav.api.runs import train_runs
 from uavnav.experiments.backends import LocalBackend, drive
 from uavnav.experiments.expected_max import stop_decision
 from uavnav.experiments.spaces import Space, as_sections, load_space
-from uavnav.experiments.storage import check_storage_url, open_storage, scrub
+from uavnav.experiments.storage import check_storage_url, interrupt, open_storage, scrub
 from uavnav.files import atomic_write_text
 from uavnav.training.evaluate import Evaluation
 
@@ -457,19 +457,17 @@ def work(study: Study, max_trials: int | None = None) -> int:
 @contextlib.contextmanager
 def _terminate_as_interrupt():
     """SIGTERM (a scheduler's, or ``kill``) stops a worker as Ctrl-C does: its trial is marked
-    interrupted and queued again, instead of waiting to be found stale."""
+    interrupted and queued again, instead of waiting to be found stale. Either waits for a
+    journal write under way (:func:`uavnav.experiments.storage.interrupt`)."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-
-    def interrupt(signum, frame):
-        raise KeyboardInterrupt
-
-    previous = signal.signal(signal.SIGTERM, interrupt)
+    previous = {sig: signal.signal(sig, interrupt) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         yield
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
 
 
 def _work(study: Study, max_trials: int | None) -> int:
