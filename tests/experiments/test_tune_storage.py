@@ -323,3 +323,33 @@ def test_an_interrupted_journal_write_finishes_and_leaves_the_other_writers_lock
     assert proc.returncode == 130 and out.strip() == "interrupted", err
     study = optuna.load_study(study_name="x", storage=S.open_storage(None, tmp_path))
     assert study.user_attrs == {"written": True}, "the write under way was finished first"
+
+
+def test_an_interruption_during_a_journal_read_comes_after_the_read(tmp_path, monkeypatch):
+    # Optuna counts a journal record read before it applies it: an interruption in between
+    # would leave that record out of this process's view of the study for good
+    import signal
+
+    from optuna.storages.journal import JournalFileBackend
+
+    study = optuna.create_study(storage=S.open_storage(None, tmp_path), study_name="x")
+    other = S.open_storage(None, tmp_path)  # another process's view of the study
+    study.set_user_attr("kept", True)  # two records it has not read yet
+    study.set_user_attr("also", True)
+    read = JournalFileBackend.read_logs
+
+    class Record(dict):  # the signal arrives as Optuna opens the record it has just counted
+        def __getitem__(self, key):
+            S.interrupt(signal.SIGTERM, None)  # what the worker's handler does
+            return super().__getitem__(key)
+
+    def interrupted(self, log_number_from):
+        for i, log in enumerate(read(self, log_number_from)):
+            yield Record(log) if i == 0 else log
+
+    monkeypatch.setattr(JournalFileBackend, "read_logs", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        other.get_all_studies()
+    monkeypatch.undo()
+    (seen,) = other.get_all_studies()
+    assert seen.user_attrs == {"kept": True, "also": True}, "a record read was skipped"

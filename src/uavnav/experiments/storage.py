@@ -16,6 +16,7 @@ the command line loads this module.
 from __future__ import annotations
 
 import contextlib
+import functools
 import importlib.util
 import re
 import time
@@ -194,46 +195,57 @@ def _driver(url: str) -> str:
     return make_url(url).get_dialect().driver
 
 
-class _Writing:
-    """Journal-file writes under way in this process, and an interruption held until they end."""
+class _Held:
+    """Journal calls under way in this process, and an interruption held until they end."""
 
     depth = 0
     pending = False
 
 
 def interrupt(signum, frame) -> None:
-    """A SIGINT/SIGTERM handler: ``KeyboardInterrupt`` now, or once this process's journal write
-    is done. Optuna's journal lock, interrupted while it waits for another process's lock,
-    removes that lock (so a third process may write beside its holder) and fails with "did not
-    possess lock" instead of stopping."""
-    if _Writing.depth:
-        _Writing.pending = True
+    """A SIGINT/SIGTERM handler: ``KeyboardInterrupt`` now, or once this process's journal call
+    under way is done. Interrupted mid-call, Optuna's journal can skip a record in this
+    process's view of the study (it counts a record read before applying it), leave its lock
+    file for the other workers to wait out, or remove another process's lock."""
+    if _Held.depth:
+        _Held.pending = True
     else:
         raise KeyboardInterrupt
 
 
 @contextlib.contextmanager
 def _interrupts_held() -> Iterator[None]:
-    _Writing.depth += 1
+    _Held.depth += 1
     try:
         yield
     finally:
-        _Writing.depth -= 1
-        if not _Writing.depth and _Writing.pending:
-            _Writing.pending = False
+        _Held.depth -= 1
+        if not _Held.depth and _Held.pending:
+            _Held.pending = False
             raise KeyboardInterrupt
 
 
 def _journal(path: str):
-    """Optuna's journal file at ``path``, each write of it shielded by :func:`interrupt`."""
+    """Optuna's journal storage of the file ``path``, each of its calls shielded from
+    :func:`interrupt`."""
+    from optuna.storages import BaseStorage, JournalStorage
     from optuna.storages.journal import JournalFileBackend
 
-    class Journal(JournalFileBackend):
-        def append_logs(self, logs) -> None:
+    def held(method):
+        @functools.wraps(method)
+        def call(*args, **kwargs):
             with _interrupts_held():
-                super().append_logs(logs)
+                return method(*args, **kwargs)
 
-    return Journal(path)
+        return call
+
+    public = [n for n, v in vars(BaseStorage).items() if callable(v) and not n.startswith("_")]
+    journal = type(
+        "Journal",
+        (JournalStorage,),
+        {"__module__": __name__, **{n: held(getattr(JournalStorage, n)) for n in public}},
+    )
+    return journal(JournalFileBackend(path))
 
 
 def open_storage(url: str | None, folder: Path):
@@ -241,12 +253,11 @@ def open_storage(url: str | None, folder: Path):
     workers) by default, else the database or journal file at ``url``; errors are one line
     with the password masked."""
     import optuna
-    from optuna.storages import JournalStorage
 
     if url is None or url.startswith("journal:"):
         path = folder / JOURNAL if url is None else Path(url[len("journal:") :])
         path.parent.mkdir(parents=True, exist_ok=True)
-        return JournalStorage(_journal(str(path)))
+        return _journal(str(path))
     check_storage_url(url)
     shown = repr(mask_url(url))
     kwargs: dict = {"pool_pre_ping": True}  # a connection the server dropped is replaced
