@@ -13,7 +13,7 @@ import json
 import sys
 from pathlib import Path
 
-from uavnav.experiments.compare import COMPARED, CONFIDENCE, compare_groups, family_level, fmt
+from uavnav.experiments.compare import COMPARED, compare_groups, fmt
 from uavnav.experiments.report.metrics import RunStats
 
 FIELDS = {f.name for f in dataclasses.fields(RunStats)}
@@ -38,10 +38,10 @@ def main(argv: list[str] | None = None) -> int:
     }
     removes = {g: info.get("removes") for g, info in plan["groups"].items()}
     out = compare_groups(runs, plan["reference"], removes)
-    level = family_level(CONFIDENCE, len(runs) - 1)
     print(
-        f"{args.folder}: differences from `{plan['reference']}` at {level:.2%} each "
-        f"({len(runs) - 1} variants x {len(COMPARED)} metrics together at {CONFIDENCE:.0%})"
+        f"{args.folder}: differences from `{plan['reference']}` at {out[0].level:.2%} each "
+        f"({len(runs) - 1} variants x {len(COMPARED)} metrics together at "
+        f"{out[0].confidence:.0%})"
     )
     for c in out[1:]:
         diffs = "; ".join(

@@ -225,11 +225,11 @@ def _interrupts_held() -> Iterator[None]:
             raise KeyboardInterrupt
 
 
-def _journal(path: str):
-    """Optuna's journal storage of the file ``path``, each of its calls shielded from
-    :func:`interrupt`."""
+@functools.cache
+def _journal_storage() -> type:
+    """Optuna's ``JournalStorage`` with each of its calls shielded from :func:`interrupt` (made
+    once: Optuna is imported on first use)."""
     from optuna.storages import BaseStorage, JournalStorage
-    from optuna.storages.journal import JournalFileBackend
 
     def held(method):
         @functools.wraps(method)
@@ -240,12 +240,11 @@ def _journal(path: str):
         return call
 
     public = [n for n, v in vars(BaseStorage).items() if callable(v) and not n.startswith("_")]
-    journal = type(
+    return type(
         "Journal",
         (JournalStorage,),
         {"__module__": __name__, **{n: held(getattr(JournalStorage, n)) for n in public}},
     )
-    return journal(JournalFileBackend(path))
 
 
 def open_storage(url: str | None, folder: Path):
@@ -257,7 +256,9 @@ def open_storage(url: str | None, folder: Path):
     if url is None or url.startswith("journal:"):
         path = folder / JOURNAL if url is None else Path(url[len("journal:") :])
         path.parent.mkdir(parents=True, exist_ok=True)
-        return _journal(str(path))
+        from optuna.storages.journal import JournalFileBackend
+
+        return _journal_storage()(JournalFileBackend(str(path)))
     check_storage_url(url)
     shown = repr(mask_url(url))
     kwargs: dict = {"pool_pre_ping": True}  # a connection the server dropped is replaced
