@@ -16,7 +16,6 @@ import dataclasses
 import difflib
 import inspect
 import math
-import numbers
 import re
 import sys
 import textwrap
@@ -26,7 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from uavnav.env.config import EnvConfig
+from uavnav.env.config import EnvConfig, is_int, is_real
 
 #: the paper's four agents (docs/agents.md), trained by uavnav.training.loop
 PAPER_AGENTS = ("dqn", "double_dqn", "noisy_dqn", "improved_noisy_dqn")
@@ -45,14 +44,6 @@ def stacks_seeds(agent: str) -> bool:
     one after another (the SB3 baselines): :func:`uavnav.api.runs.train_runs` and
     reproduce's plan."""
     return not is_sb3(agent)
-
-
-def _is_int(v: Any) -> bool:
-    return isinstance(v, numbers.Integral) and not isinstance(v, bool)
-
-
-def _is_real(v: Any) -> bool:
-    return isinstance(v, numbers.Real) and not isinstance(v, bool)
 
 
 #: the values of agent.network (uavnav.agents.variants.register_network adds to them)
@@ -96,11 +87,11 @@ def _check_fields(obj: Any, section: str) -> None:
                 raise ValueError(f"{where}: must be one of {', '.join(choices)}; got {value!r}")
             continue
         if kind is int:
-            if not _is_int(value):
+            if not is_int(value):
                 raise TypeError(f"{where}: expected an integer, got {value!r}")
             value = int(value)
         else:
-            if not _is_real(value):
+            if not is_real(value):
                 raise TypeError(f"{where}: expected a number, got {value!r}")
             value = float(value)
             if not math.isfinite(value):
@@ -622,7 +613,7 @@ def _short_run_warmup(fields: Mapping[str, Any], total_steps: int) -> Any:
     if fields.get("lr_schedule", AgentConfig.lr_schedule) != "warmup_cosine":
         return default
     limit = total_steps // 10
-    if not _is_int(default) or default <= limit:
+    if not is_int(default) or default <= limit:
         return default
     if (default, limit) not in _WARNED:
         _WARNED.add((default, limit))

@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 
 from uavnav.experiments import compare
-from uavnav.experiments import report as R
 from uavnav.experiments import stats as S
+from uavnav.experiments.report.build import write_report
+from uavnav.experiments.report.figures import FIGURES
 from uavnav.experiments.reproduce import load_preset, plan_jobs
 
 #: what each ablation variant removes, as the one config field that differs from the reference
@@ -284,21 +285,21 @@ def _fake_ablation(folder, kind="ablation", reference="improved"):
 
 def test_ablation_report_compares_groups_with_the_reference(tmp_path):
     _fake_ablation(tmp_path)
-    text = R.write_report(tmp_path, reps=200).read_text()
+    text = write_report(tmp_path, reps=200).read_text()
     assert text.startswith("# Ablation report: preset `ablation`")
     assert "3 groups x 2 seeds" in text
     assert "## Claims" not in text and "## Ablation" in text
     assert "`no_residual`: Removing the residual connections hurts" in text
     assert "| group | seeds |" in text  # the results table names groups, not agents
     assert "| `no_residual` | improved_noisy_dqn | none | the residual connections |" in text
-    for name in R.FIGURES.values():
+    for name in FIGURES.values():
         assert (tmp_path / "figures" / name).read_bytes().startswith(b"\x89PNG")
-    assert R.write_report(tmp_path, reps=200).read_text() == text  # uavnav plot: same bytes
+    assert write_report(tmp_path, reps=200).read_text() == text  # uavnav plot: same bytes
 
 
 def test_sweep_report_ranks_the_groups(tmp_path):
     _fake_ablation(tmp_path, kind="sweep", reference=None)
-    text = R.write_report(tmp_path, reps=100).read_text()
+    text = write_report(tmp_path, reps=100).read_text()
     assert text.startswith("# Sweep report") and "## Comparison" in text
     assert "Ranked by held-out success" in text
     table = text[text.index("| rank |") :]

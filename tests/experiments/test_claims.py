@@ -4,18 +4,22 @@ by hand, each with a second case where the answer flips."""
 import pytest
 
 from conftest import fake_run  # noqa: E402
-from uavnav.experiments import report as R
+from uavnav.experiments.report.claims import (
+    SIMILAR_RETURN,
+    claim_bound_fastest,
+    claim_noisy_later,
+    judge_claims,
+)
 from uavnav.experiments.report.comparisons import solve_comparisons
 from uavnav.experiments.report.load import Run
+from uavnav.experiments.report.metrics import AgentStats, RunStats, run_stats
 from uavnav.experiments.stats import Interval
 
 NAN = float("nan")
 
 
 def run(seed, bound_episode=None, episodes=5000, solve_episode=None):
-    return R.RunStats(
-        seed, episodes, 100, 500, *[NAN] * 5, bound_episode, *[NAN] * 6, solve_episode
-    )
+    return RunStats(seed, episodes, 100, 500, *[NAN] * 5, bound_episode, *[NAN] * 6, solve_episode)
 
 
 def iv(point, half, n):
@@ -27,7 +31,7 @@ def agent(name, bounds, ret=50.0, ret_half=1.0, var=10.0, near=0.2, episodes=500
     n = len(bounds)
     reached = [b for b in bounds if b is not None]
     centre = sum(reached) / len(reached) if reached else episodes + 1
-    return R.AgentStats(
+    return AgentStats(
         name,
         n=n,
         episodes=episodes,
@@ -66,11 +70,11 @@ def test_a_run_that_never_reaches_the_bound_is_censored_at_episodes_plus_one():
 
 def test_run_stats_censor_a_fake_run_that_never_reaches_at_61(tmp_path):
     path = fake_run(tmp_path, "dqn", 0, learned_from=None)  # 60 episodes, never learns
-    stats = R.run_stats(Run("dqn", 0, path, "finished", 60), 28.0, 40)
+    stats = run_stats(Run("dqn", 0, path, "finished", 60), 28.0, 40)
     assert stats.bound_episode is None and stats.episodes_to_bound == 61, "60 episodes -> 61"
     learned = fake_run(tmp_path, "noisy_dqn", 0, learned_from=30)  # 28 steps from episode 30
     # window 60 // 5 = 12: the first full window of 28s ends at episode 30 + 11 = 41
-    assert R.run_stats(Run("noisy_dqn", 0, learned, "finished", 60), 28.0, 40).bound_episode == 41
+    assert run_stats(Run("noisy_dqn", 0, learned, "finished", 60), 28.0, 40).bound_episode == 41
 
 
 # ---------------------------------------------------------------- fewer than two seeds
@@ -79,21 +83,21 @@ def test_every_claim_is_inconclusive_with_one_seed_per_agent(number):
     one = paper(n=1)
     # one seed each, data that would reproduce every claim with more seeds
     for name, a in one.items():
-        one[name] = R.AgentStats(**{**a.__dict__, "n": 1})
-    verdict = R.judge_claims(one, 28, 40, 70.0)[number - 1]
+        one[name] = AgentStats(**{**a.__dict__, "n": 1})
+    verdict = judge_claims(one, 28, 40, 70.0)[number - 1]
     assert verdict.label == "inconclusive (fewer than 2 seeds)", f"claim {number}: {verdict}"
 
 
 def test_one_seed_of_an_agent_that_contradicts_a_claim_is_still_inconclusive():
     # Improved never reaching the bound contradicts claim 1, but not on a single seed
     one = paper(improved_noisy_dqn=agent("improved_noisy_dqn", [None]))
-    assert R.claim_bound_fastest(one, 28).label == "inconclusive (fewer than 2 seeds)"
+    assert claim_bound_fastest(one, 28).label == "inconclusive (fewer than 2 seeds)"
     two = paper(improved_noisy_dqn=agent("improved_noisy_dqn", [None, None]))
-    assert R.claim_bound_fastest(two, 28).verdict == "not reproduced", "two seeds: judged"
+    assert claim_bound_fastest(two, 28).verdict == "not reproduced", "two seeds: judged"
 
 
 def test_the_same_claims_are_judged_with_five_seeds():
-    labels = [v.label for v in R.judge_claims(paper(), 28, 40, 70.0)]
+    labels = [v.label for v in judge_claims(paper(), 28, 40, 70.0)]
     assert labels == ["reproduced"] * 4, labels
 
 
@@ -102,24 +106,24 @@ def test_claim_1_rank_test_counts_never_reaching_seeds_as_censored():
     # Improved 850..950 (5 seeds) against DQN and Double DQN (never: 5001, censored) and
     # NoisyNet 2450..2550: Improved sooner in all 25 pairs of each, exact p = 2 / C(10, 5)
     # = 2/252 = 0.00794 each; Holm over 3: 3 * 0.00794 = 0.0238 < 0.05: holds
-    v = R.claim_bound_fastest(paper(), 28)
+    v = claim_bound_fastest(paper(), 28)
     assert v.verdict == "reproduced", v
     assert v.reason.count("Gehan p = 0.00794 (Holm-adjusted 0.0238)") == 3, v.reason
     # with 4 seeds each the smallest p is 2 / C(8, 4) = 2/70 and Holm's 3 * 2/70 = 0.086:
     # the same separation is no longer significant
     four = paper(n=4)
-    assert R.claim_bound_fastest(four, 28).label == "inconclusive (not significant)"
+    assert claim_bound_fastest(four, 28).label == "inconclusive (not significant)"
 
 
 def test_claim_1_contradicted_when_another_agent_is_significantly_sooner():
     sooner = paper(noisy_dqn=agent("noisy_dqn", [350, 375, 400, 425, 450], ret=57.0))
-    v = R.claim_bound_fastest(sooner, 28)
+    v = claim_bound_fastest(sooner, 28)
     assert v.verdict == "not reproduced" and "Improved Noisy DQN later" in v.reason, v
 
 
 # ---------------------------------------------------------------- claim 3: similar, both ways
 def test_the_similar_level_tolerance_is_ten_percent():
-    assert R.SIMILAR_RETURN == 0.10, "claim 3's 'similar level': 10% of the optimal return"
+    assert SIMILAR_RETURN == 0.10, "claim 3's 'similar level': 10% of the optimal return"
 
 
 @pytest.mark.parametrize(
@@ -147,16 +151,16 @@ def test_claim_3_similar_level_is_judged_alike_in_both_directions(noisy_return, 
 
 def test_claim_3_later_is_a_rank_test_both_ways():
     # NoisyNet 2450..2550 vs Improved 850..950: later in all 25 pairs, p = 2/252: holds
-    assert R.claim_noisy_later(paper(), 70.0).verdict == "reproduced"
+    assert claim_noisy_later(paper(), 70.0).verdict == "reproduced"
     earlier = paper(noisy_dqn=agent("noisy_dqn", [350, 375, 400, 425, 450], ret=57.0))
-    v = R.claim_noisy_later(earlier, 70.0)
+    v = claim_noisy_later(earlier, 70.0)
     assert v.verdict == "not reproduced" and "NoisyNet DQN sooner" in v.reason, v
 
 
 # ---------------------------------------------------------------- time-to-solve comparisons
 def solver(name, episodes_to_solve, episodes=1000):
     runs = tuple(run(i, None, episodes, e) for i, e in enumerate(episodes_to_solve))
-    return R.AgentStats(name, n=len(runs), episodes=episodes, runs=runs)
+    return AgentStats(name, n=len(runs), episodes=episodes, runs=runs)
 
 
 def test_solve_comparisons_call_sooner_later_and_failures_only_when_carried():
@@ -246,11 +250,10 @@ def test_sooner_needs_the_ratio_interval_too():
     assert c.mean_ratio.low > 1 and c.speed == "sooner", f"without the slow seed: {c}"
 
 
-def test_solve_order_is_the_comparisons_against_improved():
+def test_the_solve_sentence_names_the_faster_agent():
     agents = {
         "improved_noisy_dqn": solver("improved_noisy_dqn", [300, 400, 500, 600, 700]),
         "dqn": solver("dqn", [100, 150, 200, 250, 290]),
     }
-    (line,) = R.solve_order(agents)
-    assert line.startswith("DQN solves sooner than Improved Noisy DQN"), line
-    assert R.solve_order({"dqn": agents["dqn"]}) == [], "no Improved agent: nothing to read"
+    (c,) = solve_comparisons(agents, "improved_noisy_dqn", reps=500)
+    assert c.sentence.startswith("DQN solves sooner than Improved Noisy DQN"), c.sentence

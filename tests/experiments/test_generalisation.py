@@ -8,8 +8,9 @@ import pytest
 
 from uavnav import config as C
 from uavnav.cli import main
-from uavnav.experiments import report as R
 from uavnav.experiments.generalisation import evaluate_generalisation
+from uavnav.experiments.report.build import write_report
+from uavnav.experiments.report.figures import GENERALISATION_FIGURE
 from uavnav.files import json_text
 from uavnav.training.evaluate import evaluate, held_out_maps, load_run_agent
 from uavnav.training.loop import train_run
@@ -91,10 +92,10 @@ def test_report_adds_a_generalisation_section(grid_run):
 
     write_generalisation(grid_run, evaluate_generalisation(grid_run, [6, 12], maps=4))
     folder = grid_run.parent.parent.parent
-    text = R.write_report(folder, reps=50).read_text()
+    text = write_report(folder, reps=50).read_text()
     assert "## Generalisation to more obstacles" in text
     assert "| grid | 6 (trained) | 1 | 4 |" in text and "| grid | 12 | 1 | 4 |" in text
-    assert (folder / "figures" / R.GENERALISATION_FIGURE).read_bytes().startswith(b"\x89PNG")
+    assert (folder / "figures" / GENERALISATION_FIGURE).read_bytes().startswith(b"\x89PNG")
 
 
 def test_paper_observation_runs_are_refused_in_one_line(tmp_path, capsys):

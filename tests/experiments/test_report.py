@@ -8,8 +8,19 @@ import pytest
 
 from conftest import PROFILES, fake_reproduction, fake_run  # noqa: E402
 from uavnav import config as C
-from uavnav.experiments import report as R
 from uavnav.experiments import stats as S
+from uavnav.experiments.report.architecture import layer_table
+from uavnav.experiments.report.build import write_report
+from uavnav.experiments.report.claims import (
+    claim_bound_fastest,
+    claim_highest_reward,
+    claim_near_limit,
+    claim_noisy_later,
+    judge_claims,
+)
+from uavnav.experiments.report.figures import FIGURES
+from uavnav.experiments.report.load import read_reproduction
+from uavnav.experiments.report.metrics import AgentStats, RunStats, run_stats
 from uavnav.experiments.stats import Interval
 from uavnav.training.loop import train_run
 
@@ -52,9 +63,11 @@ def test_episodes_that_miss_the_goal_count_as_the_step_limit():
 
 
 def test_iqm_is_the_mean_of_the_middle_half():
-    assert S.iqm(np.array([1.0, 2.0, 3.0, 4.0, 10.0])) == pytest.approx(3.0)  # (2+3+4)/3
-    assert S.iqm(np.array([1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 100.0])) == pytest.approx(4.5)
-    assert S.iqm(np.array([1.0, 5.0])) == pytest.approx(3.0)  # too few to trim
+    # rliable's IQM: the trimmed fraction rounded down, so 2 or 3 values give the plain mean
+    iqm = lambda xs: S.iqm_interval(np.array(xs), reps=10).point  # noqa: E731
+    assert iqm([1.0, 2.0, 3.0, 4.0, 10.0]) == pytest.approx(3.0)  # (2+3+4)/3
+    assert iqm([1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 100.0]) == pytest.approx(4.5)
+    assert iqm([1.0, 5.0]) == pytest.approx(3.0)  # too few to trim
 
 
 def test_iqm_intervals_match_rliable_per_column_and_skip_nan():
@@ -98,9 +111,7 @@ def iv(point, half=1.0, n=5):
 def bound_run(seed, bound_episode, episodes=5000, solve_episode=None):
     """A RunStats that holds only what the rank tests read: episodes and the bound's episode."""
     nan = float("nan")
-    return R.RunStats(
-        seed, episodes, 100, 500, *[nan] * 5, bound_episode, *[nan] * 6, solve_episode
-    )
+    return RunStats(seed, episodes, 100, 500, *[nan] * 5, bound_episode, *[nan] * 6, solve_episode)
 
 
 SPREAD = (-50, -25, 0, 25, 50)
@@ -112,7 +123,7 @@ def agent(name, etb=None, reached=5, ret=50.0, var=10.0, near=0.2, n=5, episodes
         bound_run(i, etb + SPREAD[i] if i < reached and etb is not None else None, episodes)
         for i in range(n)
     )
-    return R.AgentStats(
+    return AgentStats(
         name,
         n=n,
         episodes=episodes,
@@ -137,65 +148,65 @@ def paper(**changes):
 
 
 def test_claims_reproduced_when_the_data_agree():
-    verdicts = R.judge_claims(paper(), bound=28, max_steps=40, optimal_return=70.0)
+    verdicts = judge_claims(paper(), bound=28, max_steps=40, optimal_return=70.0)
     assert [v.verdict for v in verdicts] == ["reproduced"] * 4
     assert "28-step" in verdicts[0].claim and "40 steps" in verdicts[3].claim
     assert "never" in verdicts[0].evidence  # DQN never reaches the bound
 
 
 def test_claim_1_not_reproduced_when_improved_never_reaches_or_another_is_faster():
-    v = R.claim_bound_fastest(paper(improved_noisy_dqn=agent("improved_noisy_dqn", reached=0)), 28)
+    v = claim_bound_fastest(paper(improved_noisy_dqn=agent("improved_noisy_dqn", reached=0)), 28)
     assert v.verdict == "not reproduced" and "never reaches" in v.reason
-    v = R.claim_bound_fastest(paper(noisy_dqn=agent("noisy_dqn", etb=400)), 28)
+    v = claim_bound_fastest(paper(noisy_dqn=agent("noisy_dqn", etb=400)), 28)
     assert v.verdict == "not reproduced"
     # Improved 850..950 vs NoisyNet 900..1000 (steps of 25): 19 pairs Improved sooner, 3 later,
     # 2 tied; far from the 25-of-25 a 5-seed test at 0.05 needs
-    v = R.claim_bound_fastest(paper(noisy_dqn=agent("noisy_dqn", etb=950)), 28)
+    v = claim_bound_fastest(paper(noisy_dqn=agent("noisy_dqn", etb=950)), 28)
     assert v.label == "inconclusive (not significant)"
 
 
 def test_claim_2_needs_both_highest_reward_and_smallest_variance():
-    v = R.claim_highest_reward(paper(noisy_dqn=agent("noisy_dqn", ret=61.0, var=15.0)))
+    v = claim_highest_reward(paper(noisy_dqn=agent("noisy_dqn", ret=61.0, var=15.0)))
     assert v.label == "inconclusive (CIs overlap)"  # 61 +- 1 vs 60 +- 1
-    v = R.claim_highest_reward(paper(noisy_dqn=agent("noisy_dqn", ret=57.0, var=2.0)))
+    v = claim_highest_reward(paper(noisy_dqn=agent("noisy_dqn", ret=57.0, var=2.0)))
     assert v.verdict == "not reproduced" and "variance" in v.reason
-    v = R.claim_highest_reward(paper(dqn=agent("dqn", ret=80.0)))
+    v = claim_highest_reward(paper(dqn=agent("dqn", ret=80.0)))
     assert v.verdict == "not reproduced" and "final return" in v.reason
 
 
 def test_claim_3_similar_level_and_later():
-    assert R.claim_noisy_later(paper(), 70.0).verdict == "reproduced"
-    v = R.claim_noisy_later(paper(noisy_dqn=agent("noisy_dqn", reached=0, ret=57.0)), 70.0)
+    assert claim_noisy_later(paper(), 70.0).verdict == "reproduced"
+    v = claim_noisy_later(paper(noisy_dqn=agent("noisy_dqn", reached=0, ret=57.0)), 70.0)
     assert v.verdict == "not reproduced" and "never reaches" in v.reason
-    v = R.claim_noisy_later(paper(noisy_dqn=agent("noisy_dqn", etb=2500, ret=40.0)), 70.0)
+    v = claim_noisy_later(paper(noisy_dqn=agent("noisy_dqn", etb=2500, ret=40.0)), 70.0)
     assert v.verdict == "not reproduced" and "similar level" in v.reason  # 20 > 7 apart
-    v = R.claim_noisy_later(paper(noisy_dqn=agent("noisy_dqn", etb=500, ret=57.0)), 70.0)
+    v = claim_noisy_later(paper(noisy_dqn=agent("noisy_dqn", etb=500, ret=57.0)), 70.0)
     assert v.verdict == "not reproduced"  # earlier, not later
-    v = R.claim_noisy_later(paper(noisy_dqn=agent("noisy_dqn", etb=950, ret=57.0)), 70.0)
+    v = claim_noisy_later(paper(noisy_dqn=agent("noisy_dqn", etb=950, ret=57.0)), 70.0)
     assert v.label == "inconclusive (not significant)"  # 900 +- 50 vs 950 +- 50
 
 
 def test_claim_4_most_episodes_near_the_step_limit():
-    v = R.claim_near_limit(paper(dqn=agent("dqn", reached=0, near=0.3)), 40)
+    v = claim_near_limit(paper(dqn=agent("dqn", reached=0, near=0.3)), 40)
     assert v.verdict == "not reproduced" and "38 steps" in v.reason
-    v = R.claim_near_limit(paper(dqn=agent("dqn", reached=0, near=0.52)), 40)
+    v = claim_near_limit(paper(dqn=agent("dqn", reached=0, near=0.52)), 40)
     assert v.label == "inconclusive (CI includes 50%)"
-    v = R.claim_near_limit(paper(dqn=agent("dqn", reached=0, near=0.9, n=1)), 40)
+    v = claim_near_limit(paper(dqn=agent("dqn", reached=0, near=0.9, n=1)), 40)
     assert v.label == "inconclusive (fewer than 2 seeds)"
 
 
 def test_missing_agents_make_claims_inconclusive_not_crash():
-    verdicts = R.judge_claims(paper(double_dqn=None), 28, 40, 70.0)
+    verdicts = judge_claims(paper(double_dqn=None), 28, 40, 70.0)
     labels = [v.label for v in verdicts]
     assert labels[0] == labels[1] == labels[3] == "inconclusive (agent not run)"
     assert labels[2] == "reproduced"  # needs only NoisyNet and Improved
     assert verdicts[3].reason == "Double DQN not run"
     # a contradiction by the agents that did run still shows
-    v = R.claim_near_limit(paper(double_dqn=None, dqn=agent("dqn", near=0.1)), 40)
+    v = claim_near_limit(paper(double_dqn=None, dqn=agent("dqn", near=0.1)), 40)
     assert v.verdict == "not reproduced"
-    unfinished = paper(noisy_dqn=R.AgentStats("noisy_dqn"))  # planned, no run finished
-    assert R.claim_noisy_later(unfinished, 70.0).reason == "no finished run of NoisyNet DQN"
-    none = R.judge_claims({}, 28, 40)
+    unfinished = paper(noisy_dqn=AgentStats("noisy_dqn"))  # planned, no run finished
+    assert claim_noisy_later(unfinished, 70.0).reason == "no finished run of NoisyNet DQN"
+    none = judge_claims({}, 28, 40)
     assert all(v.label == "inconclusive (agent not run)" for v in none)
 
 
@@ -219,12 +230,12 @@ def test_report_end_to_end(tmp_path):
     for agent, learned in PROFILES.items():
         for seed in (0, 1):
             fake_run(tmp_path, agent, seed, learned)
-    out = R.write_report(tmp_path, reps=200)
+    out = write_report(tmp_path, reps=200)
     assert out == tmp_path / "report.md"
     text = out.read_text()
     for section in SECTIONS:
         assert section in text, section
-    for name in R.FIGURES.values():
+    for name in FIGURES.values():
         data = (tmp_path / "figures" / name).read_bytes()
         assert data.startswith(PNG) and len(data) > 5000, name
         assert f"figures/{name}" in text
@@ -259,7 +270,7 @@ def test_report_end_to_end(tmp_path):
     assert "Gehan p = 0.333" in text  # 2/6, the smallest p of 2 + 2 seeds
     assert "never (0 of 2 seeds)" in text  # the DQNs never reach the bound
     # uavnav plot rebuilds the same report from the folder alone
-    assert R.write_report(tmp_path, reps=200).read_text() == text
+    assert write_report(tmp_path, reps=200).read_text() == text
 
 
 def test_report_with_a_missing_agent_and_an_unfinished_run(tmp_path):
@@ -269,13 +280,13 @@ def test_report_with_a_missing_agent_and_an_unfinished_run(tmp_path):
         fake_run(tmp_path, agent, 0, PROFILES[agent])
     fake_run(tmp_path, "dqn", 1, None)
     fake_run(tmp_path, "noisy_dqn", 1, PROFILES["noisy_dqn"], finished=False)
-    text = R.write_report(tmp_path, reps=100).read_text()
+    text = write_report(tmp_path, reps=100).read_text()
     assert "## Unfinished runs" in text
     assert "| NoisyNet DQN | 1 | unfinished | 30 of 60 |" in text
     assert "| Improved Noisy DQN | 1 | not started | 0 of 60 |" in text
     assert "inconclusive (agent not run)" in text  # claims 1, 2 and 4 need Double DQN
     assert "Double DQN not run" in text
-    for name in R.FIGURES.values():
+    for name in FIGURES.values():
         assert (tmp_path / "figures" / name).read_bytes().startswith(PNG)
 
 
@@ -295,10 +306,10 @@ def test_report_reads_real_run_folders(tmp_path):
     train_run(
         cfg, tmp_path / "runs" / "improved_noisy_dqn" / "seed-0", progress=False, tensorboard=False
     )
-    text = R.write_report(tmp_path, reps=50).read_text()
+    text = write_report(tmp_path, reps=50).read_text()
     assert "| Improved Noisy DQN | 1 |" in text
     assert "never (0 of 1 seed)" in text
-    layers, total, obs_dim = R.layer_table(cfg)
+    layers, total, obs_dim = layer_table(cfg)
     # learnable parameters: the default Improved agent keeps its noise sigmas fixed
     net = _network(cfg, obs_dim)
     assert total == sum(p.numel() for p in net.parameters() if p.requires_grad)
@@ -322,7 +333,7 @@ def test_plot_needs_only_the_run_folders(tmp_path):
     """Without reproduce.json (e.g. copied runs only) agents and seeds come from runs/."""
     for agent in ("noisy_dqn", "dqn"):
         fake_run(tmp_path, agent, 3, PROFILES[agent])
-    text = R.write_report(tmp_path, reps=50).read_text()
+    text = write_report(tmp_path, reps=50).read_text()
     assert "2 agents x 1 seed x ? episodes; 2 of 2 runs finished" in text
     assert text.index("| DQN | 1 |") < text.index("| NoisyNet DQN | 1 |")  # the paper's order
     assert "(not recorded)" in text  # no command to show
@@ -368,13 +379,13 @@ def test_results_json_holds_every_finished_runs_numbers(tmp_path):
     fake_reproduction(tmp_path, ["dqn"])
     for seed in (0, 1):
         fake_run(tmp_path, "dqn", seed, learned_from=10)
-    R.write_report(tmp_path, reps=200)
+    write_report(tmp_path, reps=200)
     data = json.loads((tmp_path / "results.json").read_text())
     assert data["preset"] == "smoke" and data["seeds"] == [0, 1] and data["solved_at"] == 0.95
     group = data["groups"]["dqn"]
     assert group["agent"] == "dqn" and group["config"]["train"]["eval_every"] == 20
-    rep = R.read_reproduction(tmp_path)
-    want = [R.run_stats(r, 28.0, 40) for r in rep.runs_of("dqn")]
+    rep = read_reproduction(tmp_path)
+    want = [run_stats(r, 28.0, 40) for r in rep.runs_of("dqn")]
     back = [_run_stats(row) for row in group["runs"]]
     for a, b in zip(want, back, strict=True):
         for name, value in vars(a).items():
@@ -401,8 +412,8 @@ def test_a_reproduction_inside_the_folder_is_compared_agent_by_agent(tmp_path):
         fake_run(inner, "improved_noisy_dqn", seed, learned_from=None)
         cfg = inner / "runs" / "dqn" / f"seed-{seed}" / "config.toml"
         cfg.write_text(C.to_toml(C.build(C.load_toml(cfg), ["agent.lr=0.01"])))
-    R.write_report(inner, reps=200)
-    text = R.write_report(tmp_path, reps=200).read_text()
+    write_report(inner, reps=200)
+    text = write_report(tmp_path, reps=200).read_text()
     assert "## Compared with `defaults/`: the same agents at their defaults" in text
     assert "preset `tuned-defaults`" in text
     rows = {}
@@ -417,7 +428,7 @@ def test_a_reproduction_inside_the_folder_is_compared_agent_by_agent(tmp_path):
     assert "- DQN: the configs differ in `agent.lr`." in text
     assert "Improved Noisy DQN: the configs differ" not in text
     shutil.rmtree(inner / "runs")  # the companion's results.json is all the report reads of it
-    assert R.write_report(tmp_path, reps=200).read_text() == text
+    assert write_report(tmp_path, reps=200).read_text() == text
 
 
 def test_a_damaged_inner_results_json_is_one_line(tmp_path, capsys):

@@ -173,7 +173,7 @@ def test_a_folder_of_another_preset_is_refused(tmp_path):
 
 def test_smoke_preset_end_to_end_through_the_cli(tmp_path, capsys):
     from uavnav.cli import main
-    from uavnav.experiments.report import FIGURES
+    from uavnav.experiments.report.figures import FIGURES
 
     out = tmp_path / "smoke"
     assert (

@@ -37,15 +37,6 @@ def test_mean_and_iqm_intervals_have_the_width_of_the_normal_approximation():
     assert abs((narrow.high - narrow.low) - 0.1645) <= 0.015, f"90% CI of the mean {narrow}"
 
 
-def test_overlap_is_symmetric_and_touching_intervals_overlap():
-    a, b = Interval(0.5, 0.0, 1.0, 3), Interval(1.5, 1.0, 2.0, 3)  # touch at 1.0
-    assert a.overlaps(b) and b.overlaps(a), "touching intervals overlap, in both orders"
-    c = Interval(1.5, 1.01, 2.0, 3)  # 0.01 apart
-    assert not a.overlaps(c) and not c.overlaps(a), "disjoint intervals, in both orders"
-    inner = Interval(0.5, 0.4, 0.6, 3)
-    assert a.overlaps(inner) and inner.overlaps(a), "one inside the other, in both orders"
-
-
 # ---------------------------------------------------------------- censored rank test
 def test_gehan_test_on_a_small_censored_case():
     # x = 10, 20, 30 (solved); y = 40 (solved), 61, 61 (censored). Every x is surely below

@@ -405,10 +405,6 @@ class _Episodes:
         """Seconds this run has trained (a seed's waits for its turn not counted)."""
         return time.perf_counter() - self.start - (self.seat.waited if self.seat else 0.0)
 
-    def greedy(self, obs: np.ndarray) -> int:
-        """The deterministic policy (greedy Q for DQN and QR-DQN, the mode for PPO)."""
-        return int(self.model.predict(obs, deterministic=True)[0])
-
     def greedy_batch(self, obs: np.ndarray) -> np.ndarray:
         """The deterministic actions of ``[M, obs_dim]`` observations, in one call."""
         return self.model.predict(obs, deterministic=True)[0]

@@ -57,7 +57,6 @@ def show(config: C.RunConfig) -> str:
         f"# uavnav config show: every field of the {name} config, its value and what it is",
         "",
     ]
-    written = _toml_lines(config)
     for section, values in config.to_dict().items():
         cls = C.SECTIONS[section]
         summary = (inspect.getdoc(cls) or "").split("\n\n")[0]
@@ -72,21 +71,9 @@ def show(config: C.RunConfig) -> str:
             if values[f.name] is None:  # TOML has no null
                 lines.append(f"# {f.name} is unset (None: the default)")
             else:
-                lines.append(written[section, f.name])
+                lines.append(f"{f.name} = {C.toml_value(values[f.name])}")
         lines.append("")
     return "\n".join(lines)
-
-
-def _toml_lines(config: C.RunConfig) -> dict[tuple[str, str], str]:
-    """``{(section, field): its "field = value" line}`` as :func:`uavnav.config.to_toml`
-    writes it (the one TOML writer of configs)."""
-    lines, section = {}, ""
-    for line in C.to_toml(config).splitlines():
-        if line.startswith("["):
-            section = line.strip("[]")
-        elif " = " in line:
-            lines[section, line.split(" = ", 1)[0]] = line
-    return lines
 
 
 def _comment(text: str) -> list[str]:

@@ -139,7 +139,7 @@ def _evaluate(args: argparse.Namespace, policy, json_path, prefix: str = "") -> 
     """Print one policy's evaluation table; write it to ``json_path`` and draw ``--render``;
     the evaluation as written."""
     cfg = policy.config
-    env = _env_with_sets(env_config(None, cfg), args.set)
+    env = env_config(_env_sets(args.set) or None, cfg)  # --set env.FIELD=VALUE, validated
     seed = args.seed if args.seed is not None else eval_seed(cfg)
     maps = held_out_maps(env, args.maps, seed, cfg.agent.gamma if cfg else 0.99)
     trajectories: list = []
@@ -229,12 +229,6 @@ def _env_sets(sets: list[str]) -> dict:
             raise UsageError(f"--set {item!r}: only env fields can be set here (env.FIELD=VALUE)")
         values[name] = value
     return values
-
-
-def _env_with_sets(env, sets: list[str]):
-    """``env`` with the ``--set env.FIELD=VALUE`` overrides applied, validated."""
-    values = _env_sets(sets)
-    return C.build({"env": {**env.to_dict(), **values}}).env if values else env
 
 
 def import_policy(spec: str):

@@ -38,7 +38,7 @@ def _as_cell(name: str, value: Any, grid_size: int) -> Cell:
         not isinstance(value, Sequence)
         or isinstance(value, str)
         or len(value) != 2
-        or not all(_is_int(v) for v in value)
+        or not all(is_int(v) for v in value)
     ):
         raise TypeError(f"env.{name}: expected a cell [x, y] of two integers, got {value!r}")
     x, y = int(value[0]), int(value[1])
@@ -47,11 +47,13 @@ def _as_cell(name: str, value: Any, grid_size: int) -> Cell:
     return (x, y)
 
 
-def _is_int(value: Any) -> bool:
+def is_int(value: Any) -> bool:
+    """An integer that is not a bool (TOML and JSON give both)."""
     return isinstance(value, numbers.Integral) and not isinstance(value, bool)
 
 
-def _is_number(value: Any) -> bool:
+def is_real(value: Any) -> bool:
+    """A real number that is not a bool."""
     return isinstance(value, numbers.Real) and not isinstance(value, bool)
 
 
@@ -117,11 +119,11 @@ class EnvConfig:
         for f in dataclasses.fields(self):  # the annotation is the type a TOML value must have
             name, value = f.name, getattr(self, f.name)
             if f.type == "int":
-                if not _is_int(value):
+                if not is_int(value):
                     raise TypeError(f"env.{name}: expected an integer, got {value!r}")
                 object.__setattr__(self, name, int(value))
             elif f.type == "float":
-                if not _is_number(value):
+                if not is_real(value):
                     raise TypeError(f"env.{name}: expected a number, got {value!r}")
                 if not math.isfinite(float(value)):
                     raise _fail(name, f"must be finite, got {float(value)}")
@@ -156,7 +158,7 @@ class EnvConfig:
         weights = self.reward_weights
         if isinstance(weights, (str, bytes)) or not isinstance(weights, Sequence):
             raise TypeError(f"env.reward_weights: expected seven numbers, got {weights!r}")
-        if len(weights) != 7 or not all(_is_number(w) for w in weights):
+        if len(weights) != 7 or not all(is_real(w) for w in weights):
             raise _fail(
                 "reward_weights", f"expected seven numbers nu_1..nu_7, got {list(weights)!r}"
             )
@@ -230,10 +232,6 @@ class EnvConfig:
         """L = 2(A-1): the normaliser of phi4, phi5 and the progress term (docs/environment.md,
         "Reward")."""
         return 2 * (self.grid_size - 1)
-
-    def replace(self, **changes: Any) -> EnvConfig:
-        """A copy with some fields changed (validated again)."""
-        return dataclasses.replace(self, **changes)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain types only (lists for tuples), as written to a run's config.toml."""

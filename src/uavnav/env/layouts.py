@@ -10,6 +10,7 @@ borders. Other grid sizes use a layout generated with the same rules from a seed
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import NoReturn
 
 import numpy as np
 
@@ -259,12 +260,17 @@ class RandomObstacleSampler:
                 length = bfs_length_bits(free, self._source, self._target, self._width)
             if length != UNREACHABLE and (required is None or length == required):
                 return self.candidates[idx], length  # candidates are sorted, so are the cells
-        rule = f"a shortest path of {required}" if required is not None else "a path"
-        raise RuntimeError(
-            f"env.n_random: {self.max_draws} draws of {self.n_random} random obstacles all failed "
-            f"to keep {rule} to the goal; lower n_random, raise max_draws or set "
-            "require_shortest_path=False"
-        )
+        too_many_draws(self.max_draws, self.n_random, required)
+
+
+def too_many_draws(max_draws: int, n_random: int, required: int | None) -> NoReturn:
+    """Stop: every one of ``max_draws`` draws was rejected (``required``: the shortest path
+    length the draws had to keep, None: any path)."""
+    rule = f"a shortest path of {required}" if required is not None else "a path"
+    raise RuntimeError(
+        f"env.n_random: {max_draws} draws of {n_random} random obstacles all failed to keep "
+        f"{rule} to the goal; lower n_random, raise max_draws or set require_shortest_path=False"
+    )
 
 
 __all__ = [

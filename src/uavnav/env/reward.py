@@ -26,7 +26,6 @@ import numpy as np
 from uavnav.env.config import EnvConfig
 
 N_TERMS = 7
-TERM_NAMES = tuple(f"phi{i}" for i in range(1, N_TERMS + 1))
 
 
 def reward_terms(x, y, moved, hinge, sigma, config: EnvConfig) -> np.ndarray:

@@ -56,11 +56,3 @@ def path_loss(grid_size: int, base_station: Cell, beta: float) -> np.ndarray:
     dx = ((x - base_station[0]) / (grid_size - 1))[:, None]
     dy = ((x - base_station[1]) / (grid_size - 1))[None, :]
     return np.exp(-beta * (dx * dx + dy * dy))
-
-
-def signal_field(
-    occ: np.ndarray, base_station: Cell, beta: float, kappa: float, d_min: float
-) -> np.ndarray:
-    """sigma(p) on every cell of ``occ`` (``[..., A, A]``), Eq. 3 with attenuation."""
-    count, _ = near_obstacle_sums(occ, d_min)
-    return path_loss(occ.shape[-1], base_station, beta) * np.power(kappa, count)

@@ -127,7 +127,6 @@ class UAVNavEnv(gym.Env):
         # tables are read with ndarray.item instead: converting them at every reset costs more)
         self._next = self._moves.next_cell.tolist()
         self._off_grid = self._moves.off_grid.tolist()
-        self._goal_cell = cfg.goal[0] * a + cfg.goal[1]
         self._scale = 1.0 / (a - 1)
 
         n_obstacles = len(self.fixed_obstacles) + cfg.n_random

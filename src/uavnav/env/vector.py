@@ -39,7 +39,7 @@ from uavnav.env.grid import (
     occupancy,
     shortest_routes,
 )
-from uavnav.env.layouts import random_candidates
+from uavnav.env.layouts import random_candidates, too_many_draws
 from uavnav.env.reward import (
     N_TERMS,
     manhattan_to_goal,
@@ -714,13 +714,7 @@ class UAVNavVectorEnv(VectorEnv):
         return length, ok
 
     def _too_many_draws(self) -> NoReturn:
-        cfg = self.config
-        rule = f"a shortest path of {self._required}" if self._required is not None else "a path"
-        raise RuntimeError(
-            f"env.n_random: {cfg.max_draws} draws of {cfg.n_random} random obstacles all failed "
-            f"to keep {rule} to the goal; lower n_random, raise max_draws or set "
-            "require_shortest_path=False"
-        )
+        too_many_draws(self.config.max_draws, self.config.n_random, self._required)
 
     def _reset_envs(self, ids: np.ndarray, pinned: list[list[Cell] | None] | None = None) -> None:
         """New maps for the sub-envs ``ids`` (pinned cells or random draws; ``None``: all

@@ -1,16 +1,16 @@
 """Run groups compared with a reference group (an ablation) or ranked (a sweep).
 
-Three numbers per seed, those of :class:`uavnav.experiments.report.RunStats`: episodes to the
-bound (fewer is better; a seed that never gets there counts as ``episodes + 1``, so a mean
-that includes one is a lower bound), final return and held-out greedy success (more is
+Three numbers per seed, those of :class:`uavnav.experiments.report.metrics.RunStats`: episodes
+to the bound (fewer is better; a seed that never gets there counts as ``episodes + 1``, so a
+mean that includes one is a lower bound), final return and held-out greedy success (more is
 better). Per group: the mean over its seeds with a 95% percentile-bootstrap CI
 (:func:`~uavnav.experiments.stats.mean_interval`). Per variant: its difference from the
-reference group (variant minus reference) with a bootstrap CI of the difference, the seeds
-of each group resampled independently (:func:`~uavnav.experiments.stats.difference_interval`),
-at the level that covers all ``m`` differences of the comparison at once with 95%
-(Bonferroni: each at ``1 - 0.05 / m``, ``m`` = the variants x the 3 metrics), so that
-calling an effect on any of them is a 5% risk in all, not 5% each. Every bootstrap is seeded:
-the same runs give the same numbers.
+reference group (variant minus reference) with a bootstrap CI of the difference, the seeds of
+each group resampled independently (:func:`~uavnav.experiments.stats.difference_interval`), at
+the level that covers all ``m`` differences of the comparison at once with 95% (Bonferroni: each
+at ``1 - 0.05 / m``, ``m`` = the variants x the 3 metrics), so that calling an effect on any of
+them is a 5% risk in all, not 5% each. Every bootstrap is seeded: the same runs give the same
+numbers.
 
 Conclusion per variant, from the data (at least 2 finished seeds on each side, else "too few
 seeds"): an effect on a metric is called only when the (adjusted) CI of the difference
@@ -150,6 +150,7 @@ def compare_groups(
     for group, group_runs in runs.items():
         group_runs = list(group_runs)
         compared = reference is not None and group != reference and bool(ref_runs)
+        enough = min(len(group_runs), len(ref_runs)) >= MIN_SEEDS
         metrics = []
         for m in COMPARED:
             value = stats.mean_interval(_values(group_runs, m.name), confidence, reps, seed)
@@ -158,15 +159,8 @@ def compare_groups(
                 diff = stats.difference_interval(
                     _values(group_runs, m.name), _values(ref_runs, m.name), level, reps, seed
                 )
-            metrics.append(MetricComparison(m, value, diff, 0))
-        enough = min(len(group_runs), len(ref_runs)) >= MIN_SEEDS
-        if compared and enough:
-            metrics = [
-                MetricComparison(
-                    c.metric, c.value, c.difference, _effect(c.difference, c.metric.better)
-                )
-                for c in metrics
-            ]
+            effect = _effect(diff, m.better) if compared and enough else 0
+            metrics.append(MetricComparison(m, value, diff, effect))
         verdict, conclusion = None, ""
         if reference is not None and group != reference:
             verdict, conclusion = _conclude(

@@ -29,6 +29,7 @@ from uavnav.baselines.sb3 import require_sb3, restart_notice
 from uavnav.experiments.backends import Backend, LocalBackend, drive
 from uavnav.experiments.presets import PRESET_DIR, preset_names
 from uavnav.experiments.report import write_report
+from uavnav.experiments.report.load import count_rows
 from uavnav.files import atomic_write_text, json_text
 from uavnav.training.runfolder import RESUME_FILE
 
@@ -443,14 +444,6 @@ def machine() -> dict[str, Any]:
     }
 
 
-def _episodes_done(run: Path) -> int:
-    try:
-        with open(run / "metrics.csv", "rb") as fh:
-            return max(sum(1 for _ in fh) - 1, 0)
-    except FileNotFoundError:
-        return 0
-
-
 def _check_folder(folder: Path, previous: dict[str, Any], preset: Preset) -> None:
     """Refuse a folder that holds another preset's runs, or a group of the same name run
     with other settings (its finished runs would be skipped as if they were this one's)."""
@@ -558,7 +551,7 @@ class _Progress:
 
     def __call__(self) -> None:
         runs, episodes = self.runs, self.episodes
-        counts = [_episodes_done(r) for r in runs]
+        counts = [count_rows(r / "metrics.csv") for r in runs]
         finished = sum(1 for r in runs if is_finished(r))
         running = [(r, c) for r, c in zip(runs, counts, strict=True) if 0 < c < episodes]
         line = f"runs done {finished}/{len(runs)}; " + " ".join(

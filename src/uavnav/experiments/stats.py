@@ -122,17 +122,6 @@ class Interval:
     high: float
     n: int
 
-    def overlaps(self, other: Interval) -> bool:
-        return self.low <= other.high and other.low <= self.high
-
-
-def iqm(values: np.ndarray) -> float:
-    """Interquartile mean (rliable's ``aggregate_iqm``: the mean of the middle 50%, the
-    trimmed fraction rounded down, so 2 or 3 values give the plain mean)."""
-    from rliable import metrics
-
-    return float(metrics.aggregate_iqm(np.asarray(values, dtype=np.float64)))
-
 
 def iqm_intervals(
     scores: np.ndarray, confidence: float = 0.95, reps: int = 2000, seed: int = 0

@@ -75,12 +75,7 @@ def parse_grid(items: Sequence[str]) -> list[Axis]:
 def _value_text(value: Any) -> str:
     """A value as it appears in a point's name: canonical (1e-4 -> 0.0001) and safe in a
     folder name (other characters become ``_``)."""
-    if isinstance(value, bool):
-        text = "true" if value else "false"
-    elif isinstance(value, (int, float)):
-        text = repr(value)
-    else:
-        text = str(value)
+    text = value if isinstance(value, str) else C.toml_value(value)
     return re.sub(r"[^A-Za-z0-9._+-]", "_", text)
 
 

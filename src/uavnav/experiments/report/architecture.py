@@ -62,7 +62,7 @@ def layer_table(cfg) -> tuple[list[Layer], int, int]:
             "state vector s_n",
             f"[B, {obs_dim}]",
             None,
-            f"UAV position, {cfg.env.n_random + _n_fixed(env)} obstacle cells, signal"
+            f"UAV position, {cfg.env.n_random + len(env.fixed_obstacles)} obstacle cells, signal"
             if cfg.env.obs_mode == "paper"
             else f"obs_mode {cfg.env.obs_mode}",
             0,
@@ -82,10 +82,6 @@ def layer_table(cfg) -> tuple[list[Layer], int, int]:
         )
     total = sum(p.numel() for p in net.parameters() if p.requires_grad)
     return layers, total, obs_dim
-
-
-def _n_fixed(env) -> int:
-    return len(env.fixed_obstacles)
 
 
 def _layer_note(module) -> str:

@@ -7,7 +7,6 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 from uavnav.experiments import stats
-from uavnav.experiments.report.comparisons import solve_comparisons
 from uavnav.experiments.report.load import DOUBLE, DQN, IMPROVED, NOISY, PAPER_AGENTS, label
 from uavnav.experiments.report.metrics import NEAR_LIMIT_MARGIN, AgentStats, _bound_text, _fmt
 from uavnav.experiments.stats import Interval
@@ -67,34 +66,18 @@ def _combine(
         reason = [f"{label(a)} has {_count_seeds(agents[a].n)}" for a in few]
         reason += [c.note for c in notes("missing")]
         return Verdict(number, claim, INCONCLUSIVE, qualifier, "; ".join(reason), evidence)
-    if notes("contradicted"):
-        return Verdict(
-            number,
-            claim,
-            NOT_REPRODUCED,
-            "",
-            "; ".join(c.note for c in notes("contradicted")),
-            evidence,
-        )
-    if notes("missing"):
-        return Verdict(
-            number,
-            claim,
-            INCONCLUSIVE,
-            "agent not run",
-            "; ".join(dict.fromkeys(c.note for c in notes("missing"))),
-            evidence,
-        )
-    if notes("unsure"):
-        qualifier = ", ".join(dict.fromkeys(c.qualifier for c in notes("unsure")))
-        return Verdict(
-            number,
-            claim,
-            INCONCLUSIVE,
-            qualifier,
-            "; ".join(c.note for c in notes("unsure")),
-            evidence,
-        )
+    for status, verdict, qualifier in (
+        ("contradicted", NOT_REPRODUCED, ""),
+        ("missing", INCONCLUSIVE, "agent not run"),
+        ("unsure", INCONCLUSIVE, None),  # None: the checks' own qualifiers
+    ):
+        if found := notes(status):
+            if qualifier is None:
+                qualifier = ", ".join(dict.fromkeys(c.qualifier for c in found))
+            reason = [c.note for c in found]
+            if status == "missing":  # one note an agent, however many checks name it
+                reason = list(dict.fromkeys(reason))
+            return Verdict(number, claim, verdict, qualifier, "; ".join(reason), evidence)
     return Verdict(number, claim, REPRODUCED, "", "; ".join(c.note for c in checks), evidence)
 
 
@@ -222,15 +205,6 @@ def claim_bound_fastest(agents: Mapping[str, AgentStats], bound: float) -> Verdi
         else:
             checks += _sooner_checks(agents, IMPROVED, others, want=-1)
     return _combine(1, claim, checks, evidence, agents, (IMPROVED, *others))
-
-
-def solve_order(agents: Mapping[str, AgentStats]) -> list[str]:
-    """Claim 1 read on the time to solve (episodes to the first greedy held-out evaluation at
-    >= SOLVED_AT success) instead of the training curve: every other agent that ran against
-    Improved, one sentence each (see :mod:`uavnav.experiments.report.comparisons`)."""
-    if not _has(agents, IMPROVED):
-        return []
-    return [c.sentence for c in solve_comparisons(agents, IMPROVED)]
 
 
 def claim_highest_reward(agents: Mapping[str, AgentStats]) -> Verdict:

@@ -91,8 +91,8 @@ class SolveComparison:
         a, ref = label(self.agent), label(self.reference)
         numbers = (
             f"ratio of means {_fmt(self.mean_ratio, 2)}, P(sooner) {_fmt(self.sooner, 2)}, "
-            f"Gehan p {_p(self.rank.pvalue if self.rank else float('nan'))} "
-            f"(Holm {_p(self.rank_adjusted)})"
+            f"Gehan p {p_text(self.rank.pvalue if self.rank else None)} "
+            f"(Holm {p_text(self.rank_adjusted)})"
         )
         speed = {
             SOONER: f"{a} solves sooner than {ref}",
@@ -103,7 +103,8 @@ class SolveComparison:
         }[self.speed]
         fails = (
             f"fails on {self.failed} of {self.n} seeds against {self.failed_reference} of "
-            f"{self.n_reference} (Fisher p {_p(self.fisher)}, Holm {_p(self.fisher_adjusted)}"
+            f"{self.n_reference} (Fisher p {p_text(self.fisher)}, "
+            f"Holm {p_text(self.fisher_adjusted)}"
         )
         fails += {
             "more": "; more often)",
@@ -114,8 +115,9 @@ class SolveComparison:
         return f"{speed} ({numbers}); {fails}"
 
 
-def _p(p: float) -> str:
-    return "n/a" if not np.isfinite(p) else f"{p:.3g}"
+def p_text(p: float | None) -> str:
+    """A p-value as report text ("n/a": none)."""
+    return "n/a" if p is None or not np.isfinite(p) else f"{p:.3g}"
 
 
 def solve_times(s: AgentStats) -> tuple[np.ndarray, np.ndarray]:

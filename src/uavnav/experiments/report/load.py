@@ -94,7 +94,7 @@ def read_reproduction(folder: str | os.PathLike) -> Reproduction:
                 state = "unfinished"
             else:
                 state = "missing"
-            runs.append(Run(agent, seed, path, state, _count_rows(path / "metrics.csv")))
+            runs.append(Run(agent, seed, path, state, count_rows(path / "metrics.csv")))
     kind = meta.get("kind", "reproduce")
     groups = {name: dict(recorded.get(name) or {}) for name in agents}
     for name, info in groups.items():
@@ -117,7 +117,8 @@ def _paper_order(agent: str) -> tuple[int, str]:
     return (PAPER_AGENTS.index(agent) if agent in PAPER_AGENTS else len(PAPER_AGENTS), agent)
 
 
-def _count_rows(path: Path) -> int:
+def count_rows(path: Path) -> int:
+    """The data rows of a CSV file with a header line (0 if it does not exist)."""
     try:
         with open(path, "rb") as fh:
             return max(sum(1 for _ in fh) - 1, 0)

@@ -10,7 +10,7 @@ from typing import Any
 from uavnav.experiments.compare import COMPARED, fmt, ranked
 from uavnav.experiments.report.architecture import Layer
 from uavnav.experiments.report.claims import Verdict
-from uavnav.experiments.report.comparisons import SIGNIFICANCE
+from uavnav.experiments.report.comparisons import SIGNIFICANCE, p_text
 from uavnav.experiments.report.figures import FIGURES, GENERALISATION_FIGURE, PROFILE_FIGURE
 from uavnav.experiments.report.load import (
     IMPROVED,
@@ -399,11 +399,11 @@ def _section_solve_comparisons(ctx: _Context) -> list[str]:
                 _fmt(c.mean_ratio, 2),
                 _fmt(c.iqm_ratio, 2),
                 _fmt(c.sooner, 2),
-                _pvalue(rank.pvalue if rank else None),
-                _pvalue(c.rank_adjusted),
+                p_text(rank.pvalue if rank else None),
+                p_text(c.rank_adjusted),
                 f"{c.failed} of {c.n} vs {c.failed_reference} of {c.n_reference}",
-                _pvalue(c.fisher),
-                _pvalue(c.fisher_adjusted),
+                p_text(c.fisher),
+                p_text(c.fisher_adjusted),
             ]
         )
     lines += _table(
@@ -422,10 +422,6 @@ def _section_solve_comparisons(ctx: _Context) -> list[str]:
     )
     lines += [""] + [f"- {c.sentence}." for c in ctx.solve] + [""]
     return lines
-
-
-def _pvalue(p: float | None) -> str:
-    return "n/a" if p is None or not math.isfinite(p) else f"{p:.3g}"
 
 
 def _section_results(ctx: _Context) -> list[str]:

@@ -11,13 +11,12 @@ from typing import Any
 import numpy as np
 
 from uavnav.experiments import stats
+from uavnav.experiments.compare import BOOTSTRAP_REPS, CONFIDENCE
 from uavnav.experiments.generalisation import read_generalisation
 from uavnav.experiments.report.load import Reproduction, Run
 from uavnav.experiments.stats import Interval
 from uavnav.training.evaluate import held_out_maps
 
-CONFIDENCE = 0.95
-BOOTSTRAP_REPS = 2000
 TOLERANCE = 0.5
 """Steps above the shortest path that still count as reaching it (the bound + 0.5)."""
 NEAR_LIMIT_MARGIN = 2
