@@ -499,6 +499,12 @@ ALIASES = {
 }
 
 
+def check_agent(name: Any, where: str) -> None:
+    """Refuse an agent name that is none of :data:`AGENT_NAMES`, in one line naming ``where``."""
+    if name not in AGENT_NAMES:
+        raise ValueError(f"{where}: unknown agent {name!r}{suggest(str(name), list(AGENT_NAMES))}")
+
+
 def suggest(name: str, valid: list[str]) -> str:
     """`` (did you mean 'x'?)`` for an unknown ``name``: its alias, else the closest spelling,
     else the list of valid names."""
@@ -581,10 +587,7 @@ def build(
     _check_keys(data)
     agent_data = data.get("agent", {})
     name = agent or agent_data.get("name", AgentConfig.name)
-    if name not in AGENT_DEFAULTS:
-        raise ValueError(
-            f"agent.name: unknown agent {name!r}{suggest(str(name), list(AGENT_NAMES))}"
-        )
+    check_agent(name, "agent.name")
     agent_fields = {**AGENT_DEFAULTS[name], **agent_data, "name": name}
     env_data = {
         k: tuple(map(tuple, v)) if k == "fixed_obstacles" and v is not None else v

@@ -153,10 +153,7 @@ def _variant_groups(variants: Any, path: Path) -> tuple[Group, ...]:
         if unknown:
             raise ValueError(f"{where}: unknown field(s) {', '.join(sorted(unknown))}")
         agent = table.get("agent")
-        if agent not in C.AGENT_NAMES:
-            raise ValueError(
-                f"{where}.agent: unknown agent {agent!r} (valid: {', '.join(C.AGENT_NAMES)})"
-            )
+        C.check_agent(agent, f"{where}.agent")
         removes = table.get("removes")
         if removes is not None and not (isinstance(removes, str) and removes.strip()):
             raise ValueError(f"{where}.removes: expected a description, got {removes!r}")
@@ -215,16 +212,12 @@ def load_preset(
     else:
         plan_agents = tuple(agents if agents is not None else plan.get("agents", C.PAPER_AGENTS))
         for agent in plan_agents:
-            if agent not in C.AGENT_NAMES:
-                raise ValueError(
-                    f"reproduce.agents: unknown agent {agent!r} (valid: {', '.join(C.AGENT_NAMES)})"
-                )
+            C.check_agent(agent, "reproduce.agents")
         if len(set(plan_agents)) != len(plan_agents):
             raise ValueError(f"reproduce.agents: each agent once, got {list(plan_agents)}")
         groups = tuple(Group(a, a) for a in plan_agents)
     for agent in overrides:
-        if agent not in C.AGENT_NAMES:
-            raise ValueError(f"agent_overrides.{agent}: unknown agent")
+        C.check_agent(agent, f"agent_overrides.{agent}")
     if not plan_seeds or len(set(plan_seeds)) != len(plan_seeds) or min(plan_seeds) < 0:
         raise ValueError(
             f"reproduce.seeds: expected distinct non-negative seeds, got {list(plan_seeds)}"
@@ -261,8 +254,7 @@ def _agent_configs(configs: Any, path: Path) -> dict[str, dict[str, dict[str, An
     out = {}
     for agent, file in configs.items():
         where = f"preset {path}: reproduce.configs.{agent}"
-        if agent not in C.AGENT_NAMES:
-            raise ValueError(f"{where}: unknown agent{C.suggest(agent, list(C.AGENT_NAMES))}")
+        C.check_agent(agent, where)
         if not isinstance(file, str):
             raise ValueError(f"{where}: expected a file name, got {file!r}")
         data = C.load_toml(path.parent / file)

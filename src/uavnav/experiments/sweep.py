@@ -117,8 +117,7 @@ def sweep_preset(
 ) -> Preset:
     """The preset of a sweep: one group per grid point. Every value and every point's whole
     config is checked here, before any run; errors name the field."""
-    if agent not in C.AGENT_NAMES:
-        raise ValueError(f"--agent: unknown agent {agent!r} (valid: {', '.join(C.AGENT_NAMES)})")
+    C.check_agent(agent, "--agent")
     data = {k: dict(v) for k, v in (sections or {}).items()}
     for axis in axes:  # one value at a time first: the message names the value at fault
         for text in axis.texts:

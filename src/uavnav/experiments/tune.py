@@ -280,8 +280,7 @@ def prepare(
 ) -> Study:
     """Check everything a study needs and record its budget (refusing a different budget for a
     study that exists): every error here is one line, before any trial runs."""
-    if agent not in C.AGENT_NAMES:
-        raise ValueError(f"--agent: unknown agent {agent!r}{C.suggest(agent, list(C.AGENT_NAMES))}")
+    C.check_agent(agent, "--agent")
     if trials < 1:
         raise ValueError(f"--trials: must be at least 1, got {trials}")
     if not seeds:
@@ -804,9 +803,8 @@ def best_toml(
             sections.setdefault(section, {}).update(fields)
     as_sections(trial.params, sections)
     done = study.trials if finished is None else finished
-    of = f"{done} trials" if done >= study.trials else f"{done} of {study.trials} trials so far"
-    if study_stopped:
-        of = f"{done} trials"
+    whole = study_stopped or done >= study.trials
+    of = f"{done} trials" if whole else f"{done} of {study.trials} trials so far"
     head = "Chosen from" if validated is not None else "The best of"
     lines = [
         f"# {head} {of} of `uavnav tune --agent {study.agent}`: trial "

@@ -8,6 +8,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from uavnav import config as C
+
 DQN, DOUBLE, NOISY, IMPROVED = "dqn", "double_dqn", "noisy_dqn", "improved_noisy_dqn"
 PAPER_AGENTS = (DQN, DOUBLE, NOISY, IMPROVED)
 LABELS = {
@@ -127,8 +129,6 @@ def count_rows(path: Path) -> int:
 
 
 def _load_config(run: Path):
-    from uavnav import config as C
-
     return C.build(C.load_toml(run / "config.toml"))
 
 
