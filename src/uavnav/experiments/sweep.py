@@ -75,7 +75,12 @@ def parse_grid(items: Sequence[str]) -> list[Axis]:
 def _value_text(value: Any) -> str:
     """A value as it appears in a point's name: canonical (1e-4 -> 0.0001) and safe in a
     folder name (other characters become ``_``)."""
-    text = value if isinstance(value, str) else C.toml_value(value)
+    if isinstance(value, bool):
+        text = "true" if value else "false"
+    elif isinstance(value, (int, float)):
+        text = repr(value)
+    else:
+        text = str(value)  # a string, or any other TOML value (a date, say) as Python writes it
     return re.sub(r"[^A-Za-z0-9._+-]", "_", text)
 
 
