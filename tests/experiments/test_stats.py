@@ -7,12 +7,11 @@ import numpy as np
 import pytest
 
 from uavnav.experiments import stats as S
-from uavnav.experiments.stats import Interval
 
 C = 61.0  # a run of 60 episodes that never solves: censored at episodes + 1
 
 
-# ---------------------------------------------------------------- bootstrap widths, overlap
+# ---------------------------------------------------------------- bootstrap widths
 def test_bootstrap_band_has_the_width_of_the_normal_approximation():
     # 100 seeds alternating 0/1: mean 0.5, plug-in sd 0.5, standard error 0.5 / sqrt(100)
     # = 0.05; a 95% band is 2 * 1.96 * 0.05 = 0.196 wide, a 90% band 2 * 1.645 * 0.05 = 0.1645
