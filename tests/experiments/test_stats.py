@@ -120,6 +120,16 @@ def test_ratio_of_iqms_trims_what_the_ratio_of_means_does_not():
     assert S.ratio_interval(x, y, "mean", reps=200).point == pytest.approx(30 / 257.5), "means"
 
 
+def test_ratio_of_iqms_sorts_the_seeds_and_cuts_a_quarter_rounded_down():
+    # x in seed order 100, 1, 10, 2, 4, 3: sorted 1, 2, 3, 4, 10, 100, int(6/4) = 1 cut from
+    # each end: mean(2, 3, 4, 10) = 4.75; y = 19, 19: 19 / 4.75 = 4.0 (rounding 1.5 up to 2
+    # cuts would give mean(3, 4) = 3.5; cutting the unsorted ends, mean(1, 10, 2, 4) = 4.25)
+    iv = S.ratio_interval([100, 1, 10, 2, 4, 3], [19, 19], "iqm", reps=200)
+    assert iv.point == pytest.approx(4.0), f"IQM ratio of six unsorted seeds: {iv}"
+    # the same values in order give the same IQM: the seeds' order must not matter
+    assert S.ratio_interval([1, 2, 3, 4, 10, 100], [19, 19], "iqm", reps=200).point == iv.point
+
+
 # ---------------------------------------------------------------- Fisher and Holm
 def test_fisher_on_failed_seeds():
     # 2 of 10 failed each: the observed table is the most likely one: p = 1
@@ -140,6 +150,13 @@ def test_holm_adjustment():
     assert out[0] == pytest.approx(0.02) and math.isnan(out[1]), out
 
 
+def test_holm_adjusted_p_values_are_capped_at_one_after_scaling():
+    # 0.6 and 0.9: sorted times 2, 1: 1.2, 0.9 -> non-decreasing 1.2, 1.2 -> capped 1, 1
+    np.testing.assert_allclose(S.holm([0.6, 0.9]), [1.0, 1.0], err_msg="a p-value above 1")
+    # 0.4 and 0.9: 0.8, 0.9: below 1, left as they are
+    np.testing.assert_allclose(S.holm([0.4, 0.9]), [0.8, 0.9], err_msg="no cap below 1")
+
+
 # ---------------------------------------------------------------- collapse
 def test_a_run_collapses_when_it_falls_below_half_after_solving():
     assert S.collapsed([0.2, 0.96, 0.7, 0.4]), "solved at 0.96, then 0.4 < 0.5"
@@ -147,6 +164,13 @@ def test_a_run_collapses_when_it_falls_below_half_after_solving():
     assert not S.collapsed([0.2, 0.96, 0.5, 0.6]), "0.5 is not below 0.5"
     assert not S.collapsed([0.4, 0.96, 0.97]), "a low rate before solving is no collapse"
     assert not S.collapsed([0.9, 0.3, 0.1]), "never solved"
+
+
+def test_a_run_that_collapses_and_then_recovers_has_still_collapsed():
+    # solved at 0.96 (the first evaluation), fell to 0.3 < 0.5, solved again at 0.97: the fall
+    # after the first solve is a collapse, whatever comes after it
+    assert S.collapsed([0.96, 0.3, 0.97]), "fell below 0.5 after first solving"
+    assert not S.collapsed([0.96, 0.6, 0.97]), "0.6 after solving is a dip, not a collapse"
 
 
 # ---------------------------------------------------------------- performance profiles
