@@ -63,6 +63,19 @@ def test_the_stopping_rule_flips_when_a_new_trial_raises_the_expected_best():
     assert stop_decision(nothing, max_trials=72, min_gain=0.02, min_trials=4, learnt=0.0).stop
 
 
+def test_the_stopping_rule_asks_that_the_best_trial_learnt_and_the_gain_fell_below_the_minimum():
+    # one trial learnt (0.05, exactly LEARNT), three nothing: E[max of 4] = 0.05, E[max of 2]
+    # = 0.05 * C(3, 1) / C(4, 2) = 0.025: gain 0.025 < 0.1, best 0.05 >= 0.05: stops on gain
+    # (the mean, 0.0125, is below 0.05: the best trial decides, not the average one)
+    one = [0.0, 0.0, 0.0, 0.05]
+    d = stop_decision(one, max_trials=72, min_gain=0.1, min_trials=4)
+    assert d.stop and d.rule == "gain", f"the best trial has learnt: {d}"
+    # [0, 0, 0, 0.5]: E[max of 4] = 0.5, E[max of 2] = 0.5 * 3 / 6 = 0.25: a gain of exactly
+    # min_gain is not less than it: the search goes on
+    d = stop_decision([0.0, 0.0, 0.0, 0.5], max_trials=72, min_gain=0.25, min_trials=4)
+    assert d.gain == 0.25 and not d.stop, f"a gain equal to the minimum does not stop: {d}"
+
+
 # ---------------------------------------------------------------------------------- pruner
 def _study_with(values_at_500: list[float]):
     study = optuna.create_study(direction="maximize")
