@@ -112,6 +112,17 @@ def test_late_pruner_treats_a_tie_as_not_worse_and_waits_for_half_the_budget():
     assert not _pruned(pruner, spread, 500, 0.26) and _pruned(pruner, spread, 500, 0.25)
 
 
+def test_late_pruner_keeps_a_trial_a_whole_return_term_below_a_tie():
+    # eight trials with success area 0 and return area +1 score 0.01; a trial with success
+    # area 0 and return area -1 scores -0.01: the threshold is 0.01 - 0.02 = -0.01, and the
+    # trial, which ties on success, sits on it: not below it, not pruned
+    pruner = T.late_pruner(1000)
+    study = _study_with([0.01] * 8)
+    assert pruner.threshold(study, 500) == pytest.approx(-0.01)
+    assert not _pruned(pruner, study, 500, -0.01), "a tie on success is never pruned"
+    assert _pruned(pruner, study, 500, -0.011), "below the tie: pruned"
+
+
 # ---------------------------------------------------------------------------------- trial 0
 def test_every_study_starts_with_the_agents_shipped_defaults(tmp_path):
     out = tmp_path / "t"
@@ -158,6 +169,40 @@ def test_best_trial_is_the_best_of_the_top_three_on_the_validation_seeds():
     assert T.best_trial(study).number == 0, "until all three are re-scored: the search's best"
     study.set_user_attr(T.validation_key(2), {"value": 0.5, "seeds": [9]})
     assert T.best_trial(study).number == 1, "the best validation score of the top 3 is chosen"
+
+
+def test_top_trials_break_ties_by_final_success_then_by_the_earlier_trial():
+    study = optuna.create_study(direction="maximize")
+    dist = {"x": FloatDistribution(0.0, 1.0)}
+    # values 0.5, 0.5, 0.5, 0.5 with final success 0.2, 0.9, 0.2, 0.2: trial 1 first (final
+    # success 0.9), then the earliest of the rest, 0 then 2
+    for final in (0.2, 0.9, 0.2, 0.2):
+        study.add_trial(
+            create_trial(params={"x": 0.5}, distributions=dist, value=0.5,
+                         user_attrs={"final_success": final})
+        )  # fmt: skip
+    assert [t.number for t in T.top_trials(study)] == [1, 0, 2]
+
+
+def test_best_trial_breaks_a_validation_tie_by_the_search_score():
+    study = optuna.create_study(direction="maximize")
+    dist = {"x": FloatDistribution(0.0, 1.0)}
+    for v in (0.8, 0.7, 0.9):  # the top three by search score: trials 2, 0, 1
+        study.add_trial(create_trial(params={"x": v}, distributions=dist, value=v))
+    for number in (0, 1, 2):  # all three re-score 0.6: the search's best, trial 2, is chosen
+        study.set_user_attr(T.validation_key(number), {"value": 0.6, "seeds": [9]})
+    assert T.best_trial(study).number == 2, "a validation tie goes to the better search score"
+
+
+def test_a_pruned_trials_score_is_its_last_reported_value_over_the_whole_budget():
+    dist = {"x": FloatDistribution(0.0, 1.0)}
+    # reported 0.2 at episode 25 and 0.4 at 50 of 100, then pruned: 0.4 * 50 / 100 = 0.2
+    pruned = create_trial(params={"x": 0.5}, distributions=dist, state=TrialState.PRUNED,
+                          intermediate_values={25: 0.2, 50: 0.4})  # fmt: skip
+    assert T.trial_score(pruned, 100) == pytest.approx(0.2), "the last report, not the first"
+    done = create_trial(params={"x": 0.5}, distributions=dist, value=0.7,
+                        intermediate_values={50: 0.4})  # fmt: skip
+    assert T.trial_score(done, 100) == pytest.approx(0.7), "a completed trial: its value"
 
 
 def test_the_report_finds_the_defaults_trial_through_its_interrupted_runs():
