@@ -157,6 +157,18 @@ def test_claim_3_later_is_a_rank_test_both_ways():
     assert v.verdict == "not reproduced" and "NoisyNet DQN sooner" in v.reason, v
 
 
+def test_claim_3_tolerance_is_ten_percent_of_the_size_of_a_negative_optimal_return():
+    # optimal return -50: tolerance 10% of 50 = 5; NoisyNet -57 +- 1 vs Improved -55 +- 1:
+    # the CIs allow differences [-4, 0], within +-5: a similar level, and NoisyNet is later
+    negative = paper(
+        noisy_dqn=agent("noisy_dqn", [2450, 2475, 2500, 2525, 2550], ret=-57.0),
+        improved_noisy_dqn=agent("improved_noisy_dqn", [850, 875, 900, 925, 950], ret=-55.0),
+    )
+    assert claim_noisy_later(negative, -50.0).verdict == "reproduced", "a tolerance of +-5"
+    # without the oracle's: 10% of Improved's -55, 5.5: the same
+    assert claim_noisy_later(negative).verdict == "reproduced", "a tolerance of +-5.5"
+
+
 # ---------------------------------------------------------------- time-to-solve comparisons
 def solver(name, episodes_to_solve, episodes=1000):
     runs = tuple(run(i, None, episodes, e) for i, e in enumerate(episodes_to_solve))
