@@ -10,10 +10,10 @@ from uavnav.experiments.report.claims import (
     claim_noisy_later,
     judge_claims,
 )
-from uavnav.experiments.report.comparisons import solve_comparisons
+from uavnav.experiments.report.comparisons import SolveComparison, solve_comparisons
 from uavnav.experiments.report.load import Run
 from uavnav.experiments.report.metrics import AgentStats, RunStats, run_stats
-from uavnav.experiments.stats import Interval
+from uavnav.experiments.stats import Interval, RankTest, fisher_failures
 
 NAN = float("nan")
 
@@ -260,6 +260,62 @@ def test_sooner_needs_the_ratio_interval_too():
     steady = {**agents, "dqn": solver("dqn", list(range(100, 200, 10)), 5000)}  # no 4000
     (c,) = solve_comparisons(steady, "improved_noisy_dqn", reps=500)
     assert c.mean_ratio.low > 1 and c.speed == "sooner", f"without the slow seed: {c}"
+
+
+def comparison(statistic, adjusted, ratio, n=10, n_reference=10, **fields):
+    """A comparison holding only what its verdicts read."""
+    return SolveComparison(
+        **{
+            "agent": "dqn", "reference": "improved_noisy_dqn", "n": n,
+            "n_reference": n_reference, "failed": 0, "failed_reference": 0,
+            "mean_ratio": ratio, "iqm_ratio": None, "sooner": None,
+            "rank": RankTest(statistic, adjusted, True), "rank_adjusted": adjusted,
+            "fisher": 1.0, "fisher_adjusted": 1.0, **fields,
+        }
+    )  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    "statistic, low, high, speed",
+    [
+        # the rank test significant (Holm 0.003) each time: the verdict needs the ratio of
+        # means' whole CI on the side the rank statistic says
+        (80, 1.1, 1.6, "sooner"),  # agent sooner, CI above 1
+        (80, 0.7, 1.6, "inconclusive"),  # agent sooner, point 1.15 above 1 but CI holds 1
+        (-80, 0.6, 0.9, "later"),  # agent later, CI below 1
+        (-80, 0.6, 1.2, "inconclusive"),  # agent later, point 0.9 below 1 but CI holds 1
+        (-80, 1.2, 9.0, "inconclusive"),  # rank says later, ratio says sooner: they disagree
+        (80, 0.1, 0.9, "inconclusive"),  # rank says sooner, ratio says later
+    ],
+)
+def test_sooner_and_later_need_the_rank_test_and_the_whole_ratio_interval_to_agree(
+    statistic, low, high, speed
+):
+    ratio = Interval((low + high) / 2, low, high, 10)
+    c = comparison(statistic, 0.003, ratio)
+    assert c.speed == speed, f"statistic {statistic}, ratio CI [{low}, {high}]: {c.speed}"
+
+
+def test_failing_more_or_less_often_compares_rates_not_counts():
+    # 6 of 20 seeds failed (30%) against 5 of 5 (100%): fewer failures, though more failed
+    # seeds. Fisher: only the table with all 5 reference seeds failed is as unlikely,
+    # C(11, 5) / C(25, 5) = 462 / 53130 = 0.0087 < 0.05
+    p = fisher_failures(6, 20, 5, 5)
+    assert p == pytest.approx(462 / 53130)
+    fields = {"fisher": p, "fisher_adjusted": p}
+    fewer = comparison(0, 1.0, None, 20, 5, failed=6, failed_reference=5, **fields)
+    assert fewer.failures == "fewer", "a 30% failure rate against 100%"
+    more = comparison(0, 1.0, None, 5, 20, failed=5, failed_reference=6, **fields)
+    assert more.failures == "more", "100% against 30%, though 5 failed seeds against 6"
+
+
+def test_two_seeds_each_are_judged_not_too_few():
+    # MIN_SEEDS is 2: 2 + 2 wholly separated seeds have p = 2 / C(4, 2) = 1/3: inconclusive,
+    # which is a verdict; 1 seed is too few to give one
+    two = comparison(4, 1 / 3, Interval(2.0, 1.5, 2.5, 2), n=2, n_reference=2)
+    assert (two.speed, two.failures) == ("inconclusive", "inconclusive")
+    one = comparison(2, 1.0, Interval(2.0, 1.5, 2.5, 1), n=1, n_reference=2)
+    assert (one.speed, one.failures) == ("too few seeds", "too few seeds")
 
 
 def test_the_solve_sentence_names_the_faster_agent():
