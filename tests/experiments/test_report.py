@@ -441,3 +441,31 @@ def test_a_damaged_inner_results_json_is_one_line(tmp_path, capsys):
     assert main(["plot", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "defaults/results.json: not a results.json that uavnav wrote" in err[0]
+
+
+def test_fig7_never_counts_an_unsolved_seed_of_a_shorter_run(tmp_path, monkeypatch):
+    """DQN's seeds ran 60 episodes and never solved (censored at 61); Improved's ran 100, so
+    Fig. 7's thresholds reach 100: DQN's share stays 0 there, not 1."""
+    from types import SimpleNamespace
+
+    from uavnav.experiments.report import figures
+
+    def seed(i, episodes, solve_episode):
+        return RunStats(i, episodes, 100, 500, *[float("nan")] * 12, solve_episode)
+
+    agents = {
+        "dqn": AgentStats("dqn", n=2, episodes=60, runs=(seed(0, 60, None), seed(1, 60, None))),
+        "improved_noisy_dqn": AgentStats(
+            "improved_noisy_dqn", n=2, episodes=100, runs=(seed(0, 100, 20), seed(1, 100, 40))
+        ),
+    }
+    drawn = {}
+    real = S.performance_profile
+    monkeypatch.setattr(
+        S, "performance_profile", lambda *a, **k: drawn.setdefault("p", real(*a, **k))
+    )
+    rep = SimpleNamespace(agents=list(agents), variants=(), reference=None)
+    figures.figure_profiles(rep, agents, tmp_path / "fig7.png", reps=100)
+    dqn, improved = drawn["p"]["dqn"][0], drawn["p"]["improved_noisy_dqn"][0]
+    assert dqn.max() == 0.0, f"DQN never solved, yet its share reaches {dqn.max()}"
+    assert improved[-1] == 1.0, "both of Improved's seeds solved by episode 40"

@@ -182,3 +182,12 @@ def test_performance_profile_is_the_share_of_seeds_solved_by_each_episode():
     np.testing.assert_allclose(share, [0, 0.25, 0.25, 0.5, 0.5], err_msg="share solved by episode")
     assert np.all(low <= share) and np.all(share <= high)
     assert high[0] == 0.0, "no seed has solved by episode 0, in any resample"
+
+
+def test_a_censored_seed_counts_at_no_threshold_past_its_run():
+    # runs of 60 episodes: solved at 10 and 20, two never (censored at 61); thresholds run to a
+    # longer agent's 100: by 61 and 100 still 2/4 solved, not 4/4
+    taus, never = np.array([0, 60, 61, 100]), np.array([False, False, True, True])
+    times = {"a": np.array([10.0, 20.0, C, C])}
+    share = S.performance_profile(times, taus, reps=200, censored={"a": never})["a"][0]
+    np.testing.assert_allclose(share, [0, 0.5, 0.5, 0.5], err_msg="an unsolved seed counted")

@@ -22,7 +22,7 @@ import lzma
 import math
 import os
 import warnings
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -445,10 +445,12 @@ def performance_profile(
     confidence: float = 0.95,
     reps: int = 2000,
     seed: int = 0,
+    censored: Mapping[str, np.ndarray] | None = None,
 ) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
-    """Per group: the share of its seeds solved by each threshold (``time <= t``; a censored
-    time is past every threshold below it), with rliable's percentile-bootstrap band over
-    seeds (``create_performance_profile`` with a custom profile). Group -> (share, low, high)."""
+    """Per group: the share of its seeds solved by each threshold (``time <= t``), with
+    rliable's percentile-bootstrap band over seeds (``create_performance_profile`` with a custom
+    profile). Group -> (share, low, high). A seed ``censored[group]`` marks never solved and
+    counts at no threshold, however far the thresholds run (runs of different lengths)."""
     from rliable import library
 
     thresholds = np.asarray(thresholds, dtype=np.float64)
@@ -458,7 +460,10 @@ def performance_profile(
 
     out = {}
     for k, (group, values) in enumerate(times.items()):
-        values = _finite(values)
+        values = np.asarray(values, dtype=np.float64).reshape(-1)
+        if censored is not None and group in censored:
+            values = np.where(np.asarray(censored[group], dtype=bool), np.inf, values)
+        values = values[~np.isnan(values)]
         if values.size == 0:
             continue
         with _global_seed(seed + k):

@@ -17,6 +17,7 @@ from uavnav.env import oracle
 from uavnav.env.uavnav_env import UAVNavEnv
 from uavnav.experiments import stats
 from uavnav.experiments.generalisation import figure_generalisation
+from uavnav.experiments.report.comparisons import solve_times
 from uavnav.experiments.report.load import DOUBLE, DQN, IMPROVED, NOISY, Reproduction, Run, label
 from uavnav.experiments.report.metrics import CONFIDENCE, OracleReference, _count
 from uavnav.training.evaluate import held_out_maps
@@ -293,8 +294,10 @@ def figure_profiles(
     done = {a: s for a, s in agents.items() if s.runs}
     last = max((s.episodes for s in done.values()), default=1)
     thresholds = np.linspace(0, last, 201)
-    times = {a: np.array([r.solve_episodes for r in s.runs]) for a, s in done.items()}
-    profiles = stats.performance_profile(times, thresholds, CONFIDENCE, reps)
+    solves = {a: solve_times(s) for a, s in done.items()}  # (episodes to solve, censored)
+    times = {a: t for a, (t, _) in solves.items()}
+    censored = {a: c for a, (_, c) in solves.items()}
+    profiles = stats.performance_profile(times, thresholds, CONFIDENCE, reps, censored=censored)
     for agent, (share, low, high) in profiles.items():
         colour = colours[agent]
         ax.step(
