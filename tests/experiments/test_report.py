@@ -469,3 +469,54 @@ def test_fig7_never_counts_an_unsolved_seed_of_a_shorter_run(tmp_path, monkeypat
     dqn, improved = drawn["p"]["dqn"][0], drawn["p"]["improved_noisy_dqn"][0]
     assert dqn.max() == 0.0, f"DQN never solved, yet its share reaches {dqn.max()}"
     assert improved[-1] == 1.0, "both of Improved's seeds solved by episode 40"
+
+
+def _hand_run(tmp_path):
+    """Ten episodes (moving-average window 10 // 5 = 2, final window 10 // 3 = 3: episodes
+    8-10) and five held-out evaluations."""
+    from conftest import write_csv
+    from uavnav.training.runfolder import EVAL_FIELDS, METRICS
+
+    run = tmp_path / "runs" / "dqn" / "seed-0"
+    run.mkdir(parents=True)
+    # (steps, success, return, collision) per episode; 3 and 9 crash early
+    episodes = [(28, 1, 72.0, 0), (30, 1, 70.0, 0), (5, 0, -5.0, 1), (40, 0, -40.0, 0),
+                (39, 0, -39.0, 0), (30, 1, 70.0, 0), (38, 0, -38.0, 0), (30, 1, 70.0, 0),
+                (12, 0, -12.0, 1), (28, 1, 72.0, 0)]  # fmt: skip
+    filler = dict.fromkeys(METRICS, 0.0)
+    rows = [
+        {**filler, "episode": e, "steps": s, "success": ok, "return": r, "collision": c,
+         "env_steps": 30 * e, "wall_time": 0.5 * e}
+        for e, (s, ok, r, c) in enumerate(episodes, 1)
+    ]  # fmt: skip
+    write_csv(run / "metrics.csv", METRICS, rows)
+    rates = (0.5, 0.95, 0.7, 0.5, 1.0)  # solves at episode 4; later 0.7 and 0.5, never < 0.5
+    write_csv(
+        run / "evaluations.csv",
+        EVAL_FIELDS,
+        [{**dict.fromkeys(EVAL_FIELDS, 0.0), "episode": 2 * i, "env_steps": 100 * i,
+          "success_rate": rate} for i, rate in enumerate(rates, 1)],
+    )  # fmt: skip
+    return run
+
+
+def test_run_stats_of_a_hand_made_run(tmp_path):
+    from uavnav.experiments.report.load import Run
+
+    s = run_stats(Run("dqn", 0, _hand_run(tmp_path), "finished", 10), 28.0, 40)
+    assert (s.episodes, s.curve_window, s.final_window) == (10, 2, 3)
+    # the last 3 episodes: steps 30, 12, 28; success 1, 0, 1; returns 70, -12, 72
+    assert s.final_steps == pytest.approx(70 / 3)
+    assert s.final_success == pytest.approx(2 / 3), "the final window's, not the whole run's 6/10"
+    assert s.final_collision == pytest.approx(1 / 3)
+    assert s.final_return == pytest.approx(130 / 3)
+    # sample variance: (70^2 + 12^2 + 72^2 - 130^2 / 3) / (3 - 1) = 4594.67 / 2
+    assert s.return_variance == pytest.approx((10228 - 130**2 / 3) / 2)
+    # misses count as 40: 28 30 40 40 40 30 40 30 40 28; full 2-episode windows from episode 2
+    # average 29 35 40 40 35 35 35 35 34: never <= 28.5, closest 29 (episodes 1-2)
+    assert s.bound_episode is None and s.episodes_to_bound == 11.0
+    assert s.best_average == 29.0
+    # raw steps >= 40 - 2: episodes 4, 5 and 7 (the crashes at 5 and 12 steps are not near it)
+    assert s.near_limit == pytest.approx(0.3)
+    assert (s.solve_episode, s.solve_env_steps, s.solve_wall) == (4, 200.0, 2.0)
+    assert s.collapsed is False, "0.7 and 0.5 after solving: not below 50%"
