@@ -520,3 +520,94 @@ def test_run_stats_of_a_hand_made_run(tmp_path):
     assert s.near_limit == pytest.approx(0.3)
     assert (s.solve_episode, s.solve_env_steps, s.solve_wall) == (4, 200.0, 2.0)
     assert s.collapsed is False, "0.7 and 0.5 after solving: not below 50%"
+
+
+def _seed(i, episodes, bound=None, solve=None, collapsed=False):
+    return RunStats(i, episodes, 10, 10, *[1.0] * 5, bound, *[1.0] * 6, solve, 1.0, 1.0,
+                    collapsed)  # fmt: skip
+
+
+def test_agent_stats_counts_and_censors_per_seed():
+    from uavnav.experiments.report.metrics import agent_stats
+
+    runs = [_seed(0, 100), _seed(1, 60, bound=20, solve=30, collapsed=True)]
+    s = agent_stats("dqn", runs, reps=100)
+    assert (s.n, s.episodes, s.reached, s.solved, s.collapsed) == (2, 60, 1, 1, 1)
+    # the unsolved seed counts as 100 + 1: (101 + 30) / 2
+    assert s.solve_mean.point == pytest.approx(65.5)
+    unknown = agent_stats("dqn", [runs[0], _seed(1, 60, solve=30, collapsed=None)], reps=100)
+    assert unknown.collapsed is None, "one seed without the record: the count is unknown"
+
+
+def test_bound_text_notes_the_censoring_only_when_a_seed_never_got_there():
+    from uavnav.experiments.report.metrics import _bound_text, _count
+
+    etb = Interval(40.0, 30.0, 50.0, 2)
+    assert _bound_text(AgentStats("a", n=2, episodes=60, reached=2, episodes_to_bound=etb)) == (
+        "40 [30, 50] (2 of 2 seeds)"
+    )
+    assert _bound_text(AgentStats("a", n=2, episodes=60, reached=1, episodes_to_bound=etb)) == (
+        "40 [30, 50] (1 of 2 seeds; 'never' counted as 61)"
+    )
+    assert (_count(0, "seed"), _count(1, "seed"), _count(2, "seed")) == (
+        "0 seeds",
+        "1 seed",
+        "2 seeds",
+    )
+
+
+def test_oracle_reference_averages_the_held_out_maps(monkeypatch):
+    from types import SimpleNamespace
+
+    from uavnav.experiments.report import metrics
+
+    maps = SimpleNamespace(
+        random_obstacles=[(), ()],
+        shortest_path=np.array([28, 30]),
+        oracle_steps=np.array([28, 34]),
+        oracle_return=np.array([70.0, 60.0]),
+    )
+    monkeypatch.setattr(metrics, "held_out_maps", lambda *a: maps)
+    ref = metrics.oracle_reference(C.build({}, [], agent="dqn"), "dqn")
+    # (28 + 30) / 2, (28 + 34) / 2, (70 + 60) / 2
+    assert (ref.maps, ref.shortest_path, ref.optimal_steps, ref.optimal_return) == (
+        2,
+        29.0,
+        31.0,
+        65.0,
+    )
+    assert (ref.max_steps, ref.source) == (40, "dqn")
+
+
+def test_generalisation_rows_average_the_seeds_that_hold_each_count(tmp_path):
+    import json
+    from types import SimpleNamespace
+
+    from uavnav.experiments.report.metrics import _generalisation
+
+    def row(k, success, gap, oracle, collision):
+        return {"n_random": k, "maps": 4, "success_rate": success, "gap_to_oracle": gap,
+                "gap_to_shortest_path": gap + 1.0, "oracle_success_rate": oracle,
+                "collision_rate": collision}  # fmt: skip
+
+    found = {
+        "seed-0": [row(6, 1.0, 2.0, 1.0, 0.0), row(12, 0.5, 4.0, 0.9, 0.2)],
+        "seed-1": [row(6, 0.5, 0.0, 0.8, 0.4)],  # evaluated at 6 obstacles only
+    }
+    runs = []
+    for name, results in found.items():
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "generalisation.json").write_text(
+            json.dumps({"trained_n_random": 6, "results": results})
+        )
+        runs.append(SimpleNamespace(path=tmp_path / name))
+    rep = SimpleNamespace(agents=["grid"], runs_of=lambda group: runs)
+    six, twelve = _generalisation(rep, reps=100)["grid"]
+    # 6 obstacles: both seeds, success (1 + 0.5) / 2, gap (2 + 0) / 2, oracle (1 + 0.8) / 2
+    assert (six["n_random"], six["seeds"], six["trained_n_random"], six["maps"]) == (6, 2, 6, 4)
+    assert six["success"].point == pytest.approx(0.75)
+    assert six["gap_to_oracle"].point == pytest.approx(1.0)
+    assert six["oracle_success"] == pytest.approx(0.9)
+    assert six["collision"] == pytest.approx(0.2)
+    assert (twelve["n_random"], twelve["seeds"]) == (12, 1)
+    assert twelve["success"].point == 0.5 and twelve["gap_to_oracle"].point == 4.0
