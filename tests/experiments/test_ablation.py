@@ -327,3 +327,44 @@ def test_differences_are_judged_together_at_the_bonferroni_level():
     diff = by["lower"].metric("final_return").difference
     assert diff == S.difference_interval(returns, ref_returns, 1 - 0.05 / 9, 500)
     assert diff.low < 0 < diff.high and by["lower"].verdict == compare.NO_EFFECT
+
+
+def test_a_ci_that_ends_at_zero_contains_zero():
+    from uavnav.experiments.stats import Interval
+
+    assert compare._effect(Interval(0.5, 0.0, 1.0, 5), +1) == 0
+    assert compare._effect(Interval(-0.5, -1.0, 0.0, 5), -1) == 0
+    assert compare._effect(Interval(0.5, 0.1, 1.0, 5), +1) == 1  # more, and more is better
+    assert compare._effect(Interval(0.5, 0.1, 1.0, 5), -1) == -1  # more episodes: worse
+    assert compare._effect(None, +1) == 0
+
+
+def test_a_group_without_held_out_success_ranks_last():
+    nan = float("nan")
+    unknown = runs([100.0, 100.0], [nan, nan], [500, 500])  # the best return, no success value
+    weak = runs([0.0, 0.0], [0.1, 0.1], [500, 500])
+    out = compare.compare_groups({"unknown": unknown, "weak": weak}, None, reps=100)
+    assert out[0].metric("heldout_success").value is None
+    assert [c.group for c in compare.ranked(out)] == ["weak", "unknown"]
+
+
+def test_each_groups_own_mean_is_a_plain_95_percent_ci():
+    # only the differences are Bonferroni-adjusted (2 variants x 3 metrics: 1 - 0.05 / 6)
+    lower = runs([70.0, 75.0, 72.0, 71.0, 74.0], [0.9] * 5, [300] * 5)
+    groups = {"ref": REFERENCE, "lower": lower, "same": list(REFERENCE)}
+    by = {c.group: c for c in compare.compare_groups(groups, "ref", reps=500)}
+    assert by["lower"].level == pytest.approx(1 - 0.05 / 6)
+    returns = [r.final_return for r in lower]
+    assert by["lower"].metric("final_return").value == S.mean_interval(returns, 0.95, 500)
+    assert by["lower"].metric("final_return").value != S.mean_interval(returns, 1 - 0.05 / 6, 500)
+
+
+def test_differences_are_written_in_the_metrics_units():
+    from uavnav.experiments.stats import Interval
+
+    success = next(m for m in compare.COMPARED if m.name == "heldout_success")
+    ret = next(m for m in compare.COMPARED if m.name == "final_return")
+    # a difference of shares in percentage points: -1.0 -> -100 pp, -0.9 -> -90 pp
+    assert compare.fmt(Interval(-1.0, -1.0, -0.9, 4), success, signed=True) == "-100 pp [-100, -90]"
+    assert compare.fmt(Interval(0.75, 0.5, 1.0, 4), success) == "75% [50%, 100%]"
+    assert compare.fmt(Interval(1.5, -0.25, 3.0, 4), ret, signed=True) == "+1.50 [-0.25, +3.00]"
