@@ -455,3 +455,64 @@ def test_a_late_trial_that_reopens_the_search_brings_the_waiting_worker_back(tmp
     assert trials[3].datetime_start < trials[2].datetime_complete, (
         "this worker waited out the other's next trial instead of going back to the search"
     )
+
+
+def test_trial_cost_is_summed_over_the_finished_trials_only():
+    from uavnav.experiments.tune_report import expected_best
+
+    study = optuna.create_study(study_name="dqn", direction="maximize")
+    study.set_user_attr("budget", {"episodes": 100})
+    dist = {"x": FloatDistribution(0.0, 1.0)}
+    for state, value, steps, core_s in (
+        (TrialState.COMPLETE, 0.6, {}, 3600.0),
+        (TrialState.PRUNED, None, {50: 0.4}, 1800.0),  # scores 0.4 * 50 / 100 = 0.2
+        (TrialState.FAIL, None, {}, 7200.0),  # its hours are not a finished trial's
+        (TrialState.COMPLETE, 0.8, {}, 5400.0),
+    ):
+        study.add_trial(create_trial(params={"x": 0.5}, distributions=dist, state=state,
+                                     value=value, intermediate_values=steps,
+                                     user_attrs={"core_s": core_s}))  # fmt: skip
+    c = expected_best(study)
+    assert c["scores"] == pytest.approx([0.6, 0.2, 0.8])
+    # (3600 + 1800 + 5400) s = 3 core-hours over 3 finished trials
+    assert c["core_h"] == pytest.approx(3.0) and c["per_trial_h"] == pytest.approx(1.0)
+    assert c["curve"][-1] == pytest.approx(0.8)
+
+
+def test_trial_core_seconds_fall_back_to_the_wall_time():
+    from datetime import datetime, timedelta
+    from types import SimpleNamespace
+
+    from uavnav.experiments.tune_report import trial_core_s
+
+    start = datetime(2024, 1, 1)
+    recorded = SimpleNamespace(user_attrs={"core_s": 90.0}, datetime_start=start,
+                               datetime_complete=start + timedelta(seconds=30))  # fmt: skip
+    old = SimpleNamespace(user_attrs={}, datetime_start=start,
+                          datetime_complete=start + timedelta(seconds=30))  # fmt: skip
+    assert (trial_core_s(recorded), trial_core_s(old)) == (90.0, 30.0)
+
+
+def test_equal_compute_affords_each_agent_the_cheapest_agents_hours():
+    from uavnav.experiments.tune_report import equal_compute
+
+    def curve(agent, n, core_h):
+        return {"agent": agent, "scores": [0.5] * n, "core_h": core_h, "per_trial_h": core_h / n}
+
+    curves = [curve("a", 4, 2.0), curve("b", 3, 6.0), curve("c", 2, 5.0), curve("d", 3, 9.0)]
+    hours, afford = equal_compute(curves)
+    # a's 2 core-hours: a 2 // 0.5 = 4; b 2 // 2 = 1; c 2 // 2.5 and d 2 // 3 are 0, at least 1
+    assert hours == 2.0 and afford == {"a": 4, "b": 1, "c": 1, "d": 1}
+
+
+def test_expected_best_table_row_is_hand_computed(tmp_path):
+    from uavnav.experiments.tune_report import _expected_best_section
+
+    scores = [0.2, 0.4, 0.6, 0.8]
+    curve = {"agent": "dqn", "scores": scores, "curve": expected_max_curve(scores),
+             "core_h": 4.0, "per_trial_h": 1.0}  # fmt: skip
+    lines = _expected_best_section([curve], tmp_path)
+    # k = 1: the mean 0.5; k = 2: the 6 pairs' maxima (0.4 + 0.6 + 0.8 + 0.6 + 0.8 + 0.8) / 6;
+    # k = 4: the best of all 4; in its own 4 core-hours it affords all 4 trials
+    assert "| dqn | 0.500 | 0.667 | 0.800 | 1.00 | 0.800 (k = 4) |" in lines
+    assert "| agent | k = 1 | k = 2 | k = 4 | core-hours per trial | at equal core-hours |" in lines
