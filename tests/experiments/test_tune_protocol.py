@@ -503,6 +503,11 @@ def test_equal_compute_affords_each_agent_the_cheapest_agents_hours():
     hours, afford = equal_compute(curves)
     # a's 2 core-hours: a 2 // 0.5 = 4; b 2 // 2 = 1; c 2 // 2.5 and d 2 // 3 are 0, at least 1
     assert hours == 2.0 and afford == {"a": 4, "b": 1, "c": 1, "d": 1}
+    # 3 trials of 3480 core-seconds: 2.9 core-hours, 0.9667 a trial, and 2.9 // 0.9667 is 2.0
+    # in floats: the agent that spent least still affords its own 3 trials
+    cheapest = {"agent": "a", "scores": [0.5] * 3, "core_h": 3 * 3480 / 3600}
+    cheapest["per_trial_h"] = cheapest["core_h"] / 3
+    assert equal_compute([cheapest, curve("b", 3, 6.0)])[1] == {"a": 3, "b": 1}
 
 
 def test_expected_best_table_row_is_hand_computed(tmp_path):

@@ -118,8 +118,10 @@ def equal_compute(curves: list[dict[str, Any]]) -> tuple[float, dict[str, int]]:
     if not spent:
         return 0.0, {}
     hours = min(spent)
+    # a relative 1e-9 so that the agent that spent least affords all its own trials: its
+    # hours / (hours / n) may round to just below n
     return hours, {
-        c["agent"]: max(1, min(len(c["scores"]), int(hours // c["per_trial_h"] or 1)))
+        c["agent"]: max(1, min(len(c["scores"]), int(hours / c["per_trial_h"] * (1 + 1e-9))))
         for c in curves
         if c["scores"] and c["per_trial_h"] > 0
     }
