@@ -521,3 +521,31 @@ def test_expected_best_table_row_is_hand_computed(tmp_path):
     # k = 4: the best of all 4; in its own 4 core-hours it affords all 4 trials
     assert "| dqn | 0.500 | 0.667 | 0.800 | 1.00 | 0.800 (k = 4) |" in lines
     assert "| agent | k = 1 | k = 2 | k = 4 | core-hours per trial | at equal core-hours |" in lines
+
+
+def test_the_importance_figure_orders_tied_parameters_the_same_in_every_process(tmp_path):
+    """Parameters of equal importance (here the two that never vary) keep their sorted order:
+    Optuna's own order for them follows a set of names, which differs with PYTHONHASHSEED."""
+    import os
+    import subprocess
+    import sys
+
+    dists = {n: FloatDistribution(0.0, 1.0) for n in ("a", "b", "c", "d", "e")}
+    study = optuna.create_study(storage=f"sqlite:///{tmp_path / 's.db'}", study_name="x")
+    for i in range(12):  # "a" decides the value; the others hold one value each
+        params = {"a": i / 11, "b": 0.5, "c": 0.5, "d": 0.5, "e": 0.5}
+        study.add_trial(create_trial(params=params, distributions=dists, value=i / 11))
+    code = (
+        "import optuna, sys; from uavnav.experiments.tune_report import plot_importances\n"
+        "optuna.logging.set_verbosity(optuna.logging.WARNING)\n"
+        f"s = optuna.load_study(study_name='x', storage='sqlite:///{tmp_path / 's.db'}')\n"
+        "print([t.get_text() for t in plot_importances(s).get_yticklabels()])\n"
+    )
+    orders = {
+        subprocess.run(
+            [sys.executable, "-W", "ignore", "-c", code], capture_output=True, text=True,
+            check=True, env={**os.environ, "PYTHONHASHSEED": str(h), "MPLBACKEND": "Agg"},
+        ).stdout
+        for h in (1, 2, 3, 4)
+    }  # fmt: skip
+    assert len(orders) == 1, f"the tied parameters' order changed between processes: {orders}"

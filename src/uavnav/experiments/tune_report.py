@@ -56,7 +56,7 @@ def _figures(study, out: Path) -> list[tuple[str, str]]:
     made = []
     plots = [
         ("history", "score per trial and best so far", ovm.plot_optimization_history),
-        ("importance", "parameter importances (PED-ANOVA)", ovm.plot_param_importances),
+        ("importance", "parameter importances (PED-ANOVA)", plot_importances),
         ("curves", "score so far at each held-out evaluation", ovm.plot_intermediate_values),
     ]
     complete = [t for t in study.get_trials(deepcopy=False) if t.state.name == "COMPLETE"]
@@ -84,6 +84,15 @@ def _figures(study, out: Path) -> list[tuple[str, str]]:
         save_figure(fig, path, dpi=110, tight=False)
         made.append((caption, f"figures/{path.name}"))
     return made
+
+
+def plot_importances(study):
+    """Optuna's importance plot, its parameters named in sorted order: tied importances then
+    keep that order, not the order of a set of names, which changes from process to process."""
+    from optuna.importance import get_param_importances
+    from optuna.visualization import matplotlib as ovm
+
+    return ovm.plot_param_importances(study, params=sorted(get_param_importances(study)))
 
 
 def trial_core_s(trial) -> float:
