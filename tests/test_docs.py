@@ -26,7 +26,7 @@ def test_generated_part_matches_the_code(page):
     """Fails when a config field, default or docstring changed without
     `python -m uavnav.cli.config_docs`."""
     text = (DOCS / page).read_text(encoding="utf-8")
-    assert docs.generated_part(text) == docs.PAGES[page](), (
+    assert docs.with_generated(text, docs.PAGES[page]()) == text, (
         f"docs/{page} is out of date: run `python -m uavnav.cli.config_docs` "
         "from the repository root"
     )

@@ -191,13 +191,6 @@ def _markers(lines: list[str]) -> tuple[int, int]:
         raise ValueError(f"the page has no generated part ({BEGIN!r} ... {END!r})") from None
 
 
-def generated_part(text: str) -> str:
-    """The lines between the :data:`BEGIN` and :data:`END` lines."""
-    lines = text.split("\n")
-    begin, end = _markers(lines)
-    return "\n".join(lines[begin + 1 : end])
-
-
 def with_generated(text: str, generated: str) -> str:
     """``text`` with the lines between the markers replaced by ``generated``."""
     lines = text.split("\n")

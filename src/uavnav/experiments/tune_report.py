@@ -127,8 +127,7 @@ def equal_compute(curves: list[dict[str, Any]]) -> tuple[float, dict[str, int]]:
     if not spent:
         return 0.0, {}
     hours = min(spent)
-    # a relative 1e-9 so that the agent that spent least affords all its own trials: its
-    # hours / (hours / n) may round to just below n
+    # a relative 1e-9: the agent that spent least affords its n trials (hours / (hours / n) < n)
     return hours, {
         c["agent"]: max(1, min(len(c["scores"]), int(hours / c["per_trial_h"] * (1 + 1e-9))))
         for c in curves
