@@ -13,12 +13,12 @@ to install.
 
 from __future__ import annotations
 
-import numbers
 from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 
+from uavnav.env.config import is_int
 from uavnav.env.vector import UAVNavVectorEnv
 
 try:
@@ -85,7 +85,7 @@ else:
             draws: str = "per_env",
             **env_kwargs: Any,
         ) -> None:
-            if isinstance(num_envs, numbers.Integral) and not isinstance(num_envs, bool):
+            if is_int(num_envs):
                 venv = UAVNavVectorEnv(num_envs, config=config, draws=draws, **env_kwargs)
             else:
                 venv = num_envs

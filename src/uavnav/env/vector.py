@@ -29,7 +29,7 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from uavnav.env.config import Cell, EnvConfig
+from uavnav.env.config import Cell, EnvConfig, is_int
 from uavnav.env.dynamics import tabulator
 from uavnav.env.grid import (
     N_ACTIONS,
@@ -121,7 +121,7 @@ class UAVNavVectorEnv(VectorEnv):
         draws: str = "per_env",
         **kwargs: Any,
     ) -> None:
-        if not isinstance(num_envs, numbers.Integral) or isinstance(num_envs, bool) or num_envs < 1:
+        if not is_int(num_envs) or num_envs < 1:
             raise ValueError(f"num_envs: must be a positive integer, got {num_envs!r}")
         if draws not in DRAWS:
             raise ValueError(f"draws: must be one of {', '.join(DRAWS)}, got {draws!r}")
