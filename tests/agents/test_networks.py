@@ -73,6 +73,19 @@ def test_improved_head_is_linear_unless_noisy_head() -> None:
     assert len(noisy_layers(_make("improved_noisy_head"))) == 3
 
 
+def test_sigma0_reaches_every_noisy_layer() -> None:
+    # sigma = sigma0 / sqrt(fan_in) with sigma0 = 0.3: fan-in 9 -> 0.1, 4 -> 0.15, 16 -> 0.075
+    noisy = NoisyQNetwork(9, 2, hidden_sizes=(4, 16), sigma0=0.3)
+    improved = ImprovedNoisyQNetwork(9, 2, hidden_size=4, sigma0=0.3, noisy_head=True)
+    cases = [(noisy, [0.1, 0.15, 0.075]), (improved, [0.15, 0.15, 0.15])]  # 2 blocks, head
+    for net, sigmas in cases:
+        layers = noisy_layers(net)
+        assert len(layers) == len(sigmas)
+        for layer, sigma in zip(layers, sigmas, strict=True):
+            for param in (layer.weight_sigma, layer.bias_sigma):
+                torch.testing.assert_close(param, torch.full_like(param, sigma))
+
+
 def _hand_improved() -> ImprovedNoisyQNetwork:
     """2 -> 2 network, one feature layer (identity), one residual block, hand-set head.
 

@@ -92,6 +92,16 @@ def test_eval_uses_mean_weights() -> None:
     assert not torch.allclose(layer(x), F.linear(x, layer.weight_mu, layer.bias_mu))
 
 
+def test_a_loaded_noise_scale_is_the_one_the_forward_uses() -> None:
+    source = _layer_2x1()
+    source.set_noise_scale(0.5)
+    loaded = NoisyLinear(2, 1)  # alpha 1 until the state dict says otherwise
+    loaded.load_state_dict(source.state_dict())
+    assert loaded.alpha == 0.5
+    # the alpha = 0.5 value of test_forward_hand_values (-2 would be alpha 1's)
+    torch.testing.assert_close(loaded(torch.tensor([[1.0, 2.0]])), torch.tensor([[1.75]]))
+
+
 def test_alpha_zero_equals_mean() -> None:
     layer = NoisyLinear(5, 3)
     x = torch.randn(4, 5)

@@ -112,6 +112,19 @@ def test_td_loss_hand_values(kind: str, target: list[float], expected: float) ->
     torch.testing.assert_close(loss, torch.tensor(expected))
 
 
+@pytest.mark.parametrize(
+    ("delta", "expected"),
+    [
+        (0.5, 0.875),  # |2| > 0.5: 0.5 * (2 - 0.5 * 0.5) = 0.875 each
+        (4.0, 2.0),  # |2| <= 4: quadratic, 0.5 * 2^2 = 2 each
+    ],
+)
+def test_huber_delta_sets_where_the_loss_turns_linear(delta: float, expected: float) -> None:
+    # errors [2, -2], as in the first row of the table above (1.5 at delta 1)
+    loss = td_loss(Q_TM1, A_TM1, torch.tensor([4.0, 1.0]), kind="huber", huber_delta=delta)
+    torch.testing.assert_close(loss, torch.tensor(expected))
+
+
 def test_td_loss_gradient_only_through_q_tm1() -> None:
     q_tm1 = Q_TM1.clone().requires_grad_()
     target = torch.tensor([4.0, 1.0], requires_grad=True)
