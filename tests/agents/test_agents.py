@@ -4,11 +4,14 @@ inside the Agent."""
 import numpy as np
 import pytest
 import torch
+from torch import nn
 
 from uavnav import config as C
-from uavnav.agents import Agent, NoisyLinear
+from uavnav.agents import Agent, NoisyLinear, QNetwork, ReplayBufferSamples, register_network
 from uavnav.agents.buffer import ReplayBuffer
-from uavnav.agents.noisy import noisy_layers
+from uavnav.agents.noisy import noisy_layers, signed_sqrt
+from uavnav.agents.variants import NETWORKS
+from uavnav.config import NETWORK_NAMES
 
 
 def agent_for(name, *overrides, total=200_000):
@@ -329,3 +332,151 @@ def test_local_view_reads_the_grid_observation_as_the_paper_vector():
         assert out.shape == (width,) == (225 + 25 + 1,)
         views.append(out)
     torch.testing.assert_close(views[0], views[1])
+
+
+def test_onehot_encoding_hand_case_on_a_larger_grid():
+    from uavnav.agents.encoders import OneHotCoordinates
+
+    # A = 23, the UAV at (13, 2), one obstacle at (5, 13), sigma 0.25. In float32 13 / 22 is
+    # 0.59090906 and times 22 it is 12.9999995: the cell must be rounded, not truncated.
+    a = 23
+    obs = torch.tensor([[13 / 22, 2 / 22, 5 / 22, 13 / 22, 0.25]], dtype=torch.float32)
+    out = OneHotCoordinates(a, 1)(obs)[0]
+    assert out.shape == (2 * a + a * a + 1,)
+    want = torch.zeros(2 * a + a * a + 1)
+    want[13] = 1.0  # onehot(x)
+    want[a + 2] = 1.0  # onehot(y)
+    want[2 * a + 5 * a + 13] = 1.0  # occupancy, index x * A + y
+    want[-1] = 0.25
+    torch.testing.assert_close(out, want)
+
+
+def test_eps_greedy_random_actions_cover_every_action():
+    agent = agent_for("dqn")  # epsilon 1 before the first step: every action is a random draw
+    obs = np.random.default_rng(0).random(97, dtype=np.float32)
+    assert {agent.act(obs) for _ in range(200)} == {0, 1, 2, 3, 4}
+
+
+# ---------------------------------------------------------------- hand-set Q tables
+# Two one-hot states and two actions: Q(s) = W s + b is column W[:, s] of a Q table (b = 0).
+# Online:  Q(s0) = [1, 2], Q(s1) = [4, 3];  target: Q(s0) = [0, 0], Q(s1) = [6, 8].
+W_ONLINE = torch.tensor([[1.0, 4.0], [2.0, 3.0]])
+W_TARGET = torch.tensor([[0.0, 6.0], [0.0, 8.0]])
+S0, S1 = [1.0, 0.0], [0.0, 1.0]
+# rows: (s0, a=1, r=1, s1), (s1, a=0, r=-1, s1, terminal), (s0, a=0, r=0.5, s1): Q(s, a) = [2, 4, 1]
+TABLE_BATCH = ReplayBufferSamples(
+    torch.tensor([[S0, S1, S0]]),
+    torch.tensor([[1, 0, 0]]),
+    torch.tensor([[1.0, -1.0, 0.5]]),
+    torch.tensor([[S1, S1, S1]]),
+    torch.tensor([[0.0, 1.0, 0.0]]),
+)
+
+
+class TableQ(QNetwork):
+    """A Q table of one-hot states: ``layer(n_states, n_actions)``."""
+
+    def __init__(self, n_states, n_actions, layer=nn.Linear):
+        super().__init__()
+        self.q = layer(n_states, n_actions)
+
+    def forward(self, obs):
+        return self.q(obs)
+
+
+@pytest.fixture
+def table_agent():
+    """``table_agent(agent, *overrides)``: a one-seed ``agent`` whose online and target networks
+    are the tables ``W_ONLINE`` and ``W_TARGET`` (``network="noisy_table"``: NoisyLinear tables,
+    sigma_w = 0, sigma_b = 1, the online's draws 0 and the target's eps_out = [4, 1], so that
+    the target adds f(eps_out) = [2, 1] to its Q-values in every state)."""
+    register_network("table", lambda cfg, d, a: TableQ(d, a))
+    register_network("noisy_table", lambda cfg, d, a: TableQ(d, a, NoisyLinear))
+
+    def make(agent, *overrides, network="table"):
+        sets = [f'agent.network="{network}"', "agent.encoding=raw", *overrides]
+        made = Agent(C.build({}, sets, agent=agent).agent, 2, 2, 10_000, [0])
+        nets = ((made.online, W_ONLINE, [0.0, 0.0]), (made.target, W_TARGET, [4.0, 1.0]))
+        for net, w, eps_out in nets:
+            state = net.member_state_dict(0)
+            if network == "table":
+                state.update({"q.weight": w, "q.bias": torch.zeros(2)})
+            else:
+                state.update(
+                    {
+                        "q.weight_mu": w,
+                        "q.bias_mu": torch.zeros(2),
+                        "q.weight_sigma": torch.zeros(2, 2),
+                        "q.bias_sigma": torch.ones(2),
+                        "q.eps_in": torch.zeros(2),
+                        "q.eps_out": torch.tensor(eps_out),
+                        "q.weight_epsilon": torch.zeros(2, 2),  # f(eps_out) f(eps_in)^T
+                        "q.bias_epsilon": signed_sqrt(torch.tensor(eps_out)),
+                    }
+                )
+            net.load_member(0, state)
+        return made
+
+    yield make
+    for name in ("table", "noisy_table"):
+        NETWORKS.pop(name)
+        NETWORK_NAMES.remove(name)
+
+
+@pytest.mark.parametrize(
+    ("agent", "overrides", "expected"),
+    [
+        # DQN: y = [1 + 0.99 * 8, -1, 0.5 + 0.99 * 8] = [8.92, -1, 8.42] (target max 8 at s1);
+        # errors [-6.92, 5, -7.42]: (47.8864 + 25 + 55.0564) / 3
+        ("dqn", [], 42.64760),
+        # Double: the online's argmax at s1 is action 0, the target's value there 6:
+        # y = [6.94, -1, 6.44]; errors [-4.94, 5, -5.44]: (24.4036 + 25 + 29.5936) / 3
+        ("double_dqn", [], 26.33240),
+        # the same errors, Huber (delta 1): (4.44 + 4.5 + 4.94) / 3
+        ("double_dqn", ["agent.loss=huber"], 4.62667),
+    ],
+)
+def test_td_loss_of_hand_set_tables(table_agent, agent, overrides, expected):
+    loss = table_agent(agent, *overrides).td_loss(TABLE_BATCH)
+    torch.testing.assert_close(loss, torch.tensor([expected]))
+
+
+def test_the_target_networks_noise_is_on_while_learning(table_agent):
+    # the noisy target's Q(s1) = [6 + 2, 8 + 1]: y = [1 + 0.99 * 9, -1, 0.5 + 0.99 * 9]
+    # = [9.91, -1, 9.41]; errors [-7.91, 5, -8.41]: (62.5681 + 25 + 70.7281) / 3
+    agent = table_agent("noisy_dqn", network="noisy_table")
+    torch.testing.assert_close(agent.td_loss(TABLE_BATCH), torch.tensor([52.76540]))
+
+
+def test_the_first_update_takes_the_first_warmup_lr(table_agent):
+    """Adam's first step moves every parameter with a gradient by lr_1 against its sign; lr_1 is
+    lr / warmup = 3e-4 / 4 = 7.5e-5 (the schedule steps after the update, not before)."""
+    agent = table_agent("dqn", "agent.lr_schedule=warmup_cosine", "agent.warmup_steps=4")
+    agent.learn(TABLE_BATCH)
+    # dL/dQ(s, a) = 2 (Q - y) / 3 = [-4.61, 3.33, -4.95] (the DQN errors above) at W[1, 0],
+    # W[0, 1], W[0, 0]; b[0] gets -4.95 + 3.33, b[1] -4.61; W[1, 1] no gradient
+    step = 7.5e-5
+    online = agent.online.member_state_dict(0)
+    want_w = W_ONLINE + step * torch.tensor([[1.0, -1.0], [1.0, 0.0]])
+    torch.testing.assert_close(online["q.weight"], want_w, rtol=0, atol=1e-6)
+    torch.testing.assert_close(online["q.bias"], torch.full((2,), step), rtol=0, atol=1e-7)
+
+
+@pytest.mark.parametrize(("clip", "norm"), [(0.0, 8.98608), (10.0, 8.98608), (2.0, 2.0)])
+def test_gradients_are_clipped_to_grad_clip(table_agent, clip, norm):
+    # the gradients of the test above: sqrt(2 * 4.6133^2 + 3.3333^2 + 4.9467^2 + 1.6133^2)
+    # = 8.98608, under the default clip of 10, over a clip of 2
+    agent = table_agent("dqn", f"agent.grad_clip={clip}")
+    agent.learn(TABLE_BATCH)
+    grads = [p.grad.flatten() for p in agent.online.parameters()]
+    assert float(torch.cat(grads).norm()) == pytest.approx(norm, rel=1e-5)
+
+
+def test_soft_update_moves_the_target_by_tau(table_agent):
+    # the first warm-up update moves the online table by 3e-4 / 1000 = 3e-7 at most, so the
+    # target becomes 0.25 W_ONLINE + 0.75 W_TARGET to within 1e-7
+    agent = table_agent("improved_noisy_dqn", "agent.tau=0.25")
+    agent.learn(TABLE_BATCH)
+    want = torch.tensor([[0.25, 1.0 + 4.5], [0.5, 0.75 + 6.0]])
+    got = agent.target.member_state_dict(0)["q.weight"]
+    torch.testing.assert_close(got, want, rtol=0, atol=1e-6)
