@@ -10,7 +10,7 @@ import torch
 from torch import nn
 
 from conftest import GRID, N_ACTIONS, OBS_DIM, network_config, paper_obs
-from uavnav.agents import QNetwork, ReplayBufferSamples, register_network
+from uavnav.agents import NoisyLinear, QNetwork, ReplayBufferSamples, register_network
 from uavnav.agents.stacked import EnsembleQNetwork, PerMember
 from uavnav.agents.variants import NETWORKS, Agent
 from uavnav.config import NETWORK_NAMES, build
@@ -188,3 +188,41 @@ def test_every_members_state_round_trips():
         for agent in (a, b):
             agent.after_step(step, [0.1, 0.9])
         assert a.learn(batch) == b.learn(batch)
+
+
+class OneNoisy(QNetwork):
+    def __init__(self):
+        super().__init__()
+        self.q = NoisyLinear(2, 3)
+
+    def forward(self, x):
+        return self.q(x)
+
+
+def test_a_stacked_noisy_layer_uses_the_noise_just_drawn():
+    """After ``reset_noise`` member ``i`` computes what its NoisyLinear computes with the same
+    generator's draws, also when an earlier forward cached the previous noise."""
+    torch.manual_seed(0)
+    net = OneNoisy()
+    ens = EnsembleQNetwork([net, net])
+    x = torch.tensor([[1.0, 2.0], [-0.5, 0.25]])
+    ens(torch.stack([x, x]))  # caches alpha * eps of the construction's draws
+    ens.reset_noise([torch.Generator().manual_seed(s) for s in (3, 4)])
+    got = ens(torch.stack([x, x]))
+    for i, seed in enumerate((3, 4)):
+        net.reset_noise(torch.Generator().manual_seed(seed))
+        torch.testing.assert_close(got[i], net(x))
+
+
+def test_select_members_keeps_each_members_optimizer_state():
+    cfg = network_config("mlp", ["agent.learning_starts=0"])
+    agent = Agent(cfg, OBS_DIM, N_ACTIONS, 5_000, [5, 6, 7], GRID)
+    agent.learn(batches(3, n=1)[0])
+    want = [agent.state_dict(i)["optimizer"]["state"] for i in (2, 0)]
+    agent.select_members([2, 0])
+    for j in range(2):
+        got = agent.state_dict(j)["optimizer"]["state"]
+        assert got.keys() == want[j].keys()
+        for index, state in want[j].items():
+            for key in ("exp_avg", "exp_avg_sq"):
+                assert torch.equal(got[index][key], state[key]), (j, index, key)
