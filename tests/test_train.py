@@ -3,6 +3,7 @@
 import csv
 import json
 
+import numpy as np
 import pytest
 import torch
 
@@ -294,3 +295,63 @@ def test_replay_buffer_stores_truncation_as_not_terminal(tmp_path):
     assert len(expected) == len(terminated)
     assert any(int(r["steps"]) == 30 and not int(r["success"]) for r in rows)  # truncations
     assert terminated == expected
+
+
+#: 5 episodes of 18 steps, the step limit: no obstacles to hit, and the goal 18 steps away is
+#: not reached by eps-greedy steps at epsilon near 1 (only 18 up or right moves reach it)
+NO_GOAL = [
+    "env.grid_size=10", "env.fixed_obstacles=[]", "env.n_random=0", "env.max_steps=18",
+    "train.episodes=5", "train.eval_every=0", "train.eval_maps=1", "train.checkpoint_every=0",
+    "agent.learning_starts=17", "agent.batch_size=8",
+]  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("train_every", "gradient_steps", "updates"),
+    [
+        (1, 1, 73),  # 90 steps; the buffer holds more than 17 from step 18: steps 18..90
+        (3, 1, 25),  # steps 18, 21, ..., 90
+        (1, 2, 146),  # two updates at each of steps 18..90
+    ],
+)
+def test_updates_follow_learning_starts_train_every_and_gradient_steps(
+    tmp_path, train_every, gradient_steps, updates
+):
+    from uavnav.files import load_checkpoint
+
+    extra = [f"agent.train_every={train_every}", f"agent.gradient_steps={gradient_steps}"]
+    result = train_run(
+        C.build({}, NO_GOAL + extra, agent="dqn"), tmp_path, progress=False, tensorboard=False
+    )
+    assert result.env_steps == 90
+    final = load_checkpoint(tmp_path / "checkpoints" / "final.pt")
+    assert final["agent"]["updates"] == updates
+
+
+def test_replay_buffer_stores_each_step_as_obs_then_next_obs(tmp_path, monkeypatch):
+    """Transition k is (s_k, a_k, r_k, s_k+1): within an episode the next transition starts
+    where this one ended, each episode starts at the start cell (0, 0), and the step limit is
+    not terminal."""
+    from uavnav.agents.buffer import ReplayBuffer
+    from uavnav.training import loop
+
+    kept = []
+
+    class Kept(ReplayBuffer):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            kept.append(self)
+
+    monkeypatch.setattr(loop, "ReplayBuffer", Kept)
+    train_run(C.build({}, NO_GOAL, agent="dqn"), tmp_path, progress=False, tensorboard=False)
+    (buffer,) = kept
+    obs, nxt = buffer.observations[0, :90], buffer.next_observations[0, :90]
+    assert len(buffer) == 90 and obs.shape == (90, 3)  # [x / 9, y / 9, sigma]: no obstacles
+    for k in range(90):
+        if k % 18 == 0:
+            assert obs[k, :2].tolist() == [0.0, 0.0], k
+        else:
+            assert obs[k].tolist() == nxt[k - 1].tolist(), k
+    moved = np.abs(nxt[:, :2] - obs[:, :2]).sum(axis=1) * 9
+    assert set(np.round(moved, 5).tolist()) <= {0.0, 1.0}  # one cell or none per step
+    assert buffer.terminated[0, :90].tolist() == [0.0] * 90
