@@ -91,3 +91,29 @@ def test_an_agents_batched_greedy_actions_are_its_one_at_a_time_actions():
         batched = agent.greedy_batch(obs)
         assert batched.shape == (8,)
         assert batched.tolist() == [agent.greedy(o) for o in obs], name
+
+
+def _staircase(obs):
+    """Right while x <= y, else up: (0, 0) -> (1, 0) -> (1, 1) -> ... -> (14, 14) in 28 steps on
+    a grid without obstacles, if the policy reads each step's observation [x / 14, y / 14, ...]."""
+    x, y = np.rint(np.asarray(obs)[:2] * 14)
+    return R if x <= y else U
+
+
+@pytest.mark.parametrize("batched", [False, True])
+def test_the_policy_reads_each_steps_new_observation(batched):
+    config = EnvConfig(fixed_obstacles=[], n_random=0)
+    maps = held_out_maps(config, 2, seed=0)
+    policy = (lambda obs: [_staircase(o) for o in obs]) if batched else _staircase
+    ev = evaluate(policy, config, maps, batched=batched)
+    # with the first observation only it flies right into the border and stays: no success
+    assert (ev.success_rate, ev.mean_steps, ev.optimality_gap) == (1.0, 28.0, 0.0)
+
+
+def test_the_optimality_gap_is_against_the_shortest_path_not_the_oracles_steps():
+    # no goal reward and no step cost: the oracle's best return takes all 40 steps
+    config = EnvConfig(fixed_obstacles=[], n_random=0, r_goal=0.0, step_cost=0.0)
+    maps = held_out_maps(config, 2, seed=0)
+    assert maps.shortest_path.tolist() == [28, 28] and maps.oracle_steps.tolist() == [40, 40]
+    ev = evaluate(_staircase, config, maps)
+    assert ev.success_rate == 1.0 and ev.optimality_gap == 0.0  # 28 - 28, not 28 - 40
