@@ -46,6 +46,7 @@ def _refused(capsys, argv, out) -> str:
         ("mysql+pymysql://bob:pw@db.example:3306/s", "mysql+pymysql://bob:***@db.example:3306/s"),
         ("postgresql://alice:p%40ss@h/db", "postgresql://alice:***@h/db"),
         ("postgresql://alice:a@b/c@h/db", "postgresql://alice:***@h/db"),  # an unescaped '@'
+        ("postgresql://alice:pa:ss@h/db", "postgresql://alice:***@h/db"),  # a ':' in it
         ("postgresql:/alice:pw@h", "postgresql:/alice:***@h"),  # malformed, masked all the same
         ("postgresql://alice@h/db", "postgresql://alice@h/db"),  # no password
         ("sqlite:////tmp/study.db", "sqlite:////tmp/study.db"),
@@ -61,6 +62,16 @@ def test_scrub_removes_the_password_as_written_and_as_decoded():
     text = f"connect {url} failed: password 'p@ss' (p%40ss) refused"
     assert S.scrub(text, url) == (
         "connect postgresql://alice:***@h/db failed: password '***' (***) refused"
+    )
+
+
+def test_scrub_masks_every_occurrence_the_longest_form_first():
+    url = f"postgresql://alice:{PASSWORD}@h/db"
+    assert S.scrub(f"{PASSWORD}, then {PASSWORD} again", url) == "***, then *** again"
+    # the decoded password 'ab%' lies inside the written one 'ab%25': masking it first would
+    # leave '***25'
+    assert S.scrub("password ab%25 refused", "postgresql://alice:ab%25@h/db") == (
+        "password *** refused"
     )
 
 
@@ -81,6 +92,21 @@ def test_database_errors_raised_inside_come_out_masked():
     assert PASSWORD not in str(err.value)
     with pytest.raises(KeyError), S.storage_errors(URL):
         raise KeyError("x")  # nothing to scrub: the error as it was
+
+
+def test_a_database_error_quoting_another_url_masks_its_password_too():
+    inner = Exception("redirected to postgresql://bob:hunter2@replica:5432/db")
+    with pytest.raises(RuntimeError) as err, S.storage_errors(URL):
+        raise sqlalchemy.exc.OperationalError("SELECT 1", {}, inner)
+    assert "hunter2" not in str(err.value)
+    assert "postgresql://bob:***@replica:5432/db" in str(err.value)
+
+
+def test_an_error_without_the_password_comes_out_as_it_was():
+    original = KeyError("x")
+    with pytest.raises(KeyError) as err, S.storage_errors(URL):
+        raise original
+    assert err.value is original
 
 
 # ---------------------------------------------------------------------------------- drivers
@@ -129,6 +155,11 @@ def test_postgresql_without_psycopg_names_the_package(tmp_path, capsys, monkeypa
             "MySQLdb",
             "pip install 'mysqlclient', or install pymysql and write mysql+pymysql://",
         ),
+        (
+            f"mysql+mysqlconnector://alice:{PASSWORD}@h/db",
+            "mysql.connector",
+            "pip install 'mysql-connector-python', or install pymysql and write mysql+pymysql://",
+        ),
     ],
 )
 def test_a_missing_driver_is_named(tmp_path, capsys, monkeypatch, url, hidden, says):
@@ -163,6 +194,7 @@ def test_an_unreachable_server_is_one_masked_line(tmp_path, capsys):
         (f"postgresql://alice:{PASSWORD}@h:port/db", "malformed URL"),
         (f"postgresql://alice:{PASSWORD}@x@h/db", "an '@' in the password is written %40"),
         ("sqlite://", "an in-memory database"),
+        ("sqlite:///:memory:", "an in-memory database"),
         (f"postgresql+nosuch://alice:{PASSWORD}@h/db", "no database driver 'postgresql+nosuch'"),
         (f"postgresql+asyncpg://alice:{PASSWORD}@h/db", "Optuna needs a synchronous one"),
         ("journal:", "give the journal file"),
@@ -172,6 +204,13 @@ def test_bad_storage_url_is_one_line_naming_storage(tmp_path, capsys, url, messa
     err = _refused(capsys, [*TINY, "--trials", "1", "--storage", url], tmp_path / "t")
     assert "--storage" in err and message in err, err
     assert PASSWORD not in err, "the password was printed"
+
+
+def test_an_at_written_as_percent_40_in_the_password_is_accepted():
+    pytest.importorskip(
+        "psycopg", reason='psycopg 3 is not installed: pip install "uavnav[database]"'
+    )
+    S.check_storage_url("postgresql://alice:p%40ss@h/db")
 
 
 @pytest.mark.parametrize(
@@ -205,6 +244,49 @@ def test_a_space_with_an_empty_range_is_one_line_naming_the_field(tmp_path, caps
     space.write_text(text)
     argv = [*TINY, "--trials", "1", "--space", str(space)]
     assert message in _refused(capsys, argv, tmp_path / "t")
+
+
+# ---------------------------------------------------------------------------------- opening
+class _Opened:
+    """What ``open_storage`` asks of Optuna's RDBStorage: an engine."""
+
+    def __init__(self, tmp_path):
+        self.engine = sqlalchemy.create_engine(f"sqlite:///{tmp_path / 'fake.db'}")
+
+
+def test_open_storage_bounds_the_wait_for_a_server_and_for_another_sqlite_worker(
+    tmp_path, monkeypatch
+):
+    pytest.importorskip(
+        "psycopg", reason='psycopg 3 is not installed: pip install "uavnav[database]"'
+    )
+    asked = {}
+
+    def storage(url, engine_kwargs):
+        asked[url.split(":", 1)[0]] = engine_kwargs
+        return _Opened(tmp_path)
+
+    monkeypatch.setattr(optuna.storages, "RDBStorage", storage)
+    S.open_storage(URL, tmp_path)
+    S.open_storage(f"sqlite:///{tmp_path / 'study.db'}", tmp_path)
+    assert asked["postgresql"]["connect_args"] == {"connect_timeout": S.CONNECT_TIMEOUT_S}
+    assert asked["sqlite"]["connect_args"] == {"timeout": S.SQLITE_BUSY_S}
+
+
+def test_open_storage_retries_while_another_worker_creates_the_tables(tmp_path, monkeypatch):
+    errors = [Exception("(sqlite3.IntegrityError) UNIQUE constraint failed: studies.study_name")]
+    calls = []
+
+    def storage(url, engine_kwargs):
+        calls.append(url)
+        if errors:
+            raise errors.pop()
+        return _Opened(tmp_path)
+
+    monkeypatch.setattr(optuna.storages, "RDBStorage", storage)
+    monkeypatch.setattr(S.time, "sleep", lambda s: None)
+    assert isinstance(S.open_storage(f"sqlite:///{tmp_path / 'study.db'}", tmp_path), _Opened)
+    assert len(calls) == 2, "the storage was not opened again after the race"
 
 
 # ---------------------------------------------------------------------------------- short studies
