@@ -156,6 +156,18 @@ def test_every_packaged_tuned_config_is_its_studys_best_and_builds():
             "agent.train_every never takes 3",
         ),
         ('["agent.lr"]\nfloat = [1e-4, 1e-3]\nspread = 2\n', "unknown option 'spread'"),
+        ('["agent.batch_size"]\nint = [true, 64]\n', "int must be [low, high] of int numbers"),
+        ('["agent.batch_size"]\nint = [16.5, 64]\n', "int must be [low, high] of int numbers"),
+        ('["agent.lr"]\nfloat = [1e-4, 1e-3, 1e-2]\n', "float must be [low, high] of float"),
+        ('["agent.batch_size"]\nint = [16, 64]\nstep = 0\n', "step must be a positive int"),
+        ('["agent.lr"]\nfloat = [1e-4, 1e-3]\nlog = true\nstep = 1e-4\n', "cannot be combined"),
+        ('["agent.gamma"]\nchoices = [0.9, 0.9]\n', "a non-empty list of distinct values"),
+        ('["agent.name"]\nchoices = ["dqn", "double_dqn"]\n', "unknown field agent.name"),
+        (
+            '["agent.target_update"]\nchoices = ["hard", "soft"]\n["agent.tau"]\n'
+            'float = [0.001, 0.01]\nwhen = { "agent.target_update" = [] }\n',
+            "when agent.target_update = [] never holds",
+        ),
     ],
 )
 def test_bad_space_is_one_line_and_exit_2(tmp_path, capsys, text, message):
@@ -168,6 +180,44 @@ def test_bad_space_is_one_line_and_exit_2(tmp_path, capsys, text, message):
     err = _error(capsys)
     assert message in err and err.startswith("uavnav tune: error:")
     assert not (tmp_path / "t" / "dqn" / "trials").exists()
+
+
+class Answers:
+    """A trial that answers each suggestion from ``values`` (else the low end) and records what
+    it was asked."""
+
+    def __init__(self, values):
+        self.values, self.asked = values, {}
+
+    def suggest_categorical(self, key, choices):
+        self.asked[key] = choices
+        return self.values[key]
+
+    def suggest_int(self, key, low, high, step=1, log=False):
+        self.asked[key] = (low, high, step, log)
+        return low
+
+    def suggest_float(self, key, low, high, step=None, log=False):
+        self.asked[key] = (low, high, step, log)
+        return low
+
+
+def test_a_space_samples_a_field_when_all_its_conditions_hold_as_its_table_says(tmp_path):
+    path = tmp_path / "space.toml"
+    path.write_text(
+        '["agent.target_update"]\nchoices = ["hard", "soft"]\n'
+        '["agent.double"]\nchoices = [true, false]\n'
+        '["agent.target_update_every"]\nint = [500, 10000]\nstep = 500\n'
+        'when = { "agent.target_update" = "hard", "agent.double" = true }\n'
+        '["agent.lr"]\nfloat = [1e-5, 1e-2]\nlog = true\n'
+    )
+    space = load_space(path, "dqn")
+    trial = Answers({"agent.target_update": "hard", "agent.double": False})
+    assert "agent.target_update_every" not in space.sample(trial), "sampled with one of two"
+    assert trial.asked["agent.lr"] == (1e-5, 1e-2, None, True)
+    trial = Answers({"agent.target_update": "hard", "agent.double": True})
+    assert space.sample(trial)["agent.target_update_every"] == 500
+    assert trial.asked["agent.target_update_every"] == (500, 10000, 500, False)
 
 
 @pytest.mark.parametrize(
