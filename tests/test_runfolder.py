@@ -229,3 +229,59 @@ def test_finish_without_an_evaluation_is_an_error(tmp_path):
         folder.finish(FakeAgent(), 0, 1.0)
     assert not (tmp_path / "summary.json").exists()
     folder.close()
+
+
+def test_the_last_episode_ends_with_the_final_checkpoint_and_no_resume_point(tmp_path):
+    folder = RunFolder(tmp_path, config("train.episodes=6"), tensorboard=False)
+    assert [e for e in range(1, 7) if folder.checkpoint_due(e)] == [3, 6]
+    assert [e for e in range(1, 7) if folder.resume_due(e)] == [3]
+    never = RunFolder(tmp_path, config("train.checkpoint_every=0"), tensorboard=False)
+    assert not any(never.checkpoint_due(e) or never.resume_due(e) for e in range(1, 6))
+
+
+def test_a_resumed_run_keeps_its_config_toml(tmp_path):
+    cfg = config()
+    folder = RunFolder(tmp_path, cfg, tensorboard=False).open()
+    folder.episode(row(1))
+    resume_checkpoint(folder, FakeAgent(), 1)
+    folder.close()
+    path = tmp_path / "config.toml"
+    path.write_text("# written by the run\n" + path.read_text())
+    before = path.read_bytes()
+    RunFolder(tmp_path, cfg, resume=True, tensorboard=False).open().close()
+    assert path.read_bytes() == before
+
+
+def test_the_logs_are_synced_before_the_resume_checkpoint_is_written(tmp_path, monkeypatch):
+    folder = RunFolder(tmp_path, config(), tensorboard=False).open()
+    folder.episode(row(1))
+    folder.evaluation(1, 100, evaluation())
+    order = []
+
+    def recording(name, call):
+        def record(*args):
+            order.append(name)
+            return call(*args)
+
+        return record
+
+    monkeypatch.setattr(folder.metrics, "sync", recording("metrics", folder.metrics.sync))
+    monkeypatch.setattr(folder.evals, "sync", recording("evals", folder.evals.sync))
+    monkeypatch.setattr(runfolder, "save_checkpoint", recording("save", runfolder.save_checkpoint))
+    resume_checkpoint(folder, FakeAgent(), 1)
+    assert order == ["metrics", "evals", "save"], "the resume state was written before the rows"
+    folder.close()
+
+
+def test_a_resume_checkpoint_whose_config_no_longer_builds_is_another_config(tmp_path):
+    cfg = config()
+    folder = RunFolder(tmp_path, cfg, tensorboard=False).open()
+    folder.episode(row(1))
+    path = resume_checkpoint(folder, FakeAgent(), 1)
+    folder.close()
+    state = load_checkpoint(path)
+    for section, field, value in (("agent", "lr", -1.0), ("agent", "batch_size", 2.5)):
+        changed = {**state["config"], section: {**state["config"][section], field: value}}
+        torch.save({**state, "config": changed}, path)
+        with pytest.raises(ValueError, match="another config"):
+            RunFolder(tmp_path, cfg, resume=True, tensorboard=False)
