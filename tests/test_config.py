@@ -63,12 +63,18 @@ def test_configs_are_frozen():
         (["agent.lr=0"], ValueError, "agent.lr"),
         (["agent.gamma=1.5"], ValueError, "agent.gamma"),
         (["agent.batch_size=2.5"], TypeError, "agent.batch_size"),
+        (["agent.batch_size=true"], TypeError, "agent.batch_size: expected an integer"),
+        (["agent.lr=true"], TypeError, "agent.lr: expected a number"),
+        (["agent.lr=inf"], ValueError, "agent.lr: must be finite"),
+        (["agent.tau=nan"], ValueError, "agent.tau: must be finite"),
+        (["agent.device=cpux"], ValueError, "agent.device"),
         (["agent.double=1"], TypeError, "agent.double"),
         (["agent.target_update=sooft"], ValueError, "agent.target_update"),
         (["agent.alpha_min=2"], ValueError, "agent.alpha_min"),
         (["agent.buffer_size=10"], ValueError, "agent.buffer_size"),
         (["agent.network=mlp", "agent.exploration=noise"], ValueError, "agent.exploration"),
         (["agent.warmup_steps=999999"], ValueError, "agent.warmup_steps"),
+        (["train.episodes=1", "agent.warmup_steps=40"], ValueError, "agent.warmup_steps"),
         (["train.episodes=0"], ValueError, "train.episodes"),
         (["env.kappa=x"], TypeError, "env.kappa"),
         (["env.reward_weights=[0.5, 0.6, 0, 0, 0, 0, 0]"], ValueError, "sum to 1"),
@@ -82,6 +88,35 @@ def test_configs_are_frozen():
 def test_bad_values_name_the_field(overrides, error, message):
     with pytest.raises(error, match=message):
         C.build({}, overrides)
+
+
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        ["agent.alpha_min=0.5", "agent.alpha_max=0.5"],
+        ["agent.eps_start=0.1", "agent.eps_end=0.1"],
+        ["agent.batch_size=64", "agent.buffer_size=64"],
+        ["env.max_steps=28"],  # the shipped layout's shortest path
+        ["train.episodes=1", "agent.warmup_steps=39"],  # T_total = 40
+    ],
+)
+def test_values_on_a_limit_are_accepted(overrides):
+    C.build({}, overrides)
+
+
+def test_an_sb3_baselines_warmup_is_left_alone(capsys, monkeypatch):
+    """SB3's learning rate has no warm-up: a short run does not clip it (nor say so)."""
+    monkeypatch.setattr(C, "_WARNED", set())
+    with pytest.raises(ValueError, match="agent.lr_schedule: sb3_ppo does not read this field"):
+        C.build({}, ["agent.lr_schedule=warmup_cosine", "train.episodes=10"], agent="sb3_ppo")
+    assert capsys.readouterr().err == ""
+
+
+def test_toml_strings_are_escaped():
+    import tomllib
+
+    value = 'a "quoted" \\ path'
+    assert tomllib.loads(f"v = {C.toml_value(value)}")["v"] == value
 
 
 def test_removed_speed_fields_are_accepted_and_ignored_with_one_note(tmp_path, capsys, monkeypatch):
