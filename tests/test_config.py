@@ -119,6 +119,25 @@ def test_toml_strings_are_escaped():
     assert tomllib.loads(f"v = {C.toml_value(value)}")["v"] == value
 
 
+BIG = "9" * 400  # an integer beyond the largest float
+
+
+@pytest.mark.parametrize(
+    ("item", "message"),
+    [
+        (f"agent.lr={BIG}", "agent.lr: must be finite, got inf"),
+        (f"agent.lr=-{BIG}", "agent.lr: must be finite, got -inf"),
+        (f"sb3.ent_coef={BIG}", "sb3.ent_coef: must be finite, got inf"),
+        (f"env.kappa={BIG}", "env.kappa: must be finite, got inf"),
+        (f"env.reward_weights=[{BIG}, 0, 0, 0, 0, 0, 0]", "env.reward_weights: each weight must"),
+    ],
+)
+def test_an_integer_too_large_for_a_float_names_the_field(item, message):
+    with pytest.raises(ValueError) as error:
+        C.build({}, [item])
+    assert str(error.value).startswith(message)
+
+
 def test_removed_speed_fields_are_accepted_and_ignored_with_one_note(tmp_path, capsys, monkeypatch):
     """Old configs and run folders hold ``agent.fast_path`` / ``agent.compile``: they build as
     without the field, with one line on stderr, once per field."""

@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from uavnav.env.config import EnvConfig, is_int, is_real
+from uavnav.env.config import EnvConfig, as_float, is_int, is_real
 
 #: the paper's four agents (docs/agents.md), trained by uavnav.training.loop
 PAPER_AGENTS = ("dqn", "double_dqn", "noisy_dqn", "improved_noisy_dqn")
@@ -93,7 +93,7 @@ def _check_fields(obj: Any, section: str) -> None:
         else:
             if not is_real(value):
                 raise TypeError(f"{where}: expected a number, got {value!r}")
-            value = float(value)
+            value = as_float(value)
             if not math.isfinite(value):
                 raise ValueError(f"{where}: must be finite, got {value}")
         if low is not None and value < low:

@@ -57,6 +57,15 @@ def is_real(value: Any) -> bool:
     return isinstance(value, numbers.Real) and not isinstance(value, bool)
 
 
+def as_float(value: Any) -> float:
+    """``float(value)`` of a real number, an integer beyond the largest float as +-inf (which
+    the checks refuse as not finite) instead of an ``OverflowError``."""
+    try:
+        return float(value)
+    except OverflowError:
+        return math.inf if value > 0 else -math.inf
+
+
 @dataclass(frozen=True)
 class EnvConfig:
     """Every parameter of UAVNav-v0; the defaults are the shipped task (docs/environment.md)."""
@@ -125,8 +134,8 @@ class EnvConfig:
             elif f.type == "float":
                 if not is_real(value):
                     raise TypeError(f"env.{name}: expected a number, got {value!r}")
-                if not math.isfinite(float(value)):
-                    raise _fail(name, f"must be finite, got {float(value)}")
+                if not math.isfinite(as_float(value)):
+                    raise _fail(name, f"must be finite, got {as_float(value)}")
                 object.__setattr__(self, name, float(value))
             elif f.type == "bool" and not isinstance(value, bool):
                 raise TypeError(f"env.{name}: expected true or false, got {value!r}")
@@ -162,7 +171,7 @@ class EnvConfig:
             raise _fail(
                 "reward_weights", f"expected seven numbers nu_1..nu_7, got {list(weights)!r}"
             )
-        weights = tuple(float(w) for w in weights)
+        weights = tuple(as_float(w) for w in weights)
         if any(not 0.0 <= w <= 1.0 for w in weights):
             raise _fail("reward_weights", f"each weight must lie in [0, 1], got {list(weights)}")
         if abs(sum(weights) - 1.0) > 1e-6:
