@@ -119,6 +119,13 @@ def test_toml_strings_are_escaped():
     assert tomllib.loads(f"v = {C.toml_value(value)}")["v"] == value
 
 
+@pytest.mark.parametrize("data", [{"agent": "dqn"}, {"train": 3}, {"env": [["kappa", 0.5]]}])
+def test_a_section_that_is_not_a_table_is_one_line_naming_it(data):
+    (section,) = data  # e.g. `agent = "dqn"` at the top of a config file
+    with pytest.raises(TypeError, match=f"^{section}: expected a table of fields"):
+        C.build(data)
+
+
 BIG = "9" * 400  # an integer beyond the largest float
 
 

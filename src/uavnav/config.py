@@ -582,6 +582,9 @@ def build(
     else the default; that agent's defaults (:data:`AGENT_DEFAULTS`, docs/agents.md) fill the
     fields the data does not set.
     """
+    for section, values in (data or {}).items():  # before they are copied as tables
+        if not isinstance(values, Mapping):
+            _check_keys({section: values})  # an unknown section, else not a table
     data = merge({k: dict(v) for k, v in (data or {}).items()}, list(overrides))
     _drop_removed(data.get("agent", {}))
     _check_keys(data)
