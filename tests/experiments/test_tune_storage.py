@@ -206,6 +206,11 @@ def test_bad_storage_url_is_one_line_naming_storage(tmp_path, capsys, url, messa
     assert PASSWORD not in err, "the password was printed"
 
 
+def test_a_sqlite_file_whose_name_holds_a_colon_and_an_at_is_accepted(tmp_path):
+    # no user, no password: the ':' and '@' are the file's (masked all the same in messages)
+    S.check_storage_url(f"sqlite:///{tmp_path / 'study:1@host.db'}")
+
+
 def test_an_at_written_as_percent_40_in_the_password_is_accepted():
     pytest.importorskip(
         "psycopg", reason='psycopg 3 is not installed: pip install "uavnav[database]"'

@@ -127,7 +127,9 @@ def check_storage_url(url: str) -> None:
             f"--storage {shown}: malformed URL (expected SCHEME://USER:PASS@HOST:PORT/DB)"
         ) from None
     _, password, _ = _split(url)
-    if password is not None and parsed.password != unquote(password):
+    # a SQLite URL without user or password: its ':' and '@' are the file name's
+    file_name = scheme == "sqlite" and parsed.username is None and parsed.password is None
+    if password is not None and not file_name and parsed.password != unquote(password):
         raise ValueError(
             f"--storage {shown}: malformed URL (an '@' in the password is written %40)"
         )
