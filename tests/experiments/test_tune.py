@@ -162,7 +162,7 @@ def test_every_packaged_tuned_config_is_its_studys_best_and_builds():
         ('["agent.batch_size"]\nint = [16, 64]\nstep = 0\n', "step must be a positive int"),
         ('["agent.lr"]\nfloat = [1e-4, 1e-3]\nlog = true\nstep = 1e-4\n', "cannot be combined"),
         ('["agent.gamma"]\nchoices = [0.9, 0.9]\n', "a non-empty list of distinct values"),
-        ('["agent.name"]\nchoices = ["dqn", "double_dqn"]\n', "unknown field agent.name"),
+        ('["agent.name"]\nchoices = ["dqn", "double_dqn"]\n', "agent.name: the agent stays fixed"),
         (
             '["agent.target_update"]\nchoices = ["hard", "soft"]\n["agent.tau"]\n'
             'float = [0.001, 0.01]\nwhen = { "agent.target_update" = [] }\n',

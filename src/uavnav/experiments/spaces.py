@@ -165,8 +165,10 @@ def _param(key: str, table: Any, earlier: list[Param], where: str) -> Param:
             f"{where}: {key}: only {' and '.join(TUNABLE_SECTIONS)} fields are tuned "
             "(the env and the run stay fixed)"
         )
-    fields = [f.name for f in dataclasses.fields(C.SECTIONS[section])]
-    if name not in fields or name == "name":
+    if key == "agent.name":
+        raise ValueError(f"{where}: agent.name: the agent stays fixed (--agent), it is not tuned")
+    fields = [f.name for f in dataclasses.fields(C.SECTIONS[section]) if f.name != "name"]
+    if name not in fields:
         raise ValueError(f"{where}: unknown field {key}{C.suggest(name, fields)}")
     unknown = set(table) - {*DISTRIBUTIONS, "log", "step", "when"}
     if unknown:
