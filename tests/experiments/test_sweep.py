@@ -1,10 +1,12 @@
 """uavnav sweep: grid parsing, point names, the local and Ray backends, reruns (issue 7)."""
 
 import json
+import os
 
 import pytest
 
 from uavnav.cli import main
+from uavnav.experiments.backends import LocalBackend, drive
 from uavnav.experiments.sweep import grid_points, parse_grid, point_name, sweep_preset
 
 #: a run of a few seconds: 3 episodes of 40 steps, a final evaluation on 2 maps
@@ -43,6 +45,7 @@ def test_point_names_are_deterministic_and_filesystem_safe():
         point_name([("agent.double", False), ("agent.loss", "huber")]) == "double=false,loss=huber"
     )
     assert point_name([("env.x", "a/b c")]) == "x=a_b_c"
+    assert point_name([("env.x", -1), ("env.y", "a-b")]) == "x=-1,y=a-b"
     # a field name two axes share keeps its section
     assert point_name([("env.seed", 1), ("train.seed", 2), ("agent.lr", 0.5)]) == (
         "env.seed=1,train.seed=2,lr=0.5"
@@ -64,9 +67,11 @@ GRID_ERRORS = [
     (["lr=1,2"], "expected section.field=V1,V2"),
     (["agent.lr=1e-4,,3e-4"], "empty value"),
     (["agent.lr=1e-4,1e-4"], "repeated value"),
+    (["agent.lr=1e-4,0.0001"], "repeated value"),  # the same value, written twice
     (["agent.lr=1e-4", "agent.lr=3e-4"], "given twice"),
     (["train.seed=1,2"], "--seeds"),
     (["agent.name=dqn,double_dqn"], "--agent"),
+    (["train.episodes=3,4"], "--episodes"),
     ([], "at least one"),
 ]
 
@@ -75,6 +80,32 @@ GRID_ERRORS = [
 def test_malformed_grids_are_refused(items, message):
     with pytest.raises(ValueError, match=message):
         parse_grid(items)
+
+
+def test_points_whose_folder_names_collide_are_refused():
+    with pytest.raises(ValueError, match="the same folder name"):
+        grid_points(parse_grid(["env.x=a/b,a_b"]))
+
+
+@pytest.mark.parametrize(
+    ("seeds", "episodes", "message"),
+    [
+        ([-1], 3, "--seeds: expected distinct non-negative"),
+        ([0], 0, "--episodes: must be at least 1"),
+    ],
+)
+def test_bad_seeds_and_episodes_name_the_option(seeds, episodes, message):
+    with pytest.raises(ValueError, match=message):
+        sweep_preset("dqn", parse_grid(["agent.lr=1e-4"]), seeds, episodes)
+
+
+def test_every_point_takes_the_sweeps_own_settings_under_its_values():
+    axes = parse_grid(["agent.lr=1e-4,3e-4"])
+    sections = {"env": {"n_random": 4}, "agent": {"lr": 0.5, "gamma": 0.9}}
+    preset = sweep_preset("dqn", axes, [0], 3, sections)
+    for name, lr in zip(preset.names, (1e-4, 3e-4), strict=True):
+        cfg = preset.config(name)
+        assert (cfg.env.n_random, cfg.agent.gamma, cfg.agent.lr) == (4, 0.9, lr)
 
 
 @pytest.mark.parametrize(
@@ -201,3 +232,118 @@ def test_missing_ray_is_one_line_naming_the_extra(monkeypatch, tmp_path, capsys)
     err = capsys.readouterr().err.strip()
     assert "\n" not in err and 'pip install "uavnav[ray]"' in err
     assert not (tmp_path / "s").exists()
+
+
+# ---------------------------------------------------------------- the backends
+def _fail_on_2(job):
+    if job == 2:
+        raise ValueError("job 2 failed")
+    return job
+
+
+class _Recorder:
+    """A backend in this process, its calls recorded: a job's handle is the job, the first
+    wait ends none, each later one the smallest job pending."""
+
+    name, slots = "test", 1
+
+    def __init__(self):
+        self.calls, self.waits = [], 0
+
+    def start(self, fn, n_jobs):
+        self.fn = fn
+        self.calls.append(("start", n_jobs))
+
+    def submit(self, job):
+        return job
+
+    def wait(self, pending, timeout):
+        self.calls.append("wait")
+        self.waits += 1
+        if self.waits == 1:
+            return set(), set(pending)
+        first = min(pending)
+        return {first}, set(pending) - {first}
+
+    def result(self, handle):
+        return self.fn(handle)
+
+    def cancel(self, pending):
+        self.calls.append(("cancel", sorted(pending)))
+
+    def close(self):
+        self.calls.append("close")
+
+
+def test_drive_ticks_after_every_wait_and_closes_the_backend():
+    backend, ticks = _Recorder(), []
+    drive(backend, lambda job: job, [1, 2], on_tick=lambda: ticks.append(backend.waits))
+    assert backend.calls == [("start", 2), "wait", "wait", "wait", "close"]
+    assert ticks == [1, 2, 3]  # the wait that ended no job too
+
+
+def test_a_failed_job_cancels_the_others_and_closes_the_backend():
+    backend = _Recorder()
+    with pytest.raises(ValueError, match="job 2 failed"):
+        drive(backend, _fail_on_2, [1, 2, 3])
+    assert backend.calls[-2:] == [("cancel", [3]), "close"]
+
+
+def test_a_failed_local_worker_stops_the_run_with_its_error():
+    with pytest.raises(ValueError, match="job 2 failed"):
+        drive(LocalBackend(1), _fail_on_2, [1, 2, 3])
+
+
+def test_the_local_backend_has_one_worker_per_core_by_default():
+    assert LocalBackend().slots == (os.cpu_count() or 1)
+
+
+class _FakeRay:
+    """The calls RayBackend makes of ``ray``, recorded."""
+
+    def __init__(self, running=False, cpus=8.0):
+        self.running, self.cpus, self.calls = running, cpus, []
+
+    def is_initialized(self):
+        return self.running
+
+    def init(self, **kwargs):
+        self.calls.append(("init", kwargs))
+        self.running = True
+
+    def cluster_resources(self):
+        return {"CPU": self.cpus}
+
+    def remote(self, **kwargs):
+        self.calls.append(("remote", kwargs))
+        return lambda fn: fn
+
+    def shutdown(self):
+        self.calls.append("shutdown")
+
+
+def test_ray_backend_stops_only_the_ray_instance_it_started(monkeypatch):
+    import uavnav.experiments.backends as B
+
+    local = _FakeRay()
+    monkeypatch.setattr(B, "import_ray", lambda: local)
+    backend = B.RayBackend(workers=3, cpus_per_trial=0.5)
+    backend.start(_fail_on_2, 4)
+    backend.close()
+    init = ("init", {"num_cpus": 3, "include_dashboard": False})
+    assert local.calls == [init, ("remote", {"num_cpus": 0.5}), "shutdown"]
+    cluster = _FakeRay(running=True, cpus=8.0)
+    monkeypatch.setattr(B, "import_ray", lambda: cluster)
+    backend = B.RayBackend(address="auto", cpus_per_trial=2)
+    assert backend.slots == 4  # 8 CPUs, 2 a task
+    backend.start(_fail_on_2, 4)
+    backend.close()
+    assert cluster.calls == [("remote", {"num_cpus": 2.0})]  # connected to, left running
+
+
+def test_a_ray_backend_of_no_cpus_per_trial_is_refused(monkeypatch):
+    import uavnav.experiments.backends as B
+
+    monkeypatch.setattr(B, "import_ray", lambda: None)
+    with pytest.raises(ValueError, match="--cpus-per-trial: must be positive, got 0"):
+        B.make_backend("ray", cpus_per_trial=0)
