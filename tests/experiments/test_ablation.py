@@ -111,6 +111,7 @@ VARIANT_ERRORS = [
     ('[variants.a]\nagent = "dqn"\nset = "agent.lr=1"\n', r"variants\.a: expected a list"),
     ('[variants.a]\nagent = "dqn"\nset = ["agent.name=dqn"]\n', r"agent\.name is set by"),
     ('[variants.a]\nagent = "dqn"\nset = ["train.seed=3"]\n', r"train\.seed is set by"),
+    ('[variants.a]\nagent = "dqn"\nset = ["train.episodes=3"]\n', r"train\.episodes is set by"),
     ('[variants.a]\nagent = "dqn"\ncolour = "red"\n', r"variants\.a: unknown field\(s\) colour"),
     ('[variants."a/b"]\nagent = "dqn"\n', r"not a usable folder name"),
 ]

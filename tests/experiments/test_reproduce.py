@@ -250,3 +250,157 @@ def test_about_is_one_line_recorded_with_the_plan(tmp_path):
     reproduce(tmp_path / "out", p, workers=1, progress=False, report=False)
     meta = json.loads((tmp_path / "out" / "reproduce.json").read_text())
     assert meta["about"] == "the agents at their defaults"
+
+
+def _finished_run(folder, preset, group, seed, *sets):
+    """A finished run of ``group`` made by hand: the config.toml the plan checks (with
+    ``sets`` on top) and a summary.json."""
+    run = run_dir(folder, group, seed)
+    run.mkdir(parents=True)
+    cfg = C.build(preset.config(group).to_dict(), [f"train.seed={seed}", *sets])
+    (run / "config.toml").write_text(C.to_toml(cfg))
+    (run / "summary.json").write_text("{}")
+    return run
+
+
+def test_a_preset_without_seeds_or_episodes_runs_seed_0_for_5000_episodes(tmp_path):
+    path = tmp_path / "p.toml"
+    path.write_text("[reproduce]\nagents = ['dqn']\n")
+    preset = load_preset(str(path))
+    assert (preset.seeds, preset.episodes) == ((0,), 5000)
+
+
+def test_agent_overrides_reach_every_group_of_the_agent_over_its_config_file(tmp_path):
+    (tmp_path / "dqn.toml").write_text("[agent]\nlr = 0.00123\ngamma = 0.95\n")
+    path = tmp_path / "p.toml"
+    path.write_text(
+        "[reproduce]\nseeds = [0]\nepisodes = 3\nconfigs = { dqn = 'dqn.toml' }\n"
+        '[agent_overrides.dqn]\nlr = 0.005\n[variants.a]\nagent = "dqn"\n'
+        '[variants.b]\nagent = "dqn"\nset = ["agent.gamma=0.9"]\n'
+    )
+    preset = load_preset(str(path))
+    a, b = preset.config("a").agent, preset.config("b").agent
+    assert (a.lr, a.gamma) == (0.005, 0.95)
+    assert (b.lr, b.gamma) == (0.005, 0.9)
+
+
+def test_plan_shares_the_workers_among_the_unfinished_groups_only(tmp_path):
+    preset = load_preset("smoke", seeds=[0, 1], agents=["dqn", "double_dqn"])
+    # 3 workers over 2 groups: each group's seeds in 2 chunks (rounded up)
+    assert sorted((j.group, j.seeds) for j in plan_jobs(tmp_path, preset, workers=3)) == [
+        ("double_dqn", (0,)),
+        ("double_dqn", (1,)),
+        ("dqn", (0,)),
+        ("dqn", (1,)),
+    ]
+    for seed in preset.seeds:
+        _finished_run(tmp_path, preset, "dqn", seed)
+    # dqn is done: both workers go to double_dqn
+    jobs = plan_jobs(tmp_path, preset, workers=2)
+    assert [(j.group, j.seeds) for j in jobs] == [("double_dqn", (0,)), ("double_dqn", (1,))]
+
+
+def test_the_baselines_count_as_the_slowest_agents(tmp_path):
+    """An agent without a measured cost (an SB3 baseline) starts first."""
+    path = tmp_path / "p.toml"
+    path.write_text("[reproduce]\nagents = ['dqn', 'sb3_dqn']\nseeds = [0]\nepisodes = 3\n")
+    jobs = plan_jobs(tmp_path / "out", load_preset(str(path)), workers=1)
+    assert [j.agent for j in jobs] == ["sb3_dqn", "dqn"]
+
+
+def test_a_resumable_run_made_with_other_settings_is_refused(tmp_path):
+    preset = load_preset("smoke", seeds=[0], episodes=2, agents=["dqn"])
+    run = _finished_run(tmp_path, preset, "dqn", 0, "agent.lr=0.002")
+    (run / "summary.json").unlink()
+    (run / "checkpoints").mkdir()
+    (run / "checkpoints" / "resume.pt").write_bytes(b"x")
+    with pytest.raises(ValueError, match=r"seed-0: was run with agent\.lr = 0\.002"):
+        plan_jobs(tmp_path, preset, workers=1)
+
+
+def test_an_interrupted_run_goes_on_from_its_resume_checkpoint(tmp_path):
+    """A resume job keeps the rows before the resume point (not recomputed) and trains the
+    rest."""
+    from uavnav.api.runs import train_runs
+    from uavnav.experiments.reproduce import _run_job
+
+    path = tmp_path / "p.toml"
+    path.write_text(
+        "[reproduce]\nagents = ['dqn']\nseeds = [0]\nepisodes = 4\n"
+        "[train]\neval_every = 3\neval_maps = 2\ncheckpoint_every = 2\n"
+        "[agent]\nlearning_starts = 16\nbatch_size = 16\nbuffer_size = 1000\n"
+    )
+    preset, out = load_preset(str(path)), tmp_path / "out"
+    run = run_dir(out, "dqn", 0)
+
+    def stop_at_3(seed, episode, env_steps, evaluation):
+        if episode == 3:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        cfg = C.build(preset.config("dqn").to_dict(), ["train.seed=0"])
+        train_runs(cfg, [0], [run], progress=False, tensorboard=False, on_evaluation=stop_at_3)
+    before = (run / "metrics.csv").read_text().splitlines()
+    (job,) = plan_jobs(out, preset, workers=1)
+    assert job.resume and job.seeds == (0,)
+    _run_job(job)
+    rows = (run / "metrics.csv").read_text().splitlines()
+    assert len(rows) == 1 + 4 and (run / "summary.json").is_file()
+    assert rows[:3] == before[:3]  # episodes 1 and 2, wall times and all: kept
+
+
+def test_reproduce_json_is_replaced_whole_never_rewritten_in_place(tmp_path, monkeypatch):
+    """A reader that opened reproduce.json while the runs went on still reads that whole
+    version after the last write (each write replaces the file)."""
+    import uavnav.experiments.reproduce as R
+
+    opened = []
+    monkeypatch.setattr(R, "drive", lambda *a: opened.append(open(tmp_path / "reproduce.json")))
+    preset = load_preset("smoke", seeds=[0], episodes=2, agents=["dqn"])
+    reproduce(tmp_path, preset, workers=1, progress=False, report=False)
+    with opened[0] as fh:
+        during = json.loads(fh.read())
+    assert during["finished"] is None
+    assert json.loads((tmp_path / "reproduce.json").read_text())["finished"] is not None
+
+
+def test_a_group_run_with_other_settings_is_refused(tmp_path):
+    path = tmp_path / "p.toml"
+    path.write_text(
+        '[reproduce]\nseeds = [0]\nepisodes = 2\n[variants.a]\nagent = "dqn"\n'
+        'set = ["agent.lr=0.002"]\n'
+    )
+    group = {"agent": "dqn", "set": ["agent.lr=0.001"], "removes": None}
+    (tmp_path / "reproduce.json").write_text(json.dumps({"preset": "p", "groups": {"a": group}}))
+    message = r"group a was run as dqn with settings \['agent.lr=0.001'\], not dqn with"
+    with pytest.raises(ValueError, match=message):
+        reproduce(tmp_path, load_preset(str(path)), workers=1, progress=False, report=False)
+
+
+def test_the_backend_is_closed_when_the_plan_is_refused(tmp_path):
+    class Backend:
+        name, slots, closed = "test", 1, 0
+
+        def close(self):
+            self.closed += 1
+
+    preset = load_preset("smoke", seeds=[0, 1], episodes=2, agents=["dqn"])
+    _finished_run(tmp_path, preset, "dqn", 0, "agent.lr=0.002")
+    backend = Backend()
+    with pytest.raises(ValueError, match="was run with agent.lr"):
+        reproduce(tmp_path, preset, progress=False, report=False, backend=backend)
+    assert backend.closed == 1
+
+
+def test_the_progress_line_names_the_runs_under_way(tmp_path):
+    from uavnav.experiments.reproduce import _Progress
+
+    runs = [run_dir(tmp_path, "dqn", s) for s in (0, 1, 2)]
+    for run, rows in zip(runs, (0, 2, 4), strict=True):
+        run.mkdir(parents=True)
+        if rows:
+            (run / "metrics.csv").write_text("episode\n" + "".join(f"{i}\n" for i in range(rows)))
+    (runs[2] / "summary.json").write_text("{}")
+    lines = []
+    _Progress(runs, 4, False, lines.append, "reproduce")()
+    assert lines == ["runs done 1/3; dqn/seed-1:2"]
