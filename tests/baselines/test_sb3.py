@@ -18,6 +18,7 @@ pytest.importorskip("sb3_contrib")
 
 from sb3_contrib import QRDQN  # noqa: E402
 from stable_baselines3 import DQN, PPO  # noqa: E402
+from stable_baselines3.common.type_aliases import TrainFrequencyUnit  # noqa: E402
 
 from uavnav import config as C  # noqa: E402
 from uavnav.api.runs import train_runs  # noqa: E402
@@ -149,6 +150,7 @@ def test_dqn_fields_map_onto_sb3s_arguments():
     assert model.learning_rate == 0.002 and model.lr_schedule(1.0) == 0.002
     assert (model.gamma, model.batch_size, model.buffer_size) == (0.95, 48, 5000)
     assert (model.learning_starts, model.train_freq.frequency, model.gradient_steps) == (7, 3, 2)
+    assert model.train_freq.unit == TrainFrequencyUnit.STEP
     assert (model.target_update_interval, model.tau, model.max_grad_norm) == (250, 1.0, 4.0)
     assert model.exploration_fraction == 1000 / 4000
     remaining = lambda step: 1 - step / timestep_bound(cfg)  # noqa: E731  (SB3's progress)
@@ -228,6 +230,8 @@ def test_ppo_fields_map_onto_sb3s_arguments():
     assert (model.n_steps, model.n_epochs, model.ent_coef) == (20, 3, 0.01)
     assert (model.clip_range(1.0), model.gae_lambda, model.vf_coef) == (0.3, 0.9, 0.7)
     assert model.max_grad_norm == 0.8
+    off = C.build({}, ["agent.grad_clip=0", "sb3.ppo_n_envs=1"], agent="sb3_ppo")
+    assert build_model(off, make_vec_env(off)).max_grad_norm == math.inf  # 0: not clipped
     # 10 episodes over 4 envs: each env may run 3 full-length episodes
     assert timestep_bound(cfg) == 4 * 40 * 3
 
@@ -579,3 +583,113 @@ def test_watched_seeds_flush_denormals_as_a_run_alone_does(tmp_path, monkeypatch
     cfg = tiny("sb3_dqn", "train.episodes=3")
     train_runs(cfg, [3, 4], outs, progress=False, tensorboard=False, on_evaluation=lambda *a: None)
     assert seen == [0.0, 0.0]
+
+
+class _Model:
+    """What the episode log reads of an SB3 model: its update count, the loss it logged."""
+
+    def __init__(self):
+        from types import SimpleNamespace
+
+        self._n_updates, self.exploration_rate = 0, 0.5
+        self.logger = SimpleNamespace(name_to_value={})
+        self.policy = SimpleNamespace(optimizer=SimpleNamespace(param_groups=[{"lr": 1e-3}]))
+
+    def update(self, loss):
+        self._n_updates += 1
+        self.logger.name_to_value["train/loss"] = loss
+
+
+def _episode_log(cfg, model):
+    """The per-step episode log of a run, its rows collected (no evaluations, no checkpoints)."""
+    from types import SimpleNamespace
+
+    from uavnav.baselines.sb3 import _Episodes
+
+    rows = []
+    folder = SimpleNamespace(
+        episode=rows.append, evaluation_due=lambda e: False, checkpoint_due=lambda e: False
+    )
+    return _Episodes(cfg, folder, model, None, None, None), rows
+
+
+#: the info of an episode's last step
+END = {
+    "uavnav_episode": dict(
+        ep_return=1.0, steps=3, success=False, collision=False, min_signal=0.5, max_progress=2
+    )
+}
+
+
+def test_an_episodes_loss_is_the_mean_of_the_updates_during_it():
+    model = _Model()
+    log, rows = _episode_log(tiny("sb3_dqn"), model)
+    model.update(2.0)
+    log.after_step([{}], 1)
+    log.after_step([{}], 2)  # a step without an update
+    model.update(4.0)
+    log.after_step([END], 3)
+    log.after_step([END], 4)  # an episode without an update
+    assert rows[0]["loss"] == 3.0 and math.isnan(rows[1]["loss"])
+    assert [r["env_steps"] for r in rows] == [3, 4]
+
+
+def test_the_budget_ends_learn_at_its_last_episode_within_a_step():
+    """Two envs ending on the step that completes the budget: the second episode is not
+    logged, and learn stops there."""
+    log, rows = _episode_log(tiny("sb3_ppo", "train.episodes=2"), _Model())
+    assert log.after_step([END, {}], 1) is True
+    assert log.after_step([END, END], 2) is False
+    assert [r["episode"] for r in rows] == [1, 2] and log.done == 2
+
+
+def test_the_evaluations_are_our_agents_evaluation_of_the_deterministic_policy(tmp_path):
+    """On the held-out maps of train.eval_seed, as for our agents: the final model's
+    evaluation is what summary.json holds."""
+    from uavnav.files import json_text
+    from uavnav.training.evaluate import evaluate, held_out_maps
+
+    cfg = tiny("sb3_dqn", "train.episodes=3", "train.seed=2")
+    train_sb3(cfg, tmp_path, progress=False, tensorboard=False)
+    model = DQN.load(tmp_path / "checkpoints" / "final.zip", device="cpu")
+    maps = held_out_maps(cfg.env, cfg.train.eval_maps, cfg.train.eval_seed, cfg.agent.gamma)
+    ev = evaluate(lambda obs: model.predict(obs, deterministic=True)[0], cfg.env, maps)
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["final_evaluation"] == json.loads(json_text(ev.to_dict()))
+
+
+def test_an_sb3_checkpoint_cut_off_while_saved_leaves_the_one_before(tmp_path):
+    from uavnav.baselines.sb3 import Sb3RunFolder
+
+    path = tmp_path / "final.zip"
+    path.write_bytes(b"the checkpoint before")
+
+    class CutOff:
+        def save(self, target):  # as SB3's save: a path or a binary file
+            fh = open(target, "wb") if isinstance(target, os.PathLike) else target  # noqa: SIM115
+            fh.write(b"half a model")
+            fh.flush()
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        Sb3RunFolder(tmp_path / "run", tiny("sb3_dqn")).save_model(CutOff(), path, 9, 300)
+    assert path.read_bytes() == b"the checkpoint before"
+
+
+def test_the_encoder_reads_the_envs_grid_size():
+    # the local view of a 20 x 20 grid is 400 + 25 + 1 wide
+    cfg = C.build({}, ["env.grid_size=20", "agent.buffer_size=1000"], agent="sb3_dqn")
+    model = build_model(cfg, make_vec_env(cfg))
+    first = next(m for m in model.q_net.q_net if hasattr(m, "weight"))
+    assert first.weight.shape[1] == 426
+
+
+def test_an_episodes_min_signal_counts_its_start_cell():
+    from uavnav.baselines.sb3 import STATS_KEY, EpisodeStats
+    from uavnav.env.uavnav_env import UAVNavEnv
+
+    env = EpisodeStats(UAVNavEnv(start=(2, 2), max_steps=1))
+    _, start = env.reset(seed=0)
+    *_, info = env.step(3)  # left, where the signal is stronger
+    assert info["signal"] > start["signal"]
+    assert info[STATS_KEY]["min_signal"] == start["signal"]

@@ -19,7 +19,15 @@ from uavnav.env.uavnav_env import UAVNavEnv  # noqa: E402
 INFO_KEYS = ("position", "step", "signal", "is_success", "collision", "shortest_path")
 
 
-@pytest.mark.parametrize("kwargs", [{}, {"n_random": 10, "max_steps": 30}])
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {},
+        {"n_random": 10, "max_steps": 30},
+        # maps of other path lengths: the reset infos of an autoreset tell them apart
+        {"n_random": 12, "max_steps": 30, "require_shortest_path": False},
+    ],
+)
 def test_transitions_equal_dummy_vec_env_for_the_same_seeds_and_actions(kwargs):
     n = 4
     ours = UAVNavVecEnv(n, **kwargs)
@@ -92,3 +100,45 @@ def test_without_sb3_it_imports_and_making_one_names_the_install():
     assert out.stdout.strip() == (
         'uavnav.env.sb3.UAVNavVecEnv needs Stable-Baselines3: pip install "uavnav[sb3]"'
     )
+
+
+def test_the_goal_reached_at_the_last_step_is_an_end_not_a_truncation():
+    # one step from the goal, one step allowed: the episode ends terminated and truncated
+    ours = UAVNavVecEnv(2, start=(14, 13), max_steps=1)
+    theirs = DummyVecEnv([lambda: UAVNavEnv(start=(14, 13), max_steps=1) for _ in range(2)])
+    for venv in (ours, theirs):
+        venv.seed(0)
+        venv.reset()
+    up = np.array([0, 0])  # (x, y+1): the goal
+    (*_, infos), (*_, infos_t) = ours.step(up), theirs.step(up)
+    assert [i["is_success"] for i in infos] == [True, True]
+    assert [i["TimeLimit.truncated"] for i in infos] == [False, False]
+    assert [i["TimeLimit.truncated"] for i in infos_t] == [False, False]
+
+
+def test_options_apply_at_the_next_reset_only():
+    venv = UAVNavVecEnv(1)
+    pinned = [[5, 5], [6, 9], [9, 3], [4, 11], [10, 7], [8, 12]]
+    venv.set_options({"random_obstacles": pinned})
+    venv.reset()
+    assert venv.get_attr("random_obstacles")[0].tolist() == sorted(pinned)
+    venv.reset()
+    assert venv.get_attr("random_obstacles")[0].tolist() != sorted(pinned)
+
+
+def test_get_attr_indexes_only_the_per_sub_env_attributes():
+    venv = UAVNavVecEnv(2)
+    venv.set_attr("label", ("a", "b"))  # two values, but one attribute of the vector env
+    assert venv.get_attr("label") == [("a", "b"), ("a", "b")]
+    venv.reset()
+    (position,) = venv.get_attr("position", 1)
+    assert np.array_equal(position, venv.base.position[1])
+
+
+def test_a_vector_env_and_env_arguments_are_refused_together():
+    from uavnav.env.vector import UAVNavVectorEnv
+
+    with pytest.raises(TypeError, match="not both"):
+        UAVNavVecEnv(UAVNavVectorEnv(2), n_random=3)
+    with pytest.raises(TypeError, match="expected a number of envs or a UAVNavVectorEnv"):
+        UAVNavVecEnv(DummyVecEnv([UAVNavEnv]))
