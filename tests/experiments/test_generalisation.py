@@ -108,3 +108,56 @@ def test_paper_observation_runs_are_refused_in_one_line(tmp_path, capsys):
     assert main(["evaluate", str(run), "--n-random", "6,x"]) == 2
     assert "--n-random" in capsys.readouterr().err
     assert main(["evaluate", str(run), "--n-random", "6", "--render", "x.png"]) == 2
+
+
+def test_the_maps_come_from_the_seed_given(grid_run):
+    cfg, _, _ = load_run_agent(grid_run)
+    data = evaluate_generalisation(grid_run, [6], maps=2, seed=cfg.train.eval_seed + 1)
+    assert data["maps_seed"] == cfg.train.eval_seed + 1
+    env = dataclasses.replace(cfg.env, require_shortest_path=False)
+    maps = held_out_maps(env, 2, cfg.train.eval_seed + 1, cfg.agent.gamma)
+    assert data["results"][0]["mean_shortest_path"] == float(np.mean(maps.shortest_path))
+
+
+def test_gaps_count_the_steps_of_the_maps_the_agent_solves(grid_run, monkeypatch):
+    """An agent that hovers one step at the start, then plays the oracle's episode, solves
+    every map, one step above the oracle on each."""
+    from types import SimpleNamespace
+
+    import uavnav.experiments.generalisation as G
+    from uavnav.env.oracle import solve_env
+    from uavnav.env.uavnav_env import UAVNavEnv
+
+    cfg, _, path = load_run_agent(grid_run)
+    env = UAVNavEnv(config=dataclasses.replace(cfg.env, n_random=8, require_shortest_path=False))
+    maps = held_out_maps(env.config, 3, cfg.train.eval_seed, cfg.agent.gamma)
+    a, hover, actions = env.config.grid_size, 4, []
+    for cells in maps.random_obstacles:
+        env.reset(options={"random_obstacles": cells})
+        best = solve_env(env, cfg.agent.gamma)
+        oracle = [int(best.policy[t, x * a + y]) for t, (x, y) in enumerate(best.path[:-1])]
+        actions += [hover, *oracle]
+    plays = iter(actions)
+    agent = SimpleNamespace(greedy=lambda obs: next(plays))
+    monkeypatch.setattr(G, "load_run_agent", lambda run, checkpoint: (cfg, agent, path))
+    (row,) = evaluate_generalisation(grid_run, [8], maps=3)["results"]
+    assert next(plays, None) is None  # every action played
+    assert row["success_rate"] == row["oracle_success_rate"] == 1.0
+    assert row["gap_to_oracle"] == 1.0
+    assert row["mean_steps"] == row["mean_oracle_steps"] + 1
+    assert row["gap_to_shortest_path"] == float(np.mean(maps.oracle_steps + 1 - maps.shortest_path))
+
+
+def test_generalisation_json_is_replaced_whole_never_rewritten_in_place(grid_run, tmp_path):
+    """A reader that has generalisation.json open still reads that whole version after the
+    next write."""
+    from uavnav.experiments.generalisation import write_generalisation
+
+    result = evaluate_generalisation(grid_run, [6], maps=2)
+    run = tmp_path / "runs" / "grid" / "seed-0"
+    run.mkdir(parents=True)
+    (run / "generalisation.json").write_text(json_text(result))
+    with open(run / "generalisation.json") as reader:
+        write_generalisation(run, {**result, "maps": 3})
+        assert json.loads(reader.read())["maps"] == 2
+    assert json.loads((run / "generalisation.json").read_text())["maps"] == 3
