@@ -256,6 +256,11 @@ def test_tiny_study_writes_best_config_report_and_continues(tmp_path, capsys):
         )
         assert sorted(t.intermediate_values) == [4, 8]  # the score so far at each evaluation
     best = max(done, key=lambda t: (t.value, t.user_attrs["final_success"]))
+    assert (  # no validation seeds: chosen on the tuning seeds, and the line says so
+        f"chosen: trial {best.number}, score {best.value:.4f} on the tuning seeds (success area "
+        f"{best.user_attrs['success_auc']:.3f}, final success "
+        f"{best.user_attrs['final_success']:.0%}); config: "
+    ) in printed
     text = (out / "dqn" / "best.toml").read_text()
     assert text.startswith(
         f"# The best of 2 trials of `uavnav tune --agent dqn`: trial {best.number}"

@@ -260,10 +260,13 @@ def _validation_score(folder, episodes):
     return T.score(curves, episodes)["value"]
 
 
-def test_a_study_rescores_its_top_three_on_validation_seeds_and_chooses_among_them(tmp_path):
+def test_a_study_rescores_its_top_three_on_validation_seeds_and_chooses_among_them(
+    tmp_path, capsys
+):
     out = tmp_path / "t"
     argv = ["tune", *TINY, "--max-trials", "4", "--validation-seeds", "7,8", "--out", str(out)]
     assert main(argv) == 0
+    said = capsys.readouterr().out
     study = load(out)
     top = [t.number for t in T.top_trials(study)]
     checked = T.validations(study)
@@ -277,6 +280,13 @@ def test_a_study_rescores_its_top_three_on_validation_seeds_and_chooses_among_th
     text = (out / "dqn" / "best.toml").read_text()
     assert text.startswith(f"# Chosen from 4 trials of `uavnav tune --agent dqn`: trial {chosen}")
     assert "validation seeds [7, 8]" in text
+    # the line names the score the choice rests on, the search's beside it
+    v = checked[chosen]
+    assert (
+        f"chosen: trial {chosen}, score {v['value']:.4f} on the validation seeds (success area "
+        f"{v['success_auc']:.3f}, final success {v['final_success']:.0%}; "
+        f"{study.trials[chosen].value:.4f} on the tuning seeds)"
+    ) in said
     cfg = C.build(tomllib.loads(text))
     assert cfg.agent.lr == pytest.approx(study.trials[chosen].params["agent.lr"])
     report = (out / "report.md").read_text()

@@ -171,10 +171,16 @@ def _tune(args: argparse.Namespace) -> int:
         gain = "" if rule["gain"] is None else f" (gain over the last doubling {rule['gain']:.3f})"
         print(f"stopped by {why} at {rule['trials']} trials{gain}")
     if best is not None:
+        checked = result["validations"].get(best.number)
+        if not result["chosen_on_validation"]:  # its score on the tuning seeds
+            shown, on, also = {**best.user_attrs, "value": best.value}, "the tuning seeds", ""
+        else:  # chosen on the validation seeds: their score, the search's beside it
+            shown, on = checked, "the validation seeds"
+            also = f"; {best.value:.4f} on the tuning seeds"
         print(
-            f"chosen: trial {best.number}, score {best.value:.4f} (success area "
-            f"{best.user_attrs['success_auc']:.3f}, final success "
-            f"{best.user_attrs['final_success']:.0%}); config: {study.agent_dir / 'best.toml'}"
+            f"chosen: trial {best.number}, score {shown['value']:.4f} on {on} (success area "
+            f"{shown['success_auc']:.3f}, final success {shown['final_success']:.0%}{also}); "
+            f"config: {study.agent_dir / 'best.toml'}"
         )
     print(f"report: {report}")
     return 0

@@ -782,9 +782,15 @@ def best_trial(study_obj):
     if not top:
         return None
     checked = validations(study_obj)
-    if all(t.number in checked for t in top) and checked:
+    if _rescored(top, checked):
         return max(top, key=lambda t: (checked[t.number]["value"], t.value, -t.number))
     return top[0]
+
+
+def _rescored(top, checked: Mapping[int, Any]) -> bool:
+    """Whether the choice is made on the validation seeds: every one of the top trials has
+    been re-scored."""
+    return bool(checked) and all(t.number in checked for t in top)
 
 
 def best_toml(
@@ -873,6 +879,7 @@ def study_summary(study_obj) -> dict[str, Any]:
         "core_s": sum(t.user_attrs.get("core_s", 0.0) for t in finished),
         "stopped": study_obj.user_attrs.get("stopped"),
         "validations": validations(study_obj),
+        "chosen_on_validation": _rescored(top_trials(study_obj), validations(study_obj)),
     }
 
 
