@@ -268,7 +268,10 @@ def test_tiny_study_writes_best_config_report_and_continues(tmp_path, capsys):
     cfg = C.build(tomllib.loads(text))
     assert cfg.agent.lr == pytest.approx(best.params["agent.lr"])
     assert cfg.agent.learning_starts == 16  # the study's own --set is part of the config
-    assert (out / "report.md").is_file() and "| dqn | 2 | 0 |" in (out / "report.md").read_text()
+    report = (out / "report.md").read_text()
+    assert "| dqn | 2 | 0 |" in report
+    assert f"{best.user_attrs['final_success']:.0%} | - |" in report  # no validation score
+    assert f"Chosen trial {best.number}: score {best.value:.4f}; settings" in report
     assert not (out / "dqn" / "trials" / "0000" / "seed-0" / "checkpoints").exists()
     # train --config reads best.toml
     run = tmp_path / "run"

@@ -292,6 +292,14 @@ def test_a_study_rescores_its_top_three_on_validation_seeds_and_chooses_among_th
     report = (out / "report.md").read_text()
     assert "## The expected best score of k trials" in report
     assert "re-scored on validation" in report
+    # the budget table's last cell and the chosen trial's line give its validation score
+    assert (
+        f"| {study.trials[chosen].user_attrs['final_success']:.0%} | {v['value']:.3f} |" in report
+    )
+    assert (
+        f"Chosen trial {chosen}: score {study.trials[chosen].value:.4f} "
+        f"({v['value']:.4f} on the validation seeds)" in report
+    )
     assert (out / "figures" / "expected_best.png").is_file()
     # rerun: nothing is trained again
     stamp = {n: (out / "dqn" / "validation" / f"{n:04d}").stat().st_mtime_ns for n in top}

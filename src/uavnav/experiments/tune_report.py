@@ -166,6 +166,13 @@ def _expected_best_figure(curves: list[dict[str, Any]], out: Path) -> str | None
     return f"figures/{path.name}"
 
 
+def _validation_cell(row: dict[str, Any]) -> str:
+    """The chosen trial's score on the validation seeds, once the choice is made on them."""
+    if not row["chosen_on_validation"]:
+        return "-"
+    return f"{row['validations'][row['best'].number]['value']:.3f}"
+
+
 def _stop_cell(stopped: dict[str, Any] | None) -> str:
     if not stopped:
         return "-"
@@ -194,18 +201,19 @@ def write_tuning_report(folder: str | Path, storage_url: str | None = None) -> P
         "",
         "| agent | trials finished | of which pruned | failed (re-run) | seeds | episodes | "
         "pruner | episodes trained | wall time | core-hours | stopped by | chosen trial's score | "
-        "its success area | its final success |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "its success area | its final success | its validation score |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     curves = [expected_best(s) for s in studies]
     for r, c in zip(rows, curves, strict=True):
         b, best = r["budget"], r["best"]
-        best_cells = ("-", "-", "-")
+        best_cells = ("-", "-", "-", "-")
         if best is not None:
             best_cells = (
                 f"{best.value:.3f} (trial {best.number})",
                 f"{best.user_attrs.get('success_auc', float('nan')):.3f}",
                 f"{best.user_attrs.get('final_success', float('nan')):.0%}",
+                _validation_cell(r),
             )
         lines.append(
             f"| {r['agent']} | {r['finished']} | {r['pruned']} | {r['failed']} | "
@@ -229,8 +237,13 @@ def write_tuning_report(folder: str | Path, storage_url: str | None = None) -> P
                 if (folder / r["agent"] / "best.toml").is_file()
                 else ""
             )
+            rescored = (
+                f" ({r['validations'][best.number]['value']:.4f} on the validation seeds)"
+                if r["chosen_on_validation"]
+                else ""
+            )
             lines += [
-                f"Chosen trial {best.number}: score {best.value:.4f}; settings{where}:",
+                f"Chosen trial {best.number}: score {best.value:.4f}{rescored}; settings{where}:",
                 "",
                 "| field | value |",
                 "|---|---|",
