@@ -4,6 +4,7 @@ uavnav.experiments.report.markdown, rendered without any run folder)."""
 
 import pytest
 
+from uavnav.experiments.compare import COMPARED, GroupComparison, MetricComparison
 from uavnav.experiments.report.claims import Verdict
 from uavnav.experiments.report.companions import Companion, _differences, section_companions
 from uavnav.experiments.report.comparisons import SolveComparison
@@ -11,10 +12,12 @@ from uavnav.experiments.report.load import Reproduction
 from uavnav.experiments.report.markdown import (
     _Context,
     _section_claims,
+    _section_comparison,
     _section_figures,
     _section_generalisation,
     _section_reproduce,
     _section_results,
+    _summary_comparison,
 )
 from uavnav.experiments.report.metrics import AgentStats, OracleReference, RunStats
 from uavnav.experiments.stats import Interval, RankTest
@@ -330,3 +333,77 @@ def test_companion_table_rows_and_config_notes(tmp_path):
     # 10 fields differ: the first 8 by name, then how many more
     shown = ", ".join(f"`agent.k{i}`" for i in range(8))
     assert f"- DQN: the configs differ in {shown} and 2 more." in lines
+
+
+def group(name, n, reached, etb, ret, success, differences=(None, None, None), verdict=None):
+    """A GroupComparison holding what the comparison section reads (COMPARED's order)."""
+    values = (etb, ret, success)
+    metrics = tuple(
+        MetricComparison(m, v, d, 0) for m, v, d in zip(COMPARED, values, differences, strict=True)
+    )
+    conclusion = f"{name} concluded" if verdict else ""
+    return GroupComparison(name, n, reached, metrics, verdict, conclusion, 0.95, 0.99, 200)
+
+
+def variants(tmp_path, kind, reference, comparisons):
+    groups = {c.group: {"agent": "dqn", "set": [], "removes": None} for c in comparisons}
+    rep = Reproduction(tmp_path, {}, tuple(groups), (0,), (), kind, reference, groups)
+    ctx = context(tmp_path, {}, comparisons=comparisons)
+    ctx.rep = rep
+    return ctx
+
+
+def test_a_sweep_is_ranked_by_heldout_success_then_final_return(tmp_path):
+    comparisons = [
+        group("a", 2, 0, Interval(61.0, 61.0, 61.0, 2), Interval(80.0, 79.0, 81.0, 2),
+              Interval(0.5, 0.4, 0.6, 2)),
+        group("b", 2, 1, Interval(41.4, 40.0, 43.0, 2), Interval(50.0, 49.0, 51.0, 2),
+              Interval(0.9, 0.8, 1.0, 2)),
+        group("c", 3, 2, Interval(30.2, 28.0, 33.0, 3), Interval(60.0, 59.0, 61.0, 3),
+              Interval(0.9, 0.8, 1.0, 3)),
+    ]  # fmt: skip
+    ctx = variants(tmp_path, "sweep", None, comparisons)
+    rows = table(_section_comparison(ctx), "rank")
+    # b and c tie on success 90%: c's final return 60 beats b's 50; a's 50% comes last
+    assert [(r["rank"], r["group"], r["reached the bound"]) for r in rows] == [
+        ("1", "`c`", "2 of 3"),
+        ("2", "`b`", "1 of 2"),
+        ("3", "`a`", "0 of 2"),
+    ]
+    assert rows[0]["episodes to the bound"] == "30 [28, 33]"
+    assert rows[0]["final return"] == "60.00 [59.00, 61.00]"
+    assert _summary_comparison(ctx)[0] == "Best by held-out success, then final return: `c`."
+
+
+def test_an_ablation_row_shows_value_difference_and_seeds_that_reached(tmp_path):
+    ref = group(
+        "ref",
+        2,
+        2,
+        Interval(30.2, 28.0, 33.0, 2),
+        Interval(60.0, 59.0, 61.0, 2),
+        Interval(0.9, 0.8, 1.0, 2),
+    )
+    worse = group(
+        "no_x", 3, 1, Interval(41.4, 40.0, 43.0, 3), Interval(50.0, 49.0, 51.0, 3),
+        Interval(0.5, 0.4, 0.6, 3),
+        differences=(Interval(11.2, 7.0, 15.0, 3), Interval(-10.0, -12.0, -8.0, 3), None),
+        verdict="hurts",
+    )  # fmt: skip
+    lines = _section_comparison(variants(tmp_path, "ablation", "ref", [ref, worse]))
+    ref_row, _ = table(lines, "group")  # (the Δ columns share a heading: read by position)
+    cells = [c.strip() for c in next(x for x in lines if x.startswith("| `no_x`")).split("|")]
+    # 1 of no_x's 3 seeds reached the bound; differences signed, in each metric's units
+    assert cells[1:-1] == [
+        "`no_x`",
+        "",
+        "3",
+        "41 [40, 43] (1 of 3 reached)",
+        "+11 [+7, +15]",
+        "50.00 [49.00, 51.00]",
+        "-10.00 [-12.00, -8.00]",
+        "50% [40%, 60%]",
+        "",
+        "**hurts**",
+    ]
+    assert (ref_row["removes"], ref_row["conclusion"]) == ("reference", "reference")
