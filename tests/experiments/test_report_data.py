@@ -259,3 +259,42 @@ def test_an_agent_without_finished_runs_is_not_compared():
     assert [c.agent for c in solve_comparisons(agents, "improved_noisy_dqn", reps=50)] == [
         "noisy_dqn"
     ]
+
+
+# ---------------------------------------------------------------- Fig. 2's layer table
+def test_layer_table_of_the_default_improved_network():
+    from uavnav import config as C
+    from uavnav.experiments.report.architecture import layer_table
+
+    layers, total, obs_dim = layer_table(C.build({}, [], agent="improved_noisy_dqn"))
+    rows = {layer.name: layer for layer in layers}
+    # the paper's state: position (2), 6 random + 41 fixed obstacle cells (2 each), signal (1)
+    assert obs_dim == 2 + 2 * 47 + 1
+    assert (rows["input"].shape, rows["input"].note) == (
+        "[B, 97]",
+        "UAV position, 47 obstacle cells, signal",
+    )
+    first = rows["body.features.0"]  # the local view's 251 features in, 128 out
+    assert (first.kind, first.shape, first.params, first.depth) == (
+        "Linear(251, 128)",
+        "[B, 128]",
+        251 * 128 + 128,
+        1,
+    )
+    block, noisy = rows["body.blocks.0"], rows["body.blocks.0.noisy"]
+    assert (block.params, block.depth, block.note) == (None, 1, "h + ReLU(NoisyLinear(h))")
+    # fixed sigmas are not learnable: only mu's weights and biases count
+    assert (noisy.params, noisy.depth) == (128 * 128 + 128, 2)
+    assert noisy.note == "learnable μ, fixed σ; noise scaled by α"
+    head = rows["body.head"]
+    assert (head.kind, head.shape, head.params) == ("NoisyLinear(128, 5)", "[B, 5]", 128 * 5 + 5)
+    assert rows["body"].params is None, "a container: counted in its rows"
+    assert total == (251 * 128 + 128) + (128 * 128 + 128) * 3 + (128 * 5 + 5)
+    # without residual connections, with learnable sigmas: both counted, the note says so
+    layers, total, _ = layer_table(
+        C.build({}, ["agent.residual=false", "agent.learn_sigma=true"], agent="improved_noisy_dqn")
+    )
+    rows = {layer.name: layer for layer in layers}
+    assert rows["body.blocks.1"].note == "ReLU(NoisyLinear(h))"
+    assert rows["body.blocks.1.noisy"].params == 2 * (128 * 128 + 128)
+    assert rows["body.blocks.1.noisy"].note == "learnable μ and σ; noise scaled by α"
