@@ -298,3 +298,64 @@ def test_layer_table_of_the_default_improved_network():
     assert rows["body.blocks.1"].note == "ReLU(NoisyLinear(h))"
     assert rows["body.blocks.1.noisy"].params == 2 * (128 * 128 + 128)
     assert rows["body.blocks.1.noisy"].note == "learnable μ and σ; noise scaled by α"
+
+
+def test_agent_stats_counts_the_seeds_that_reach_the_bound_not_those_that_solve():
+    def seed(i, bound, solve):
+        return RunStats(i, 60, 12, 20, *[1.0] * 5, bound, *[1.0] * 6, solve)
+
+    # both seeds reach the bound (episodes 20 and 25); neither solves the held-out maps
+    s = agent_stats("dqn", [seed(0, 20, None), seed(1, 25, None)], reps=20)
+    assert (s.reached, s.solved) == (2, 0)
+
+
+# ---------------------------------------------------------------- the report put together
+def test_report_bound_is_the_shortest_path_and_notes_runs_of_different_lengths(
+    tmp_path, monkeypatch
+):
+    from uavnav.experiments.report import build
+
+    # an oracle whose optimal policy takes 31 steps where the shortest path is 28
+    monkeypatch.setattr(
+        build,
+        "oracle_reference",
+        lambda cfg, source: OracleReference(3, 28.0, 31.0, 70.0, 40, source),
+    )
+    fake_reproduction(tmp_path, ["dqn", "improved_noisy_dqn"])
+    for seed in (0, 1):
+        fake_run(tmp_path, "improved_noisy_dqn", seed, 8)
+    fake_run(tmp_path, "dqn", 0, None)
+    fake_run(tmp_path, "dqn", 1, None, episodes=40)
+    text = build.write_report(tmp_path, reps=50).read_text()
+    assert "moving average of steps is at most 28 + 0.5" in text, "the bound: the shortest path"
+    assert "Improved Noisy DQN reaches the 28-step bound fastest." in text
+    assert "- DQN's runs differ in length ([40, 60] episodes)" in text
+    assert "Improved Noisy DQN's runs differ in length" not in text, "both ran 60 episodes"
+
+
+def test_an_ablations_reference_group_gives_the_oracle_and_fig_2(tmp_path):
+    import shutil
+
+    from uavnav.experiments.report.build import write_report
+
+    groups = {"variant": "the residual connections", "ref": None}
+    meta = {
+        "kind": "ablation",
+        "preset": "ab",
+        "reference": "ref",
+        "seeds": [0, 1],
+        "episodes": 60,
+        "groups": {
+            g: {"agent": "improved_noisy_dqn", "set": [], "removes": r} for g, r in groups.items()
+        },
+    }
+    (tmp_path / "reproduce.json").write_text(json.dumps(meta))
+    for group in groups:
+        for seed in (0, 1):
+            run = fake_run(tmp_path / "made", "improved_noisy_dqn", seed, 8)
+            (tmp_path / "runs" / group).mkdir(parents=True, exist_ok=True)
+            shutil.move(run, tmp_path / "runs" / group / f"seed-{seed}")
+    text = write_report(tmp_path, reps=50).read_text()
+    # both groups train the Improved network: the reference's first seed is the one shown
+    assert "Oracle on the 3 held-out maps (config of runs/ref/seed-0)" in text
+    assert "Fig. 2: the Improved Noisy DQN network (config of runs/ref/seed-0), 82,437 " in text
