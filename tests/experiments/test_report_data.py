@@ -359,3 +359,23 @@ def test_an_ablations_reference_group_gives_the_oracle_and_fig_2(tmp_path):
     # both groups train the Improved network: the reference's first seed is the one shown
     assert "Oracle on the 3 held-out maps (config of runs/ref/seed-0)" in text
     assert "Fig. 2: the Improved Noisy DQN network (config of runs/ref/seed-0), 82,437 " in text
+
+
+def test_extra_seeds_found_under_runs_follow_the_planned_ones_in_numeric_order(
+    tmp_path, monkeypatch
+):
+    import pathlib
+
+    (tmp_path / "reproduce.json").write_text(
+        json.dumps({"agents": ["dqn", "noisy_dqn"], "seeds": [1]})
+    )
+    for agent, seed in (("dqn", 1), ("dqn", 10), ("dqn", 2), ("noisy_dqn", 0)):
+        (tmp_path / "runs" / agent / f"seed-{seed}").mkdir(parents=True)
+    real = pathlib.Path.glob
+
+    def highest_first(self, pattern):  # glob's order is the filesystem's: here the worst one
+        return iter(sorted(real(self, pattern), key=lambda p: -int(p.name.removeprefix("seed-"))))
+
+    monkeypatch.setattr(pathlib.Path, "glob", highest_first)
+    # the planned seed 1 first, then those found only under runs/: 0, 2, 10 as numbers
+    assert read_reproduction(tmp_path).seeds == (1, 0, 2, 10)

@@ -79,13 +79,13 @@ def read_reproduction(folder: str | os.PathLike) -> Reproduction:
     found = sorted(p.name for p in runs_dir.iterdir() if p.is_dir()) if runs_dir.is_dir() else []
     agents += [a for a in sorted(found, key=_paper_order) if a not in agents]
     seeds = [int(s) for s in meta.get("seeds", [])]
+    extra = set()  # seeds found only under runs/: after the planned ones, in numeric order
     for agent in found:
         for p in (runs_dir / agent).glob("seed-*"):
             suffix = p.name.removeprefix("seed-")
             if p.is_dir() and suffix.isdigit() and int(suffix) not in seeds:
-                seeds.append(int(suffix))
-    if not meta.get("seeds"):
-        seeds.sort()
+                extra.add(int(suffix))
+    seeds += sorted(extra)
     runs = []
     for agent in agents:
         for seed in seeds:
