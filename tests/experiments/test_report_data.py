@@ -328,6 +328,9 @@ def test_report_bound_is_the_shortest_path_and_notes_runs_of_different_lengths(
     fake_run(tmp_path, "dqn", 1, None, episodes=40)
     text = build.write_report(tmp_path, reps=50).read_text()
     assert "moving average of steps is at most 28 + 0.5" in text, "the bound: the shortest path"
+    # the step limit: the run config's T_max, 40
+    assert "an episode that misses the goal counts as 40 steps" in text
+    assert "DQN and Double DQN spend most episodes near 40 steps." in text
     assert "Improved Noisy DQN reaches the 28-step bound fastest." in text
     assert "- DQN's runs differ in length ([40, 60] episodes)" in text
     assert "Improved Noisy DQN's runs differ in length" not in text, "both ran 60 episodes"

@@ -407,3 +407,15 @@ def test_an_ablation_row_shows_value_difference_and_seeds_that_reached(tmp_path)
         "**hurts**",
     ]
     assert (ref_row["removes"], ref_row["conclusion"]) == ("reference", "reference")
+
+
+def test_durations_in_hours_minutes_and_seconds():
+    from uavnav.experiments.report.metrics import _duration
+
+    # 3725.4 s = 1 h (3600 s) + 2 min (120 s) + 5.4 s, rounded to 5
+    assert _duration(3725.4) == "1 h 02 min 05 s (3,725 s)"
+    assert (_duration(59.6), _duration(None), _duration(float("inf"))) == (
+        "1 min 00 s (60 s)",
+        "unknown",
+        "unknown",
+    )
