@@ -382,3 +382,13 @@ def test_extra_seeds_found_under_runs_follow_the_planned_ones_in_numeric_order(
     monkeypatch.setattr(pathlib.Path, "glob", highest_first)
     # the planned seed 1 first, then those found only under runs/: 0, 2, 10 as numbers
     assert read_reproduction(tmp_path).seeds == (1, 0, 2, 10)
+
+
+def test_two_seeds_each_get_a_rank_test():
+    agents = {
+        "improved_noisy_dqn": solver("improved_noisy_dqn", [300, 400]),
+        "dqn": solver("dqn", [100, 150]),
+    }
+    (c,) = solve_comparisons(agents, "improved_noisy_dqn", reps=50)
+    # 2 + 2 seeds wholly separated: the exact two-sided p is 2 / C(4, 2) = 1/3, not "n/a"
+    assert c.rank.pvalue == pytest.approx(1 / 3) and "Gehan p 0.333 (Holm 0.333)" in c.sentence
