@@ -419,3 +419,25 @@ def test_durations_in_hours_minutes_and_seconds():
         "unknown",
         "unknown",
     )
+
+
+def test_report_head_counts_finished_runs_and_gives_each_claims_label(tmp_path):
+    from uavnav.experiments.report.build import render_markdown
+    from uavnav.experiments.report.load import Run
+
+    runs = (
+        Run("dqn", 0, tmp_path / "a", "finished", 60),
+        Run("dqn", 1, tmp_path / "b", "unfinished", 30),
+        Run("dqn", 2, tmp_path / "c", "missing", 0),
+    )
+    ctx = context(tmp_path, {"dqn": stats_of([run()])})
+    ctx.rep = Reproduction(tmp_path, {"episodes": 60, "preset": "p"}, ("dqn",), (0, 1, 2), runs)
+    ctx.verdicts = [
+        Verdict(1, "one", "reproduced", "", "why", "data"),
+        Verdict(2, "two", "inconclusive", "CIs overlap", "why", "data"),
+    ]
+    text = render_markdown(ctx, {})
+    # 3 planned runs, 1 finished; each claim's label with its qualifier; the seeds planned
+    assert "1 agent x 3 seeds x 60 episodes; 1 of 3 runs finished." in text
+    assert "Claims: (1) reproduced; (2) inconclusive (CIs overlap)." in text
+    assert "- Preset: `p`; agents: dqn; seeds: 0, 1, 2; episodes: 60" in text
