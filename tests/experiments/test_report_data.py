@@ -392,3 +392,16 @@ def test_two_seeds_each_get_a_rank_test():
     (c,) = solve_comparisons(agents, "improved_noisy_dqn", reps=50)
     # 2 + 2 seeds wholly separated: the exact two-sided p is 2 / C(4, 2) = 1/3, not "n/a"
     assert c.rank.pvalue == pytest.approx(1 / 3) and "Gehan p 0.333 (Holm 0.333)" in c.sentence
+
+
+def test_a_results_json_null_is_nan_in_a_float_field_and_none_in_an_episode():
+    import dataclasses
+    import math
+
+    from uavnav.experiments.report.companions import _run_stats
+    from uavnav.files import json_text
+
+    row = dataclasses.asdict(solver("dqn", [None]).runs[0])  # NaN numbers, never solved
+    back = _run_stats(json.loads(json_text(row)))  # results.json writes NaN as null
+    assert math.isnan(back.heldout_gap) and math.isnan(back.solve_wall), "float fields: NaN"
+    assert back.bound_episode is None and back.solve_episode is None, "never: stays None"
