@@ -171,11 +171,10 @@ def _tune(args: argparse.Namespace) -> int:
         gain = "" if rule["gain"] is None else f" (gain over the last doubling {rule['gain']:.3f})"
         print(f"stopped by {why} at {rule['trials']} trials{gain}")
     if best is not None:
-        checked = result["validations"].get(best.number)
         if not result["chosen_on_validation"]:  # its score on the tuning seeds
             shown, on, also = {**best.user_attrs, "value": best.value}, "the tuning seeds", ""
         else:  # chosen on the validation seeds: their score, the search's beside it
-            shown, on = checked, "the validation seeds"
+            shown, on = result["validations"][best.number], "the validation seeds"
             also = f"; {best.value:.4f} on the tuning seeds"
         print(
             f"chosen: trial {best.number}, score {shown['value']:.4f} on {on} (success area "

@@ -778,10 +778,13 @@ def best_trial(study_obj):
     """The chosen trial: of the search's top :data:`VALIDATED` trials, the best re-scored on
     the validation seeds once all of them are (ties by their search score); until then, or
     without validation seeds, the best of the search (ties by final held-out success)."""
-    top = top_trials(study_obj)
+    return _chosen(top_trials(study_obj), validations(study_obj))
+
+
+def _chosen(top, checked: Mapping[int, Any]):
+    """:func:`best_trial` of the search's top trials and the re-scorings so far."""
     if not top:
         return None
-    checked = validations(study_obj)
     if _rescored(top, checked):
         return max(top, key=lambda t: (checked[t.number]["value"], t.value, -t.number))
     return top[0]
@@ -860,6 +863,7 @@ def study_summary(study_obj) -> dict[str, Any]:
     n = _counts(study_obj)
     finished = finished_trials(study_obj)
     budget = study_obj.user_attrs.get("budget", {})
+    top, checked = top_trials(study_obj), validations(study_obj)
     return {
         "agent": study_obj.study_name,
         "budget": budget,
@@ -875,11 +879,11 @@ def study_summary(study_obj) -> dict[str, Any]:
             for t in finished
             if t.datetime_complete and t.datetime_start
         ),
-        "best": best_trial(study_obj),
+        "best": _chosen(top, checked),
         "core_s": sum(t.user_attrs.get("core_s", 0.0) for t in finished),
         "stopped": study_obj.user_attrs.get("stopped"),
-        "validations": validations(study_obj),
-        "chosen_on_validation": _rescored(top_trials(study_obj), validations(study_obj)),
+        "validations": checked,
+        "chosen_on_validation": _rescored(top, checked),
     }
 
 

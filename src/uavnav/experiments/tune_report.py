@@ -166,11 +166,12 @@ def _expected_best_figure(curves: list[dict[str, Any]], out: Path) -> str | None
     return f"figures/{path.name}"
 
 
-def _validation_cell(row: dict[str, Any]) -> str:
-    """The chosen trial's score on the validation seeds, once the choice is made on them."""
+def _validation_score(row: dict[str, Any]) -> float | None:
+    """The chosen trial's score on the validation seeds; None until the choice is made on
+    them."""
     if not row["chosen_on_validation"]:
-        return "-"
-    return f"{row['validations'][row['best'].number]['value']:.3f}"
+        return None
+    return row["validations"][row["best"].number]["value"]
 
 
 def _stop_cell(stopped: dict[str, Any] | None) -> str:
@@ -209,11 +210,12 @@ def write_tuning_report(folder: str | Path, storage_url: str | None = None) -> P
         b, best = r["budget"], r["best"]
         best_cells = ("-", "-", "-", "-")
         if best is not None:
+            v = _validation_score(r)
             best_cells = (
                 f"{best.value:.3f} (trial {best.number})",
                 f"{best.user_attrs.get('success_auc', float('nan')):.3f}",
                 f"{best.user_attrs.get('final_success', float('nan')):.0%}",
-                _validation_cell(r),
+                "-" if v is None else f"{v:.3f}",
             )
         lines.append(
             f"| {r['agent']} | {r['finished']} | {r['pruned']} | {r['failed']} | "
@@ -237,11 +239,8 @@ def write_tuning_report(folder: str | Path, storage_url: str | None = None) -> P
                 if (folder / r["agent"] / "best.toml").is_file()
                 else ""
             )
-            rescored = (
-                f" ({r['validations'][best.number]['value']:.4f} on the validation seeds)"
-                if r["chosen_on_validation"]
-                else ""
-            )
+            v = _validation_score(r)
+            rescored = "" if v is None else f" ({v:.4f} on the validation seeds)"
             lines += [
                 f"Chosen trial {best.number}: score {best.value:.4f}{rescored}; settings{where}:",
                 "",
