@@ -126,6 +126,22 @@ def write_csv(path, fields, rows):
         writer.writerows(rows)
 
 
+def unequal_length_agents():
+    """Two agents' report statistics, two seeds each: DQN's ran 60 episodes and never solved,
+    Improved's ran 100 and solved at episodes 20 and 40 (only the solve episode is a number)."""
+    from uavnav.experiments.report.metrics import AgentStats, RunStats
+
+    def seed(i, episodes, solve_episode):
+        return RunStats(i, episodes, 100, 500, *[float("nan")] * 12, solve_episode)
+
+    return {
+        "dqn": AgentStats("dqn", n=2, episodes=60, runs=(seed(0, 60, None), seed(1, 60, None))),
+        "improved_noisy_dqn": AgentStats(
+            "improved_noisy_dqn", n=2, episodes=100, runs=(seed(0, 100, 20), seed(1, 100, 40))
+        ),
+    }
+
+
 def fake_run(folder, agent, seed, learned_from, finished=True, episodes=EPISODES):
     """A run folder as `uavnav train` writes it, with made-up metrics."""
     run = folder / "runs" / agent / f"seed-{seed}"

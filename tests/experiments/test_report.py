@@ -6,7 +6,7 @@ import re
 import numpy as np
 import pytest
 
-from conftest import PROFILES, fake_reproduction, fake_run  # noqa: E402
+from conftest import PROFILES, fake_reproduction, fake_run, unequal_length_agents  # noqa: E402
 from uavnav import config as C
 from uavnav.experiments import stats as S
 from uavnav.experiments.report.architecture import layer_table
@@ -450,15 +450,7 @@ def test_fig7_never_counts_an_unsolved_seed_of_a_shorter_run(tmp_path, monkeypat
 
     from uavnav.experiments.report import figures
 
-    def seed(i, episodes, solve_episode):
-        return RunStats(i, episodes, 100, 500, *[float("nan")] * 12, solve_episode)
-
-    agents = {
-        "dqn": AgentStats("dqn", n=2, episodes=60, runs=(seed(0, 60, None), seed(1, 60, None))),
-        "improved_noisy_dqn": AgentStats(
-            "improved_noisy_dqn", n=2, episodes=100, runs=(seed(0, 100, 20), seed(1, 100, 40))
-        ),
-    }
+    agents = unequal_length_agents()
     drawn = {}
     real = S.performance_profile
     monkeypatch.setattr(

@@ -9,7 +9,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from conftest import fake_reproduction, fake_run, write_csv
+from conftest import fake_reproduction, fake_run, unequal_length_agents, write_csv
 from uavnav.experiments.report import figures
 from uavnav.experiments.report.comparisons import solve_comparisons
 from uavnav.experiments.report.load import Run, _seed_differences, read_reproduction
@@ -94,15 +94,7 @@ def test_heldout_figure_draws_mean_success_at_the_episodes_every_seed_evaluated(
 
 
 def test_profiles_run_to_the_longest_runs_episodes(tmp_path, drawn):
-    def seed(i, episodes, solve_episode):
-        return RunStats(i, episodes, 100, 500, *[float("nan")] * 12, solve_episode)
-
-    agents = {
-        "dqn": AgentStats("dqn", n=2, episodes=60, runs=(seed(0, 60, None), seed(1, 60, None))),
-        "improved_noisy_dqn": AgentStats(
-            "improved_noisy_dqn", n=2, episodes=100, runs=(seed(0, 100, 20), seed(1, 100, 40))
-        ),
-    }
+    agents = unequal_length_agents()
     rep = SimpleNamespace(agents=list(agents), variants=(), reference=None)
     figures.figure_profiles(rep, agents, tmp_path / "p.png", reps=50)
     dqn, improved = drawn[0].get_lines()
